@@ -1,0 +1,1 @@
+"""The robots' minds: pure control laws (geometry, trajectory, laws) and the agent process."""

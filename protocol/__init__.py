@@ -1,0 +1,1 @@
+"""What crosses the wire: key expressions, messages and codec, zenoh sessions, fault models."""
