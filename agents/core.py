@@ -102,3 +102,7 @@ class Gains:
     e_2: float = 0.5  # [m] permitted band of the formation error e(F) (Fig. 2)
     r_1: float = 2.0  # spacing recursion weight of the current l_d (eq 19)
     r_2: float = 1.0  # spacing recursion weight of the desired l_q (eq 19)
+    k_1_max: float = 1.0  # upper end of the paper's range k_1 in [0, 1] (Sec. 4)
+    k_2_max: float = 2.0  # upper end of the paper's range k_2 in [0, 2] (Sec. 4)
+    align_tol: float = 0.05  # [rad] initial heading regulation done below this error (Sec. 3.3)
+    r_n_max: float = 20.0  # [m] R_n bound of the OTR polar slip on near-straight arcs (eq 18)

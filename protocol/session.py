@@ -1,9 +1,39 @@
-"""Zenoh session configuration: peer mode on loopback by default, client/router for multi-host."""
+"""Zenoh session configuration: peer mode on loopback by default, client/router for multi-host.
+
+Discovery without multicast scouting (measured on eclipse-zenoh 1.10.2): every peer listens
+on an ephemeral loopback port and connects to one common peer (the meeting point, e.g. the
+world server, which listens on a known port). The meeting point's gossip tells each peer the
+others' locators and the peers then connect to each other directly, so a message from peer A
+reaches peer B over the A-B link, and keeps doing so after the meeting point exits. Peers do
+not route for each other: without the direct link, A's message would never reach B. With
+``transport/unicast/lowlatency`` two peers that learn of each other at the same time may both
+dial and both fail; the ``greater-zid`` gossip autoconnect strategy (only one side dials)
+makes the mesh form reliably. Liveliness tokens are not relayed by peers either, so a process
+that sees another's token has a direct link to it: the token is the readiness signal.
+
+A short lease (``transport/link/tx/lease``, with ``keep_alive`` messages per lease) makes a
+frozen (SIGSTOP) process's token vanish in about 1 to 2 s instead of 10 s.
+"""
 
 from __future__ import annotations
 
+import argparse
+import json
+import logging
+import os
 from dataclasses import dataclass
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
+
+if TYPE_CHECKING:  # zenoh is imported only when a session is configured
+    import zenoh
+
+log = logging.getLogger(__name__)
+
+Mode = Literal["peer", "client", "router"]
+MODES = ("peer", "client", "router")
+LOOPBACK = "127.0.0.1"
+DEFAULT_ROUTER_PORT = 7447
+ENV_CONFIG = "ZENOH_CONFIG"
 
 
 @dataclass(frozen=True, slots=True)
@@ -15,3 +45,148 @@ class ZenohSettings:
     listen: tuple[str, ...] = ()  # endpoints; peer default: an ephemeral loopback port
     config: str | None = None  # path of a zenoh JSON5 config file (or ZENOH_CONFIG)
     multicast_scouting: bool = False
+    low_latency: bool = True  # transport/unicast/lowlatency, with qos off (DESIGN.md)
+    lease_ms: int = 2000  # [ms] transport/link/tx/lease: a silent peer is dropped after this
+    keep_alive: int = 4  # keep-alive messages per lease
+
+    def __post_init__(self) -> None:
+        for name in ("connect", "listen"):
+            value = getattr(self, name)
+            if isinstance(value, str):
+                raise ValueError(f"{name} must be a list of endpoints, got the string {value!r}")
+            if isinstance(value, list):
+                object.__setattr__(self, name, tuple(value))
+            for e in getattr(self, name):
+                if not isinstance(e, str) or "/" not in e:
+                    raise ValueError(f"{name} endpoint {e!r} is not like tcp/127.0.0.1:7447")
+        if self.mode not in MODES:
+            raise ValueError(f"mode {self.mode!r} is not one of {MODES}")
+        if isinstance(self.lease_ms, bool) or not isinstance(self.lease_ms, int):
+            raise ValueError(f"lease_ms must be an integer [ms], got {self.lease_ms!r}")
+        if not 100 <= self.lease_ms <= 3_600_000:
+            raise ValueError(f"lease_ms must be in [100, 3600000] ms, got {self.lease_ms}")
+        if isinstance(self.keep_alive, bool) or not isinstance(self.keep_alive, int):
+            raise ValueError(f"keep_alive must be an integer, got {self.keep_alive!r}")
+        if not 1 <= self.keep_alive <= 100:
+            raise ValueError(f"keep_alive must be in [1, 100], got {self.keep_alive}")
+        if self.mode == "client" and not self.connect and self.config is None:
+            raise ValueError("client mode needs --connect (multicast scouting is off)")
+
+
+def tcp(port: int, host: str = LOOPBACK) -> str:
+    """The endpoint ``tcp/<host>:<port>``."""
+    if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
+        raise ValueError(f"port {port!r} is not in [0, 65535]")
+    return f"tcp/{host}:{port}"
+
+
+def loopback_settings(port: int, listen: bool, mode: Mode = "peer") -> ZenohSettings:
+    """Settings for the processes of one machine meeting at ``tcp/127.0.0.1:<port>``.
+
+    ``listen=True`` is the meeting point (the world server, or a router with mode="router"):
+    it listens on the port. Every other process (``listen=False``) connects to it; a peer
+    also listens on an ephemeral loopback port so that the others can connect to it directly
+    once gossip has told them where it is. ``mode="client"`` connects through a router only.
+    """
+    if listen:
+        return ZenohSettings(mode=mode, listen=(tcp(port),))
+    if mode == "client":
+        return ZenohSettings(mode="client", connect=(tcp(port),))
+    return ZenohSettings(mode=mode, connect=(tcp(port),), listen=(tcp(0),))
+
+
+def add_zenoh_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add the zenoh examples' flags ``--mode/--connect/--listen/--config`` to ``parser``."""
+    g = parser.add_argument_group("zenoh")
+    g.add_argument("-m", "--mode", choices=MODES, default=None, help="session mode (peer)")
+    g.add_argument(
+        "-e", "--connect", action="append", default=[], metavar="ENDPOINT", help="connect to"
+    )
+    g.add_argument(
+        "-l", "--listen", action="append", default=[], metavar="ENDPOINT", help="listen on"
+    )
+    g.add_argument(
+        "-c", "--config", default=None, metavar="FILE", help=f"zenoh JSON5 config (${ENV_CONFIG})"
+    )
+    g.add_argument(
+        "--multicast-scouting",
+        action="store_true",
+        help="enable multicast scouting (off by default)",
+    )
+    return parser
+
+
+def _file_mode(path: str) -> Mode:
+    import zenoh
+
+    mode = json.loads(zenoh.Config.from_file(path).get_json("mode"))
+    return mode if mode in MODES else "peer"
+
+
+def settings_from_args(ns: argparse.Namespace) -> ZenohSettings:
+    """ZenohSettings from parsed :func:`add_zenoh_args` flags; ``$ZENOH_CONFIG`` if no --config.
+
+    Without --mode the mode is the config file's, else peer.
+    """
+    config = ns.config or os.environ.get(ENV_CONFIG) or None
+    mode = ns.mode
+    if mode is None:
+        mode = _file_mode(config) if config else "peer"
+    return ZenohSettings(
+        mode=mode,
+        connect=tuple(ns.connect),
+        listen=tuple(ns.listen),
+        config=config,
+        multicast_scouting=bool(getattr(ns, "multicast_scouting", False)),
+    )
+
+
+def _insert(cfg: zenoh.Config, key: str, value: object) -> None:
+    cfg.insert_json5(key, json.dumps(value))
+
+
+def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
+    """The zenoh.Config of ``settings``.
+
+    Without a config file: the project's defaults (multicast scouting off, low latency, short
+    lease, gossip with the greater-zid strategy, loopback listeners). With one: the file, over
+    which only the mode and any given endpoints are set.
+    """
+    import zenoh
+
+    if settings.config is not None:
+        cfg = zenoh.Config.from_file(settings.config)
+        _insert(cfg, "mode", settings.mode)
+    else:
+        cfg = zenoh.Config()
+        _insert(cfg, "mode", settings.mode)
+        _insert(cfg, "scouting/multicast/enabled", settings.multicast_scouting)
+        cfg.insert_json5(
+            "scouting/gossip/autoconnect_strategy",
+            '{peer: {to_router: "always", to_peer: "greater-zid"}}',
+        )
+        _insert(cfg, "transport/link/tx/lease", settings.lease_ms)
+        _insert(cfg, "transport/link/tx/keep_alive", settings.keep_alive)
+        if settings.low_latency:
+            _insert(cfg, "transport/unicast/lowlatency", True)
+            _insert(cfg, "transport/unicast/qos/enabled", False)
+        if not settings.listen:
+            if settings.mode == "peer":
+                _insert(cfg, "listen/endpoints", [tcp(0)])
+            elif settings.mode == "router":
+                _insert(cfg, "listen/endpoints", [tcp(DEFAULT_ROUTER_PORT)])
+            else:
+                _insert(cfg, "listen/endpoints", [])
+    if settings.listen:
+        _insert(cfg, "listen/endpoints", list(settings.listen))
+    if settings.connect:
+        _insert(cfg, "connect/endpoints", list(settings.connect))
+    return cfg
+
+
+def open_session(settings: ZenohSettings) -> zenoh.Session:
+    """Open a zenoh session with ``settings`` (use it in a ``with`` block)."""
+    import zenoh
+
+    log.debug("opening zenoh session %s", settings)
+    return zenoh.open(zenoh_config(settings))

@@ -1,0 +1,167 @@
+"""A kinematic closed loop of a whole formation: exact unicycle integration, no physics.
+
+Every period T the leader runs :func:`agents.trajectory.leader_step`, each follower runs
+:func:`agents.laws.follower_step` and every robot then drives its (piecewise-constant) command
+exactly for T. The follower sees either the leader state of the same tick, or (``delayed``) the
+state of the previous tick predicted forward with :func:`agents.geometry.predict_leader`, as in
+the networked system. Used by the closed-loop tests and by benchmarks.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from agents.core import Gains, LeaderState, Limits, Pose, Slot, Twist
+from agents.geometry import formation_error, integrate_unicycle, predict_leader
+from agents.laws import FollowerMemory, follower_step
+from agents.trajectory import LeaderMemory, LeaderParams, LeaderPlan, leader_step
+
+
+@dataclass(frozen=True, slots=True)
+class KinematicRun:
+    """Time series of a kinematic run; index i is the tick at t[i] (before its command)."""
+
+    ids: tuple[str, ...]  # leader first, then sorted followers
+    t: np.ndarray  # (K,) [s]
+    poses: dict[str, np.ndarray]  # id -> (K, 3) x [m], y [m], yaw [rad]
+    twists: dict[str, np.ndarray]  # id -> (K, 2) v [m/s], omega [rad/s] commanded at t[i]
+    modes: dict[str, np.ndarray]  # follower id -> (K,) str
+    d: dict[str, np.ndarray]  # follower id -> (K,) offset [m] (eq 14, true poses)
+    l: dict[str, np.ndarray]  # noqa: E741 - the paper's symbol; follower id -> (K,) spacing [m]
+    e_F: np.ndarray  # (K,) formation error [m] (eq 3, true poses)
+    min_distance: np.ndarray  # (K,) [m] smallest distance between two robots
+    leader_s: np.ndarray  # (K,) [m] leader's progress on its plan
+    done: bool  # the leader reached the end of its plan
+
+
+def simulate(
+    leader_plan: LeaderPlan,
+    follower_starts: Mapping[str, Pose],
+    slots: Mapping[str, Slot],
+    gains: Gains | Mapping[str, Gains],
+    limits: Limits,
+    T: float,
+    duration: float,
+    *,
+    leader_id: str = "leader",
+    delayed: bool = False,
+    leader_params: LeaderParams = LeaderParams(),  # noqa: B008 - frozen, immutable default
+    outer_offset: float | None = None,
+    stop_when_done: bool = False,
+) -> KinematicRun:
+    """Run the formation for ``duration`` [s] with control period T [s].
+
+    gains: one Gains for all followers or one per follower id. outer_offset [m] for the
+    leader's speed cap defaults to the largest |d_q|. e(F) for the Fig. 2 switch is the
+    formation error of the true poses (what peers share).
+    """
+    followers = tuple(sorted(follower_starts))
+    ids = (leader_id, *followers)
+    gmap = (
+        {f: gains[f] for f in followers}
+        if isinstance(gains, Mapping)
+        else dict.fromkeys(followers, gains)
+    )
+    outer = (
+        max((abs(slots[f].d_q) for f in followers), default=0.0)
+        if outer_offset is None
+        else outer_offset
+    )
+    n = int(math.floor(duration / T + 1e-9)) + 1
+    pose = {leader_id: leader_plan.start, **dict(follower_starts)}
+    lmem = LeaderMemory.initial()
+    fmem = dict.fromkeys(followers, FollowerMemory.initial())
+    prev: LeaderState | None = None
+    t_arr = np.zeros(n)
+    P = {r: np.zeros((n, 3)) for r in ids}
+    W = {r: np.zeros((n, 2)) for r in ids}
+    modes = {f: np.empty(n, dtype=object) for f in followers}
+    d = {f: np.zeros(n) for f in followers}
+    spc = {f: np.zeros(n) for f in followers}
+    e_F = np.zeros(n)
+    dmin = np.zeros(n)
+    s_arr = np.zeros(n)
+    done = False
+    last = n
+    for i in range(n):
+        t = i * T
+        lout = leader_step(leader_plan, pose[leader_id], lmem, limits, T, outer, leader_params)
+        lmem, done = lout.memory, lout.done
+        state = LeaderState(pose[leader_id], lout.twist.v, lout.twist.omega, lout.curvature, t)
+        fe = formation_error(pose, leader_id, lout.twist, slots)
+        cmds = {leader_id: lout.twist}
+        if delayed:
+            seen = None if prev is None else predict_leader(prev, t)
+        else:
+            seen = state
+        for f in followers:
+            if seen is None:
+                cmds[f] = Twist(0.0, 0.0)
+                modes[f][i] = fmem[f].mode
+            else:
+                fo = follower_step(pose[f], seen, slots[f], gmap[f], limits, fmem[f], T, fe.e_F)
+                fmem[f] = fo.memory
+                cmds[f] = fo.twist
+                modes[f][i] = fo.mode
+            d[f][i] = fe.followers[f].d
+            spc[f][i] = fe.followers[f].l
+        t_arr[i] = t
+        e_F[i] = fe.e_F
+        s_arr[i] = lout.s
+        iu = np.triu_indices(len(ids), 1)
+        dmin[i] = float(fe.L[iu].min()) if len(ids) > 1 else math.inf
+        for r in ids:
+            p = pose[r]
+            P[r][i] = (p.x, p.y, p.yaw)
+            W[r][i] = (cmds[r].v, cmds[r].omega)
+            x, y, yaw = integrate_unicycle(p, cmds[r].v, cmds[r].omega, T)
+            pose[r] = Pose(x, y, yaw)
+        prev = state
+        if stop_when_done and done:
+            last = i + 1
+            break
+    cut = slice(0, last)
+    return KinematicRun(
+        ids=ids,
+        t=t_arr[cut],
+        poses={r: a[cut] for r, a in P.items()},
+        twists={r: a[cut] for r, a in W.items()},
+        modes={f: a[cut] for f, a in modes.items()},
+        d={f: a[cut] for f, a in d.items()},
+        l={f: a[cut] for f, a in spc.items()},
+        e_F=e_F[cut],
+        min_distance=dmin[cut],
+        leader_s=s_arr[cut],
+        done=done,
+    )
+
+
+def settle_time(t: np.ndarray, ok: np.ndarray) -> float:
+    """First time [s] from which ``ok`` holds to the end of the run (inf if it never settles)."""
+    bad = np.flatnonzero(~np.asarray(ok, dtype=bool))
+    if bad.size == 0:
+        return float(t[0])
+    if bad[-1] == len(t) - 1:
+        return math.inf
+    return float(t[bad[-1] + 1])
+
+
+def paper_triangle_starts() -> dict[str, Pose]:
+    """The Sec. 4 start poses from formation coordinates (rho, theta, lambda), O at (0, 0).
+
+    Leader (12, 0.5 pi, 0) -> (0, 12) heading east; f1 (7, 0.6 pi, 0.8 pi); f2 (22, 0.55 pi,
+    0.5 pi). Returns all three, keyed "leader", "f1", "f2".
+    """
+
+    def from_polar(rho: float, theta: float, lam: float) -> Pose:
+        return Pose(rho * math.cos(theta), rho * math.sin(theta), lam)
+
+    return {
+        "leader": from_polar(12.0, 0.5 * math.pi, 0.0),
+        "f1": from_polar(7.0, 0.6 * math.pi, 0.8 * math.pi),
+        "f2": from_polar(22.0, 0.55 * math.pi, 0.5 * math.pi),
+    }

@@ -1,0 +1,280 @@
+"""The follower laws: heading alignment, OTR, SDR and the dynamic framework that switches them.
+
+Chen et al., Sec. 3.3 (eqs 14-21) and Fig. 2. Each period a follower
+
+1. turns its initial heading to the desired formation orientation (Sec. 3.3, mode "ALIGN");
+2. chooses OTR (offset regulation) or SDR (spacing distance regulation) by Fig. 2: SDR while
+   e(F) < e_2; otherwise OTR when k_l e(l) - k_d e(d) < e_1 and SDR when it is >= e_1;
+3. computes the law's command in the leader's path frame (agents.geometry), which is the
+   formation frame of eq 1 where O is finite and its continuous limit on straight segments;
+4. saturates it to the wheel limits keeping its curvature.
+
+The printed laws are kept verbatim (``otr_printed``, ``sdr_printed``, ``theta_d_printed``) for
+comparison; the laws used in closed loop are their continuous extensions, each documented in
+docs/control-extensions.md (X3-X8) and tested to agree with the printed law where that is
+defined. Everything here is pure: times and periods are arguments.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+from agents.core import Gains, LeaderState, Limits, Pose, Slot, Twist, wrap_angle
+from agents.geometry import body_coords, path_coords, path_heading, path_point, sinc
+
+MODES = ("ALIGN", "OTR", "SDR")
+
+
+def sign(x: float) -> float:
+    """sign(x) of the paper: -1, 0 or 1."""
+    return (x > 0.0) - (x < 0.0)
+
+
+# --- Printed laws (verbatim, for comparison) ----------------------------------------------
+
+
+def otr_printed(d: float, d_q: float, omega_p: float, r_n: float, k_1: float, k_2: float) -> Twist:
+    """Eq 18 as printed: OTR (omega_f, v_f).
+
+    omega_f = k_1 (d - d_q) + omega_p
+    v_f = -k_1 k_2 sign(omega_p) (d - d_q)^2 + k_1 (d - d_q) R_n + omega_p R_n
+          - k_2 sign(omega_p) (d - d_q) omega_p
+    d, d_q [m]; omega_p [rad/s]; r_n = R_n [m]; k_1 [1/(m s)]; k_2 [-].
+    """
+    e = d - d_q
+    s = sign(omega_p)
+    omega_f = k_1 * e + omega_p
+    v_f = -k_1 * k_2 * s * e * e + k_1 * e * r_n + omega_p * r_n - k_2 * s * e * omega_p
+    return Twist(v_f, omega_f)
+
+
+def spacing_recursion(l_d: float, l_q: float, r_1: float, r_2: float) -> float:
+    """Eq 19: l_d <- (r_1 l_d + r_2 l_q) / (r_1 + r_2)  [m]."""
+    return (r_1 * l_d + r_2 * l_q) / (r_1 + r_2)
+
+
+def theta_d_printed(
+    theta_p: float, rho_p: float, rho_d: float, l_d: float, omega_p: float
+) -> float:
+    """Eq 20 as printed: theta_d = theta_p + mu arccos((rho_p^2 + rho_d^2 - l_d^2)/(2 rho_p rho_d)).
+
+    Raises ValueError when the arccos argument is outside [-1, 1] (the printed law is undefined).
+    """
+    mu = 1.0 if omega_p <= 0.0 else -1.0
+    return theta_p + mu * math.acos((rho_p**2 + rho_d**2 - l_d**2) / (2.0 * rho_p * rho_d))
+
+
+def sdr_printed(
+    theta_d_hat: float, lambda_f: float, theta_f: float, rho_f: float, omega_p: float, T: float
+) -> Twist:
+    """Eq 21 as printed: SDR (omega_f, v_f), with eta = 0 if omega_p <= 0 else -1.
+
+    omega_f = (theta^_d - lambda_f - pi/2 + eta pi) / T
+    v_f = rho_f (theta^_d - lambda_f - pi/2 + eta pi) tan(theta^_d - theta_f) / T
+    (no angle wrapping, as printed).
+    """
+    eta = 0.0 if omega_p <= 0.0 else -1.0
+    turn = theta_d_hat - lambda_f - math.pi / 2.0 + eta * math.pi
+    return Twist(rho_f * turn * math.tan(theta_d_hat - theta_f) / T, turn / T)
+
+
+# --- Pieces of the extended laws -----------------------------------------------------------
+
+
+def saturate(twist: Twist, limits: Limits) -> Twist:
+    """Scale (v, omega) together so both wheels stay within v_wheel_max (keeps v/omega).
+
+    Wheel speeds are v -+ omega b/2; the command's curvature, hence its path, is unchanged.
+    """
+    need = abs(twist.v) + 0.5 * abs(twist.omega) * limits.wheel_base
+    if need <= limits.v_wheel_max or need == 0.0:
+        return twist
+    f = limits.v_wheel_max / need
+    return Twist(twist.v * f, twist.omega * f)
+
+
+def otr_gains(e_d: float, gains: Gains) -> tuple[float, float]:
+    """(k_1, k_2) of eq 18: constant, or the paper's variable gains (Sec. 4), clipped to range.
+
+    Variable: k_1 = 0.2 e^{-0.8 e(d)}, k_2 = 0.6 e^{0.7 e(d)}; ranges k_1 in [0, k_1_max],
+    k_2 in [0, k_2_max] (the paper: [0, 1] and [0, 2]).
+    """
+    if gains.variable_gains:
+        e = min(abs(e_d), 50.0)
+        k_1, k_2 = 0.2 * math.exp(-0.8 * e), 0.6 * math.exp(0.7 * e)
+    else:
+        k_1, k_2 = gains.k_1, gains.k_2
+    return min(max(k_1, 0.0), gains.k_1_max), min(max(k_2, 0.0), gains.k_2_max)
+
+
+def framework_mode(e_F: float, e_d: float, e_l: float, gains: Gains) -> str:
+    """Fig. 2: SDR while e(F) < e_2; else OTR if k_l e(l) - k_d e(d) < e_1 (c_2), else SDR (c_1)."""
+    if e_F < gains.e_2:
+        return "SDR"
+    return "SDR" if gains.k_l * e_l - gains.k_d * e_d >= gains.e_1 else "OTR"
+
+
+def _taper(alpha: float) -> float:
+    # Full speed while the target is within 45 deg of the heading, none beyond 90 deg (turn first).
+    a = abs(alpha)
+    if a <= math.pi / 4.0:
+        return 1.0
+    return max(0.0, (math.pi / 2.0 - a) / (math.pi / 4.0))
+
+
+def arc_to_point(ego: Pose, gx: float, gy: float, dt: float) -> Twist:
+    """The one-period arc from the pose, tangent to its heading, that ends at G (Fig. 3).
+
+    Chord c, bearing alpha of G from the heading: turn 2 alpha, length |c| alpha / sin(alpha);
+    v = length/dt, omega = 2 alpha/dt. A target more than 45 deg off the heading lowers v
+    by a factor tau (to none beyond 90 deg) and the turn to (1 + tau) alpha, so that the
+    follower first turns to face G; continuous in alpha (X5).
+    """
+    bx, by = body_coords(ego, gx, gy)
+    dist = math.hypot(bx, by)
+    if dist < 1e-12:
+        return Twist(0.0, 0.0)
+    alpha = math.atan2(by, bx)
+    taper = _taper(alpha)
+    v = 0.0 if taper == 0.0 else taper * dist / sinc(alpha) / dt
+    # Full arc: turn 2 alpha; when v is tapered to 0 the follower only turns to face G (alpha).
+    return Twist(v, (1.0 + taper) * alpha / dt)
+
+
+def slot_sigma(k: float, d_q: float, l_d: float) -> float:
+    """Eq 20 in the path frame: arc length [m] (< 0: behind) of the slot at offset d_q, chord l_d.
+
+    On the parallel curve at offset d_q, the point at chord l_d behind the leader satisfies
+    l_d^2 = d_q^2 + (1 + k d_q) (2 sin(k sigma/2)/k)^2, so
+    sigma = -(2/|k|) asin(|k| c/2) with c = sqrt((l_d^2 - d_q^2)/(1 + k d_q)) (-> -c as k -> 0).
+    Equal to (theta_d - theta_p)/k of eq 20; the arccos argument of eq 20 leaves [-1, 1] exactly
+    when c = 0 (l_d < |d_q|: beside the leader) or |k| c/2 > 1 (half a circle behind): both
+    are clipped (docs/control-extensions.md, X4).
+    """
+    one_kd = max(1.0 + k * d_q, 1e-6)
+    c = math.sqrt(max(l_d * l_d - d_q * d_q, 0.0) / one_kd)
+    x = min(0.5 * abs(k) * c, 1.0)
+    if x < 1e-6:
+        return -c * (1.0 + x * x / 6.0)
+    return -2.0 * math.asin(x) / abs(k)
+
+
+@dataclass(frozen=True, slots=True)
+class FollowerMemory:
+    """What a follower carries from one period to the next."""
+
+    aligned: bool = False  # the initial heading regulation (Sec. 3.3) is done
+    l_d: float | None = None  # [m] the progressive desired spacing of eq 19 (None: not in SDR)
+    mode: str = "ALIGN"  # the mode of the last period
+
+    @classmethod
+    def initial(cls) -> FollowerMemory:
+        """Before the first period."""
+        return cls()
+
+
+@dataclass(frozen=True, slots=True)
+class FollowerOutput:
+    """One period of a follower."""
+
+    twist: Twist  # saturated command for the period
+    memory: FollowerMemory
+    mode: str  # "ALIGN" | "OTR" | "SDR"
+    d: float  # [m] offset (eq 14)
+    l: float  # noqa: E741 - the paper's symbol; [m] spacing to the leader
+    e_d: float  # [m] |d - d_q| (eq 2)
+    e_l: float  # [m] |l - l_q| (eq 2)
+    target: tuple[float, float] | None = None  # [m] world position aimed at (G of Fig. 3)
+
+
+def otr_target(
+    ego: Pose, leader: LeaderState, slot: Slot, gains: Gains, dt: float
+) -> tuple[float, float]:
+    """OTR's regulated target G (Fig. 3; eqs 15-18 read as a one-period target), world [m].
+
+    In the formation frame, G has polar radius rho_f + h_dot T with h_dot = -k_2 sign(omega_p)
+    (d - d_q) (eq 15) and polar angle theta_f + omega_f T with omega_f = omega_p + k_1 (d - d_q)
+    (eqs 16, 18) — in the path frame: d_G = d - min(k_2 T, 1) (d - d_q) and
+    sigma_G = sigma_f + v_p T + k_1 (d - d_q) T k / max(k^2, 1/R_max^2) (the polar slip
+    k_1 e T / k of eq 18, bounded on near-straight arcs), then eq 17: sigma_G <= 0 (G never
+    ahead of the leader's polar angle).
+    """
+    k = leader.curvature
+    sigma_f, d = path_coords(leader.pose, k, ego.x, ego.y)
+    e = d - slot.d_q
+    k_1, k_2 = otr_gains(e, gains)
+    d_g = d - min(k_2 * dt, 1.0) * e
+    slip = k_1 * e * dt * k / max(k * k, 1.0 / gains.r_n_max**2)
+    sigma_g = min(sigma_f + leader.v * dt + slip, 0.0)  # eq 17
+    return path_point(leader.pose, k, sigma_g, d_g)
+
+
+def sdr_command(ego: Pose, leader: LeaderState, l_d: float, slot: Slot, dt: float) -> Twist:
+    """SDR (eqs 20-21) in the path frame, unsaturated.
+
+    Target polar angle theta^_d = theta_d + omega_p T (eq 20 at spacing l_d, advanced by the
+    leader's motion over the period): arc length sigma^ = slot_sigma(k, d_q, l_d) + v_p T.
+    omega_f turns the heading to the reference direction at sigma^ in one period (eq 21, first
+    row: theta^_d - pi/2 + eta pi is that direction). v_f is the speed whose arc (turning
+    omega_f T) ends on the polar ray of theta^_d: with Q the reference point at sigma^ and
+    t_Q its direction, length = t_Q . (Q - F) / sinc(omega_f T) (X6).
+    """
+    k = leader.curvature
+    sigma_hat = slot_sigma(k, slot.d_q, l_d) + leader.v * dt
+    lam_hat = path_heading(leader.pose, k, sigma_hat)
+    turn = wrap_angle(lam_hat - ego.yaw)
+    qx, qy = path_point(leader.pose, k, sigma_hat, 0.0)
+    along = math.cos(lam_hat) * (qx - ego.x) + math.sin(lam_hat) * (qy - ego.y)
+    taper = _taper(turn)
+    length = 0.0 if taper == 0.0 else taper * max(along, 0.0) / sinc(turn)
+    return Twist(length / dt, turn / dt)
+
+
+def follower_step(
+    ego: Pose,
+    leader: LeaderState,
+    slot: Slot,
+    gains: Gains,
+    limits: Limits,
+    memory: FollowerMemory,
+    dt: float,
+    e_F: float | None = None,
+) -> FollowerOutput:
+    """One period of the follower's law (Sec. 3.3, Fig. 2), saturated.
+
+    ego: the follower's pose; leader: the leader's state at the same time (predicted if older,
+    see agents.geometry.predict_leader); slot: its desired (d_q, l_q); dt = T [s]; e_F [m]: the
+    formation error known from peers for the Fig. 2 switch (None: the follower's own
+    contribution 0.5 sqrt(e(d)^2 + e(l)^2)).
+    """
+    k = leader.curvature
+    sigma_f, d = path_coords(leader.pose, k, ego.x, ego.y)
+    spacing = math.hypot(ego.x - leader.pose.x, ego.y - leader.pose.y)
+    e_d = abs(d - slot.d_q)
+    e_l = abs(spacing - slot.l_q)
+    e_f = 0.5 * math.hypot(e_d, e_l) if e_F is None else e_F
+
+    def out(twist: Twist, mem: FollowerMemory, target=None) -> FollowerOutput:
+        return FollowerOutput(saturate(twist, limits), mem, mem.mode, d, spacing, e_d, e_l, target)
+
+    if not memory.aligned:
+        # Sec. 3.3: turn to the desired formation orientation (the reference direction at the
+        # follower's own polar angle) before any regulation.
+        err = wrap_angle(path_heading(leader.pose, k, sigma_f) - ego.yaw)
+        if abs(err) > gains.align_tol:
+            return out(Twist(0.0, err / dt), replace(memory, mode="ALIGN"))
+        memory = replace(memory, aligned=True)
+
+    mode = framework_mode(e_f, e_d, e_l, gains)
+    if mode == "OTR":
+        gx, gy = otr_target(ego, leader, slot, gains, dt)
+        return out(arc_to_point(ego, gx, gy, dt), FollowerMemory(True, None, "OTR"), (gx, gy))
+    # SDR: eq 19 progresses l_d from the spacing at which SDR took over towards l_q.
+    l_d = spacing_recursion(
+        spacing if memory.l_d is None else memory.l_d, slot.l_q, gains.r_1, gains.r_2
+    )
+    twist = sdr_command(ego, leader, l_d, slot, dt)
+    sigma_hat = slot_sigma(k, slot.d_q, l_d) + leader.v * dt
+    target = path_point(leader.pose, k, sigma_hat, slot.d_q)
+    return out(twist, FollowerMemory(True, l_d, "SDR"), target)

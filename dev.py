@@ -1,0 +1,68 @@
+#!/usr/bin/env python3
+"""Set up and run the project on a fresh machine with only Python 3.11+.
+
+    python3 dev.py run [ARGS...]    set up .venv, then `formation run ARGS` (default: paper-triangle)
+    python3 dev.py test [ARGS...]   set up .venv (with the test extras), then `pytest ARGS`
+
+Set-up is idempotent: a second call reuses .venv unless pyproject.toml changed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent
+VENV = ROOT / ".venv"
+BIN = VENV / "bin"
+
+
+def sh(*cmd: str, **kw) -> None:
+    print("+", " ".join(cmd), flush=True)
+    subprocess.run(cmd, check=True, **kw)
+
+
+def setup() -> None:
+    if sys.version_info < (3, 11):
+        sys.exit(f"dev.py: Python 3.11 or newer is needed, this is {sys.version.split()[0]}")
+    stamp = VENV / ".installed"
+    want = hashlib.sha256((ROOT / "pyproject.toml").read_bytes()).hexdigest()
+    if stamp.exists() and stamp.read_text() == want and (BIN / "formation").exists():
+        return
+    if not (BIN / "python").exists():
+        sh(sys.executable, "-m", "venv", str(VENV))
+    sh(str(BIN / "python"), "-m", "pip", "install", "-q", "--upgrade", "pip")
+    sh(str(BIN / "python"), "-m", "pip", "install", "-q", "-e", f"{ROOT}[test]")
+    stamp.write_text(want)
+
+
+def compose_validator() -> None:
+    """Debian's docker-compose validates docker/compose.yaml in the tests (best effort)."""
+    if shutil.which("docker-compose") or os.geteuid() != 0 or not shutil.which("apt-get"):
+        return
+    try:
+        sh("apt-get", "update", "-qq", stdout=subprocess.DEVNULL)
+        sh("apt-get", "install", "-y", "-qq", "docker-compose", stdout=subprocess.DEVNULL)
+    except subprocess.CalledProcessError:
+        print("dev.py: docker-compose could not be installed; its test will say so", flush=True)
+
+
+def main(argv: list[str]) -> int:
+    if not argv or argv[0] not in ("run", "test"):
+        print(__doc__)
+        return 2
+    setup()
+    env = dict(os.environ, PATH=f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}")
+    if argv[0] == "run":
+        args = argv[1:] or ["paper-triangle", "--out", "runs/paper-triangle"]
+        return subprocess.call([str(BIN / "formation"), "run", *args], cwd=ROOT, env=env)
+    compose_validator()
+    return subprocess.call([str(BIN / "python"), "-m", "pytest", *argv[1:]], cwd=ROOT, env=env)
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,212 @@
+# The formation as containers: a zenoh router, the world server, the recorder and one
+# container per robot of the paper's scenario, all in client mode through the router, with
+# user/password authentication and a default-deny access control list generated per run.
+#
+#   cd docker && cp .env.example .env        # optional: faults, run id, speed
+#   docker compose up --build                # paper-triangle in real time; MCAP in the
+#                                            # "recordings" volume (/data/<run id>.mcap)
+#   docker compose run --rm sweep            # a latency x loss sweep (profile "sweep")
+#   docker compose run --rm sweep sweep --latency 0 0.5 --loss 0 0.2 --seeds 1
+#
+# Validate without a Docker engine: docker-compose -f docker/compose.yaml config
+
+x-image: &image
+  image: formation-zenoh:0.1.0
+  build:
+    context: ..
+    dockerfile: docker/Dockerfile
+
+# Fault settings, read by the container's entrypoint (docker/entrypoint.sh); empty: none.
+x-faults: &faults
+  FORMATION_SEED: ${FORMATION_SEED:-}
+  FORMATION_DURATION: ${FORMATION_DURATION:-}
+  FORMATION_LATENCY: ${FORMATION_LATENCY:-}
+  FORMATION_JITTER: ${FORMATION_JITTER:-}
+  FORMATION_LOSS: ${FORMATION_LOSS:-}
+  FORMATION_BURST: ${FORMATION_BURST:-}
+  FORMATION_PARTITION: ${FORMATION_PARTITION:-}
+
+x-process: &process
+  <<: *image
+  restart: "no"
+  depends_on:
+    router:
+      condition: service_healthy
+  volumes:
+    - config:/config:ro
+  # The probes' own start-up (python + zenoh) is ~0.3 s; a process is healthy when its
+  # liveliness token is seen through the router with its own credentials.
+  healthcheck: &health
+    interval: 5s
+    timeout: 8s
+    retries: 3
+    start_period: 20s
+
+services:
+  # One-shot: the router config, the credentials (0600) and one client config per process,
+  # fresh random passwords on every `up`, into the shared "config" volume.
+  deploy:
+    <<: *image
+    restart: "no"
+    command:
+      - deploy
+      - ${FORMATION_SCENARIO:-paper-triangle}
+      - --run-id
+      - ${FORMATION_RUN_ID:-paper}
+      - --out
+      - /config
+      - --mount
+      - /config
+      - --connect
+      - tcp/router:7447
+    volumes:
+      - config:/config
+    healthcheck:
+      test: ["CMD", "test", "-s", "/config/router.json5"]
+      interval: 2s
+      retries: 3
+
+  # The router from the Python package. The eclipse/zenoh:1.10.2 image (the wheel's zenoh
+  # version) can take its place: image: eclipse/zenoh:1.10.2, command: -c /config/router.json5
+  router:
+    <<: *image
+    restart: "no"
+    command: [router, --config, /config/router.json5]
+    depends_on:
+      deploy:
+        condition: service_completed_successfully
+    volumes:
+      - config:/config:ro
+    ports:
+      - "${FORMATION_ROUTER_PORT:-7447}:7447"
+    healthcheck:
+      test:
+        - CMD
+        - python
+        - -c
+        - "import socket; socket.create_connection(('127.0.0.1', 7447), 2).close()"
+      interval: 2s
+      timeout: 3s
+      retries: 10
+      start_period: 5s
+
+  world:
+    <<: *process
+    command:
+      - world
+      - ${FORMATION_SCENARIO:-paper-triangle}
+      - --run-id
+      - ${FORMATION_RUN_ID:-paper}
+      - --realtime
+      - ${FORMATION_REALTIME:-1}
+      - --mode
+      - client
+      - --connect
+      - tcp/router:7447
+    environment:
+      <<: *faults
+      ZENOH_CONFIG: /config/clients/world.json5
+    healthcheck:
+      <<: *health
+      test: [CMD, formation, health, --run-id, "${FORMATION_RUN_ID:-paper}", --role, world, --id, world]
+
+  recorder:
+    <<: *process
+    command:
+      - recorder
+      - ${FORMATION_SCENARIO:-paper-triangle}
+      - --run-id
+      - ${FORMATION_RUN_ID:-paper}
+      - --out
+      - /data/${FORMATION_RUN_ID:-paper}.mcap
+      - --mode
+      - client
+      - --connect
+      - tcp/router:7447
+    environment:
+      <<: *faults
+      ZENOH_CONFIG: /config/clients/recorder.json5
+    volumes:
+      - config:/config:ro
+      - recordings:/data
+    healthcheck:
+      <<: *health
+      test: [CMD, formation, health, --run-id, "${FORMATION_RUN_ID:-paper}", --role, recorder, --id, recorder]
+
+  leader:
+    <<: *process
+    command:
+      - agent
+      - ${FORMATION_SCENARIO:-paper-triangle}
+      - --robot
+      - leader
+      - --run-id
+      - ${FORMATION_RUN_ID:-paper}
+      - --mode
+      - client
+      - --connect
+      - tcp/router:7447
+    environment:
+      <<: *faults
+      ZENOH_CONFIG: /config/clients/leader.json5
+    healthcheck:
+      <<: *health
+      test: [CMD, formation, health, --run-id, "${FORMATION_RUN_ID:-paper}", --role, agent, --id, leader]
+
+  f1:
+    <<: *process
+    command:
+      - agent
+      - ${FORMATION_SCENARIO:-paper-triangle}
+      - --robot
+      - f1
+      - --run-id
+      - ${FORMATION_RUN_ID:-paper}
+      - --mode
+      - client
+      - --connect
+      - tcp/router:7447
+    environment:
+      <<: *faults
+      ZENOH_CONFIG: /config/clients/f1.json5
+    healthcheck:
+      <<: *health
+      test: [CMD, formation, health, --run-id, "${FORMATION_RUN_ID:-paper}", --role, agent, --id, f1]
+
+  f2:
+    <<: *process
+    command:
+      - agent
+      - ${FORMATION_SCENARIO:-paper-triangle}
+      - --robot
+      - f2
+      - --run-id
+      - ${FORMATION_RUN_ID:-paper}
+      - --mode
+      - client
+      - --connect
+      - tcp/router:7447
+    environment:
+      <<: *faults
+      ZENOH_CONFIG: /config/clients/f2.json5
+    healthcheck:
+      <<: *health
+      test: [CMD, formation, health, --run-id, "${FORMATION_RUN_ID:-paper}", --role, agent, --id, f2]
+
+  # A robustness sweep in one container (its processes talk on the container's loopback in
+  # peer mode, lockstep: as fast as the machine allows). Not started by `up`.
+  sweep:
+    <<: *image
+    profiles: [sweep]
+    restart: "no"
+    command: [sweep, "${FORMATION_SCENARIO:-paper-triangle}", --out, /data/sweep]
+    volumes:
+      - recordings:/data
+    healthcheck:
+      test: ["CMD", "formation", "scenarios"]
+      interval: 30s
+      retries: 3
+
+volumes:
+  config:
+  recordings:

@@ -1,0 +1,601 @@
+"""What crosses the wire: one frozen dataclass per message kind and a versioned, validated codec.
+
+After the mcap library's style: named layouts, a schema version in every payload, a typed
+error hierarchy, and decoding that never trusts its input.
+
+Wire layout (``SCHEMA_VERSION`` 1): one compact JSON object, UTF-8,
+``{"v": 1, "kind": "<kind>", <the message's fields>, "crc": "<8 hex digits>"}``. The ``crc``
+member is always last and is the CRC-32 (zlib) of every byte before ``,"crc":``, written as
+eight lowercase hex digits. CRC-32 detects every burst error of up to 32 bits, so any flipped
+byte (also inside a number, where JSON alone would still parse) is caught; the payload stays
+valid JSON, so a recorder can log it as it is. Times are float seconds of simulated time
+named ``t``; ``k`` is the integer control tick index.
+
+Decoding validates everything: size (<= ``MAX_PAYLOAD`` bytes), integrity, JSON syntax, known
+version and kind, the exact field set, types, finite numbers within physical bounds, string
+lengths and identifiers, and collection sizes (<= ``MAX_ROBOTS``). Every failure raises a
+subclass of :class:`DecodeError`; nothing else escapes :func:`decode`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import zlib
+from collections.abc import Callable
+from dataclasses import dataclass, fields
+from typing import Any, ClassVar, Self
+
+SCHEMA_VERSION = 1
+MAX_PAYLOAD = 64 * 1024  # [bytes] largest payload accepted
+MAX_ROBOTS = 1024  # largest number of robots in one message
+ID_MAX_LEN = 64  # longest robot/run/process identifier
+ID_PATTERN = r"[A-Za-z0-9_-]+"
+TEXT_MAX_LEN = 1024  # longest free-text field (event details)
+
+POS_MAX = 1.0e6  # [m] |x|, |y|
+DIST_MAX = 1.0e7  # [m] |d|, |l|, errors, slot offsets
+SPEED_MAX = 100.0  # [m/s] |v|
+RATE_MAX = 100.0  # [rad/s] |omega|
+ANGLE_MAX = 4.0 * math.pi  # [rad] |yaw| (wrapped to [-pi, pi) by senders; slack for rounding)
+CURVATURE_MAX = 1.0e6  # [1/m] |curvature|
+TIME_MAX = 1.0e9  # [s] simulated time, 0 <= t
+TICK_MAX = 2**53  # largest tick index k
+COUNT_MAX = 2**53  # largest counter
+
+MODES = ("ALIGN", "OTR", "SDR", "STOP", "LEAD", "WAIT", "DESAI", "GRADIENT")
+DEGRADED = ("ok", "stale", "slow", "stop")
+
+_ID_RE = re.compile(ID_PATTERN)
+_CRC_HEAD = b',"crc":"'
+_CRC_TAIL = b'"}'
+_TRAILER_LEN = len(_CRC_HEAD) + 8 + len(_CRC_TAIL)
+_ENVELOPE = ("v", "kind")
+_JSON = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+# Fields whose names are the envelope's go on the wire under another name.
+_WIRE_NAME = {"v": "speed", "kind": "event"}
+
+
+# --------------------------------------------------------------------------- errors
+
+
+class ProtocolError(Exception):
+    """Base of every error of the protocol package."""
+
+
+class EncodeError(ProtocolError, ValueError):
+    """A message cannot be encoded: a field is out of its bounds, not finite, or of a wrong type."""
+
+
+class DecodeError(ProtocolError):
+    """Bytes that are not a valid message. The receiving loop counts and drops it."""
+
+
+class MalformedError(DecodeError):
+    """Not a JSON object of the wire layout: wrong type, truncated, not UTF-8 JSON, no trailer."""
+
+
+class IntegrityError(DecodeError):
+    """The CRC-32 does not match the payload: bytes were corrupted on the way."""
+
+
+class OversizeError(DecodeError):
+    """The payload is larger than MAX_PAYLOAD."""
+
+
+class VersionError(DecodeError):
+    """The payload's schema version is not SCHEMA_VERSION."""
+
+
+class UnknownKindError(DecodeError):
+    """The payload's kind is not a known message kind."""
+
+
+class KindMismatchError(DecodeError):
+    """A valid message of another kind than the one asked for (``Command.decode`` of a Tick)."""
+
+
+class ValidationError(DecodeError):
+    """A field is missing, unexpected, of a wrong type, not finite or out of its bounds."""
+
+
+# --------------------------------------------------------------------------- field checks
+
+Check = Callable[[Any, str], Any]
+
+
+def _real(lo: float, hi: float) -> Check:
+    """A finite number in [lo, hi], returned as float (NaN and inf fail the comparison)."""
+
+    def check(x: Any, name: str) -> float:
+        t = type(x)
+        if (t is float or t is int) and lo <= x <= hi:
+            return float(x)
+        if t is float or t is int:
+            raise ValidationError(f"{name}={x!r} is not a finite number in [{lo:g}, {hi:g}]")
+        raise ValidationError(f"{name} must be a number, got {t.__name__}")
+
+    return check
+
+
+def _integer(lo: int, hi: int) -> Check:
+    def check(x: Any, name: str) -> int:
+        if type(x) is int and lo <= x <= hi:
+            return x
+        if type(x) is int:
+            raise ValidationError(f"{name}={x} is not in [{lo}, {hi}]")
+        raise ValidationError(f"{name} must be an integer, got {type(x).__name__}")
+
+    return check
+
+
+def _optional(inner: Check) -> Check:
+    def check(x: Any, name: str) -> Any:
+        return None if x is None else inner(x, name)
+
+    return check
+
+
+def _ident(x: Any, name: str) -> str:
+    if type(x) is str and 0 < len(x) <= ID_MAX_LEN and _ID_RE.fullmatch(x) is not None:
+        return x
+    raise ValidationError(f"{name} must be an identifier of 1 to {ID_MAX_LEN} [A-Za-z0-9_-]")
+
+
+def _link_end(x: Any, name: str) -> str:
+    """A fault event's src or dst: an identifier, or "*" for every robot."""
+    if x == "*":
+        return x
+    return _ident(x, name)
+
+
+def _text(x: Any, name: str) -> str:
+    if type(x) is str and len(x) <= TEXT_MAX_LEN:
+        return x
+    raise ValidationError(f"{name} must be a string of at most {TEXT_MAX_LEN} characters")
+
+
+def _bool(x: Any, name: str) -> bool:
+    if type(x) is bool:
+        return x
+    raise ValidationError(f"{name} must be true or false")
+
+
+def _choice(values: tuple[str, ...]) -> Check:
+    allowed = frozenset(values)
+
+    def check(x: Any, name: str) -> str:
+        if type(x) is str and x in allowed:
+            return x
+        raise ValidationError(f"{name}={x!r} is not one of {', '.join(values)}")
+
+    return check
+
+
+_time = _real(0.0, TIME_MAX)
+_tick = _integer(0, TICK_MAX)
+_count = _integer(0, COUNT_MAX)
+_pos = _real(-POS_MAX, POS_MAX)
+_angle = _real(-ANGLE_MAX, ANGLE_MAX)
+_speed = _real(-SPEED_MAX, SPEED_MAX)
+_rate = _real(-RATE_MAX, RATE_MAX)
+_dist = _real(-DIST_MAX, DIST_MAX)
+_curv = _real(-CURVATURE_MAX, CURVATURE_MAX)
+
+
+# --------------------------------------------------------------------------- records
+
+
+@dataclass(frozen=True, slots=True)
+class PoseRecord:
+    """One robot's pose and velocity, as in the ``/world/poses`` contract."""
+
+    x: float  # [m]
+    y: float  # [m]
+    yaw: float  # [rad]
+    v: float  # [m/s]
+    omega: float  # [rad/s]
+
+
+_POSE_KEYS = frozenset(("x", "y", "yaw", "v", "omega"))
+
+
+def _poses(x: Any, name: str) -> dict[str, PoseRecord]:
+    if type(x) is not dict:
+        raise ValidationError(f"{name} must be an object of robot id -> pose")
+    if len(x) > MAX_ROBOTS:
+        raise ValidationError(f"{name} holds {len(x)} robots, more than {MAX_ROBOTS}")
+    out: dict[str, PoseRecord] = {}
+    for rid, p in x.items():
+        _ident(rid, f"{name} key")
+        if type(p) is not dict or p.keys() != _POSE_KEYS:
+            raise ValidationError(f"{name}[{rid}] must have exactly x, y, yaw, v, omega")
+        out[rid] = PoseRecord(
+            _pos(p["x"], "x"),
+            _pos(p["y"], "y"),
+            _angle(p["yaw"], "yaw"),
+            _speed(p["v"], "v"),
+            _rate(p["omega"], "omega"),
+        )
+    return out
+
+
+def _poses_out(poses: dict[str, PoseRecord]) -> dict[str, dict[str, float]]:
+    return {
+        rid: {"x": p.x, "y": p.y, "yaw": p.yaw, "v": p.v, "omega": p.omega}
+        for rid, p in poses.items()
+    }
+
+
+_SLOT_KEYS = frozenset(("d_q", "l_q"))
+_d_q = _real(-DIST_MAX, DIST_MAX)
+_l_q = _real(math.ulp(0.0), DIST_MAX)  # l_q > 0
+
+
+def _followers(x: Any, name: str) -> dict[str, tuple[float, float]]:
+    if type(x) is not dict:
+        raise ValidationError(f"{name} must be an object of robot id -> slot")
+    if len(x) > MAX_ROBOTS:
+        raise ValidationError(f"{name} holds {len(x)} robots, more than {MAX_ROBOTS}")
+    out: dict[str, tuple[float, float]] = {}
+    for rid, s in x.items():
+        _ident(rid, f"{name} key")
+        if type(s) is not dict or s.keys() != _SLOT_KEYS:
+            raise ValidationError(f"{name}[{rid}] must be an object with exactly d_q, l_q")
+        out[rid] = (_d_q(s["d_q"], "d_q"), _l_q(s["l_q"], "l_q"))
+    return out
+
+
+def _followers_out(followers: dict[str, tuple[float, float]]) -> dict[str, dict[str, float]]:
+    return {rid: {"d_q": s[0], "l_q": s[1]} for rid, s in followers.items()}
+
+
+# --------------------------------------------------------------------------- codec core
+
+
+def _check_hex(n: int) -> bytes:
+    return b"%08x" % n
+
+
+def seal(body: bytes) -> bytes:
+    """Append the CRC trailer to a compact, non-empty JSON object ``body`` and return it.
+
+    Used by :meth:`Message.encode`; public so that tests and tools can build payloads of any
+    content that pass the integrity check and reach validation.
+    """
+    if len(body) < 3 or body[:1] != b"{" or body[-1:] != b"}":
+        raise EncodeError("body must be a non-empty JSON object")
+    prefix = body[:-1]
+    return prefix + _CRC_HEAD + _check_hex(zlib.crc32(prefix)) + _CRC_TAIL
+
+
+def _unseal(data: Any) -> dict[str, Any]:
+    """Check size and integrity and parse the JSON object; the ``crc`` member is removed."""
+    if type(data) is not bytes:
+        if isinstance(data, bytearray | memoryview):
+            data = bytes(data)
+        elif hasattr(data, "to_bytes") and callable(data.to_bytes):  # zenoh.ZBytes
+            data = data.to_bytes()
+            if type(data) is not bytes:
+                raise MalformedError("payload is not bytes")
+        else:
+            raise MalformedError(f"payload must be bytes, got {type(data).__name__}")
+    n = len(data)
+    if n > MAX_PAYLOAD:
+        raise OversizeError(f"payload of {n} bytes is larger than {MAX_PAYLOAD}")
+    if n < _TRAILER_LEN + 1 or not data.endswith(_CRC_TAIL):
+        raise MalformedError("payload is truncated or has no integrity trailer")
+    cut = n - _TRAILER_LEN
+    if data[cut : cut + len(_CRC_HEAD)] != _CRC_HEAD:
+        raise MalformedError("payload has no integrity trailer")
+    if data[cut + len(_CRC_HEAD) : n - len(_CRC_TAIL)] != _check_hex(zlib.crc32(data[:cut])):
+        raise IntegrityError("CRC-32 mismatch: the payload is corrupted")
+    try:
+        obj = json.loads(data)
+    except (ValueError, RecursionError) as exc:  # JSONDecodeError, UnicodeDecodeError, digits
+        raise MalformedError(f"payload is not valid JSON: {exc}") from None
+    if type(obj) is not dict:
+        raise MalformedError("payload is not a JSON object")
+    obj.pop("crc", None)
+    return obj
+
+
+def _kind_of(obj: dict[str, Any]) -> type[Message]:
+    v = obj.get("v")
+    if type(v) is not int or v != SCHEMA_VERSION:
+        raise VersionError(f"schema version {v!r} is not {SCHEMA_VERSION}")
+    kind = obj.get("kind")
+    cls = _REGISTRY.get(kind) if type(kind) is str else None
+    if cls is None:
+        raise UnknownKindError(f"unknown message kind {kind!r}")
+    return cls
+
+
+class Message:
+    """Base of every message: ``encode() -> bytes`` and ``decode(bytes) -> Self``.
+
+    A subclass is a frozen slotted dataclass that names its wire ``KIND`` and a check per field
+    in ``_CHECKS``; fields whose wire form is nested have an encoder in ``_OUT``.
+    """
+
+    __slots__ = ()
+    KIND: ClassVar[str]
+    _CHECKS: ClassVar[dict[str, Check]]
+    _OUT: ClassVar[dict[str, Callable[[Any], Any]]] = {}
+    _KEYS: ClassVar[frozenset[str]]
+    _WIRE: ClassVar[tuple[tuple[str, str, Check], ...]]  # (field, wire name, check)
+
+    def to_obj(self) -> dict[str, Any]:
+        """The wire object without the integrity trailer (``{"v", "kind", fields...}``)."""
+        obj: dict[str, Any] = {"v": SCHEMA_VERSION, "kind": self.KIND}
+        out = self._OUT
+        for name, wire, _ in self._WIRE:
+            value = getattr(self, name)
+            enc = out.get(name)
+            obj[wire] = enc(value) if enc is not None else value
+        return obj
+
+    def encode(self) -> bytes:
+        """Compact JSON bytes with the CRC trailer. EncodeError if a field is invalid."""
+        obj = self.to_obj()
+        try:
+            self._from_obj(obj)
+        except ValidationError as exc:
+            raise EncodeError(f"{self.KIND}: {exc}") from None
+        body = _JSON.encode(obj).encode()
+        return seal(body)
+
+    @classmethod
+    def _from_obj(cls, obj: dict[str, Any]) -> Self:
+        if obj.keys() != cls._KEYS:
+            got = set(obj) - set(_ENVELOPE)
+            want = cls._KEYS - set(_ENVELOPE)
+            missing = ", ".join(sorted(want - got)) or "-"
+            extra = ", ".join(sorted(str(k)[:32] for k in got - want)) or "-"
+            raise ValidationError(f"{cls.KIND}: missing fields: {missing}; unexpected: {extra}")
+        return cls(*[check(obj[wire], wire) for _, wire, check in cls._WIRE])
+
+    @classmethod
+    def decode(cls, data: bytes) -> Self:
+        """Decode and validate ``data`` as this kind; a DecodeError subclass on any failure."""
+        obj = _unseal(data)
+        found = _kind_of(obj)
+        if found is not cls:
+            raise KindMismatchError(f"expected a {cls.KIND!r} message, got {found.KIND!r}")
+        return cls._from_obj(obj)
+
+
+_REGISTRY: dict[str, type[Message]] = {}
+
+
+def _register(cls: type[Message]) -> type[Message]:
+    names = tuple(f.name for f in fields(cls))  # type: ignore[arg-type]
+    if names != tuple(cls._CHECKS):
+        raise TypeError(f"{cls.__name__}: _CHECKS must list the fields in order")
+    cls._WIRE = tuple((n, _WIRE_NAME.get(n, n), cls._CHECKS[n]) for n in names)
+    cls._KEYS = frozenset(w for _, w, _ in cls._WIRE) | {"v", "kind"}
+    _REGISTRY[cls.KIND] = cls
+    return cls
+
+
+def decode(data: bytes) -> Message:
+    """Decode any message, dispatching on its kind; a DecodeError subclass on any failure."""
+    obj = _unseal(data)
+    return _kind_of(obj)._from_obj(obj)
+
+
+# --------------------------------------------------------------------------- messages
+
+
+@_register
+@dataclass(frozen=True, slots=True)
+class Tick(Message):
+    """World -> agents, each control tick: the tick index, sim time and measured poses."""
+
+    KIND: ClassVar[str] = "tick"
+    k: int  # tick index
+    t: float  # [s] simulated time
+    poses: dict[str, PoseRecord]  # measured (possibly noisy) poses by robot id
+    _CHECKS: ClassVar[dict[str, Check]] = {"k": _tick, "t": _time, "poses": _poses}
+    _OUT: ClassVar[dict[str, Callable[[Any], Any]]] = {"poses": _poses_out}
+
+
+@_register
+@dataclass(frozen=True, slots=True)
+class GroundTruth(Message):
+    """World -> recorder, each control tick: the true poses (the ``/world/poses`` contract)."""
+
+    KIND: ClassVar[str] = "truth"
+    k: int
+    t: float  # [s]
+    robots: dict[str, PoseRecord]
+    _CHECKS: ClassVar[dict[str, Check]] = {"k": _tick, "t": _time, "robots": _poses}
+    _OUT: ClassVar[dict[str, Callable[[Any], Any]]] = {"robots": _poses_out}
+
+
+@_register
+@dataclass(frozen=True, slots=True)
+class Command(Message):
+    """Agent -> world: the unicycle command of robot ``src`` for tick ``k``."""
+
+    KIND: ClassVar[str] = "cmd"
+    src: str
+    k: int
+    t: float  # [s]
+    v: float  # [m/s]
+    omega: float  # [rad/s]
+    _CHECKS: ClassVar[dict[str, Check]] = {
+        "src": _ident,
+        "k": _tick,
+        "t": _time,
+        "v": _speed,
+        "omega": _rate,
+    }
+
+
+@_register
+@dataclass(frozen=True, slots=True)
+class PeerState(Message):
+    """Agent -> agents: what robot ``src`` believes its state is at tick ``k``."""
+
+    KIND: ClassVar[str] = "peer"
+    src: str
+    k: int
+    t: float  # [s]
+    x: float  # [m]
+    y: float  # [m]
+    yaw: float  # [rad]
+    v: float  # [m/s]
+    omega: float  # [rad/s]
+    _CHECKS: ClassVar[dict[str, Check]] = {
+        "src": _ident,
+        "k": _tick,
+        "t": _time,
+        "x": _pos,
+        "y": _pos,
+        "yaw": _angle,
+        "v": _speed,
+        "omega": _rate,
+    }
+
+
+@_register
+@dataclass(frozen=True, slots=True)
+class LeaderStateMsg(Message):
+    """Leader -> followers: pose at ``t``, the (v, omega) it applies from ``t``, curvature."""
+
+    KIND: ClassVar[str] = "leader"
+    src: str
+    k: int
+    t: float  # [s]
+    x: float  # [m]
+    y: float  # [m]
+    yaw: float  # [rad]
+    v: float  # [m/s]
+    omega: float  # [rad/s]
+    curvature: float  # [1/m]
+    _CHECKS: ClassVar[dict[str, Check]] = {
+        "src": _ident,
+        "k": _tick,
+        "t": _time,
+        "x": _pos,
+        "y": _pos,
+        "yaw": _angle,
+        "v": _speed,
+        "omega": _rate,
+        "curvature": _curv,
+    }
+
+
+_opt_dist = _optional(_dist)
+
+
+@_register
+@dataclass(frozen=True, slots=True)
+class AgentStatus(Message):
+    """Agent -> recorder/launcher: mode, formation coordinates and errors, health counters.
+
+    ``d``, ``l``, the errors and ``leader_age`` are None while the agent holds no leader state.
+    """
+
+    KIND: ClassVar[str] = "status"
+    src: str
+    k: int
+    t: float  # [s]
+    mode: str  # "ALIGN" | "OTR" | "SDR" | "STOP" | "LEAD" | "WAIT"
+    d: float | None  # [m] offset to the leader's reference trajectory (eq 2)
+    l: float | None  # noqa: E741  [m] spacing distance to the leader (eq 3)
+    e_d: float | None  # [m] d - d_q
+    e_l: float | None  # [m] l - l_q
+    e_F: float | None  # [m] this follower's formation error (eq 14)
+    leader_age: float | None = None  # [s] age of the leader state used
+    degraded: str = "ok"  # "ok" | "stale" | "slow" | "stop"
+    received: int = 0  # messages delivered to the agent
+    dropped: int = 0  # messages lost (fault model or transport)
+    invalid: int = 0  # payloads that failed to decode
+    safety_acts: int = 0  # ticks on which the safety layer changed the command
+    compensation: bool = False  # the leader state was predicted forward by its age
+    _CHECKS: ClassVar[dict[str, Check]] = {
+        "src": _ident,
+        "k": _tick,
+        "t": _time,
+        "mode": _choice(MODES),
+        "d": _opt_dist,
+        "l": _opt_dist,
+        "e_d": _opt_dist,
+        "e_l": _opt_dist,
+        "e_F": _optional(_real(0.0, DIST_MAX)),
+        "leader_age": _optional(_time),
+        "degraded": _choice(DEGRADED),
+        "received": _count,
+        "dropped": _count,
+        "invalid": _count,
+        "safety_acts": _count,
+        "compensation": _bool,
+    }
+
+
+@_register
+@dataclass(frozen=True, slots=True)
+class FormationSpecMsg(Message):
+    """The desired shape: the leader and each follower's slot (d_q, l_q) [m] (Sec. 2)."""
+
+    KIND: ClassVar[str] = "spec"
+    t: float  # [s]
+    leader: str
+    followers: dict[str, tuple[float, float]]  # id -> (d_q, l_q); d_q > 0 right; l_q > 0
+    _CHECKS: ClassVar[dict[str, Check]] = {"t": _time, "leader": _ident, "followers": _followers}
+    _OUT: ClassVar[dict[str, Callable[[Any], Any]]] = {"followers": _followers_out}
+
+
+_event_kind = _ident  # short machine-readable names: "drop", "burst", "contact", ...
+
+
+@_register
+@dataclass(frozen=True, slots=True)
+class FaultEvent(Message):
+    """An injected fault on link ``src -> dst`` at sim time ``t`` (``/faults/events``)."""
+
+    KIND: ClassVar[str] = "fault"
+    t: float  # [s]
+    kind: str  # "drop", "burst", "partition", "duplicate", "corrupt", "reorder", "kill", ...
+    src: str
+    dst: str
+    detail: str = ""
+    _CHECKS: ClassVar[dict[str, Check]] = {
+        "t": _time,
+        "kind": _event_kind,
+        "src": _link_end,
+        "dst": _link_end,
+        "detail": _text,
+    }
+
+
+@_register
+@dataclass(frozen=True, slots=True)
+class WorldEvent(Message):
+    """Something the world noticed at sim time ``t``: a contact, an unresponsive robot, ..."""
+
+    KIND: ClassVar[str] = "event"
+    t: float  # [s]
+    kind: str  # "contact", "unresponsive", "started", ...
+    detail: str = ""
+    _CHECKS: ClassVar[dict[str, Check]] = {"t": _time, "kind": _event_kind, "detail": _text}
+
+
+@_register
+@dataclass(frozen=True, slots=True)
+class Hello(Message):
+    """Agent -> peers and recorder before tick 0, on its own keys: "my messages reach you".
+
+    A process declares itself ready (its liveliness token) only once it has heard the hello
+    of every peer it listens to, so no tick-0 message is lost to a route not yet set up.
+    """
+
+    KIND: ClassVar[str] = "hello"
+    src: str
+    _CHECKS: ClassVar[dict[str, Check]] = {"src": _ident}
+
+
+MESSAGE_TYPES: tuple[type[Message], ...] = tuple(_REGISTRY.values())

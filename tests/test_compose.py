@@ -1,0 +1,210 @@
+"""The container deployment (docker/): the compose file validates and holds what it must.
+
+There is no Docker engine here: ``docker-compose config`` (Debian's docker-compose package)
+validates and resolves the file; the resolved file is read as data with the YAML library that
+docker-compose itself runs on (its own interpreter), so that this project needs no YAML
+dependency. The services' processes are exercised as processes by the security and namespace
+tests.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from world import deploy
+
+REPO = Path(__file__).resolve().parents[1]
+DOCKER = REPO / "docker"
+COMPOSE = DOCKER / "compose.yaml"
+ROUTER = "tcp/router:7447"
+PROCESS_USERS = {
+    "world": "world",
+    "recorder": "recorder",
+    "leader": "leader",
+    "f1": "f1",
+    "f2": "f2",
+}
+
+COMPOSE_BIN = shutil.which("docker-compose")
+needs_compose = pytest.mark.skipif(
+    COMPOSE_BIN is None,
+    reason="docker-compose is not installed (Debian package docker-compose; .ci/run installs it)",
+)
+
+
+def compose_config(*args: str, env: dict[str, str] | None = None) -> dict:
+    """``docker-compose -f docker/compose.yaml [ARGS] config``, resolved, as a dict."""
+    assert COMPOSE_BIN is not None
+    clean = {k: v for k, v in os.environ.items() if not k.startswith("FORMATION_")}
+    out = subprocess.run(
+        [COMPOSE_BIN, "-f", str(COMPOSE), *args, "config"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**clean, **(env or {})},
+        check=False,
+    )
+    assert out.returncode == 0, out.stderr
+    interpreter = Path(COMPOSE_BIN).read_text(errors="replace").splitlines()[0].removeprefix("#!")
+    as_json = subprocess.run(
+        [
+            *interpreter.split(),
+            "-c",
+            "import json, sys, yaml; json.dump(yaml.safe_load(sys.stdin), sys.stdout)",
+        ],
+        input=out.stdout,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    )
+    return json.loads(as_json.stdout)
+
+
+@pytest.fixture(scope="module")
+def resolved() -> dict:
+    if COMPOSE_BIN is None:
+        pytest.skip("docker-compose is not installed")
+    return compose_config()
+
+
+@needs_compose
+def test_compose_file_validates_and_has_every_role(resolved: dict) -> None:
+    services = resolved["services"]
+    assert {"router", "world", "recorder", "leader", "f1", "f2", "deploy"} <= set(services)
+    for name, service in services.items():
+        assert service.get("healthcheck", {}).get("test"), f"{name} has no healthcheck"
+        assert service["image"] == services["router"]["image"], "one image for every role"
+    assert services["sweep"]["profiles"] == ["sweep"]  # not started by `up`
+
+
+@needs_compose
+def test_every_process_is_a_client_of_the_router_with_its_own_credentials(resolved: dict) -> None:
+    services = resolved["services"]
+    robots, leader = deploy.scenario_robots("paper-triangle")
+    assert set(robots) <= set(services), "one service per robot of the paper's scenario"
+    users = {p.user for p in deploy.principals("paper", robots, leader)}
+    for name, user in PROCESS_USERS.items():
+        service = services[name]
+        command = service["command"]
+        assert command[command.index("--mode") + 1] == "client", name
+        assert command[command.index("--connect") + 1] == ROUTER, name
+        assert (
+            service["environment"]["ZENOH_CONFIG"] == f"/config/{deploy.CLIENTS_DIR}/{user}.json5"
+        )
+        assert user in users
+        assert service["depends_on"]["router"]["condition"] == "service_healthy"
+        assert any(v.startswith("config:/config") for v in _volumes(service)), name
+        assert "formation" in service["healthcheck"]["test"], name
+    agents = [services[r]["command"] for r in robots]
+    assert [c[c.index("--robot") + 1] for c in agents] == robots
+    world = services["world"]["command"]
+    assert world[world.index("--realtime") + 1] == "1"
+    assert services["router"]["command"] == ["router", "--config", f"/config/{deploy.ROUTER_FILE}"]
+    assert (
+        services["router"]["depends_on"]["deploy"]["condition"] == "service_completed_successfully"
+    )
+
+
+def _volumes(service: dict) -> list[str]:
+    out = []
+    for v in service.get("volumes", []):
+        out.append(v if isinstance(v, str) else f"{v['source']}:{v['target']}")
+    return out
+
+
+@needs_compose
+def test_recording_lands_on_a_named_volume(resolved: dict) -> None:
+    recorder = resolved["services"]["recorder"]
+    out = recorder["command"][recorder["command"].index("--out") + 1]
+    assert out.startswith("/data/") and out.endswith(".mcap")
+    assert any(v.startswith("recordings:/data") for v in _volumes(recorder))
+    assert "recordings" in resolved["volumes"]
+
+
+@needs_compose
+def test_fault_settings_come_from_the_environment() -> None:
+    env = {"FORMATION_LATENCY": "0.25", "FORMATION_LOSS": "0.1", "FORMATION_RUN_ID": "demo"}
+    services = compose_config(env=env)["services"]
+    for name in PROCESS_USERS:
+        environment = services[name]["environment"]
+        assert environment["FORMATION_LATENCY"] == "0.25", name
+        assert environment["FORMATION_LOSS"] == "0.1", name
+        assert "demo" in services[name]["command"], name
+    assert "/data/demo.mcap" in services["recorder"]["command"]
+
+
+@needs_compose
+def test_env_example_is_a_valid_env_file() -> None:
+    services = compose_config("--env-file", str(DOCKER / ".env.example"))["services"]
+    assert "paper-triangle" in services["world"]["command"]
+    assert services["world"]["environment"]["FORMATION_LATENCY"] == ""
+
+
+def test_entrypoint_appends_fault_flags_to_process_commands(tmp_path: Path) -> None:
+    stub = tmp_path / "formation"
+    stub.write_text('#!/bin/sh\nfor a in "$@"; do printf "%s\\n" "$a"; done\n')
+    stub.chmod(0o755)
+    env = {
+        "PATH": f"{tmp_path}:{os.environ['PATH']}",
+        "FORMATION_LATENCY": "0.25",
+        "FORMATION_BURST": "0.05,0.5",
+        "FORMATION_LOSS": "",
+    }
+
+    def run(*args: str) -> list[str]:
+        out = subprocess.run(
+            ["sh", str(DOCKER / "entrypoint.sh"), *args],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        )
+        return out.stdout.splitlines()
+
+    assert run("world", "paper-triangle", "--run-id", "x") == [
+        "world",
+        "paper-triangle",
+        "--run-id",
+        "x",
+        "--latency",
+        "0.25",
+        "--burst",
+        "0.05,0.5",
+    ]
+    assert run("router", "--config", "/config/router.json5") == [
+        "router",
+        "--config",
+        "/config/router.json5",
+    ]
+
+
+def test_dockerfile_is_slim_python_311_non_root_one_image() -> None:
+    text = (DOCKER / "Dockerfile").read_text()
+    assert re.search(r"^FROM python:3\.11-slim", text, re.MULTILINE)
+    users = re.findall(r"^USER (\S+)", text, re.MULTILINE)
+    assert users and users[-1] not in ("root", "0")
+    assert "pip install ." in text
+    assert "entrypoint.sh" in text
+    pyproject = (REPO / "pyproject.toml").read_text()
+    assert '"eclipse-zenoh==1.10.2"' in pyproject
+    assert "eclipse/zenoh:1.10.2" in COMPOSE.read_text()  # the matching router image
+
+
+@pytest.mark.parametrize("name", ["router.json5", "client.json5"])
+def test_static_zenoh_configs_load_with_multicast_scouting_off(name: str) -> None:
+    config = zenoh.Config.from_file(str(DOCKER / "zenoh" / name))
+    assert json.loads(config.get_json("scouting/multicast/enabled")) is False
+    mode = json.loads(config.get_json("mode"))
+    assert mode == name.removesuffix(".json5")
+    if mode == "client":
+        assert json.loads(config.get_json("connect/endpoints")) == [ROUTER]

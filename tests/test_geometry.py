@@ -1,0 +1,223 @@
+"""Formation coordinates, offsets, e(F), slots and the state update (eqs 1-3, 9-14)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from agents.core import LeaderState, Pose, Slot, Twist, wrap_angle
+from agents.geometry import (
+    centre_shift,
+    formation_error,
+    formation_frame,
+    formation_slots,
+    offset,
+    path_coords,
+    path_point,
+    polar,
+    predict_leader,
+    update_desired_polar_printed,
+    update_follower_polar,
+    update_follower_polar_printed,
+    update_leader_polar,
+)
+
+finite = st.floats(-50.0, 50.0)
+angle = st.floats(-math.pi, math.pi)
+curv = st.floats(0.02, 0.5).flatmap(lambda a: st.sampled_from([a, -a]))
+
+
+def test_paper_offsets_eq14():
+    # Sec. 4: leader (12, pi/2, 0) clockwise about O = (0, 0); f1 at rho 7, f2 at rho 22.
+    leader = Pose(0.0, 12.0, 0.0)
+    k = -1.0 / 12.0
+    f1 = (7 * math.cos(0.6 * math.pi), 7 * math.sin(0.6 * math.pi))
+    f2 = (22 * math.cos(0.55 * math.pi), 22 * math.sin(0.55 * math.pi))
+    assert offset(leader, k, f1) == pytest.approx(5.0)
+    assert offset(leader, k, f2) == pytest.approx(-10.0)
+    frame = formation_frame(leader, k)
+    assert frame.origin == pytest.approx((0.0, 0.0), abs=1e-12)
+    assert frame.theta_p == pytest.approx(0.5 * math.pi)
+    assert polar(frame, *f1) == pytest.approx((7.0, 0.6 * math.pi))
+
+
+@given(finite, finite, angle, curv, finite, finite)
+def test_offset_is_eq14_where_O_is_finite(x, y, yaw, k, px, py):
+    leader = Pose(x, y, yaw)
+    frame = formation_frame(leader, k)
+    rho_f, theta_f = polar(frame, x + px, y + py)
+    d = offset(leader, k, (x + px, y + py))
+    assert d == pytest.approx((rho_f - frame.rho_p) * math.copysign(1.0, k), abs=1e-7)
+    sigma, _ = path_coords(leader, k, x + px, y + py)
+    assert wrap_angle(frame.theta_p + k * sigma - theta_f) == pytest.approx(0.0, abs=1e-7)
+
+
+@given(finite, finite, angle, st.floats(-20, 20), st.floats(-20, 20))
+def test_straight_line_is_the_limit(x, y, yaw, fx, fy):
+    leader = Pose(x, y, yaw)
+    at0 = path_coords(leader, 0.0, x + fx, y + fy)
+    for k in (1e-7, -1e-7, 1e-10):
+        near = path_coords(leader, k, x + fx, y + fy)
+        assert near == pytest.approx(at0, abs=1e-4)
+    # On a straight line d is the lateral distance, > 0 right.
+    right = (x + math.sin(yaw), y - math.cos(yaw))
+    assert offset(leader, 0.0, right) == pytest.approx(1.0)
+
+
+@given(finite, finite, angle, st.floats(-0.3, 0.3), st.floats(-15, 15), st.floats(-2.5, 2.5))
+def test_path_point_inverts_path_coords(x, y, yaw, k, sigma, d):
+    leader = Pose(x, y, yaw)
+    px, py = path_point(leader, k, sigma, d)
+    s2, d2 = path_coords(leader, k, px, py)
+    if abs(k * sigma) < math.pi - 1e-6:
+        assert (s2, d2) == pytest.approx((sigma, d), abs=1e-7)
+
+
+def test_formation_error_paper_triangle_at_rest_is_zero():
+    leader = Pose(1.0, 2.0, 0.3)
+    slots = {"f1": Slot(2.0, 4.0), "f2": Slot(-2.0, 4.0)}
+    poses = {"L": leader}
+    for f, s in slots.items():
+        back = -math.sqrt(s.l_q**2 - s.d_q**2)
+        c, sn = math.cos(leader.yaw), math.sin(leader.yaw)
+        poses[f] = Pose(leader.x + back * c + s.d_q * sn, leader.y + back * sn - s.d_q * c, 0.3)
+    fe = formation_error(poses, "L", Twist(1.0, 0.0), slots)
+    assert fe.ids == ("L", "f1", "f2")
+    assert fe.e_F == pytest.approx(0.0, abs=1e-9)
+    # The paper's Q(D) and Q(L) (Sec. 2) with d+ = 2, l_d = l_d* = 4.
+    np.testing.assert_allclose(fe.QD, [[0, 2, -2], [-2, 0, -4], [2, 4, 0]])
+    np.testing.assert_allclose(fe.QL, [[0, 4, 4], [4, 0, 4], [4, 4, 0]])
+
+
+def test_formation_error_recomputed_by_hand():
+    leader = Pose(0.0, 0.0, 0.0)
+    slots = {"a": Slot(1.0, 3.0)}
+    poses = {"L": leader, "a": Pose(-2.0, -1.5, 0.0)}
+    fe = formation_error(poses, "L", Twist(1.0, 0.0), slots)
+    d, spacing = 1.5, math.hypot(2.0, 1.5)
+    assert fe.followers["a"].d == pytest.approx(d)
+    assert fe.followers["a"].e_l == pytest.approx(abs(spacing - 3.0))
+    assert fe.e_F == pytest.approx(0.5 * math.hypot(abs(d - 1.0), abs(spacing - 3.0)))
+
+
+def test_formation_error_continuous_through_straight():
+    slots = {"f1": Slot(2.0, 4.0), "f2": Slot(-2.0, 4.0)}
+    poses = {"L": Pose(0, 0, 0.2), "f1": Pose(-3, -2.5, 0.1), "f2": Pose(-4, 1.0, 0.4)}
+    at0 = formation_error(poses, "L", Twist(1.0, 0.0), slots).e_F
+    for w in (1e-6, -1e-6):
+        assert formation_error(poses, "L", Twist(1.0, w), slots).e_F == pytest.approx(at0, abs=1e-4)
+
+
+@pytest.mark.parametrize("shape", ["triangle", "wedge", "v", "line", "column", "diamond"])
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 6])
+def test_formation_slots(shape, n):
+    slots = formation_slots(shape, n, 2.0, 4.0)
+    assert len(slots) == n
+    assert all(s.l_q > 0 for s in slots)
+    # Slots are distinct places (no two followers asked to share one).
+    pos = {(round(s.d_q, 6), round(s.l_q, 6)) for s in slots}
+    assert len(pos) == n
+
+
+def test_paper_triangle_slots_and_unknown_shape():
+    assert formation_slots("triangle", 2, 2.0, 4.0) == [Slot(2.0, 4.0), Slot(-2.0, 4.0)]
+    with pytest.raises(ValueError, match="known"):
+        formation_slots("blob", 2, 2.0, 4.0)
+
+
+@given(finite, finite, angle, st.floats(0.1, 2.0), st.floats(-1.0, 1.0), st.floats(0.1, 3.0))
+def test_predict_leader_is_exact_arc(x, y, yaw, v, omega, tau):
+    s = LeaderState(Pose(x, y, yaw), v, omega, omega / v, 1.0)
+    p = predict_leader(s, 1.0 + tau)
+    # Fine Euler integration of the same arc.
+    n = 4000
+    xx, yy, th = x, y, yaw
+    h = tau / n
+    for _ in range(n):
+        xx += v * math.cos(th + 0.5 * omega * h) * h
+        yy += v * math.sin(th + 0.5 * omega * h) * h
+        th += omega * h
+    assert (p.pose.x, p.pose.y) == pytest.approx((xx, yy), abs=1e-6)
+    assert wrap_angle(p.pose.yaw - th) == pytest.approx(0.0, abs=1e-9)
+    assert p.t == 1.0 + tau
+
+
+# --- Eqs 9-13: a curvature switch at the leader's position ---------------------------------
+
+
+def _switch_case(x, y, yaw, k_old, ratio, flip, rel_angle, rel_rho):
+    k_new = k_old * ratio * (-1.0 if flip else 1.0)
+    leader = Pose(x, y, yaw)
+    old = formation_frame(leader, k_old)
+    new = formation_frame(leader, k_new)
+    rho_f_old = old.rho_p * rel_rho
+    theta_f_old = old.theta_p + rel_angle
+    fx = old.origin[0] + rho_f_old * math.cos(theta_f_old)
+    fy = old.origin[1] + rho_f_old * math.sin(theta_f_old)
+    return k_new, old, new, rho_f_old, theta_f_old, (fx, fy)
+
+
+switch = dict(
+    x=finite,
+    y=finite,
+    yaw=angle,
+    k_old=curv,
+    ratio=st.floats(0.2, 5.0),  # shrinking (> 1) and growing (< 1) radius
+    flip=st.booleans(),  # same sign or a sign switch
+    rel_angle=st.floats(-1.2, 1.2),
+    rel_rho=st.floats(0.5, 1.6),
+)
+
+
+@settings(max_examples=300)
+@given(**switch)
+def test_eqs_9_13_against_cartesian(x, y, yaw, k_old, ratio, flip, rel_angle, rel_rho):
+    k_new, old, new, rho_f_old, theta_f_old, f = _switch_case(
+        x, y, yaw, k_old, ratio, flip, rel_angle, rel_rho
+    )
+    # Eq 9: distance between the centres.
+    assert centre_shift(k_old, k_new) == pytest.approx(
+        math.dist(old.origin, new.origin), rel=1e-9, abs=1e-9
+    )
+    # Eq 11: the leader.
+    rho_p, theta_p = update_leader_polar(old.theta_p, k_old, k_new)
+    assert rho_p == pytest.approx(new.rho_p)
+    assert wrap_angle(theta_p - new.theta_p) == pytest.approx(0.0, abs=1e-9)
+    # Eq 13, extended: everywhere.
+    rho_true, theta_true = polar(new, *f)
+    rho_f, theta_f = update_follower_polar(rho_f_old, theta_f_old, old.theta_p, k_old, k_new)
+    assert rho_f == pytest.approx(rho_true, rel=1e-9, abs=1e-9)
+    assert wrap_angle(theta_f - theta_true) == pytest.approx(0.0, abs=1e-7)
+    # Eq 13 as printed: rho always; theta where its asin is defined (acute angle at O).
+    rho_pr, theta_pr = update_follower_polar_printed(
+        rho_f_old, theta_f_old, old.theta_p, k_old, k_new
+    )
+    assert rho_pr == pytest.approx(rho_true, rel=1e-9, abs=1e-9)
+    if abs(wrap_angle(theta_true - new.theta_p)) < math.pi / 2 - 1e-3:
+        assert wrap_angle(theta_pr - theta_true) == pytest.approx(0.0, abs=1e-6)
+
+
+@settings(max_examples=200)
+@given(**switch, l_d=st.floats(0.5, 6.0))
+def test_eq12_desired_position(x, y, yaw, k_old, ratio, flip, rel_angle, rel_rho, l_d):
+    k_new, old, new, rho_d_old, theta_d_old, dpt = _switch_case(
+        x, y, yaw, k_old, ratio, flip, rel_angle, rel_rho
+    )
+    rho_true, theta_true = polar(new, *dpt)
+    rho_d, theta_d = update_desired_polar_printed(
+        rho_d_old, theta_d_old, old.theta_p, k_old, k_new, l_d
+    )
+    assert rho_d == pytest.approx(rho_true, rel=1e-9, abs=1e-9)
+    # theta_d is re-derived from l_d (eq 20): the point of radius rho_d at chord l_d from P,
+    # behind the leader.
+    leader = (x, y)
+    px = new.origin[0] + rho_d * math.cos(theta_d)
+    py = new.origin[1] + rho_d * math.sin(theta_d)
+    if abs(rho_d - new.rho_p) < l_d < rho_d + new.rho_p:
+        assert math.dist((px, py), leader) == pytest.approx(l_d, rel=1e-6, abs=1e-6)
+        sigma, _ = path_coords(Pose(x, y, yaw), k_new, px, py)
+        assert sigma <= 1e-9

@@ -1,0 +1,189 @@
+"""Run metrics on known data: a synthetic run written by the channel contract, and small logs."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from tests.test_mcaplog import CONTACTS, HANDOVER, Synthetic, write_synthetic_run
+from world import metrics
+from world.mcaplog import LogWriter, RunLog, read_log
+
+
+@pytest.fixture(scope="module")
+def synthetic(tmp_path_factory) -> Synthetic:
+    return write_synthetic_run(tmp_path_factory.mktemp("metrics") / "run.mcap")
+
+
+@pytest.fixture(scope="module")
+def summary(synthetic) -> metrics.RunSummary:
+    return metrics.summarize(read_log(synthetic.path))
+
+
+def brute_converge(series, band):
+    """Reference: the earliest tick from which every later e(F) is within the band."""
+    for i in range(len(series)):
+        if all(e <= band for _, e in series[i:]):
+            return series[i][0]
+    return None
+
+
+def test_final_error_and_time_to_converge(synthetic, summary):
+    assert summary.band == 0.5  # from the run's metadata
+    assert summary.final_e_F == pytest.approx(synthetic.e_F[-1][1], abs=1e-12)
+    assert summary.max_e_F == pytest.approx(max(e for _, e in synthetic.e_F))
+    expected = brute_converge(synthetic.e_F, 0.5)
+    assert expected is not None and 20.0 < expected < 60.0
+    assert summary.time_to_converge == pytest.approx(expected, abs=1e-9)
+    tighter = metrics.summarize(read_log(synthetic.path), band=0.05)
+    assert tighter.time_to_converge == pytest.approx(brute_converge(synthetic.e_F, 0.05))
+    assert tighter.time_to_converge > summary.time_to_converge
+    never = metrics.summarize(read_log(synthetic.path), band=1e-6)
+    assert never.time_to_converge is None
+
+
+@pytest.mark.parametrize(
+    ("values", "band", "expected"),
+    [
+        ([3.0, 2.0, 0.4, 0.3], 0.5, 2.0),
+        ([3.0, 0.4, 0.6, 0.3], 0.5, 3.0),  # leaving the band restarts the clock
+        ([0.1, 0.2], 0.5, 0.0),
+        ([1.0, 0.2, 0.9], 0.5, None),
+        ([1.0, float("nan"), 0.1], 0.5, 2.0),  # NaN counts as outside
+        ([], 0.5, None),
+    ],
+)
+def test_time_to_converge_cases(values, band, expected):
+    series = [(float(i), v) for i, v in enumerate(values)]
+    assert metrics.time_to_converge(series, band) == expected
+
+
+def test_collisions_counted_by_kind(summary):
+    assert summary.collisions == len(CONTACTS) == 2
+    assert summary.collisions_robot_robot == 1
+    assert summary.collisions_robot_obstacle == 1
+
+
+def test_min_spacing_against_brute_force(synthetic, summary):
+    best = (math.inf, None, None)
+    for t, robots in synthetic.poses:
+        for a, b in itertools.combinations(sorted(robots), 2):
+            dist = math.dist(robots[a][:2], robots[b][:2])
+            if dist < best[0]:
+                best = (dist, (a, b), t)
+    assert summary.min_spacing == pytest.approx(best[0], abs=1e-12)
+    assert summary.min_spacing_pair == best[1]
+    assert summary.min_spacing_t == pytest.approx(best[2])
+
+
+def test_message_counters_sum_of_last_statuses(synthetic, summary):
+    for key in ("received", "dropped", "invalid", "sent", "safety_acts"):
+        assert summary.messages[key] == sum(c[key] for c in synthetic.counters.values())
+    assert summary.messages["invalid"] == 1
+
+
+def test_modes_and_handover(synthetic, summary):
+    assert summary.followers == ["f1", "f2"] and summary.leader == "L"
+    for f, t_h in HANDOVER.items():
+        segs = summary.modes[f]
+        assert [s[2] for s in segs] == ["OTR", "SDR"]
+        assert segs[0][0] == 0.0
+        assert segs[0][1] == pytest.approx(t_h) == segs[1][0]
+        assert segs[1][1] == pytest.approx(synthetic.duration)
+        assert summary.handover[f] == pytest.approx(t_h)
+
+
+def test_faults_counted_and_windows(synthetic, summary):
+    assert summary.faults == 2
+    assert summary.faults_by_kind == {"partition": 1, "corrupt": 1}
+    windows = metrics.fault_windows(read_log(synthetic.path))
+    assert windows == [(60.0, 65.0, "partition"), (pytest.approx(80.0), None, "corrupt")]
+
+
+def _small_log(tmp_path, writes) -> RunLog:
+    p = tmp_path / "small.mcap"
+    with LogWriter(str(p), {"scenario": "small"}) as w:
+        for channel, t, obj in writes:
+            w.write(channel, t, obj)
+    return read_log(str(p))
+
+
+def test_fault_windows_from_start_end_pairs(tmp_path):
+    rl = _small_log(
+        tmp_path,
+        [
+            ("/faults/events", 1.0, {"t": 1.0, "kind": "partition_start", "src": "a", "dst": "b"}),
+            ("/faults/events", 2.0, {"t": 2.0, "kind": "crash", "src": "b", "dst": ""}),
+            ("/faults/events", 4.0, {"t": 4.0, "kind": "partition_end", "src": "a", "dst": "b"}),
+            ("/faults/events", 5.0, {"t": 5.0, "kind": "freeze", "detail": {"duration": 2.0}}),
+        ],
+    )
+    assert metrics.fault_windows(rl) == [
+        (1.0, 4.0, "partition"),
+        (2.0, None, "crash"),
+        (5.0, 7.0, "freeze"),
+    ]
+
+
+def test_mode_segments_alternating(tmp_path):
+    modes = ["ALIGN", "OTR", "OTR", "SDR", "OTR", "SDR", "SDR"]
+    rl = _small_log(
+        tmp_path,
+        [
+            ("/agents/f/status", float(k), {"t": float(k), "mode": m, "received": k})
+            for k, m in enumerate(modes)
+        ],
+    )
+    segs = metrics.mode_segments(rl, "f")
+    assert segs == [
+        (0.0, 1.0, "ALIGN"),
+        (1.0, 3.0, "OTR"),
+        (3.0, 4.0, "SDR"),
+        (4.0, 5.0, "OTR"),
+        (5.0, 6.0, "SDR"),
+    ]
+    assert metrics.handover_time(segs) == 3.0
+    assert metrics.message_counters(rl) == {"received": 6}
+
+
+def test_error_recomputed_from_poses_and_spec_alone(synthetic):
+    """e(F) from /world/poses + /formation/spec through agents.geometry agrees with the
+    logged e(F), which the synthetic writer computed by its own eq 3 from exact geometry."""
+    rl = read_log(synthetic.path)
+    del rl.channels["/formation/error"]  # nothing but poses and spec is used
+    rec = metrics.recompute_error(rl)
+    assert len(rec) == len(synthetic.e_F)
+    for (t, e), (t_ref, e_ref) in zip(rec, synthetic.e_F, strict=True):
+        assert t == pytest.approx(t_ref)
+        assert e == pytest.approx(e_ref, abs=1e-6)
+    # and the summary falls back to it when /formation/error is absent
+    s = metrics.summarize(rl)
+    assert s.time_to_converge == pytest.approx(brute_converge(synthetic.e_F, 0.5))
+
+
+def test_summary_json_and_table(summary):
+    d = json.loads(summary.to_json())
+    assert d["final_e_F"] == pytest.approx(summary.final_e_F)
+    assert d["collisions"] == 2 and d["handover"]["f1"] == pytest.approx(30.0)
+    assert d["truncated"] is False
+    table = summary.format_table()
+    for row in ("final e(F) [m]", "time to converge [s]", "collisions", "min spacing [m]"):
+        assert row in table
+    assert f"{summary.time_to_converge:.1f}" in table
+    assert "msgs recv/drop/invalid" in table and "4800/48/1" in table
+
+
+def test_truncated_summary_reports_loss(synthetic, tmp_path):
+    data = Path(synthetic.path).read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    s = metrics.summarize(read_log(str(cut)))
+    assert s.truncated and s.bytes_lost > 0
+    assert 0.0 < s.seconds_lost < 2.0
+    assert s.t_end < synthetic.duration
+    assert "truncated" in s.format_table()
+    json.loads(s.to_json())

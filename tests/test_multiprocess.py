@@ -1,0 +1,194 @@
+"""Multi-process integration tests over real zenoh on loopback: world, recorder, one process per
+robot, as ``formation run`` starts them, and the MCAP log read back."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from agents.core import Pose, Slot, Twist
+from agents.geometry import formation_error
+from world.launcher import free_port
+from world.mcaplog import read_log
+from world.metrics import summarize
+
+pytestmark = pytest.mark.multiprocess
+
+CLI = [sys.executable, "-m", "world.cli"]
+
+
+def run_cli(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [*CLI, *args], capture_output=True, text=True, timeout=timeout, stdin=subprocess.DEVNULL
+    )
+
+
+def poses_of(log) -> list[tuple[float, dict]]:
+    return [(t, m["robots"]) for t, m in log.channels["/world/poses"]]
+
+
+@pytest.fixture(scope="module")
+def paper_run(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("paper")
+    r = run_cli("run", "paper-triangle", "--seed", "7", "--out", str(out), "--quiet")
+    assert r.returncode == 0, r.stdout + r.stderr
+    return out
+
+
+def test_paper_triangle_converges_without_collisions(paper_run: Path) -> None:
+    log = read_log(str(paper_run / "run.mcap"))
+    assert not log.truncated
+    s = summarize(log, band=0.5)
+    assert s.time_to_converge is not None, s.format_table()
+    errs = log.channels["/formation/error"]
+    assert errs[-1][0] == pytest.approx(200.0)
+    after = [m["e_F"] for t, m in errs if t >= s.time_to_converge]
+    assert max(after) < 0.5
+    assert s.collisions == 0
+    assert s.min_spacing > 1.0
+    summary = json.loads((paper_run / "summary.json").read_text())
+    assert summary["collisions"] == 0
+    assert summary["time_to_converge"] == pytest.approx(s.time_to_converge)
+
+
+def test_logged_error_agrees_with_one_recomputed_from_the_contract_channels(paper_run: Path) -> None:
+    log = read_log(str(paper_run / "run.mcap"))
+    specs = [m for _, m in log.channels["/formation/spec"]]
+    assert specs and specs[0]["leader"] == "leader"
+    logged = {round(t, 6): m["e_F"] for t, m in log.channels["/formation/error"]}
+    n = 0
+    for t, robots in poses_of(log):
+        spec = [s for s in specs if s["t"] <= t + 1e-9][-1]
+        lead = robots[spec["leader"]]
+        slots = {f: Slot(v["d_q"], v["l_q"]) for f, v in spec["followers"].items()}
+        poses = {r: Pose(p["x"], p["y"], p["yaw"]) for r, p in robots.items()}
+        fe = formation_error(poses, spec["leader"], Twist(lead["v"], lead["omega"]), slots)
+        assert fe.e_F == pytest.approx(logged[round(t, 6)], rel=1e-9, abs=1e-9)
+        n += 1
+    assert n == 201
+
+
+def test_same_seed_twice_gives_identical_world_poses(tmp_path: Path) -> None:
+    runs = []
+    for i in range(2):
+        out = tmp_path / f"r{i}"
+        r = run_cli("run", "paper-triangle", "--seed", "3", "--duration", "60", "--out", str(out), "--quiet")
+        assert r.returncode == 0, r.stderr
+        runs.append(poses_of(read_log(str(out / "run.mcap"))))
+    assert len(runs[0]) == 61
+    assert runs[0] == runs[1]
+
+
+def _children(pid: int) -> list[tuple[int, str]]:
+    out = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            stat = Path(f"/proc/{entry}/stat").read_text()
+            ppid = int(stat.rsplit(")", 1)[1].split()[1])
+            cmd = Path(f"/proc/{entry}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except (OSError, ValueError, IndexError):
+            continue
+        if ppid == pid:
+            out.append((int(entry), cmd))
+    return out
+
+
+def test_killed_robot_does_not_hang_the_world_and_is_reported(tmp_path: Path) -> None:
+    out = tmp_path / "kill"
+    p = subprocess.Popen(
+        [*CLI, "run", "paper-triangle", "--out", str(out), "--realtime", "25", "--quiet"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    victim = None
+    deadline = time.monotonic() + 20
+    while victim is None and time.monotonic() < deadline:
+        for pid, cmd in _children(p.pid):
+            if "--robot f2" in cmd:
+                victim = pid
+        time.sleep(0.05)
+    assert victim is not None, "the launcher never started robot f2"
+    # let the run get going (sim time advances 25x wall), then kill the robot mid-run
+    log_path = out / "logs" / "world.log"
+    while time.monotonic() < deadline and "waiting" not in (log_path.read_text() if log_path.exists() else ""):
+        time.sleep(0.05)
+    time.sleep(2.0)  # about 50 s of simulated time at 25x: mid-run
+    os.kill(victim, signal.SIGKILL)
+    stdout, stderr = p.communicate(timeout=60)
+    assert p.returncode == 1
+    assert "robot f2 died" in stderr
+    log = read_log(str(out / "run.mcap"))
+    assert log.channels["/world/poses"][-1][0] == pytest.approx(200.0)  # the world went on to the end
+    assert "f2" in log.channels["/world/poses"][-1][1]["robots"]
+
+
+def _start(args: list[str], log_file: Path) -> subprocess.Popen:
+    fh = open(log_file, "wb")
+    try:
+        return subprocess.Popen([*CLI, *args], stdout=fh, stderr=subprocess.STDOUT)
+    finally:
+        fh.close()
+
+
+def test_garbage_on_a_robot_key_is_counted_and_the_run_still_converges(tmp_path: Path) -> None:
+    import zenoh
+
+    from protocol import keys
+    from protocol.session import ZenohSettings, open_session
+
+    port = free_port()
+    run = "garbage-test"
+    common = ["paper-triangle", "--run-id", run]
+    listen = ["--mode", "peer", "--listen", f"tcp/127.0.0.1:{port}"]
+    connect = ["--mode", "peer", "--connect", f"tcp/127.0.0.1:{port}"]
+    mcap = tmp_path / "run.mcap"
+    procs = [_start(["world", *common, "--realtime", "40", *listen], tmp_path / "world.log")]
+    procs.append(_start(["recorder", *common, "--out", str(mcap), *connect], tmp_path / "rec.log"))
+    for rid in ("leader", "f1", "f2"):
+        procs.append(_start(["agent", *common, "--robot", rid, *connect], tmp_path / f"{rid}.log"))
+    garbage = [b"", b"\x00\xff" * 50, b"{not json", b'{"v":1,"kind":"peer_state","x":NaN}',
+               b'{"v":99,"kind":"command"}', b"A" * 70000]
+    try:
+        with open_session(ZenohSettings(mode="peer", connect=(f"tcp/127.0.0.1:{port}",))) as s:
+            seen = []
+            sub = s.declare_subscriber(keys.status(run, "f1"), lambda smp: seen.append(1))
+            deadline = time.monotonic() + 30
+            while not seen and time.monotonic() < deadline:
+                time.sleep(0.02)
+            assert seen, "the run never started"
+            for _ in range(5):
+                for g in garbage:
+                    s.put(keys.state(run, "f2"), g)
+                    s.put(keys.leader_state(run), g)
+                    s.put(keys.command(run, "f1"), g)
+                time.sleep(0.05)
+            sub.undeclare()
+            assert procs[0].wait(timeout=60) == 0
+            assert procs[1].wait(timeout=30) == 0
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p in procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    del zenoh
+    log = read_log(str(mcap))
+    s = summarize(log, band=0.5)
+    assert s.messages["invalid"] > 0
+    assert s.time_to_converge is not None
+    assert s.collisions == 0
+    assert math.isfinite(s.final_e_F)

@@ -1,0 +1,290 @@
+"""The ``formation`` command: one entry point for every process and tool of the project.
+
+Subcommands import what they need when they run, so that ``formation agent`` (one per robot)
+stays small and starts fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import sys
+
+log = logging.getLogger("formation")
+
+DEFAULT_SCENARIO = "paper-triangle"
+
+
+class CliError(Exception):
+    """A user error: printed as one line, exit code 2."""
+
+
+# -- scenario overrides shared by `run` and the processes it starts -------------------------
+def add_override_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("scenario overrides")
+    g.add_argument("--seed", type=int, help="random seed of the run (default: the scenario's)")
+    g.add_argument("--duration", type=float, help="simulated duration [s]")
+    g.add_argument("--latency", type=float, help="fixed latency on every agent link [s]")
+    g.add_argument("--jitter", type=float, help="uniform jitter on every agent link [s]")
+    g.add_argument("--loss", type=float, help="Bernoulli loss probability on every agent link")
+    g.add_argument(
+        "--burst", metavar="P_GB,P_BG", help="Gilbert-Elliott burst loss transition probabilities"
+    )
+    g.add_argument(
+        "--partition",
+        action="append",
+        default=[],
+        metavar="SPEC",
+        help="cut links in a time window, e.g. leader@60-70 (repeatable)",
+    )
+    g.add_argument(
+        "--no-compensation",
+        action="store_true",
+        help="followers do not predict the leader state forward by its age",
+    )
+
+
+def override_argv(ns: argparse.Namespace) -> list[str]:
+    """The override flags of ``ns`` as arguments for a child process."""
+    out: list[str] = []
+    for name in ("seed", "duration", "latency", "jitter", "loss", "burst"):
+        val = getattr(ns, name, None)
+        if val is not None:
+            out += [f"--{name}", str(val)]
+    for spec in getattr(ns, "partition", []) or []:
+        out += ["--partition", spec]
+    if getattr(ns, "no_compensation", False):
+        out.append("--no-compensation")
+    return out
+
+
+def load_with_overrides(name: str, ns: argparse.Namespace):
+    """Load a scenario (built-in name or TOML path) and apply the command-line overrides."""
+    import dataclasses
+
+    from protocol import faults as pf
+    from world.scenario import ScenarioError, load_scenario, with_overrides
+
+    try:
+        sc = load_scenario(name)
+    except ScenarioError as e:
+        raise CliError(str(e)) from None
+    changes: dict = {}
+    if ns.seed is not None:
+        changes["seed"] = ns.seed
+    if ns.duration is not None:
+        if not ns.duration > 0:
+            raise CliError(f"--duration: expected a positive number of seconds, got {ns.duration}")
+        changes["duration"] = ns.duration
+    fcfg = sc.faults
+    try:
+        burst = None
+        if ns.burst is not None:
+            parts = ns.burst.split(",")
+            if len(parts) != 2:
+                raise ValueError(f"--burst: expected P_GB,P_BG, got {ns.burst!r}")
+            burst = (float(parts[0]), float(parts[1]))
+        if any(v is not None for v in (ns.latency, ns.jitter, ns.loss)) or burst is not None:
+            link = pf.link_fault_from_flags(
+                ns.latency or 0.0, ns.jitter or 0.0, ns.loss or 0.0, burst
+            )
+            fcfg = dataclasses.replace(fcfg, links=fcfg.links + (link,))
+        if ns.partition:
+            parts = tuple(pf.parse_partition(s) for s in ns.partition)
+            fcfg = dataclasses.replace(fcfg, partitions=fcfg.partitions + parts)
+    except ValueError as e:
+        raise CliError(str(e)) from None
+    if ns.no_compensation:
+        fcfg = dataclasses.replace(fcfg, compensation=False)
+    if fcfg is not sc.faults:
+        changes["faults"] = fcfg
+    if changes:
+        try:
+            sc = with_overrides(sc, **changes)
+        except (ScenarioError, ValueError) as e:
+            raise CliError(str(e)) from None
+    return sc
+
+
+def _session(ns: argparse.Namespace):
+    from protocol.session import open_session, settings_from_args
+
+    return open_session(settings_from_args(ns))
+
+
+def _setup_logging(verbose: bool = False) -> None:
+    logging.basicConfig(
+        level=logging.DEBUG if verbose else logging.INFO,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
+
+
+# -- process subcommands --------------------------------------------------------------------
+def cmd_world(ns: argparse.Namespace) -> int:
+    from world.server import ServerConfig, main
+
+    sc = load_with_overrides(ns.scenario, ns)
+    if ns.realtime is not None and not ns.realtime > 0:
+        raise CliError(f"--realtime: expected a positive speed factor, got {ns.realtime}")
+    cfg = ServerConfig(
+        scenario=sc,
+        run_id=ns.run_id,
+        realtime=ns.realtime,
+        deadline=ns.deadline,
+        start_timeout=ns.start_timeout,
+        expect_recorder=not ns.no_recorder,
+    )
+    with _session(ns) as session:
+        return main(cfg, session)
+
+
+def cmd_agent(ns: argparse.Namespace) -> int:
+    from agents.agent import AgentConfig, main
+
+    sc = load_with_overrides(ns.scenario, ns)
+    ids = [r.id for r in sc.robots]
+    if ns.robot not in ids:
+        raise CliError(
+            f"--robot: {ns.robot!r} is not in scenario {sc.name} (robots: {', '.join(ids)})"
+        )
+    cfg = AgentConfig(scenario=sc, robot=ns.robot, run_id=ns.run_id)
+    with _session(ns) as session:
+        return main(cfg, session)
+
+
+def cmd_recorder(ns: argparse.Namespace) -> int:
+    from world.recorder import RecorderConfig, main
+
+    sc = load_with_overrides(ns.scenario, ns)
+    os.makedirs(os.path.dirname(os.path.abspath(ns.out)), exist_ok=True)
+    cfg = RecorderConfig(
+        scenario=sc, run_id=ns.run_id, out=ns.out, metadata={"command": " ".join(sys.argv)}
+    )
+    with _session(ns) as session:
+        return main(cfg, session)
+
+
+def cmd_run(ns: argparse.Namespace) -> int:
+    from world.launcher import launch
+
+    sc = load_with_overrides(ns.scenario or DEFAULT_SCENARIO, ns)
+    if ns.realtime is not None and not ns.realtime > 0:
+        raise CliError(f"--realtime: expected a positive speed factor, got {ns.realtime}")
+    return launch(sc, ns)
+
+
+def cmd_scenarios(ns: argparse.Namespace) -> int:
+    from world.scenario import builtin_scenarios
+
+    items = builtin_scenarios()
+    width = max(len(n) for n in items)
+    for name, desc in sorted(items.items()):
+        print(f"{name:<{width}}  {desc}")
+    return 0
+
+
+def cmd_passthrough(module: str):
+    """Subcommands whose module has its own ``main(argv) -> int``."""
+
+    def run(ns: argparse.Namespace) -> int:
+        import importlib
+
+        return importlib.import_module(module).main(ns.rest)
+
+    return run
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from protocol.session import add_zenoh_args
+
+    p = argparse.ArgumentParser(
+        prog="formation",
+        description="Decentralized formation control of mobile robots over zenoh "
+        "(Chen, Zhuang, Wang scheme): run, record, review.",
+    )
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+
+    r = sub.add_parser("run", help="run a scenario: world, recorder and one process per robot")
+    r.add_argument(
+        "scenario", nargs="?", help=f"built-in name or TOML file (default {DEFAULT_SCENARIO})"
+    )
+    r.add_argument("--out", help="output directory (default runs/<scenario>-<seed>)")
+    r.add_argument(
+        "--realtime", type=float, metavar="FACTOR", help="pace to the wall clock x FACTOR"
+    )
+    r.add_argument("--quiet", action="store_true", help="no progress line")
+    r.add_argument("--deadline", type=float, default=5.0, help="per-tick command deadline [s wall]")
+    add_override_args(r)
+    r.set_defaults(func=cmd_run)
+
+    s = sub.add_parser("scenarios", help="list the built-in scenarios")
+    s.set_defaults(func=cmd_scenarios)
+
+    w = sub.add_parser("world", help="the world server process (clock authority)")
+    w.add_argument("scenario")
+    w.add_argument("--run-id", required=True)
+    w.add_argument("--realtime", type=float, metavar="FACTOR")
+    w.add_argument("--deadline", type=float, default=5.0, help="per-tick command deadline [s wall]")
+    w.add_argument("--start-timeout", type=float, default=60.0, help="wait for processes [s wall]")
+    w.add_argument("--no-recorder", action="store_true", help="do not wait for a recorder")
+    add_override_args(w)
+    add_zenoh_args(w)
+    w.set_defaults(func=cmd_world)
+
+    a = sub.add_parser("agent", help="one robot's process")
+    a.add_argument("scenario")
+    a.add_argument("--robot", required=True)
+    a.add_argument("--run-id", required=True)
+    add_override_args(a)
+    add_zenoh_args(a)
+    a.set_defaults(func=cmd_agent)
+
+    c = sub.add_parser("recorder", help="the MCAP recorder process")
+    c.add_argument("scenario")
+    c.add_argument("--run-id", required=True)
+    c.add_argument("--out", required=True, help="MCAP file to write")
+    add_override_args(c)
+    add_zenoh_args(c)
+    c.set_defaults(func=cmd_recorder)
+
+    for name, module, helptext in (
+        ("review", "world.review", "figures and summary from MCAP logs"),
+        ("router", "world.router", "a zenoh router from the Python package"),
+        ("deploy", "world.deploy", "router config with auth and ACL for a scenario"),
+        ("paper", "world.paper", "the paper's experiments through the real system"),
+        ("sweep", "world.sweep", "robustness sweep over latency x loss"),
+    ):
+        x = sub.add_parser(name, help=helptext, add_help=False)
+        x.add_argument("rest", nargs=argparse.REMAINDER)
+        x.set_defaults(func=cmd_passthrough(module))
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    ns = parser.parse_args(argv)
+    if not getattr(ns, "func", None):
+        parser.print_help()
+        return 2
+    _setup_logging(getattr(ns, "verbose", False))
+    try:
+        rc = int(ns.func(ns) or 0)
+        if ns.command in ("world", "agent", "recorder"):
+            import resource
+
+            peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+            log.info("%s exit %d peak_rss_mb=%.1f", ns.command, rc, peak)
+        return rc
+    except CliError as e:
+        print(f"formation: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("formation: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,333 @@
+"""``formation run``: start world, recorder and one process per robot; watch; summarize.
+
+The launcher owns the processes. It shows progress (simulated time, e(F), each follower's mode),
+carries out the process faults the world announces (SIGKILL and restart, SIGSTOP and SIGCONT),
+stops everything cleanly at the end, on Ctrl-C, and when the world or the recorder dies, and
+prints the summary table it also writes to ``DIR/summary.json``. A robot process that dies
+without a scheduled fault is reported; the world carries on without it.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import re
+import secrets
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from protocol import keys, messages
+
+log = logging.getLogger("formation.run")
+
+STOP_GRACE = 5.0  # [s wall] for a process to exit after SIGINT before SIGKILL
+
+
+def free_port() -> int:
+    """A free TCP port on loopback (bound then released)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def run_id_for(name: str, seed: int) -> str:
+    base = re.sub(r"[^A-Za-z0-9_-]", "-", name)[:40]
+    return f"{base}-{seed}-{secrets.token_hex(3)}"
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    log_path: Path
+    proc: subprocess.Popen | None = None
+    expected_exit: bool = False  # a scheduled kill
+    frozen: bool = False
+    reported: bool = False
+
+    def start(self, env: dict) -> None:
+        fh = open(self.log_path, "ab")
+        try:
+            self.proc = subprocess.Popen(
+                self.argv, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env
+            )
+        finally:
+            fh.close()
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def signal(self, sig: int) -> None:
+        if self.alive():
+            try:
+                self.proc.send_signal(sig)
+            except ProcessLookupError:
+                pass
+
+
+@dataclass
+class Progress:
+    """What the launcher hears of the run, for its progress line."""
+
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    t: float = 0.0
+    modes: dict[str, str] = field(default_factory=dict)
+    e_f: dict[str, float] = field(default_factory=dict)
+    ended: bool = False
+    faults: list = field(default_factory=list)  # process faults to carry out
+
+
+def launch(sc, ns) -> int:
+    """Run scenario ``sc`` as separate processes; 0 when the run completed and was recorded."""
+    from world.cli import override_argv
+
+    seed = sc.seed
+    out = Path(ns.out or f"runs/{sc.name}-{seed}")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "logs").mkdir(exist_ok=True)
+    mcap_path = out / "run.mcap"
+    if mcap_path.exists():
+        mcap_path.unlink()
+    run = run_id_for(sc.name, seed)
+    port = free_port()
+    listen = ["--mode", "peer", "--listen", f"tcp/127.0.0.1:{port}"]
+    connect = ["--mode", "peer", "--connect", f"tcp/127.0.0.1:{port}"]
+    scen_arg = sc.source[len("builtin:") :] if sc.source.startswith("builtin:") else sc.source
+    common = [scen_arg, "--run-id", run, *override_argv(ns)]
+    base = [sys.executable, "-m", "world.cli"]
+    env = dict(os.environ)
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    env.pop("ZENOH_CONFIG", None)  # the launcher's loopback settings are explicit
+
+    world_argv = [*base, "world", *common, "--deadline", str(ns.deadline), *listen]
+    if ns.realtime:
+        world_argv += ["--realtime", str(ns.realtime)]
+    children: dict[str, Child] = {
+        "world": Child("world", world_argv, out / "logs" / "world.log"),
+        "recorder": Child(
+            "recorder",
+            [*base, "recorder", *common, "--out", str(mcap_path), *connect],
+            out / "logs" / "recorder.log",
+        ),
+    }
+    for r in sc.robots:
+        children[r.id] = Child(
+            r.id, [*base, "agent", *common, "--robot", r.id, *connect], out / "logs" / f"{r.id}.log"
+        )
+    for c in children.values():
+        c.log_path.write_bytes(b"")
+
+    import zenoh
+
+    from protocol.session import ZenohSettings, open_session
+
+    interrupted = threading.Event()
+    old_int = signal.signal(signal.SIGINT, lambda s, f: interrupted.set())
+    old_term = signal.signal(signal.SIGTERM, lambda s, f: interrupted.set())
+    prog = Progress()
+    t_start = time.monotonic()
+    log.info("run %s: %s, seed %d, %d robots -> %s", run, sc.name, seed, len(sc.robots), out)
+    children["world"].start(env)
+    for name, c in children.items():
+        if name != "world":
+            c.start(env)
+    reason = None
+    deaths: list[str] = []
+    try:
+        session = open_session(ZenohSettings(mode="peer", connect=(f"tcp/127.0.0.1:{port}",)))
+    except zenoh.ZError as e:  # pragma: no cover - the world's listener is not up yet
+        reason = f"cannot open a zenoh session: {e}"
+        session = None
+    subs = []
+    if session is not None:
+        subs = _subscribe(session, run, prog)
+    show = not ns.quiet
+    last_show = 0.0
+    try:
+        while reason is None:
+            if interrupted.is_set():
+                reason = "interrupted"
+                break
+            w = children["world"]
+            if not w.alive():
+                break
+            rec = children["recorder"]
+            if not rec.alive():
+                reason = f"the recorder died (exit {rec.proc.returncode}); see {rec.log_path}"
+                break
+            with prog.lock:
+                todo, prog.faults = prog.faults, []
+            for kind, rid in todo:
+                _process_fault(children, kind, rid, env)
+            for r in sc.robots:
+                c = children[r.id]
+                if not c.alive() and not c.expected_exit and not c.reported and not prog.ended:
+                    c.reported = True
+                    msg = f"robot {r.id} died (exit {c.proc.returncode}) at t={prog.t:.1f} s"
+                    deaths.append(msg)
+                    log.error("%s; the run goes on without it (log: %s)", msg, c.log_path)
+            now = time.monotonic()
+            if show and now - last_show > 0.5:
+                last_show = now
+                _show(prog, sc)
+            time.sleep(0.02)
+    finally:
+        signal.signal(signal.SIGINT, old_int)
+        signal.signal(signal.SIGTERM, old_term)
+    if show:
+        _show(prog, sc, final=True)
+    world_rc = _finish(children, reason is not None)
+    for s in subs:
+        s.undeclare()
+    if session is not None:
+        session.close()
+    wall = time.monotonic() - t_start
+    if reason is None and world_rc != 0:
+        reason = f"the world stopped early (exit {world_rc}); see {children['world'].log_path}"
+    rec_rc = children["recorder"].proc.returncode
+    if reason is None and rec_rc not in (0, None):
+        reason = f"the recorder failed (exit {rec_rc}); see {children['recorder'].log_path}"
+    summary = _summarize(mcap_path, sc, wall, deaths, reason)
+    if summary is not None:
+        print(summary.format_table())
+        data = summary.to_json()
+        data = json.loads(data) if isinstance(data, str) else dict(data)
+        data.update({"run_id": run, "wall_s": round(wall, 3), "deaths": deaths, "failure": reason})
+        (out / "summary.json").write_text(json.dumps(data, indent=2) + "\n")
+        print(f"log: {mcap_path}\nsummary: {out / 'summary.json'}")
+    if reason is None and deaths:
+        reason = "; ".join(deaths)
+    if reason is not None:
+        print(f"formation: run failed: {reason}", file=sys.stderr)
+        return 130 if reason == "interrupted" else 1
+    return 0
+
+
+def _subscribe(session, run: str, prog: Progress) -> list:
+    def on_status(sample) -> None:
+        try:
+            m = messages.AgentStatus.decode(sample.payload.to_bytes())
+        except messages.ProtocolError:
+            return
+        with prog.lock:
+            prog.t = max(prog.t, m.t)
+            if m.mode != "LEAD":
+                prog.modes[m.src] = m.mode
+                prog.e_f[m.src] = m.e_F
+
+    def on_fault(sample) -> None:
+        try:
+            m = messages.FaultEvent.decode(sample.payload.to_bytes())
+        except messages.ProtocolError:
+            return
+        if m.dst == "world" and m.kind in ("kill", "restart", "freeze", "resume"):
+            with prog.lock:
+                prog.faults.append((m.kind, m.src))
+
+    def on_event(sample) -> None:
+        try:
+            m = messages.WorldEvent.decode(sample.payload.to_bytes())
+        except messages.ProtocolError:
+            return
+        if m.kind in ("end", "abort"):
+            with prog.lock:
+                prog.ended = True
+
+    return [
+        session.declare_subscriber(keys.statuses_all(run), on_status),
+        session.declare_subscriber(keys.fault_event(run), on_fault),
+        session.declare_subscriber(keys.world_event(run), on_event),
+    ]
+
+
+def _process_fault(children: dict[str, Child], kind: str, rid: str, env: dict) -> None:
+    c = children.get(rid)
+    if c is None:
+        return
+    log.info("fault: %s %s", kind, rid)
+    if kind == "kill":
+        c.expected_exit = True
+        c.signal(signal.SIGKILL)
+    elif kind == "restart":
+        if c.proc is not None:
+            c.proc.wait(timeout=5)
+        c.expected_exit = False
+        c.reported = False
+        c.start(env)
+    elif kind == "freeze":
+        c.frozen = True
+        c.signal(signal.SIGSTOP)
+    elif kind == "resume":
+        c.frozen = False
+        c.signal(signal.SIGCONT)
+
+
+def _show(prog: Progress, sc, final: bool = False) -> None:
+    with prog.lock:
+        t = prog.t
+        modes = " ".join(f"{f}:{m}" for f, m in sorted(prog.modes.items()))
+        worst = max(prog.e_f.values(), default=0.0)
+    line = f"t={t:7.1f}/{sc.duration:.0f} s  e(F)~{worst:6.2f} m  {modes}"
+    if sys.stderr.isatty():
+        sys.stderr.write("\r" + line[:120].ljust(120) + ("\n" if final else ""))
+        sys.stderr.flush()
+    elif final:
+        print(line, file=sys.stderr)
+
+
+def _finish(children: dict[str, Child], abort: bool) -> int:
+    """Stop every process cleanly; the world's exit code."""
+    w = children["world"]
+    rec = children["recorder"]
+    for c in children.values():
+        if c.frozen:
+            c.signal(signal.SIGCONT)
+    if abort:
+        w.signal(signal.SIGINT)
+    if w.proc is not None:
+        try:
+            w.proc.wait(timeout=STOP_GRACE)
+        except subprocess.TimeoutExpired:
+            w.signal(signal.SIGKILL)
+            w.proc.wait()
+    # the recorder stops by itself once the world's end has come and gone quiet
+    if rec.proc is not None:
+        try:
+            rec.proc.wait(timeout=0.1 if abort else STOP_GRACE)
+        except subprocess.TimeoutExpired:
+            rec.signal(signal.SIGINT)
+    for c in children.values():
+        if c is not w and c.alive() and c is not rec:
+            c.signal(signal.SIGINT)
+    deadline = time.monotonic() + STOP_GRACE
+    for c in children.values():
+        if c.proc is None:
+            continue
+        try:
+            c.proc.wait(timeout=max(0.05, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            log.warning("%s did not stop; killing it", c.name)
+            c.signal(signal.SIGKILL)
+            c.proc.wait()
+    return w.proc.returncode if w.proc is not None else 1
+
+
+def _summarize(mcap_path: Path, sc, wall: float, deaths: list[str], reason: str | None):
+    if not mcap_path.exists():
+        log.error("no log was written (%s)", mcap_path)
+        return None
+    from world.mcaplog import read_log
+    from world.metrics import summarize
+
+    try:
+        return summarize(read_log(str(mcap_path)), band=sc.control.e_2)
+    except Exception as e:  # the summary must never hide the run's own failure
+        log.error("cannot summarize %s: %s", mcap_path, e)
+        return None

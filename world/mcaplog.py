@@ -1,0 +1,708 @@
+"""MCAP log of a run: the writer the recorder uses and the reader the review uses.
+
+Every message is JSON with a JSON schema (``docs/CONTRACTS.md``, "MCAP channels"); the log
+time and the publish time of a message are the simulated time in nanoseconds. ``/scene`` is a
+``foxglove.SceneUpdate`` and ``/log`` a ``foxglove.Log`` with Foxglove's official schemas
+(``world/foxglove/schemas/``), so a run opens in Foxglove as it is.
+
+Durability: chunks are small (4 KiB by default, and closed at least once per simulated
+second) and each closed chunk goes straight to the operating system, so a writer killed with
+SIGKILL loses at most its open chunk. :func:`read_log` reads such a file up to its last
+complete record, and says how much was lost. The file ends with a summary (indexes,
+statistics) only on a clean :meth:`LogWriter.close`.
+
+Format reference: the MCAP specification (mcap.dev/spec); the reader walks the records of the
+data section itself, so that a cut at any byte ends the read at a record boundary.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import logging
+import math
+import os
+import struct
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from importlib import resources
+from typing import Any
+
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import McapError
+from mcap.records import Channel, Chunk, Message, Metadata, Schema
+from mcap.stream_reader import breakup_chunk
+from mcap.writer import CompressionType, Writer
+
+from agents.core import Pose
+
+log = logging.getLogger(__name__)
+
+NS_PER_S = 1_000_000_000
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+PROFILE = ""  # JSON messages with JSON schemas need no profile
+SCENE_CHANNEL = "/scene"
+LOG_CHANNEL = "/log"
+METADATA_NAME = "run"  # name of the run's metadata record (docs/CONTRACTS.md)
+
+# MCAP opcodes of the records the reader needs (MCAP specification, "Records")
+_OP_SCHEMA = 0x03
+_OP_CHANNEL = 0x04
+_OP_MESSAGE = 0x05
+_OP_CHUNK = 0x06
+_OP_METADATA = 0x0C
+_OP_DATA_END = 0x0F
+_OP_FOOTER = 0x02
+_RECORD_PREFIX = struct.Struct("<BQ")  # opcode u8, length u64
+
+_JSON = json.JSONEncoder(separators=(",", ":"), allow_nan=False, check_circular=False).encode
+
+# ---------------------------------------------------------------------------------------------
+# JSON schemas of the project's channels (docs/CONTRACTS.md)
+
+_NUM = {"type": "number"}
+_STR = {"type": "string"}
+_POSE_STATE = {
+    "type": "object",
+    "properties": {"x": _NUM, "y": _NUM, "yaw": _NUM, "v": _NUM, "omega": _NUM},
+    "required": ["x", "y", "yaw", "v", "omega"],
+}
+_SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
+    "/world/poses": (
+        "formation.WorldPoses",
+        {
+            "type": "object",
+            "description": "Ground-truth poses of every robot at a control tick",
+            "properties": {
+                "t": {**_NUM, "description": "simulated time [s]"},
+                "robots": {"type": "object", "additionalProperties": _POSE_STATE},
+            },
+            "required": ["t", "robots"],
+        },
+    ),
+    "/formation/spec": (
+        "formation.FormationSpec",
+        {
+            "type": "object",
+            "description": "Desired shape: each follower's offset d_q and spacing l_q [m]",
+            "properties": {
+                "t": _NUM,
+                "leader": _STR,
+                "followers": {
+                    "type": "object",
+                    "additionalProperties": {
+                        "type": "object",
+                        "properties": {"d_q": _NUM, "l_q": _NUM},
+                        "required": ["d_q", "l_q"],
+                    },
+                },
+            },
+            "required": ["t", "leader", "followers"],
+        },
+    ),
+    "/formation/error": (
+        "formation.FormationError",
+        {
+            "type": "object",
+            "description": "Offsets d, spacings l, their errors and e(F) (eqs 2-3)",
+            "properties": {
+                "t": _NUM,
+                "e_F": _NUM,
+                "e_D": _NUM,
+                "e_L": _NUM,
+                "followers": {
+                    "type": "object",
+                    "additionalProperties": {
+                        "type": "object",
+                        "properties": {"d": _NUM, "l": _NUM, "e_d": _NUM, "e_l": _NUM},
+                    },
+                },
+            },
+            "required": ["t", "e_F"],
+        },
+    ),
+    "/world/contacts": (
+        "formation.Contact",
+        {
+            "type": "object",
+            "properties": {
+                "t": _NUM,
+                "a": _STR,
+                "b": _STR,
+                "impulse": _NUM,
+                "kind": {"type": "string", "enum": ["robot-robot", "robot-obstacle"]},
+            },
+            "required": ["t", "a", "b", "kind"],
+        },
+    ),
+    "/faults/events": (
+        "formation.FaultEvent",
+        {
+            "type": "object",
+            "properties": {"t": _NUM, "kind": _STR, "src": _STR, "dst": _STR, "detail": {}},
+            "required": ["t", "kind"],
+        },
+    ),
+    "/world/events": (
+        "formation.WorldEvent",
+        {
+            "type": "object",
+            "properties": {"t": _NUM, "kind": _STR, "detail": {}},
+            "required": ["t", "kind"],
+        },
+    ),
+}
+_STATUS_SCHEMA = (
+    "formation.AgentStatus",
+    {
+        "type": "object",
+        "description": "An agent's status: its mode, errors and message counters",
+        "properties": {
+            "t": _NUM,
+            "mode": {"type": "string", "description": "OTR, SDR, ALIGN, STOP, LEAD, WAIT"},
+            "d": _NUM,
+            "l": _NUM,
+            "e_d": _NUM,
+            "e_l": _NUM,
+            "e_F": _NUM,
+        },
+        "required": ["t", "mode"],
+    },
+)
+_ANY_SCHEMA = ("formation.Json", {"type": "object", "description": "JSON message"})
+
+
+def _foxglove_schema(name: str) -> dict[str, Any]:
+    path = resources.files("world").joinpath("foxglove", "schemas", f"{name}.json")
+    return json.loads(path.read_text(encoding="utf-8"))
+
+
+def channel_schema(channel: str) -> tuple[str, dict[str, Any]]:
+    """The (schema name, JSON schema) a channel is registered with."""
+    if channel == SCENE_CHANNEL:
+        return "foxglove.SceneUpdate", _foxglove_schema("SceneUpdate")
+    if channel == LOG_CHANNEL:
+        return "foxglove.Log", _foxglove_schema("Log")
+    if channel in _SCHEMAS:
+        return _SCHEMAS[channel]
+    if channel.startswith("/agents/") and channel.endswith("/status"):
+        return _STATUS_SCHEMA
+    return _ANY_SCHEMA
+
+
+# ---------------------------------------------------------------------------------------------
+# foxglove.SceneUpdate building blocks
+
+_IDENTITY_Q = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+_LEADER_RGBA = {"r": 0.85, "g": 0.2, "b": 0.15, "a": 1.0}
+_FOLLOWER_RGBA = {"r": 0.15, "g": 0.4, "b": 0.85, "a": 1.0}
+_OBSTACLE_RGBA = {"r": 0.45, "g": 0.45, "b": 0.45, "a": 0.9}
+_ARENA_RGBA = {"r": 0.1, "g": 0.1, "b": 0.1, "a": 1.0}
+_TEXT_RGBA = {"r": 1.0, "g": 1.0, "b": 1.0, "a": 1.0}
+_ZERO_DURATION = {"sec": 0, "nsec": 0}  # lifetime 0: until replaced
+_ROBOT_HEIGHT = 0.3  # [m] drawn height of a robot's cylinder
+_OBSTACLE_HEIGHT = 0.5  # [m]
+
+
+def _stamp(t_ns: int) -> dict[str, int]:
+    return {"sec": t_ns // NS_PER_S, "nsec": t_ns % NS_PER_S}
+
+
+def _pose(x: float, y: float, z: float = 0.0, yaw: float = 0.0) -> dict[str, Any]:
+    if yaw == 0.0:
+        q = _IDENTITY_Q
+    else:
+        q = {"x": 0.0, "y": 0.0, "z": math.sin(0.5 * yaw), "w": math.cos(0.5 * yaw)}
+    return {"position": {"x": x, "y": y, "z": z}, "orientation": q}
+
+
+def _entity(t_ns: int, entity_id: str, **primitives: list[Any]) -> dict[str, Any]:
+    """A foxglove.SceneEntity with every required field (empty lists where unused)."""
+    return {
+        "timestamp": _stamp(t_ns),
+        "frame_id": "world",
+        "id": entity_id,
+        "lifetime": _ZERO_DURATION,
+        "frame_locked": False,
+        "metadata": primitives.pop("metadata", []),
+        "arrows": primitives.pop("arrows", []),
+        "cubes": primitives.pop("cubes", []),
+        "spheres": primitives.pop("spheres", []),
+        "cylinders": primitives.pop("cylinders", []),
+        "lines": primitives.pop("lines", []),
+        "triangles": primitives.pop("triangles", []),
+        "texts": primitives.pop("texts", []),
+        "models": primitives.pop("models", []),
+    }
+
+
+def _line(points: Iterable[tuple[float, float]], color: dict, closed: bool, thickness: float):
+    return {
+        "type": 1 if closed else 0,  # LINE_LOOP : LINE_STRIP
+        "pose": _pose(0.0, 0.0),
+        "thickness": thickness,
+        "scale_invariant": False,
+        "points": [{"x": float(x), "y": float(y), "z": 0.0} for x, y in points],
+        "color": color,
+        "colors": [],
+        "indices": [],
+    }
+
+
+def _field(o: Any, *names: str) -> Any:
+    """The first of ``names`` present in a mapping or as an attribute, else None."""
+    for name in names:
+        if isinstance(o, Mapping):
+            if name in o:
+                return o[name]
+        elif hasattr(o, name):
+            return getattr(o, name)
+    return None
+
+
+def _obstacle_primitives(o: Any) -> dict[str, list[Any]]:
+    """Scene primitives of one obstacle, a mapping or an object (``world.scenario.Obstacle``):
+    a circle (``centre`` or x, y; ``radius``), a convex polygon (``points``), a segment wall
+    (``kind = "segment"``: ``points`` as a polyline, ``thickness``) or a box (x, y, width,
+    height, yaw)."""
+    kind = _field(o, "kind")
+    points = _field(o, "vertices", "points", "polygon")
+    if kind == "segment" and points:
+        thickness = float(_field(o, "thickness") or 0.1)
+        return {"lines": [_line(points, _OBSTACLE_RGBA, False, thickness)]}
+    if points and kind != "circle":
+        return {"lines": [_line(points, _OBSTACLE_RGBA, True, 0.1)]}
+    centre = _field(o, "centre", "center")
+    if centre is not None:
+        x, y = float(centre[0]), float(centre[1])
+    else:
+        x, y = float(_field(o, "x", "cx")), float(_field(o, "y", "cy"))
+    radius = _field(o, "radius", "r")
+    if kind == "circle" or (radius is not None and _field(o, "width", "w") is None):
+        d = 2.0 * float(radius)
+        cyl = {
+            "pose": _pose(x, y, 0.5 * _OBSTACLE_HEIGHT),
+            "size": {"x": d, "y": d, "z": _OBSTACLE_HEIGHT},
+            "bottom_scale": 1.0,
+            "top_scale": 1.0,
+            "color": _OBSTACLE_RGBA,
+        }
+        return {"cylinders": [cyl]}
+    w = float(_field(o, "width", "w", "size_x"))
+    h = float(_field(o, "height", "h", "size_y"))
+    yaw = float(_field(o, "yaw", "angle") or 0.0)
+    cube = {
+        "pose": _pose(x, y, 0.5 * _OBSTACLE_HEIGHT, yaw),
+        "size": {"x": w, "y": h, "z": _OBSTACLE_HEIGHT},
+        "color": _OBSTACLE_RGBA,
+    }
+    return {"cubes": [cube]}
+
+
+def _arena_corners(arena: Any) -> list[tuple[float, float]]:
+    """Corners of a rectangular arena: (x_min, y_min, x_max, y_max) or an object/mapping with
+    those fields (``xmin`` ... as ``world.scenario.Arena`` names them, or ``x_min`` ...)."""
+    if isinstance(arena, Sequence) and len(arena) == 4:
+        x0, y0, x1, y1 = (float(v) for v in arena)
+    else:
+        x0, y0 = float(_field(arena, "xmin", "x_min")), float(_field(arena, "ymin", "y_min"))
+        x1, y1 = float(_field(arena, "xmax", "x_max")), float(_field(arena, "ymax", "y_max"))
+    return [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
+
+
+def scene_update(
+    t: float,
+    robots: Mapping[str, Pose],
+    paths: Mapping[str, Sequence[tuple[float, float]]] | None = None,
+    obstacles: Sequence[Any] | None = None,
+    arena: Any = None,
+    leader: str | None = None,
+    radius: float = 0.25,
+) -> dict[str, Any]:
+    """A foxglove.SceneUpdate: each robot a cylinder with a heading arrow and its id as text
+    (entity ``robot/<id>``), each path a line strip (``path/<id>``), the obstacles
+    (``obstacles``) and the arena's boundary (``arena``).
+
+    t : float  [s] simulated time;  radius : float  [m] drawn robot radius.
+    """
+    t_ns = round(t * NS_PER_S)
+    entities = []
+    d = 2.0 * radius
+    for rid, p in robots.items():
+        color = _LEADER_RGBA if rid == leader else _FOLLOWER_RGBA
+        cyl = {
+            "pose": _pose(p.x, p.y, 0.5 * _ROBOT_HEIGHT, p.yaw),
+            "size": {"x": d, "y": d, "z": _ROBOT_HEIGHT},
+            "bottom_scale": 1.0,
+            "top_scale": 1.0,
+            "color": color,
+        }
+        arrow = {
+            "pose": _pose(p.x, p.y, _ROBOT_HEIGHT + 0.05, p.yaw),
+            "shaft_length": 1.5 * radius,
+            "shaft_diameter": 0.2 * radius,
+            "head_length": 0.6 * radius,
+            "head_diameter": 0.5 * radius,
+            "color": color,
+        }
+        text = {
+            "pose": _pose(p.x, p.y, _ROBOT_HEIGHT + 0.4),
+            "billboard": True,
+            "font_size": 14.0,
+            "scale_invariant": True,
+            "color": _TEXT_RGBA,
+            "text": rid,
+        }
+        entities.append(
+            _entity(t_ns, f"robot/{rid}", cylinders=[cyl], arrows=[arrow], texts=[text])
+        )
+    for rid, pts in (paths or {}).items():
+        color = _LEADER_RGBA if rid == leader else _FOLLOWER_RGBA
+        entities.append(_entity(t_ns, f"path/{rid}", lines=[_line(pts, color, False, 0.05)]))
+    if obstacles:
+        prims: dict[str, list[Any]] = {"cylinders": [], "cubes": [], "lines": []}
+        for o in obstacles:
+            for kind, items in _obstacle_primitives(o).items():
+                prims[kind].extend(items)
+        entities.append(_entity(t_ns, "obstacles", **prims))
+    if arena is not None:
+        loop = _line(_arena_corners(arena), _ARENA_RGBA, True, 0.08)
+        entities.append(_entity(t_ns, "arena", lines=[loop]))
+    return {"deletions": [], "entities": entities}
+
+
+# ---------------------------------------------------------------------------------------------
+# Writer
+
+
+class _UnbufferedFile:
+    """A write-only file whose every write reaches the OS at once.
+
+    Not an ``io.RawIOBase`` on purpose: the mcap Writer would wrap one in a BufferedWriter.
+    With this, each closed chunk is in the file before the next message is taken.
+    """
+
+    def __init__(self, path: str) -> None:
+        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        self._pos = 0
+
+    def write(self, data: bytes) -> int:
+        view = memoryview(data)
+        while view:
+            n = os.write(self._fd, view)
+            view = view[n:]
+            self._pos += n
+        return len(data)
+
+    def tell(self) -> int:
+        return self._pos
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        if self._fd >= 0:
+            os.close(self._fd)
+            self._fd = -1
+
+
+class LogWriter:
+    """Writes one run to an MCAP file (context manager).
+
+    path : str  output file;  metadata : the run's metadata record (``run``), str -> str;
+    chunk_size : int  [bytes] a chunk is closed once it holds more than this;
+    max_chunk_span : float  [s] of simulated time, a chunk is also closed once it spans this;
+    compression : "lz4", "zstd" or "none".
+    """
+
+    def __init__(
+        self,
+        path: str,
+        metadata: Mapping[str, str],
+        chunk_size: int = 4096,
+        max_chunk_span: float = 1.0,
+        compression: str = "lz4",
+    ) -> None:
+        self.path = str(path)
+        self._file = _UnbufferedFile(self.path)
+        comp = {"lz4": CompressionType.LZ4, "zstd": CompressionType.ZSTD}.get(
+            compression, CompressionType.NONE
+        )
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=comp)  # type: ignore[arg-type]
+        self._writer.start(profile=PROFILE, library="formation-zenoh")
+        self._writer.add_metadata(METADATA_NAME, {str(k): str(v) for k, v in metadata.items()})
+        self._channels: dict[str, int] = {}
+        self._schemas: dict[str, int] = {}
+        self._span_ns = round(max_chunk_span * NS_PER_S)
+        self._chunk_t0: int | None = None
+        self._closed = False
+        self.messages_written = 0
+
+    def __enter__(self) -> LogWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _register(self, channel: str) -> int:
+        name, schema = channel_schema(channel)
+        schema_id = self._schemas.get(name)
+        if schema_id is None:
+            schema_id = self._writer.register_schema(
+                name=name, encoding="jsonschema", data=_JSON(schema).encode()
+            )
+            self._schemas[name] = schema_id
+        channel_id = self._writer.register_channel(
+            topic=channel, message_encoding="json", schema_id=schema_id
+        )
+        self._channels[channel] = channel_id
+        return channel_id
+
+    def write(self, channel: str, t: float, obj: Mapping[str, Any] | bytes) -> None:
+        """Write one message; ``t`` [s] simulated time is its log and publish time.
+
+        ``obj`` is a JSON-serialisable mapping, or bytes already holding the JSON payload.
+        """
+        channel_id = self._channels.get(channel)
+        if channel_id is None:
+            channel_id = self._register(channel)
+        data = obj if isinstance(obj, bytes | bytearray) else _JSON(obj).encode()
+        t_ns = round(t * NS_PER_S)
+        self._writer.add_message(channel_id, t_ns, data, t_ns)
+        self.messages_written += 1
+        t0 = self._chunk_t0
+        if t0 is None:
+            self._chunk_t0 = t_ns
+        elif t_ns - t0 >= self._span_ns:
+            self._writer.flush()  # closes the chunk: at most max_chunk_span of the run is open
+            self._chunk_t0 = None
+
+    def scene(
+        self,
+        t: float,
+        robots: Mapping[str, Pose],
+        paths: Mapping[str, Sequence[tuple[float, float]]] | None = None,
+        obstacles: Sequence[Any] | None = None,
+        arena: Any = None,
+        leader: str | None = None,
+        radius: float = 0.25,
+    ) -> None:
+        """Write a foxglove.SceneUpdate on ``/scene`` (see :func:`scene_update`)."""
+        self.write(
+            SCENE_CHANNEL, t, scene_update(t, robots, paths, obstacles, arena, leader, radius)
+        )
+
+    def log(self, t: float, level: int | str, message: str, name: str) -> None:
+        """Write a foxglove.Log on ``/log``; level 1..5 or DEBUG, INFO, WARNING, ERROR, FATAL."""
+        if isinstance(level, str):
+            level = {"DEBUG": 1, "INFO": 2, "WARNING": 3, "WARN": 3, "ERROR": 4, "FATAL": 5}.get(
+                level.upper(), 0
+            )
+        t_ns = round(t * NS_PER_S)
+        msg = {
+            "timestamp": _stamp(t_ns),
+            "level": int(level),
+            "message": message,
+            "name": name,
+            "file": "",
+            "line": 0,
+        }
+        self.write(LOG_CHANNEL, t, msg)
+
+    def flush(self) -> None:
+        """Close the open chunk and hand everything to the OS."""
+        self._writer.flush()
+        self._chunk_t0 = None
+
+    def close(self) -> None:
+        """Write the summary and close the file (a clean stop). Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._writer.finish()
+        finally:
+            self._file.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# Reader
+
+
+@dataclass(slots=True)
+class RunLog:
+    """What :func:`read_log` read from a run's MCAP file.
+
+    ``channels`` maps a topic to its messages as (t [s] simulated, decoded JSON) in file
+    order; ``bytes_read`` is the offset just after the last complete record, so
+    ``bytes_total - bytes_read`` bytes were lost when ``truncated``.
+    """
+
+    path: str
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    channels: dict[str, list[tuple[float, Any]]] = field(default_factory=dict)
+    schemas: dict[str, str] = field(default_factory=dict)  # topic -> schema name
+    truncated: bool = False
+    bytes_total: int = 0
+    bytes_read: int = 0
+    messages_read: int = 0
+    messages_invalid: int = 0  # complete records whose payload is not valid JSON
+    data_complete: bool = False  # the data section's end was read: no message was lost
+
+    def series(self, channel: str, key: str | None = None) -> tuple[list[float], list[Any]]:
+        """Times [s] and messages of a channel (or ``message[key]`` of each), in time order."""
+        items = sorted(self.channels.get(channel, ()), key=lambda tm: tm[0])
+        times = [t for t, _ in items]
+        if key is None:
+            return times, [m for _, m in items]
+        return times, [m.get(key) for _, m in items]
+
+    def topics(self, prefix: str = "") -> list[str]:
+        """The topics read that start with ``prefix``, sorted."""
+        return sorted(c for c in self.channels if c.startswith(prefix))
+
+    @property
+    def t_start(self) -> float | None:
+        """First simulated time [s] of any message read."""
+        ts = [m[0][0] for m in self.channels.values() if m]
+        return min(ts) if ts else None
+
+    @property
+    def t_end(self) -> float | None:
+        """Last simulated time [s] of any message read."""
+        ts = [max(t for t, _ in m) for m in self.channels.values() if m]
+        return max(ts) if ts else None
+
+    @property
+    def bytes_lost(self) -> int:
+        return self.bytes_total - self.bytes_read
+
+    @property
+    def seconds_lost(self) -> float:
+        """Approximate simulated seconds lost: the lost bytes at the file's mean byte rate."""
+        if not self.truncated or self.data_complete or self.bytes_lost <= 0:
+            return 0.0
+        t0, t1 = self.t_start, self.t_end
+        if t0 is None or t1 is None or t1 <= t0 or self.bytes_read <= 0:
+            return math.nan
+        return self.bytes_lost * (t1 - t0) / self.bytes_read
+
+
+class _Truncated(Exception):
+    """The data ends inside a record."""
+
+
+def _records(buf: bytes, start: int, end: int) -> Iterable[tuple[int, int, int]]:
+    """(opcode, body start, body end) of each complete record in buf[start:end]."""
+    pos = start
+    size = _RECORD_PREFIX.size
+    while pos < end:
+        if pos + size > end:
+            raise _Truncated(pos)
+        opcode, length = _RECORD_PREFIX.unpack_from(buf, pos)
+        body = pos + size
+        if body + length > end:
+            raise _Truncated(pos)
+        yield opcode, body, body + length
+        pos = body + length
+
+
+def _stream(buf: bytes, a: int, b: int) -> ReadDataStream:
+    return ReadDataStream(io.BytesIO(buf[a:b]))
+
+
+def read_log(path: str, exclude: Sequence[str] = ()) -> RunLog:
+    """Read a run's MCAP file, also a truncated one (from a killed writer).
+
+    Reads records in file order up to the last complete one; a cut anywhere (inside a chunk,
+    a record's header, the summary) ends the read there with ``truncated = True``. Messages
+    on topics starting with any of ``exclude`` are counted but not decoded.
+    """
+    run = RunLog(path=str(path))
+    with open(path, "rb") as f:
+        size = os.fstat(f.fileno()).st_size
+        run.bytes_total = size
+        if size == 0:
+            run.truncated = True
+            return run
+        data = f.read()
+    _read_into(run, data, len(data), tuple(exclude))
+    return run
+
+
+def _read_into(run: RunLog, buf: bytes, size: int, exclude: tuple[str, ...]) -> None:
+    n_magic = len(MCAP_MAGIC)
+    if size < n_magic or bytes(buf[:n_magic]) != MCAP_MAGIC:
+        if size >= n_magic:
+            raise McapError(f"{run.path}: not an MCAP file")
+        run.truncated = True
+        return
+    schemas: dict[int, str] = {}
+    topics: dict[int, str] = {}
+    skip: dict[int, bool] = {}
+    run.bytes_read = n_magic
+    footer = False
+    channels = run.channels
+
+    def on_message(msg: Message) -> None:
+        topic = topics.get(msg.channel_id)
+        if topic is None:
+            run.messages_invalid += 1
+            return
+        run.messages_read += 1
+        if skip[msg.channel_id]:
+            return
+        try:
+            obj = json.loads(msg.data)
+        except (ValueError, UnicodeDecodeError):
+            run.messages_invalid += 1
+            return
+        channels[topic].append((msg.log_time / NS_PER_S, obj))
+
+    def on_channel(ch: Channel) -> None:
+        topics[ch.id] = ch.topic
+        skip[ch.id] = ch.topic.startswith(exclude) if exclude else False
+        run.schemas[ch.topic] = schemas.get(ch.schema_id, "")
+        channels.setdefault(ch.topic, [])
+
+    try:
+        for opcode, a, b in _records(buf, n_magic, size):
+            if opcode == _OP_CHUNK:
+                try:
+                    inner = breakup_chunk(Chunk.read(_stream(buf, a, b)))
+                except (McapError, ValueError, RuntimeError, struct.error) as e:
+                    log.warning("%s: unreadable chunk at byte %d: %s", run.path, a, e)
+                    raise _Truncated(a) from e
+                for rec in inner:
+                    if isinstance(rec, Message):
+                        on_message(rec)
+                    elif isinstance(rec, Channel):
+                        on_channel(rec)
+                    elif isinstance(rec, Schema):
+                        schemas[rec.id] = rec.name
+            elif opcode == _OP_MESSAGE:
+                on_message(Message.read(_stream(buf, a, b), b - a))
+            elif opcode == _OP_CHANNEL:
+                on_channel(Channel.read(_stream(buf, a, b)))
+            elif opcode == _OP_SCHEMA:
+                rec = Schema.read(_stream(buf, a, b))
+                schemas[rec.id] = rec.name
+            elif opcode == _OP_METADATA:
+                md = Metadata.read(_stream(buf, a, b))
+                run.metadata[md.name] = dict(md.metadata)
+            elif opcode == _OP_DATA_END:
+                # the summary repeats schemas and channels: the data section is complete
+                run.bytes_read = b
+                run.data_complete = True
+                break
+            run.bytes_read = b
+        for opcode, _a, b in _records(buf, run.bytes_read, size - n_magic):
+            run.bytes_read = b
+            if opcode == _OP_FOOTER:
+                footer = True
+                break
+        if footer and bytes(buf[size - n_magic : size]) == MCAP_MAGIC:
+            run.bytes_read = size
+    except _Truncated:
+        pass
+    run.truncated = not footer or run.bytes_read != size

@@ -1,0 +1,406 @@
+"""Metrics of a recorded run: e(F), convergence, collisions, spacing, messages, modes, faults.
+
+Everything here is computed from a :class:`world.mcaplog.RunLog` (the MCAP channels of
+``docs/CONTRACTS.md``). :func:`recompute_error` derives e(F) (eq 3) from ``/world/poses`` and
+``/formation/spec`` alone, independently of the recorder's ``/formation/error``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from agents.core import Gains, Pose, Slot, Twist
+from world.mcaplog import RunLog
+
+POSES = "/world/poses"
+SPEC = "/formation/spec"
+ERROR = "/formation/error"
+CONTACTS = "/world/contacts"
+FAULTS = "/faults/events"
+STATUS_PREFIX = "/agents/"
+STATUS_SUFFIX = "/status"
+COUNTERS = ("sent", "received", "dropped", "invalid", "safety_acts", "late")
+FOLLOWER_MODES = ("OTR", "SDR")
+
+Segment = tuple[float, float, str]  # (t_start [s], t_end [s], mode)
+
+
+@dataclass(slots=True)
+class RunSummary:
+    """The figures of one run (also what ``summary.json`` holds)."""
+
+    label: str
+    path: str
+    leader: str | None
+    followers: list[str]
+    t_start: float | None  # [s] simulated
+    t_end: float | None  # [s] simulated
+    band: float  # [m] permitted band e_2 of e(F)
+    final_e_F: float | None  # [m]
+    max_e_F: float | None  # [m]
+    time_to_converge: float | None  # [s] e(F) <= band from then on to the end; None if never
+    collisions: int
+    collisions_robot_robot: int
+    collisions_robot_obstacle: int
+    min_spacing: float | None  # [m] smallest centre distance between two robots
+    min_spacing_pair: tuple[str, str] | None
+    min_spacing_t: float | None  # [s]
+    messages: dict[str, int]  # counters of the last status of every agent, summed
+    modes: dict[str, list[Segment]]  # per follower
+    handover: dict[str, float | None]  # [s] first OTR -> SDR switch per follower
+    faults: int
+    faults_by_kind: dict[str, int]
+    truncated: bool
+    bytes_total: int
+    bytes_lost: int
+    seconds_lost: float  # [s] approximate simulated time lost (0 when nothing was)
+    messages_read: int
+    metadata: dict[str, str] = field(default_factory=dict)
+
+    def to_json(self) -> str:
+        """The summary as JSON (NaN written as null)."""
+        d = asdict(self)
+        return json.dumps(_finite(d), indent=2, sort_keys=True)
+
+    def format_table(self) -> str:
+        """A two-column text table for the terminal."""
+        return format_tables([self])
+
+
+def _finite(o: Any) -> Any:
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: _finite(v) for k, v in o.items()}
+    if isinstance(o, list | tuple):
+        return [_finite(v) for v in o]
+    return o
+
+
+def _fmt(v: Any, unit: str = "", digits: int = 3) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            return "?"
+        return f"{v:.{digits}f}{unit}"
+    return f"{v}{unit}"
+
+
+def format_tables(summaries: list[RunSummary]) -> str:
+    """One column per run: the figures a person checks first."""
+    rows: list[tuple[str, list[str]]] = [
+        ("run", [s.label for s in summaries]),
+        ("sim time [s]", [_fmt(_span(s), digits=1) for s in summaries]),
+        ("final e(F) [m]", [_fmt(s.final_e_F) for s in summaries]),
+        ("band e_2 [m]", [_fmt(s.band) for s in summaries]),
+        ("time to converge [s]", [_fmt(s.time_to_converge, digits=1) for s in summaries]),
+        ("collisions (r-r / r-o)", [_collisions(s) for s in summaries]),
+        ("min spacing [m]", [_fmt(s.min_spacing) for s in summaries]),
+        (
+            "msgs recv/drop/invalid",
+            [
+                "/".join(str(s.messages.get(k, 0)) for k in ("received", "dropped", "invalid"))
+                for s in summaries
+            ],
+        ),
+        ("msgs sent", [str(s.messages.get("sent", "-")) for s in summaries]),
+        ("safety acts", [str(s.messages.get("safety_acts", 0)) for s in summaries]),
+        ("faults injected", [str(s.faults) for s in summaries]),
+    ]
+    followers = sorted({f for s in summaries for f in s.followers})
+    for f in followers:
+        rows.append((f"OTR->SDR {f} [s]", [_fmt(s.handover.get(f), digits=1) for s in summaries]))
+    if any(s.truncated for s in summaries):
+        rows.append(("truncated", [_loss(s) for s in summaries]))
+    w0 = max(len(r[0]) for r in rows)
+    widths = [max(len(r[1][i]) for r in rows) for i in range(len(summaries))]
+    lines = []
+    for i, (name, vals) in enumerate(rows):
+        cells = "  ".join(v.rjust(w) for v, w in zip(vals, widths, strict=True))
+        lines.append(f"{name.ljust(w0)}  {cells}")
+        if i == 0:
+            lines.append("-" * len(lines[0]))
+    return "\n".join(lines)
+
+
+def _span(s: RunSummary) -> float | None:
+    if s.t_start is None or s.t_end is None:
+        return None
+    return s.t_end - s.t_start
+
+
+def _collisions(s: RunSummary) -> str:
+    return f"{s.collisions} ({s.collisions_robot_robot} / {s.collisions_robot_obstacle})"
+
+
+def _loss(s: RunSummary) -> str:
+    if not s.truncated:
+        return "no"
+    return f"{s.bytes_lost} B lost, ~{_fmt(s.seconds_lost, digits=1)} s"
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+def error_series(log: RunLog) -> list[tuple[float, float]]:
+    """e(F) [m] over time [s]: the recorder's ``/formation/error``, else recomputed."""
+    items = sorted(log.channels.get(ERROR, ()), key=lambda tm: tm[0])
+    if items:
+        return [(t, float(m["e_F"])) for t, m in items if m.get("e_F") is not None]
+    return recompute_error(log)
+
+
+def time_to_converge(series: list[tuple[float, float]], band: float) -> float | None:
+    """First time [s] from which e(F) stays within ``band`` [m] to the end; None if never."""
+    if not series:
+        return None
+    last_out = -1
+    for i, (_, e) in enumerate(series):
+        if not (e <= band):  # NaN counts as outside
+            last_out = i
+    if last_out == len(series) - 1:
+        return None
+    return series[last_out + 1][0]
+
+
+def spec_timeline(log: RunLog) -> list[tuple[float, str, dict[str, Slot]]]:
+    """The desired shapes in time order: (t [s], leader id, {follower: Slot})."""
+    out = []
+    for t, m in zip(*log.series(SPEC), strict=True):
+        slots = {f: Slot(float(s["d_q"]), float(s["l_q"])) for f, s in m["followers"].items()}
+        out.append((t, str(m["leader"]), slots))
+    return out
+
+
+def spec_at(timeline: list[tuple[float, str, dict[str, Slot]]], t: float):
+    """The spec in force at time ``t`` [s] (the first one before any)."""
+    current = timeline[0] if timeline else None
+    for item in timeline:
+        if item[0] <= t + 1e-9:
+            current = item
+        else:
+            break
+    return current
+
+
+def _formation_error():
+    """agents.geometry.formation_error, imported when first needed."""
+    from agents.geometry import formation_error
+
+    return formation_error
+
+
+def recompute(log: RunLog) -> list[tuple[float, Any]]:
+    """(t [s], FormationError) at every ``/world/poses`` tick, from the log's ground truth
+    and its ``/formation/spec`` alone, through ``agents.geometry.formation_error`` (eqs 1-3)."""
+    formation_error = _formation_error()
+    timeline = spec_timeline(log)
+    if not timeline:
+        return []
+    out = []
+    for t, m in zip(*log.series(POSES), strict=True):
+        spec = spec_at(timeline, t)
+        _, leader, slots = spec
+        robots = m["robots"]
+        if leader not in robots or not all(f in robots for f in slots):
+            continue
+        poses = {rid: Pose(r["x"], r["y"], r["yaw"]) for rid, r in robots.items()}
+        lr = robots[leader]
+        twist = Twist(float(lr.get("v", 0.0)), float(lr.get("omega", 0.0)))
+        out.append((t, formation_error(poses, leader, twist, slots)))
+    return out
+
+
+def recompute_error(log: RunLog) -> list[tuple[float, float]]:
+    """e(F) [m] (eq 3) at every ``/world/poses`` tick, from ``/world/poses`` and
+    ``/formation/spec`` alone."""
+    return [(t, float(fe.e_F)) for t, fe in recompute(log)]
+
+
+def followers_and_leader(log: RunLog) -> tuple[str | None, list[str]]:
+    """Leader and followers: from the specs, else from the status channels."""
+    timeline = spec_timeline(log)
+    if timeline:
+        leader = timeline[-1][1]
+        followers = sorted({f for _, _, slots in timeline for f in slots})
+        return leader, followers
+    ids = sorted(status_ids(log))
+    return None, ids
+
+
+def status_ids(log: RunLog) -> list[str]:
+    """Robot ids that have an ``/agents/<id>/status`` channel."""
+    out = []
+    for topic in log.topics(STATUS_PREFIX):
+        if topic.endswith(STATUS_SUFFIX):
+            out.append(topic[len(STATUS_PREFIX) : -len(STATUS_SUFFIX)])
+    return out
+
+
+def mode_segments(log: RunLog, robot: str, t_end: float | None = None) -> list[Segment]:
+    """Consecutive runs of one mode in a robot's statuses: (t_start, t_end, mode)."""
+    times, modes = log.series(f"{STATUS_PREFIX}{robot}{STATUS_SUFFIX}", "mode")
+    segs: list[Segment] = []
+    for i, (t, mode) in enumerate(zip(times, modes, strict=True)):
+        if mode is None:
+            continue
+        if segs and segs[-1][2] == mode:
+            continue
+        if segs:
+            segs[-1] = (segs[-1][0], t, segs[-1][2])
+        segs.append((t, times[i], str(mode)))
+    if segs:
+        end = times[-1] if t_end is None else max(t_end, times[-1])
+        segs[-1] = (segs[-1][0], end, segs[-1][2])
+    return segs
+
+
+def handover_time(segs: list[Segment]) -> float | None:
+    """First time [s] a follower switches from OTR to SDR (paper Fig. 10)."""
+    for prev, cur in zip(segs, segs[1:], strict=False):
+        if prev[2] == "OTR" and cur[2] == "SDR":
+            return cur[0]
+    return None
+
+
+def min_spacing(log: RunLog) -> tuple[float | None, tuple[str, str] | None, float | None]:
+    """Smallest centre distance [m] between two robots over the run, the pair and the time."""
+    times, msgs = log.series(POSES)
+    ids = sorted({rid for m in msgs for rid in m["robots"]})
+    if len(ids) < 2 or not msgs:
+        return None, None, None
+    index = {rid: i for i, rid in enumerate(ids)}
+    xy = np.full((len(msgs), len(ids), 2), np.nan)
+    for k, m in enumerate(msgs):
+        for rid, r in m["robots"].items():
+            xy[k, index[rid]] = (r["x"], r["y"])
+    iu, ju = np.triu_indices(len(ids), 1)
+    dist = np.linalg.norm(xy[:, iu] - xy[:, ju], axis=2)  # (ticks, pairs)
+    if np.all(np.isnan(dist)):
+        return None, None, None
+    k, p = np.unravel_index(np.nanargmin(dist), dist.shape)
+    return float(dist[k, p]), (ids[iu[p]], ids[ju[p]]), float(times[k])
+
+
+def message_counters(log: RunLog) -> dict[str, int]:
+    """The counters of every agent's last status, summed over agents."""
+    total: dict[str, int] = {}
+    for rid in status_ids(log):
+        items = log.channels[f"{STATUS_PREFIX}{rid}{STATUS_SUFFIX}"]
+        if not items:
+            continue
+        last = max(items, key=lambda tm: tm[0])[1]
+        counters = last.get("counters", last)
+        for key in COUNTERS:
+            v = counters.get(key)
+            if isinstance(v, int | float):
+                total[key] = total.get(key, 0) + int(v)
+    return total
+
+
+def default_band(log: RunLog) -> float:
+    """The permitted band of e(F): the run's metadata (``band`` or ``e_2``), else Gains.e_2."""
+    md = log.metadata.get("run", {})
+    for key in ("band", "e_2"):
+        if key in md:
+            try:
+                return float(md[key])
+            except ValueError:
+                pass
+    return Gains().e_2
+
+
+def summarize(log: RunLog, band: float | None = None, label: str | None = None) -> RunSummary:
+    """The figures of one run (see :class:`RunSummary`); ``band`` [m] defaults to
+    :func:`default_band`."""
+    band = default_band(log) if band is None else float(band)
+    md = dict(log.metadata.get("run", {}))
+    leader, followers = followers_and_leader(log)
+    series = error_series(log)
+    times, _ = log.series(POSES)
+    t_start = times[0] if times else log.t_start
+    t_end = times[-1] if times else log.t_end
+    contacts = [m for _, m in log.channels.get(CONTACTS, ())]
+    n_rr = sum(1 for c in contacts if c.get("kind") == "robot-robot")
+    n_ro = sum(1 for c in contacts if c.get("kind") == "robot-obstacle")
+    dmin, pair, t_min = min_spacing(log)
+    modes = {f: mode_segments(log, f, t_end) for f in followers}
+    faults = [m for _, m in log.channels.get(FAULTS, ())]
+    by_kind: dict[str, int] = {}
+    for f in faults:
+        by_kind[str(f.get("kind"))] = by_kind.get(str(f.get("kind")), 0) + 1
+    return RunSummary(
+        label=label or md.get("label") or md.get("scenario") or log.path,
+        path=log.path,
+        leader=leader,
+        followers=followers,
+        t_start=t_start,
+        t_end=t_end,
+        band=band,
+        final_e_F=series[-1][1] if series else None,
+        max_e_F=max((e for _, e in series), default=None),
+        time_to_converge=time_to_converge(series, band),
+        collisions=len(contacts),
+        collisions_robot_robot=n_rr,
+        collisions_robot_obstacle=n_ro,
+        min_spacing=dmin,
+        min_spacing_pair=pair,
+        min_spacing_t=t_min,
+        messages=message_counters(log),
+        modes=modes,
+        handover={f: handover_time(s) for f, s in modes.items()},
+        faults=len(faults),
+        faults_by_kind=by_kind,
+        truncated=log.truncated,
+        bytes_total=log.bytes_total,
+        bytes_lost=log.bytes_lost if log.truncated else 0,
+        seconds_lost=log.seconds_lost,
+        messages_read=log.messages_read,
+        metadata={k: v for k, v in md.items() if k != "scenario_toml"},
+    )
+
+
+def fault_windows(log: RunLog) -> list[tuple[float, float | None, str]]:
+    """Injected faults as (t_start [s], t_end [s] or None for an instant, kind).
+
+    A window comes from an event's ``detail`` (``end``/``until``/``duration``), or from a
+    ``<kind>_start`` / ``<kind>_end`` pair of events.
+    """
+    out: list[tuple[float, float | None, str]] = []
+    open_: dict[tuple[str, str, str], float] = {}
+    for t, m in zip(*log.series(FAULTS), strict=True):
+        kind = str(m.get("kind", "fault"))
+        detail = m.get("detail")
+        end = None
+        if isinstance(detail, Mapping):
+            if detail.get("end") is not None:
+                end = float(detail["end"])
+            elif detail.get("until") is not None:
+                end = float(detail["until"])
+            elif detail.get("duration") is not None:
+                end = t + float(detail["duration"])
+        key = (_base_kind(kind), str(m.get("src", "")), str(m.get("dst", "")))
+        if kind.endswith(("_start", "-start", ":start")):
+            open_[key] = t
+            continue
+        if kind.endswith(("_end", "-end", ":end")) and key in open_:
+            out.append((open_.pop(key), t, key[0]))
+            continue
+        out.append((t, end, kind))
+    for key, t0 in open_.items():
+        out.append((t0, log.t_end, key[0]))
+    return sorted(out, key=lambda w: w[0])
+
+
+def _base_kind(kind: str) -> str:
+    for suffix in ("_start", "-start", ":start", "_end", "-end", ":end"):
+        if kind.endswith(suffix):
+            return kind[: -len(suffix)]
+    return kind

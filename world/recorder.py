@@ -1,0 +1,276 @@
+"""The recorder process: every message of a run, and the derived channels, into one MCAP file.
+
+It subscribes to ``formation/<run>/**`` and writes each wire message as it came (``/wire/...``),
+plus the derived channels that docs/CONTRACTS.md and the README specify: ``/world/poses`` and
+``/formation/spec`` (the public contract), ``/formation/error`` (D, L, e(F) from the ground
+truth), ``/agents/<id>/status``, ``/world/contacts``, ``/world/events``, ``/faults/events``,
+``/scene`` (foxglove.SceneUpdate) and ``/log`` (foxglove.Log). Log time is simulated time.
+
+Small chunks (LogWriter's default) bound what a killed recorder loses to about the open chunk;
+a clean stop (the world's ``end`` event, SIGINT or SIGTERM) writes the summary.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+
+from agents.core import Pose, Slot, Twist
+from protocol import keys, messages
+
+log = logging.getLogger("formation.recorder")
+
+SCENE_PERIOD = 0.5  # [s sim] between two /scene updates
+QUIET = 0.3  # [s wall] after the world's end, stop once nothing came for this long
+TRAIL = 400  # points kept per robot path in /scene
+
+
+@dataclass(frozen=True, slots=True)
+class RecorderConfig:
+    scenario: object  # world.scenario.Scenario
+    run_id: str
+    out: str  # path of the MCAP file
+    metadata: dict  # extra metadata (command line, ...)
+    idle_timeout: float = 120.0  # [s wall] give up if the run never starts or stalls
+
+
+def package_versions() -> dict[str, str]:
+    from importlib import metadata as md
+
+    out = {}
+    for name in ("formation-zenoh", "eclipse-zenoh", "pymunk", "mcap", "numpy"):
+        try:
+            out[name] = md.version(name)
+        except md.PackageNotFoundError:
+            out[name] = "unknown"
+    return out
+
+
+class Derive:
+    """Derived channels from the wire messages, written through a LogWriter."""
+
+    def __init__(self, writer, scenario) -> None:
+        from agents.geometry import formation_error
+
+        self.w = writer
+        self.sc = scenario
+        self.formation_error = formation_error
+        self.slots: dict[str, Slot] = dict(scenario.formation.followers)
+        self.next_scene = 0.0
+        self.paths: dict[str, deque] = {r.id: deque(maxlen=TRAIL) for r in scenario.robots}
+        self.ended = False
+        self.write_spec(0.0, scenario.leader, self.slots)
+
+    def write_spec(self, t: float, leader: str, slots: dict[str, Slot]) -> None:
+        self.w.write(
+            "/formation/spec",
+            t,
+            {
+                "t": t,
+                "leader": leader,
+                "followers": {f: {"d_q": s.d_q, "l_q": s.l_q} for f, s in slots.items()},
+            },
+        )
+
+    def on(self, key: str, raw: bytes) -> None:
+        try:
+            _, kind, _rid = keys.parse(key)
+        except ValueError:
+            kind = "unknown"
+        suffix = key.split("/", 2)[-1] if key.count("/") >= 2 else key
+        try:
+            msg = messages.decode(raw)
+        except messages.ProtocolError as e:
+            self.w.write(
+                "/wire/invalid", 0.0, {"key": key, "error": str(e)[:200], "size": len(raw)}
+            )
+            return
+        t = float(getattr(msg, "t", 0.0))
+        self.w.write("/wire/" + suffix, t, raw)
+        if isinstance(msg, messages.GroundTruth):
+            self.on_truth(msg)
+        elif isinstance(msg, messages.FormationSpecMsg):
+            slots = {f: Slot(float(d), float(l)) for f, (d, l) in msg.followers.items()}
+            if slots != self.slots:
+                self.slots = slots
+                self.write_spec(msg.t, msg.leader, slots)
+        elif isinstance(msg, messages.AgentStatus):
+            self.w.write(f"/agents/{msg.src}/status", t, raw)
+        elif isinstance(msg, messages.FaultEvent):
+            self.w.write(
+                "/faults/events",
+                t,
+                {"t": t, "kind": msg.kind, "src": msg.src, "dst": msg.dst, "detail": msg.detail},
+            )
+        elif isinstance(msg, messages.WorldEvent):
+            self.on_world_event(msg)
+        del kind
+
+    def on_truth(self, msg) -> None:
+        t = msg.t
+        robots = {
+            r: {"x": p.x, "y": p.y, "yaw": p.yaw, "v": p.v, "omega": p.omega}
+            for r, p in msg.robots.items()
+        }
+        self.w.write("/world/poses", t, {"t": t, "robots": robots})
+        poses = {r: Pose(p.x, p.y, p.yaw) for r, p in msg.robots.items()}
+        lead = msg.robots.get(self.sc.leader)
+        slots = {f: s for f, s in self.slots.items() if f in poses}
+        if lead is not None and slots:
+            fe = self.formation_error(poses, self.sc.leader, Twist(lead.v, lead.omega), slots)
+            self.w.write(
+                "/formation/error",
+                t,
+                {
+                    "t": t,
+                    "e_F": float(fe.e_F),
+                    "e_D": float(fe.e_D),
+                    "e_L": float(fe.e_L),
+                    "followers": {
+                        f: {
+                            "d": float(e.d),
+                            "l": float(e.l),
+                            "e_d": float(e.e_d),
+                            "e_l": float(e.e_l),
+                        }
+                        for f, e in fe.followers.items()
+                    },
+                },
+            )
+        for r, p in poses.items():
+            self.paths.setdefault(r, deque(maxlen=TRAIL)).append((p.x, p.y))
+        if t + 1e-9 >= self.next_scene:
+            self.next_scene = t + SCENE_PERIOD
+            self.w.scene(
+                t,
+                poses,
+                {r: list(pts) for r, pts in self.paths.items()},
+                self.sc.obstacles,
+                self.sc.arena,
+                leader=self.sc.leader,
+            )
+
+    def on_world_event(self, msg) -> None:
+        t = msg.t
+        try:
+            detail = json.loads(msg.detail) if msg.detail else {}
+        except ValueError:
+            detail = {"text": msg.detail}
+        if msg.kind == "contact":
+            self.w.write(
+                "/world/contacts",
+                t,
+                {
+                    "t": t,
+                    "a": detail.get("a"),
+                    "b": detail.get("b"),
+                    "impulse": detail.get("impulse", 0.0),
+                    "kind": detail.get("contact", "robot-robot"),
+                },
+            )
+            return
+        self.w.write("/world/events", t, {"t": t, "kind": msg.kind, "detail": detail})
+        level = "WARNING" if msg.kind in ("unresponsive", "abort") else "INFO"
+        self.w.log(t, level, f"{msg.kind}: {json.dumps(detail)}", "world")
+        if msg.kind in ("end", "abort"):
+            self.ended = True
+
+
+def main(cfg: RecorderConfig, session) -> int:
+    """Record the run until the world ends it, SIGINT/SIGTERM, or idle_timeout."""
+    from world.mcaplog import LogWriter
+
+    sc = cfg.scenario
+    box: deque = deque()
+    cond = threading.Condition()
+    stop = threading.Event()
+
+    def on_sample(sample) -> None:
+        box.append((str(sample.key_expr), sample.payload.to_bytes()))
+        with cond:
+            cond.notify()
+
+    def on_signal(signum, frame) -> None:
+        stop.set()
+        with cond:
+            cond.notify()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+
+    meta = {
+        "run_id": cfg.run_id,
+        "scenario": sc.name,
+        "scenario_source": sc.source,
+        "seed": str(sc.seed),
+        "control_period": str(sc.control_period),
+        "duration": str(sc.duration),
+        "band": str(sc.control.e_2),
+        "leader": sc.leader,
+        "versions": json.dumps(package_versions()),
+        "scenario_toml": sc.text,
+        **{k: str(v) for k, v in cfg.metadata.items()},
+    }
+    written = 0
+    with LogWriter(cfg.out, meta) as writer:
+        derive = Derive(writer, sc)
+        run = cfg.run_id
+        sub = session.declare_subscriber(keys.everything(run), on_sample)
+        # ready once the hello of every robot has come: no robot's tick-0 message is lost
+        robots = {r.id for r in sc.robots}
+        heard: set[str] = set()
+        deadline = time.monotonic() + cfg.idle_timeout
+        while not robots <= heard and not stop.is_set() and time.monotonic() < deadline:
+            with cond:
+                if not box:
+                    cond.wait(0.05)
+            while box:
+                key, raw = box[0]
+                try:
+                    msg = messages.decode(raw)
+                except messages.ProtocolError:
+                    msg = None
+                if isinstance(msg, messages.Hello):
+                    heard.add(msg.src)
+                    box.popleft()
+                else:
+                    break
+            if box:
+                break  # the run has started: record from here
+        token = session.liveliness().declare_token(keys.alive(run, "recorder", "recorder"))
+        log.info("recorder: writing %s for run %s", cfg.out, run)
+        last = time.monotonic()
+        try:
+            while True:
+                with cond:
+                    if not box and not stop.is_set():
+                        cond.wait(0.1)
+                n = len(box)
+                for _ in range(n):
+                    key, raw = box.popleft()
+                    derive.on(key, raw)
+                written += n
+                now = time.monotonic()
+                if n:
+                    last = now
+                if stop.is_set() and not box:
+                    break
+                if derive.ended and now - last > QUIET:
+                    break
+                if now - last > cfg.idle_timeout:
+                    log.error("recorder: nothing for %.0f s; closing", cfg.idle_timeout)
+                    break
+        finally:
+            token.undeclare()
+            sub.undeclare()
+            while box:
+                key, raw = box.popleft()
+                derive.on(key, raw)
+                written += 1
+    log.info("recorder: %d messages recorded to %s", written, cfg.out)
+    return 0

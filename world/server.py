@@ -1,0 +1,263 @@
+"""The world process: clock authority, sensing, commands, physics stepping.
+
+Lockstep (the default): at each control tick k the world publishes the tick with every robot's
+measured pose and the ground truth, waits for the tick-k command of every robot that is alive
+(liveliness) and not scheduled down, applies them as wheel speeds within the limits, and steps
+pymunk with substeps. A robot that does not answer within a generous wall-clock deadline is
+declared unresponsive (a logged event) and no longer waited for until it answers again, so a
+dead or frozen robot cannot hang the run; whenever no deadline fires, the run is deterministic.
+A robot whose last command is older than ``faults.command_timeout`` (simulated) is stopped: the
+motor controller's watchdog.
+
+Real-time mode paces the same loop to the wall clock, with a speed factor.
+
+Process faults (kill/restart, freeze/resume) are announced here as fault events at the first
+tick at or after their time; the launcher, which owns the processes, carries them out. The world
+waits (bounded) for a killed robot's liveliness to go and for a restarted one's to come back, so
+the tick at which a robot leaves or rejoins never depends on process timing.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import signal
+import threading
+import time
+from dataclasses import dataclass
+
+from agents.core import Twist
+from protocol import keys, messages
+
+log = logging.getLogger("formation.world")
+
+
+@dataclass(frozen=True, slots=True)
+class ServerConfig:
+    """What the world process needs besides its zenoh session."""
+
+    scenario: object  # world.scenario.Scenario
+    run_id: str
+    realtime: float | None = None  # speed factor (1.0 = wall clock); None = lockstep, flat out
+    deadline: float = 5.0  # [s wall] per tick, for a robot's command
+    start_timeout: float = 30.0  # [s wall] for every process to be alive before tick 0
+    expect_recorder: bool = True
+
+
+class Liveliness:
+    """The set of live tokens under alive/<role>/<id>, kept by a liveliness subscriber."""
+
+    def __init__(self, wake: queue.SimpleQueue) -> None:
+        self._cond = threading.Condition()
+        self._alive: set[tuple[str, str]] = set()
+        self._wake = wake
+        self._delete = None
+
+    def bind(self, delete_kind) -> None:
+        self._delete = delete_kind
+
+    def on_sample(self, sample) -> None:
+        parts = str(sample.key_expr).split("/")
+        ident = (parts[-2], parts[-1])
+        with self._cond:
+            if sample.kind == self._delete:
+                self._alive.discard(ident)
+            else:
+                self._alive.add(ident)
+            self._cond.notify_all()
+        self._wake.put(None)  # wake a world waiting for commands
+
+    def snapshot(self) -> set[tuple[str, str]]:
+        with self._cond:
+            return set(self._alive)
+
+    def wait_for(self, pred, timeout: float) -> bool:
+        with self._cond:
+            return self._cond.wait_for(lambda: pred(self._alive), timeout)
+
+
+def main(cfg: ServerConfig, session) -> int:
+    """Run the world until the scenario's duration; 0 on a complete run."""
+    import zenoh
+
+    from world.physics import World
+
+    sc = cfg.scenario
+    run = cfg.run_id
+    T = sc.control_period
+    robots = [r.id for r in sc.robots]
+    stop = threading.Event()
+
+    def on_signal(signum, frame) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+
+    inbox: queue.SimpleQueue = queue.SimpleQueue()
+    alive = Liveliness(inbox)
+    alive.bind(zenoh.SampleKind.DELETE)
+
+    def on_command(sample) -> None:
+        inbox.put((str(sample.key_expr), sample.payload.to_bytes()))
+
+    sub_cmd = session.declare_subscriber(keys.commands_all(run), on_command)
+    sub_alive = session.liveliness().declare_subscriber(
+        keys.alive_all(run), alive.on_sample, history=True
+    )
+    pub_tick = session.declare_publisher(keys.clock(run), express=True)
+    pub_truth = session.declare_publisher(keys.world_truth(run))
+    pub_event = session.declare_publisher(keys.world_event(run))
+    pub_fault = session.declare_publisher(keys.fault_event(run))
+    token = session.liveliness().declare_token(keys.alive(run, "world", "world"))
+
+    def event(t: float, kind: str, **detail) -> None:
+        pub_event.put(messages.WorldEvent(t=t, kind=kind, detail=json.dumps(detail)).encode())
+
+    needed = {("agent", r) for r in robots}
+    if cfg.expect_recorder:
+        needed.add(("recorder", "recorder"))
+    log.info("world: waiting for %d processes of run %s", len(needed), run)
+    if not alive.wait_for(lambda a: needed <= a, cfg.start_timeout):
+        missing = sorted(f"{role}/{i}" for role, i in needed - alive.snapshot())
+        log.error("world: not alive after %.0f s: %s", cfg.start_timeout, ", ".join(missing))
+        event(0.0, "abort", reason="processes not alive", missing=missing)
+        token.undeclare()
+        return 2
+
+    world = World(sc)
+    K = int(round(sc.duration / T))
+    faults = sc.faults
+    last_cmd: dict[str, Twist] = {r: Twist(0.0, 0.0) for r in robots}
+    last_cmd_t: dict[str, float] = {r: 0.0 for r in robots}
+    unresponsive: set[str] = set()
+    down: set[str] = set()
+    invalid = 0
+    late = 0
+    pending_faults = sorted(
+        [(f.at, "kill" if f.kind == "kill" else "freeze", f.robot) for f in faults.processes]
+        + [
+            (f.until, "restart" if f.kind == "kill" else "resume", f.robot)
+            for f in faults.processes
+            if f.until is not None
+        ]
+    )
+    t0_wall = time.monotonic()
+    complete = False
+    k = 0
+    for k in range(K + 1):
+        if stop.is_set():
+            break
+        t = k * T
+        while pending_faults and pending_faults[0][0] <= t + 1e-9:
+            _, kind, rid = pending_faults.pop(0)
+            pub_fault.put(
+                messages.FaultEvent(t=t, kind=kind, src=rid, dst="world", detail="process").encode()
+            )
+            log.info("world: t=%.2f %s %s", t, kind, rid)
+            if kind == "kill":
+                down.add(rid)
+                world.set_enabled(rid, False)
+                if not alive.wait_for(lambda a, r=rid: ("agent", r) not in a, cfg.start_timeout):
+                    log.warning("world: %s still alive after its kill", rid)
+            elif kind == "freeze":
+                down.add(rid)
+            elif kind == "restart":
+                if not alive.wait_for(lambda a, r=rid: ("agent", r) in a, cfg.start_timeout):
+                    log.warning("world: %s did not come back", rid)
+                down.discard(rid)
+                world.set_enabled(rid, True)
+            else:
+                down.discard(rid)
+        if cfg.realtime:
+            wait = t0_wall + t / cfg.realtime - time.monotonic()
+            if wait > 0 and stop.wait(wait):
+                break
+        measured = world.measured_poses()
+        truth = world.poses()
+        vel = world.velocities()
+        pub_tick.put(
+            messages.Tick(
+                k=k,
+                t=t,
+                poses={
+                    r: messages.PoseRecord(p.x, p.y, p.yaw, vel[r].v, vel[r].omega)
+                    for r, p in measured.items()
+                },
+            ).encode()
+        )
+        pub_truth.put(
+            messages.GroundTruth(
+                k=k,
+                t=t,
+                robots={
+                    r: messages.PoseRecord(p.x, p.y, p.yaw, vel[r].v, vel[r].omega)
+                    for r, p in truth.items()
+                },
+            ).encode()
+        )
+        for c in world.contacts():
+            event(c.t, "contact", a=c.a, b=c.b, impulse=c.impulse, contact=c.kind)
+        if k == K:
+            complete = True
+            break
+        live = {i for role, i in alive.snapshot() if role == "agent"}
+        got: dict[str, messages.Command] = {}
+        deadline = time.monotonic() + cfg.deadline
+        while not stop.is_set():
+            expected = {r for r in robots if r in live and r not in down and r not in unresponsive}
+            if expected <= got.keys():
+                break
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                for r in sorted(expected - got.keys()):
+                    unresponsive.add(r)
+                    late += 1
+                    log.warning("world: t=%.2f %s unresponsive", t, r)
+                    event(t, "unresponsive", robot=r, k=k)
+                break
+            try:
+                item = inbox.get(timeout=remaining)
+            except queue.Empty:
+                continue
+            if item is None:  # liveliness changed
+                live = {i for role, i in alive.snapshot() if role == "agent"}
+                continue
+            key, raw = item
+            try:
+                cmd = messages.Command.decode(raw)
+                _, _, rid = keys.parse(key)
+            except (messages.ProtocolError, ValueError):
+                invalid += 1
+                continue
+            if rid != cmd.src or rid not in last_cmd:
+                invalid += 1
+                continue
+            if rid in down:
+                continue
+            if cmd.k == k:
+                got[rid] = cmd
+                if rid in unresponsive:
+                    unresponsive.discard(rid)
+                    event(t, "responsive", robot=rid, k=k)
+        for rid, cmd in got.items():
+            last_cmd[rid] = Twist(cmd.v, cmd.omega)
+            last_cmd_t[rid] = t
+        applied = {}
+        for rid in robots:
+            if t - last_cmd_t[rid] > faults.command_timeout + 1e-9:
+                applied[rid] = Twist(0.0, 0.0)
+            else:
+                applied[rid] = last_cmd[rid]
+        world.apply(applied)
+        world.step(T)
+    event(k * T, "end", k=k, complete=complete, invalid=invalid, unresponsive=late)
+    wall = time.monotonic() - t0_wall
+    log.info(
+        "world: %s at t=%.1f s after %.2f s wall", "done" if complete else "stopped", k * T, wall
+    )
+    token.undeclare()
+    sub_cmd.undeclare()
+    sub_alive.undeclare()
+    return 0 if complete else 1
