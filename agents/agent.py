@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import logging
 import math
+import queue
 import signal
 import threading
 import time
@@ -191,7 +192,9 @@ def safety_filter(
 def predict_pose(pose: Pose, v: float, omega: float, dt: float) -> Pose:
     """A unicycle pose moved dt along its arc (exact for constant v, omega)."""
     if abs(omega) < 1e-9:
-        return Pose(pose.x + v * dt * math.cos(pose.yaw), pose.y + v * dt * math.sin(pose.yaw), pose.yaw)
+        return Pose(
+            pose.x + v * dt * math.cos(pose.yaw), pose.y + v * dt * math.sin(pose.yaw), pose.yaw
+        )
     yaw = pose.yaw + omega * dt
     r = v / omega
     return Pose(
@@ -240,12 +243,13 @@ class Agent:
         self.faults: FaultsConfig = sc.faults
         self.counters = Counters()
         self.know = Knowledge(slots=dict(sc.formation.followers))
-        self.injector = FaultInjector(self.faults, sc.seed, self.id) if self._has_link_faults() else None
+        self.injector = (
+            FaultInjector(self.faults, sc.seed, self.id) if self._has_link_faults() else None
+        )
         self.listen = self._listened()
         self.pending: dict[tuple[str, str, int], tuple[bytes, object]] = {}
         self.fault_events: list = []
         self._decoded: dict[int, tuple[bytes, object]] = {}
-        self.hellos: set[str] = set()
         self.next_change = 0
         if self.is_leader:
             self.plan = plan_from_path(trajectory, sc.path, self.spec.start)
@@ -274,9 +278,6 @@ class Agent:
             except messages.ProtocolError:
                 self.counters.invalid += 1
                 continue
-            if isinstance(msg, messages.Hello):
-                self.hellos.add(msg.src)
-                continue
             kind = _KINDS.get(type(msg))
             src = getattr(msg, "src", None) if kind != "spec" else self.sc.leader
             if kind is None or src not in self.listen:
@@ -300,9 +301,13 @@ class Agent:
             need.add((src, "leader" if src == self.sc.leader else "peer"))
         return need
 
-    def collect(self, inbox: Inbox, k: int, t: float) -> None:
-        """Wait (bounded) for every expected tick-(k-1) message, then deliver what is due."""
-        need = self.expected(k - 1, t - self.T, inbox.gone())
+    def collect(self, inbox: Inbox, k: int, t: float, first: bool = False) -> None:
+        """Wait (bounded) for every expected tick-(k-1) message, then deliver what is due.
+
+        At its first tick (the run's, or a restarted agent's) an agent holds no earlier
+        message and waits for none.
+        """
+        need = set() if first else self.expected(k - 1, t - self.T, inbox.gone())
         deadline = time.monotonic() + self.cfg.wait_peers
         self.absorb(inbox.take_peer(0.0))
         while need:
@@ -313,10 +318,13 @@ class Agent:
             remaining = deadline - time.monotonic()
             if remaining <= 0 or inbox.stop:
                 self.counters.late += 1
-                log.warning("%s: tick %d: no tick-%d message from %s", self.id, k, k - 1, sorted(missing))
+                log.warning(
+                    "%s: tick %d: no tick-%d message from %s", self.id, k, k - 1, sorted(missing)
+                )
                 break
             self.absorb(inbox.take_peer(remaining))
-            need = self.expected(k - 1, t - self.T, inbox.gone())
+            if not first:
+                need = self.expected(k - 1, t - self.T, inbox.gone())
         ready = sorted(key for key in self.pending if key[2] < k)
         if self.injector is None:
             for key in ready:
@@ -343,7 +351,7 @@ class Agent:
         self._decoded.clear()
         for ev in self.injector.drain_events():
             self.fault_events.append(ev)
-            if ev.kind in ("drop", "loss", "burst_loss", "partition"):
+            if ev.kind in ("drop", "partition"):
                 self.counters.dropped += 1
 
     def deliver(self, src: str, kind: str, msg) -> None:
@@ -357,10 +365,14 @@ class Agent:
         elif kind == "peer":
             held = self.know.peers.get(src)
             if held is None or msg.t >= held.t:
-                self.know.peers[src] = PeerView(msg.t, Pose(msg.x, msg.y, msg.yaw), msg.v, msg.omega)
+                self.know.peers[src] = PeerView(
+                    msg.t, Pose(msg.x, msg.y, msg.yaw), msg.v, msg.omega
+                )
         elif kind == "spec" and msg.t >= self.know.spec_t:
             self.know.spec_t = msg.t
-            self.know.slots = {fid: Slot(float(d), float(l)) for fid, (d, l) in msg.followers.items()}
+            self.know.slots = {
+                fid: Slot(float(d), float(l)) for fid, (d, l) in msg.followers.items()
+            }
 
     # -- deciding --------------------------------------------------------------------------
     def others_now(self, t: float) -> dict[str, Pose]:
@@ -370,7 +382,9 @@ class Agent:
             age = t - pv.t
             if age > self.faults.stop_after:
                 continue
-            out[pid] = predict_pose(pv.pose, pv.v, pv.omega, age) if self.faults.compensation else pv.pose
+            out[pid] = (
+                predict_pose(pv.pose, pv.v, pv.omega, age) if self.faults.compensation else pv.pose
+            )
         return out
 
     def decide(self, k: int, t: float, ego: Pose) -> tuple[Twist, dict]:
@@ -386,21 +400,39 @@ class Agent:
         )
         self.memory = out.memory
         self._curvature = out.curvature
-        status = {"mode": "LEAD", "d": 0.0, "l": 0.0, "e_d": 0.0, "e_l": 0.0, "e_F": 0.0,
-                  "leader_age": 0.0, "degraded": "ok"}
+        status = {
+            "mode": "LEAD",
+            "d": 0.0,
+            "l": 0.0,
+            "e_d": 0.0,
+            "e_l": 0.0,
+            "e_F": 0.0,
+            "leader_age": 0.0,
+            "degraded": "ok",
+        }
         return out.twist, status
 
     def _decide_follower(self, t: float, ego: Pose) -> tuple[Twist, dict]:
         lead = self.know.leader
         slot = self.know.slots.get(self.id)
         if lead is None or slot is None:
-            status = {"mode": "WAIT", "d": None, "l": None, "e_d": None, "e_l": None, "e_F": None,
-                      "leader_age": None, "degraded": "stop" if t > self.faults.stop_after else "ok"}
+            status = {
+                "mode": "WAIT",
+                "d": None,
+                "l": None,
+                "e_d": None,
+                "e_l": None,
+                "e_F": None,
+                "leader_age": None,
+                "degraded": "stop" if t > self.faults.stop_after else "ok",
+            }
             return Twist(0.0, 0.0), status
         age = t - lead.t
         est = self._predict(lead, t) if self.faults.compensation else lead
         if self.law == "paper":
-            out = self._laws.follower_step(ego, est, slot, self.sc.control, self.limits, self.memory, self.T)
+            out = self._laws.follower_step(
+                ego, est, slot, self.sc.control, self.limits, self.memory, self.T
+            )
             self.memory = out.memory
             twist, mode = out.twist, out.mode
             d, l, e_d, e_l = out.d, out.l, out.e_d, out.e_l
@@ -413,8 +445,16 @@ class Agent:
         twist, acted = safety_filter(ego, twist, others)
         if acted:
             self.counters.safety_acts += 1
-        status = {"mode": mode, "d": d, "l": l, "e_d": e_d, "e_l": e_l,
-                  "e_F": math.hypot(e_d, e_l) / 2.0, "leader_age": age, "degraded": level}
+        status = {
+            "mode": mode,
+            "d": d,
+            "l": l,
+            "e_d": e_d,
+            "e_l": e_l,
+            "e_F": math.hypot(e_d, e_l) / 2.0,
+            "leader_age": age,
+            "degraded": level,
+        }
         return twist, status
 
     def _predict(self, lead: LeaderState, t: float) -> LeaderState:
@@ -427,12 +467,21 @@ class Agent:
         from agents.geometry import offset
 
         if self.law == "desai":
-            twist = baselines.desai_step(ego, lead, slot, baselines.DesaiGains(), self.limits, self.T)
+            twist = baselines.desai_step(
+                ego, lead, slot, baselines.DesaiGains(), self.limits, self.T
+            )
         else:
             peers = {pid: p for pid, p in self.others_now(t).items() if pid != self.sc.leader}
             twist = baselines.gradient_step(
-                ego, self.id, lead, peers, self.know.slots, self.sc.leader,
-                baselines.GradientGains(), self.limits, self.T,
+                ego,
+                self.id,
+                lead,
+                peers,
+                self.know.slots,
+                self.sc.leader,
+                baselines.GradientGains(),
+                self.limits,
+                self.T,
             )
         d = offset(lead.pose, lead.curvature, (ego.x, ego.y))
         l = math.hypot(ego.x - lead.pose.x, ego.y - lead.pose.y)
@@ -505,27 +554,57 @@ def main(cfg: AgentConfig, session) -> int:
     pub_state = session.declare_publisher(keys.state(run, me), express=True)
     pub_status = session.declare_publisher(keys.status(run, me))
     pub_fault = session.declare_publisher(keys.fault_event(run))
-    pub_leader = session.declare_publisher(keys.leader_state(run), express=True) if agent.is_leader else None
+    pub_leader = (
+        session.declare_publisher(keys.leader_state(run), express=True) if agent.is_leader else None
+    )
     pub_spec = session.declare_publisher(keys.spec(run)) if agent.is_leader else None
-    # Hello handshake: keep saying hello until the first tick; declare the token (ready) once
-    # the hello of every listened peer has come, so every route exists before tick 0.
-    first_tick = threading.Event()
-    hello = messages.Hello(src=me).encode()
-    hello_pubs = [pub_state] + ([pub_leader] if pub_leader is not None else [])
+    # Hello handshake (protocol.messages.Hello): request until the hello of every listened
+    # peer has come, answer every request (also mid-run, for a restarted peer), and declare the
+    # token (ready) only then, so every route exists before this agent's first tick.
+    heard: set[str] = set()
+    heard_cond = threading.Condition()
+    answers: queue.SimpleQueue = queue.SimpleQueue()
+    pub_hello = session.declare_publisher(keys.hello(run, me))
+    request = messages.Hello(src=me).encode()
+    answer = messages.Hello(src=me, reply=True).encode()
 
-    def say_hello() -> None:
-        while not first_tick.is_set() and not ended.is_set():
-            for p in hello_pubs:
-                p.put(hello)
-            first_tick.wait(HELLO_PERIOD)
+    def on_hello(sample) -> None:
+        # runs on a zenoh thread: no zenoh call and no lock that a zenoh caller may hold here
+        try:
+            h = messages.Hello.decode(sample.payload.to_bytes())
+        except messages.ProtocolError:
+            return
+        if h.src == me:
+            return
+        if not h.reply:
+            answers.put(h.src)
+        with heard_cond:
+            heard.add(h.src)
+            heard_cond.notify_all()
 
-    threading.Thread(target=say_hello, name="hello", daemon=True).start()
+    def answerer() -> None:
+        while not ended.is_set():
+            try:
+                answers.get(timeout=0.5)
+            except queue.Empty:
+                continue
+            pub_hello.put(answer)
+
+    threading.Thread(target=answerer, name="hello-answers", daemon=True).start()
+    subs.append(session.declare_subscriber(keys.hello_all(run), on_hello))
     deadline = time.monotonic() + cfg.idle_timeout
-    while not set(agent.listen) <= agent.hellos and not ended.is_set():
+    while not ended.is_set():
+        with heard_cond:
+            missing = set(agent.listen) - heard
+        if not missing:
+            break
         if time.monotonic() > deadline:
-            log.error("%s: no hello from %s", me, sorted(set(agent.listen) - agent.hellos))
+            log.error("%s: no hello from %s", me, sorted(missing))
             return 3
-        agent.absorb(inbox.take_peer(0.05))
+        pub_hello.put(request)  # never while holding heard_cond (a zenoh thread may want it)
+        with heard_cond:
+            heard_cond.wait_for(lambda: set(agent.listen) <= heard, HELLO_PERIOD)
+    pub_hello.put(request)  # the recorder and the world may still be listening for it
     agent.counters.received = 0
     token = session.liveliness().declare_token(keys.alive(run, "agent", me))
     log.info("agent %s (%s) ready in run %s", me, agent.spec.role, run)
@@ -550,44 +629,64 @@ def main(cfg: AgentConfig, session) -> int:
                     return 3
                 continue
             last_tick = time.monotonic()
-            first_tick.set()
             k, t = tick.k, tick.t
+            first = last_k < 0
             last_k = k
             rec = tick.poses.get(me)
             if rec is None:
                 continue
             ego = Pose(rec.x, rec.y, rec.yaw)
-            agent.collect(inbox, k, t)
+            agent.collect(inbox, k, t, first)
             if agent.is_leader:
                 change = agent.spec_due(t)
                 if k == 0 or change is not None:
                     if change is not None:
                         agent.know.slots = change
                     spec = messages.FormationSpecMsg(
-                        t=t, leader=me, followers={f: (s.d_q, s.l_q) for f, s in agent.know.slots.items()}
+                        t=t,
+                        leader=me,
+                        followers={f: (s.d_q, s.l_q) for f, s in agent.know.slots.items()},
                     )
                     pub_spec.put(spec.encode())
             twist, status = agent.decide(k, t, ego)
             if agent.is_leader:
-                pub_leader.put(messages.LeaderStateMsg(
-                    src=me, k=k, t=t, x=ego.x, y=ego.y, yaw=ego.yaw, v=twist.v, omega=twist.omega,
-                    curvature=agent._curvature,
-                ).encode())
-            pub_state.put(messages.PeerState(
-                src=me, k=k, t=t, x=ego.x, y=ego.y, yaw=ego.yaw, v=twist.v, omega=twist.omega
-            ).encode())
+                pub_leader.put(
+                    messages.LeaderStateMsg(
+                        src=me,
+                        k=k,
+                        t=t,
+                        x=ego.x,
+                        y=ego.y,
+                        yaw=ego.yaw,
+                        v=twist.v,
+                        omega=twist.omega,
+                        curvature=agent._curvature,
+                    ).encode()
+                )
+            pub_state.put(
+                messages.PeerState(
+                    src=me, k=k, t=t, x=ego.x, y=ego.y, yaw=ego.yaw, v=twist.v, omega=twist.omega
+                ).encode()
+            )
             pub_cmd.put(messages.Command(src=me, k=k, t=t, v=twist.v, omega=twist.omega).encode())
             c = agent.counters
             c.sent += 3 + (1 if agent.is_leader else 0)
-            pub_status.put(messages.AgentStatus(
-                src=me, k=k, t=t, received=c.received, dropped=c.dropped, invalid=c.invalid,
-                safety_acts=c.safety_acts, **status,
-            ).encode())
+            pub_status.put(
+                messages.AgentStatus(
+                    src=me,
+                    k=k,
+                    t=t,
+                    received=c.received,
+                    dropped=c.dropped,
+                    invalid=c.invalid,
+                    safety_acts=c.safety_acts,
+                    **status,
+                ).encode()
+            )
             for ev in agent.fault_events:
                 pub_fault.put(ev.encode())
             agent.fault_events.clear()
     finally:
-        first_tick.set()
         token.undeclare()
         for s in subs:
             s.undeclare()

@@ -106,3 +106,4 @@ class Gains:
     k_2_max: float = 2.0  # upper end of the paper's range k_2 in [0, 2] (Sec. 4)
     align_tol: float = 0.05  # [rad] initial heading regulation done below this error (Sec. 3.3)
     r_n_max: float = 20.0  # [m] R_n bound of the OTR polar slip on near-straight arcs (eq 18)
+    look_ahead: float = 2.0  # [m] aim point beyond the period's target G (Fig. 3, X10)

@@ -52,12 +52,15 @@ def simulate(
     leader_params: LeaderParams = LeaderParams(),  # noqa: B008 - frozen, immutable default
     outer_offset: float | None = None,
     stop_when_done: bool = False,
+    shared_error: bool = True,
 ) -> KinematicRun:
     """Run the formation for ``duration`` [s] with control period T [s].
 
     gains: one Gains for all followers or one per follower id. outer_offset [m] for the
     leader's speed cap defaults to the largest |d_q|. e(F) for the Fig. 2 switch is the
-    formation error of the true poses (what peers share).
+    formation error of the true poses (what peers share) when ``shared_error``; otherwise each
+    follower uses its own pair's share 0.5 sqrt(e(d)^2 + e(l)^2), as a follower that knows
+    only its leader does.
     """
     followers = tuple(sorted(follower_starts))
     ids = (leader_id, *followers)
@@ -103,7 +106,8 @@ def simulate(
                 cmds[f] = Twist(0.0, 0.0)
                 modes[f][i] = fmem[f].mode
             else:
-                fo = follower_step(pose[f], seen, slots[f], gmap[f], limits, fmem[f], T, fe.e_F)
+                e_sw = fe.e_F if shared_error else None
+                fo = follower_step(pose[f], seen, slots[f], gmap[f], limits, fmem[f], T, e_sw)
                 fmem[f] = fo.memory
                 cmds[f] = fo.twist
                 modes[f][i] = fo.mode

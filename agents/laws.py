@@ -11,7 +11,7 @@ Chen et al., Sec. 3.3 (eqs 14-21) and Fig. 2. Each period a follower
 
 The printed laws are kept verbatim (``otr_printed``, ``sdr_printed``, ``theta_d_printed``) for
 comparison; the laws used in closed loop are their continuous extensions, each documented in
-docs/control-extensions.md (X3-X8) and tested to agree with the printed law where that is
+docs/control-extensions.md (X3-X11) and tested to agree with the printed law where that is
 defined. Everything here is pure: times and periods are arguments.
 """
 
@@ -193,6 +193,17 @@ def otr_target(
 ) -> tuple[float, float]:
     """OTR's regulated target G (Fig. 3; eqs 15-18 read as a one-period target), world [m].
 
+    See :func:`otr_target_path` for G in path coordinates.
+    """
+    sigma_g, d_g = otr_target_path(ego, leader, slot, gains, dt)
+    return path_point(leader.pose, leader.curvature, sigma_g, d_g)
+
+
+def otr_target_path(
+    ego: Pose, leader: LeaderState, slot: Slot, gains: Gains, dt: float
+) -> tuple[float, float]:
+    """OTR's regulated target G in path coordinates (sigma_G, d_G) [m] (eqs 15-18, X3).
+
     In the formation frame, G has polar radius rho_f + h_dot T with h_dot = -k_2 sign(omega_p)
     (d - d_q) (eq 15) and polar angle theta_f + omega_f T with omega_f = omega_p + k_1 (d - d_q)
     (eqs 16, 18) — in the path frame: d_G = d - min(k_2 T, 1) (d - d_q) and
@@ -207,28 +218,104 @@ def otr_target(
     d_g = d - min(k_2 * dt, 1.0) * e
     slip = k_1 * e * dt * k / max(k * k, 1.0 / gains.r_n_max**2)
     sigma_g = min(sigma_f + leader.v * dt + slip, 0.0)  # eq 17
-    return path_point(leader.pose, k, sigma_g, d_g)
+    return sigma_g, d_g
 
 
-def sdr_command(ego: Pose, leader: LeaderState, l_d: float, slot: Slot, dt: float) -> Twist:
-    """SDR (eqs 20-21) in the path frame, unsaturated.
+def pursue(
+    ego: Pose,
+    leader: LeaderState,
+    sigma_t: float,
+    d_t: float,
+    look_ahead: float,
+    dt: float,
+) -> Twist:
+    """Drive towards the period's target (sigma_t, d_t) in the leader's path frame (X5, X10).
 
-    Target polar angle theta^_d = theta_d + omega_p T (eq 20 at spacing l_d, advanced by the
-    leader's motion over the period): arc length sigma^ = slot_sigma(k, d_q, l_d) + v_p T.
-    omega_f turns the heading to the reference direction at sigma^ in one period (eq 21, first
-    row: theta^_d - pi/2 + eta pi is that direction). v_f is the speed whose arc (turning
-    omega_f T) ends on the polar ray of theta^_d: with Q the reference point at sigma^ and
-    t_Q its direction, length = t_Q . (Q - F) / sinc(omega_f T) (X6).
+    The arc is tangent to the follower's heading and aimed at the aim point A of the target's
+    lateral line, ``look_ahead`` [m] of reference arc length beyond the target: A =
+    (sigma_t + look_ahead, d_t); curvature kappa = 2 sin(alpha)/|FA| (alpha: bearing of A).
+    Its length is the one whose end reaches the target's polar ray sigma_t (solved by a few
+    fixed-point steps on the path coordinates of the arc's end); 0 when the follower is already
+    level with or ahead of the target (it waits for the target to come). A follower on the
+    target's own parallel curve, aligned with it, drives exactly that curve to the target (the
+    printed laws, eqs 18 and 21, where they are defined). With look_ahead = 0 this is the
+    one-period arc through the target (:func:`arc_to_point`), whose heading alternates +-2 alpha
+    from period to period (a discrete eigenvalue -1); a look-ahead of a few metres damps it.
+    Targets more than 45 deg off the heading taper the speed to 0 at 90 deg and blend the turn
+    to facing A, continuously (X5).
     """
     k = leader.curvature
-    sigma_hat = slot_sigma(k, slot.d_q, l_d) + leader.v * dt
-    lam_hat = path_heading(leader.pose, k, sigma_hat)
-    turn = wrap_angle(lam_hat - ego.yaw)
-    qx, qy = path_point(leader.pose, k, sigma_hat, 0.0)
-    along = math.cos(lam_hat) * (qx - ego.x) + math.sin(lam_hat) * (qy - ego.y)
-    taper = _taper(turn)
-    length = 0.0 if taper == 0.0 else taper * max(along, 0.0) / sinc(turn)
-    return Twist(length / dt, turn / dt)
+    ax, ay = path_point(leader.pose, k, sigma_t + max(look_ahead, 0.0), d_t)
+    bx, by = body_coords(ego, ax, ay)
+    dist = math.hypot(bx, by)
+    if dist < 1e-9:
+        return Twist(0.0, 0.0)
+    alpha = math.atan2(by, bx)
+    kappa = 2.0 * math.sin(alpha) / dist
+    sigma_f, _ = path_coords(leader.pose, k, ego.x, ego.y)
+    s = _arc_length_to(ego, kappa, leader, sigma_t, sigma_f)
+    taper = _taper(alpha)
+    v = taper * s / dt
+    return Twist(v, taper * kappa * s / dt + (1.0 - taper) * alpha / dt)
+
+
+def _arc_length_to(
+    ego: Pose, kappa: float, leader: LeaderState, sigma_t: float, sigma_f: float
+) -> float:
+    # Arc length [m] along the arc (ego, kappa) whose end lies on the polar ray sigma_t.
+    k = leader.curvature
+    s = 0.0
+    sig = sigma_f
+    for _ in range(6):
+        gap = sigma_t - sig
+        if abs(gap) < 1e-6:
+            break
+        x, y = path_point(ego, kappa, s, 0.0)
+        yaw = ego.yaw + kappa * s
+        _, d_end = path_coords(leader.pose, k, x, y)
+        rel = wrap_angle(yaw - path_heading(leader.pose, k, sig))
+        # d(sigma)/ds on the arc: cos(rel) / (1 + k d) (parallel curve at offset d).
+        rate = math.cos(rel) / max(1.0 + k * d_end, 0.1)
+        if rate < 0.2:
+            rate = 0.2
+        s = max(s + gap / rate, 0.0)
+        if s == 0.0:
+            break
+        x, y = path_point(ego, kappa, s, 0.0)
+        sig = path_coords(leader.pose, k, x, y)[0]
+    return s
+
+
+def sdr_target_path(leader: LeaderState, l_d: float, slot: Slot, dt: float) -> tuple[float, float]:
+    """SDR's target z^_d in path coordinates (sigma^, d_q) [m] (eqs 12, 20, X4, X6).
+
+    theta^_d = theta_d + omega_p T (eq 20 at spacing l_d, advanced by the leader's motion over
+    the period): arc length sigma^ = slot_sigma(k, d_q, l_d) + v_p T; the radius rho_d of the
+    desired position z_d (eq 12) is the slot's offset d_q.
+    """
+    return slot_sigma(leader.curvature, slot.d_q, l_d) + leader.v * dt, slot.d_q
+
+
+def sdr_command(
+    ego: Pose,
+    leader: LeaderState,
+    l_d: float,
+    slot: Slot,
+    dt: float,
+    look_ahead: float = 2.0,
+) -> Twist:
+    """SDR (eqs 20-21) in the path frame, unsaturated (X6).
+
+    The follower drives to the desired position z^_d = (rho_d, theta^_d) (eqs 12, 20) by
+    :func:`pursue`. For a follower on the slot's parallel curve (d = d_q) and aligned with it
+    this is eq 21: omega_f T turns the heading to the reference direction at theta^_d (the
+    printed first row, theta^_d - pi/2 + eta pi being that direction) and v_f T is the arc
+    that reaches the polar ray of theta^_d. Off that curve the printed law keeps the offset it
+    has (it has no offset term); aiming at z_d itself regulates it too, so that the offset
+    error does not keep handing the framework back to OTR.
+    """
+    sigma_hat, d_hat = sdr_target_path(leader, l_d, slot, dt)
+    return pursue(ego, leader, sigma_hat, d_hat, look_ahead, dt)
 
 
 def follower_step(
@@ -268,13 +355,14 @@ def follower_step(
 
     mode = framework_mode(e_f, e_d, e_l, gains)
     if mode == "OTR":
-        gx, gy = otr_target(ego, leader, slot, gains, dt)
-        return out(arc_to_point(ego, gx, gy, dt), FollowerMemory(True, None, "OTR"), (gx, gy))
+        sigma_g, d_g = otr_target_path(ego, leader, slot, gains, dt)
+        twist = pursue(ego, leader, sigma_g, d_g, gains.look_ahead, dt)
+        target = path_point(leader.pose, k, sigma_g, d_g)
+        return out(twist, FollowerMemory(True, None, "OTR"), target)
     # SDR: eq 19 progresses l_d from the spacing at which SDR took over towards l_q.
     l_d = spacing_recursion(
         spacing if memory.l_d is None else memory.l_d, slot.l_q, gains.r_1, gains.r_2
     )
-    twist = sdr_command(ego, leader, l_d, slot, dt)
-    sigma_hat = slot_sigma(k, slot.d_q, l_d) + leader.v * dt
-    target = path_point(leader.pose, k, sigma_hat, slot.d_q)
+    twist = sdr_command(ego, leader, l_d, slot, dt, gains.look_ahead)
+    target = path_point(leader.pose, k, *sdr_target_path(leader, l_d, slot, dt))
     return out(twist, FollowerMemory(True, l_d, "SDR"), target)

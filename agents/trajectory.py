@@ -287,6 +287,7 @@ class LeaderParams:
     m_smooth: int = 5  # m of eq 5: periods of a speed transition
     k_y: float = 0.3  # [1/m^2] curvature correction per metre of lateral error
     k_psi: float = 1.0  # [1/m] curvature correction per radian of heading error
+    a_stop: float = 0.2  # [m/s^2] deceleration of the stop at the end of the plan
 
 
 @dataclass(frozen=True, slots=True)
@@ -315,7 +316,8 @@ def leader_step(
     [m, > 0 right] and heading error e_psi [rad]); the commanded curvature is the planned k_p
     plus k_y e_y - k_psi e_psi; the speed is eq 4 at the planned curvature, capped by
     :func:`speed_cap` for the outermost offset [m], smoothed by eq 5 and limited so that the
-    leader stops at the end of the plan. omega = k v, then both wheels are kept within limits
+    leader stops at the end of the plan with deceleration ``params.a_stop``, halving the
+    remaining distance each period at the end. omega = k v, then both wheels are kept within limits
     (:func:`agents.laws.saturate` keeps the curvature).
     """
     s_prev = memory.s
@@ -347,7 +349,10 @@ def leader_step(
     # The printed profile overshoots by 5.3 %; never above the target of a rising transition.
     # and the cap is a hard bound from the first period on the new arc.
     v = min(v, max(v_target, v_o), cap)
-    v = max(0.0, min(v, remaining / dt))
+    # Stop at the end with deceleration a_stop, then halve the remaining distance each period:
+    # a follower that sees the leader one period late (predict_leader) predicts it at the
+    # speed of the previous period, so the speed must not drop to 0 in one period.
+    v = max(0.0, min(v, 0.5 * remaining / dt, math.sqrt(2.0 * params.a_stop * remaining)))
     k_cmd = k_plan + params.k_y * e_y - params.k_psi * e_psi
     twist = saturate(Twist(v, k_cmd * v), limits)
     mem = LeaderMemory(s=s, v=twist.v, v_o=v_o, v_hat=v_target, m_i=m_i)

@@ -176,10 +176,15 @@ def bench_floor(n: int, ticks: int) -> dict:
     port = free_port()
     me = str(Path(__file__).resolve())
     w = subprocess.Popen(
-        [PY, me, "--floor-world", str(n), str(ticks), str(port)], stdout=subprocess.PIPE, text=True, cwd=ROOT
+        [PY, me, "--floor-world", str(n), str(ticks), str(port)],
+        stdout=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
     )
     agents = [
-        subprocess.Popen([PY, me, "--floor-agent", f"r{i}", str(n), str(port), str(ticks)], cwd=ROOT)
+        subprocess.Popen(
+            [PY, me, "--floor-agent", f"r{i}", str(n), str(port), str(ticks)], cwd=ROOT
+        )
         for i in range(n)
     ]
     out, _ = w.communicate(timeout=300)
@@ -189,7 +194,9 @@ def bench_floor(n: int, ticks: int) -> dict:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--n", type=int, nargs="+", default=[3, 8, 16, 32])
     ap.add_argument("--ticks", type=int, default=1000, help="control ticks per measurement")
     ap.add_argument("--floor-world", nargs=3, help=argparse.SUPPRESS)
@@ -203,8 +210,10 @@ def main() -> int:
         floor_agent(a[0], int(a[1]), int(a[2]), int(a[3]))
         return 0
     print(f"lockstep, 10 Hz control, 100 Hz physics, {ns.ticks} ticks; {os.cpu_count()} cores")
-    hdr = f"{'N':>3} {'ticks/s':>9} {'sim s/wall s':>13} {'floor ticks/s':>14} {'ratio':>6} " \
-          f"{'agent MB':>9} {'world MB':>9} {'rec MB':>7} {'total MB':>9}"
+    hdr = (
+        f"{'N':>3} {'ticks/s':>9} {'sim s/wall s':>13} {'floor ticks/s':>14} {'ratio':>6} "
+        f"{'agent MB':>9} {'world MB':>9} {'rec MB':>7} {'total MB':>9}"
+    )
     print(hdr)
     with tempfile.TemporaryDirectory() as td:
         for n in ns.n:
@@ -229,7 +238,9 @@ def main() -> int:
             cwd=ROOT,
         )
         wall = time.monotonic() - t0
-        print(f"formation run paper-triangle (200 s at T = 1 s), end to end: {wall:.2f} s wall (exit {r.returncode})")
+        print(
+            f"formation run paper-triangle (200 s at T = 1 s), end to end: {wall:.2f} s wall (exit {r.returncode})"
+        )
     return 0
 
 

@@ -27,6 +27,7 @@ STATUS = "status"
 SPEC = "spec"
 FAULT_EVENT = "fault_event"
 ALIVE = "alive"
+HELLO = "hello"
 
 KINDS = (
     CLOCK,
@@ -39,6 +40,7 @@ KINDS = (
     SPEC,
     FAULT_EVENT,
     ALIVE,
+    HELLO,
 )
 
 
@@ -114,6 +116,16 @@ def alive(run: str, role: str, ident: str) -> str:
     return f"{_base(run)}/alive/{check_id(role, 'role')}/{check_id(ident, 'id')}"
 
 
+def hello(run: str, ident: str) -> str:
+    """One agent's start-up handshake (Hello requests and replies)."""
+    return f"{_base(run)}/hello/{check_id(ident, 'id')}"
+
+
+def hello_all(run: str) -> str:
+    """Every agent's handshake key."""
+    return f"{_base(run)}/hello/*"
+
+
 def alive_all(run: str) -> str:
     """Every liveliness token of the run (for a liveliness subscriber or get)."""
     return f"{_base(run)}/alive/*/*"
@@ -169,6 +181,8 @@ def parse(key: str) -> tuple[str, str, str | None]:
         return run, kind, None
     if len(rest) == 3 and rest[0] == "robot" and rest[2] in _ROBOT:
         return run, _ROBOT[rest[2]], check_id(rest[1], "robot id")
+    if len(rest) == 2 and rest[0] == "hello":
+        return run, HELLO, check_id(rest[1], "id")
     if len(rest) == 3 and rest[0] == "alive":
         check_id(rest[1], "role")
         return run, ALIVE, check_id(rest[2], "id")

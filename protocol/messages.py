@@ -590,12 +590,16 @@ class Hello(Message):
     """Agent -> peers and recorder before tick 0, on its own keys: "my messages reach you".
 
     A process declares itself ready (its liveliness token) only once it has heard the hello
-    of every peer it listens to, so no tick-0 message is lost to a route not yet set up.
+    of every peer it listens to, so no tick-0 message is lost to a route not yet set up. A
+    request is answered by every agent that hears it, also mid-run: a restarted agent rejoins
+    through the same handshake. The answer proves the round trip (and that the requester's
+    subscriptions reached the peer).
     """
 
     KIND: ClassVar[str] = "hello"
     src: str
-    _CHECKS: ClassVar[dict[str, Check]] = {"src": _ident}
+    reply: bool = False  # False: a request ("answer me"); True: the answer to one
+    _CHECKS: ClassVar[dict[str, Check]] = {"src": _ident, "reply": _bool}
 
 
 MESSAGE_TYPES: tuple[type[Message], ...] = tuple(_REGISTRY.values())

@@ -16,11 +16,30 @@ SEGMENTS = [ArcSegment(40, -1 / 12), ArcSegment(30, 0), ArcSegment(40, 1 / 15), 
 SLOTS = {"f1": Slot(2.0, 4.0), "f2": Slot(-2.0, 4.0)}
 
 
-def _paper_run(gains: Gains, delayed: bool = False):
+def _paper_run(gains: Gains, delayed: bool = False, shared_error: bool = True):
     st = paper_triangle_starts()
     plan = LeaderPlan.from_schedule(st["leader"], SEGMENTS)
     fs = {"f1": st["f1"], "f2": st["f2"]}
-    return simulate(plan, fs, SLOTS, gains, Limits(), 1.0, 200.0, delayed=delayed)
+    return simulate(
+        plan, fs, SLOTS, gains, Limits(), 1.0, 200.0, delayed=delayed, shared_error=shared_error
+    )
+
+
+def _first_arc(run):
+    # Ticks before the leader leaves its first arc (s = 40 m): at a curvature switch the offset
+    # of eq 14 jumps by the geometry of the new arc (~0.5 m on radius 12 at 3.5 m behind), so a
+    # regulation time is read on the first arc, as Figs 4-7 do before their first switch.
+    return run.leader_s < SEGMENTS[0].length
+
+
+def _regulated(run, series, target, band=0.5):
+    w = _first_arc(run)
+    return settle_time(run.t[w], np.abs(series[w] - target) < band)
+
+
+def _handover(run, f):
+    m = run.modes[f]
+    return next(run.t[i] for i in range(1, len(m)) if m[i] == "SDR" and m[i - 1] == "OTR")
 
 
 def _never_ahead(run, after):
@@ -36,12 +55,19 @@ def _never_ahead(run, after):
             assert sigma <= 1e-6, (run.t[i], f, sigma)
 
 
-@pytest.mark.parametrize("delayed", [False, True])
-def test_paper_triangle_converges(delayed):
+@pytest.mark.parametrize(("delayed", "shared_error"), [(False, True), (True, True), (True, False)])
+def test_paper_triangle_converges(delayed, shared_error):
     g = Gains()
-    run = _paper_run(g, delayed)
+    run = _paper_run(g, delayed, shared_error)
+    # e(F) is inside its band from 30 s on except for one tick at two of the leader's
+    # curvature switches (measured 0.58 m at 61 s and 0.64 m at 99 s): the offsets of eq 14
+    # jump with the frame, the robots do not; it is in the band for good after 100 s.
+    k_lead = run.twists["leader"][:, 1] / np.maximum(run.twists["leader"][:, 0], 1e-9)
+    switch = np.r_[False, np.abs(np.diff(k_lead)) > 0.01]
+    near_switch = switch | np.r_[False, switch[:-1]]
+    assert run.e_F[(run.t > 30.0) & ~near_switch].max() < g.e_2
     t_band = settle_time(run.t, run.e_F < g.e_2)
-    assert t_band < 150.0  # e(F) enters its band and stays there to the end
+    assert t_band < 110.0  # e(F) enters its band and stays there to the end
     assert run.e_F[-1] < g.e_2
     assert run.min_distance.min() > 1.0
     _never_ahead(run, after=0.0)
@@ -49,29 +75,50 @@ def test_paper_triangle_converges(delayed):
         modes = [m for m in run.modes[f] if m != "ALIGN"]
         assert run.modes[f][0] == "ALIGN"
         assert modes[0] == "OTR" and "SDR" in modes  # OTR first, then hands over to SDR
+        # once handed over, SDR holds the shape; Fig. 2 returns to OTR only for single ticks
+        # (at curvature switches, where e(F) of the whole formation leaves its band)
+        after = modes[modes.index("SDR") :]
+        assert after.count("OTR") <= 4, after.count("OTR")
+        assert "OTR,OTR" not in ",".join(after)
         assert abs(run.d[f][-1] - SLOTS[f].d_q) < 0.5
         assert abs(run.l[f][-1] - SLOTS[f].l_q) < 0.5
 
 
 def test_variable_gains_regulate_d1_faster():
+    """Figs 4-5: the variable gains regulate d_1 (and d_2) earlier than k_1 = 0.02, k_2 = 0.6.
+
+    Measured (first arc, band 0.5 m): d_1 15 s vs 16 s, d_2 13 s vs 23 s (paper: d_1 48 s,
+    16 s earlier than the constant gains).
+    """
     var = _paper_run(Gains())
     const = _paper_run(Gains(variable_gains=False))
-    t_var = settle_time(var.t, np.abs(var.d["f1"] - 2.0) < 0.5)
-    t_const = settle_time(const.t, np.abs(const.d["f1"] - 2.0) < 0.5)
-    assert t_var < t_const
+    assert _regulated(var, var.d["f1"], 2.0) < _regulated(const, const.d["f1"], 2.0)
+    assert _regulated(var, var.d["f2"], -2.0) + 5.0 < _regulated(const, const.d["f2"], -2.0)
+    assert max(_regulated(var, var.d[f], SLOTS[f].d_q) for f in SLOTS) < 30.0
+
+
+def test_ratio_1_3_regulates_spacing_faster_than_8_1():
+    """Figs 6-7: r_1 : r_2 = 1 : 3 regulates the spacing earlier than 8 : 1 (paper: ~30 s).
+
+    Measured (first arc, band 0.5 m): l_1 19 s vs 29 s, l_2 19 s vs 21 s; to 0.2 m l_1 20 s vs
+    37 s, l_2 20 s vs 29 s.
+    """
+    fast = _paper_run(Gains(r_1=1.0, r_2=3.0))
+    slow = _paper_run(Gains(r_1=8.0, r_2=1.0))
+    for f in SLOTS:
+        assert _regulated(fast, fast.l[f], 4.0, 0.2) + 5.0 < _regulated(slow, slow.l[f], 4.0, 0.2)
+    assert _regulated(fast, fast.l["f1"], 4.0) + 5.0 < _regulated(slow, slow.l["f1"], 4.0)
 
 
 @pytest.mark.xfail(
     strict=True,
-    reason="measured: with these extensions r1:r2 = 1:3 does not settle the spacing of f1 "
-    "before 8:1 does on this path (see docs/control-extensions.md, open points)",
+    reason="measured: OTR hands over to SDR at 10 s (f1) and 12 s (f2), not after 30-40 s as "
+    "in Figs 6-7: f1's polar slip k_1 e/k of eq 18 nearly cancels the leader's rate and its "
+    "spacing error grows past 2/3 of the offset error within 10 s; f2's k_2 = 2 moves it fast",
 )
-def test_ratio_1_3_regulates_spacing_faster_than_8_1():
-    fast = _paper_run(Gains(r_1=1.0, r_2=3.0))
-    slow = _paper_run(Gains(r_1=8.0, r_2=1.0))
-    t_fast = settle_time(fast.t, np.abs(fast.l["f1"] - 4.0) < 0.5)
-    t_slow = settle_time(slow.t, np.abs(slow.l["f1"] - 4.0) < 0.5)
-    assert t_fast < t_slow
+def test_handover_after_30_s_as_in_figs_6_7():
+    run = _paper_run(Gains())
+    assert _handover(run, "f1") >= 30.0 and _handover(run, "f2") >= 25.0
 
 
 def _behind_start(slots, leader: Pose):

@@ -14,11 +14,13 @@ import os
 import re
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 import zenoh
 
+from tests.test_router import RouterProcess, free_port
 from world import deploy
 
 REPO = Path(__file__).resolve().parents[1]
@@ -208,3 +210,42 @@ def test_static_zenoh_configs_load_with_multicast_scouting_off(name: str) -> Non
     assert mode == name.removesuffix(".json5")
     if mode == "client":
         assert json.loads(config.get_json("connect/endpoints")) == [ROUTER]
+
+
+@needs_compose
+def test_every_formation_command_the_compose_file_uses_exists(resolved: dict) -> None:
+    from world import cli
+
+    parser = cli.build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    known = set(sub.choices)
+    used = set()
+    for service in resolved["services"].values():
+        used.add(service["command"][0])
+        test = service["healthcheck"]["test"]
+        if "formation" in test:
+            used.add(test[test.index("formation") + 1])
+    assert used - known == set(), f"commands missing from the CLI: {sorted(used - known)}"
+
+
+@pytest.mark.multiprocess
+def test_formation_router_passes_its_flags_through_the_cli() -> None:
+    """`formation router --listen E` (the compose file's router command) reaches the router."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "world.cli", "router", "--listen", endpoint],
+        cwd=REPO,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        handle = RouterProcess(proc)
+        assert endpoint in handle.wait_line("listening on")
+        assert handle.stop() == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+        assert proc.stderr is not None
+        proc.stderr.close()

@@ -9,7 +9,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from agents.core import Gains, LeaderState, Limits, Pose, Slot, Twist, wrap_angle
-from agents.geometry import formation_frame, path_coords, path_point, polar
+from agents.geometry import formation_frame, integrate_unicycle, path_coords, path_point, polar
 from agents.laws import (
     FollowerMemory,
     arc_to_point,
@@ -18,6 +18,7 @@ from agents.laws import (
     otr_gains,
     otr_printed,
     otr_target,
+    pursue,
     saturate,
     sdr_command,
     sdr_printed,
@@ -173,3 +174,56 @@ def test_otr_target_never_ahead_of_leader_eq17(x, y, yaw):
     gx, gy = otr_target(Pose(x, y, yaw), leader, Slot(2.0, 4.0), Gains(), 1.0)
     sigma_g, _ = path_coords(leader.pose, leader.curvature, gx, gy)
     assert sigma_g <= 1e-9
+
+
+def _straight_pursuit(look_ahead, y0=1.5, steps=12):
+    # A follower 1.5 m off its lateral line behind a straight leader, aligned, driven by pursue.
+    leader = Pose(0.0, 0.0, 0.0)
+    ego = Pose(-6.0, 2.0 + y0, 0.0)  # d = -3.5 (left), its line d = -2
+    headings = []
+    for _ in range(steps):
+        ls = LeaderState(leader, 0.7, 0.0, 0.0, 0.0)
+        sigma_f, _ = path_coords(leader, 0.0, ego.x, ego.y)
+        tw = pursue(ego, ls, sigma_f + 0.7, -2.0, look_ahead, 1.0)
+        x, y, yaw = integrate_unicycle(ego, tw.v, tw.omega, 1.0)
+        ego = Pose(x, y, yaw)
+        leader = Pose(leader.x + 0.7, 0.0, 0.0)
+        headings.append(ego.yaw)
+    return ego, headings
+
+
+def test_pursue_look_ahead_damps_the_one_period_arc():
+    """X10: the arc through G (look-ahead 0) alternates its heading +-2 alpha; a look-ahead
+    of 2 m brings both the lateral error and the heading to 0."""
+    ego0, h0 = _straight_pursuit(0.0)
+    flips = sum(a * b < 0 for a, b in zip(h0, h0[1:], strict=False))
+    assert flips >= 6 and abs(h0[-1]) > 0.4  # undamped alternation
+    ego2, h2 = _straight_pursuit(2.0)
+    assert abs(ego2.y - 2.0) < 0.1 and abs(h2[-1]) < 0.02
+    assert max(abs(h) for h in h2) < 1.2
+
+
+@pytest.mark.parametrize("k", [1 / 12, -1 / 12, 0.0])
+def test_sdr_extension_regulates_offset(k):
+    """X6: off its slot's parallel curve, the extended SDR closes the offset; the printed eq 21
+    (heading row to the tangent, speed to the polar ray) keeps it."""
+    v_p, slot = 0.7, Slot(-2.0, 4.0)
+    leader = Pose(0.0, 0.0, 0.0)
+    x, y = path_point(leader, k, -4.0, -3.0)  # 1 m outside the slot's offset
+    ego = Pose(x, y, wrap_angle(k * -4.0))
+    errs = []
+    for _ in range(10):
+        ls = LeaderState(leader, v_p, k * v_p, k, 0.0)
+        tw = saturate(sdr_command(ego, ls, 4.0, slot, 1.0), LIM)
+        ex, ey, eyaw = integrate_unicycle(ego, tw.v, tw.omega, 1.0)
+        ego = Pose(ex, ey, eyaw)
+        lx, ly, lyaw = integrate_unicycle(leader, v_p, k * v_p, 1.0)
+        leader = Pose(lx, ly, lyaw)
+        errs.append(abs(path_coords(leader, k, ego.x, ego.y)[1] - slot.d_q))
+    assert errs[-1] < 0.05 and max(errs) <= 1.0 + 1e-9
+
+
+def test_pursue_waits_when_ahead_of_target():
+    leader = LeaderState(Pose(0.0, 0.0, 0.0), 0.7, 0.0, 0.0, 0.0)
+    tw = pursue(Pose(-2.0, -2.0, 0.0), leader, -3.0, 2.0, 2.0, 1.0)
+    assert tw.v == 0.0 and tw.omega == pytest.approx(0.0, abs=1e-12)

@@ -59,7 +59,9 @@ def test_paper_triangle_converges_without_collisions(paper_run: Path) -> None:
     assert summary["time_to_converge"] == pytest.approx(s.time_to_converge)
 
 
-def test_logged_error_agrees_with_one_recomputed_from_the_contract_channels(paper_run: Path) -> None:
+def test_logged_error_agrees_with_one_recomputed_from_the_contract_channels(
+    paper_run: Path,
+) -> None:
     log = read_log(str(paper_run / "run.mcap"))
     specs = [m for _, m in log.channels["/formation/spec"]]
     assert specs and specs[0]["leader"] == "leader"
@@ -80,7 +82,9 @@ def test_same_seed_twice_gives_identical_world_poses(tmp_path: Path) -> None:
     runs = []
     for i in range(2):
         out = tmp_path / f"r{i}"
-        r = run_cli("run", "paper-triangle", "--seed", "3", "--duration", "60", "--out", str(out), "--quiet")
+        r = run_cli(
+            "run", "paper-triangle", "--seed", "3", "--duration", "60", "--out", str(out), "--quiet"
+        )
         assert r.returncode == 0, r.stderr
         runs.append(poses_of(read_log(str(out / "run.mcap"))))
     assert len(runs[0]) == 61
@@ -121,7 +125,9 @@ def test_killed_robot_does_not_hang_the_world_and_is_reported(tmp_path: Path) ->
     assert victim is not None, "the launcher never started robot f2"
     # let the run get going (sim time advances 25x wall), then kill the robot mid-run
     log_path = out / "logs" / "world.log"
-    while time.monotonic() < deadline and "waiting" not in (log_path.read_text() if log_path.exists() else ""):
+    while time.monotonic() < deadline and "waiting" not in (
+        log_path.read_text() if log_path.exists() else ""
+    ):
         time.sleep(0.05)
     time.sleep(2.0)  # about 50 s of simulated time at 25x: mid-run
     os.kill(victim, signal.SIGKILL)
@@ -129,7 +135,9 @@ def test_killed_robot_does_not_hang_the_world_and_is_reported(tmp_path: Path) ->
     assert p.returncode == 1
     assert "robot f2 died" in stderr
     log = read_log(str(out / "run.mcap"))
-    assert log.channels["/world/poses"][-1][0] == pytest.approx(200.0)  # the world went on to the end
+    assert log.channels["/world/poses"][-1][0] == pytest.approx(
+        200.0
+    )  # the world went on to the end
     assert "f2" in log.channels["/world/poses"][-1][1]["robots"]
 
 
@@ -157,8 +165,14 @@ def test_garbage_on_a_robot_key_is_counted_and_the_run_still_converges(tmp_path:
     procs.append(_start(["recorder", *common, "--out", str(mcap), *connect], tmp_path / "rec.log"))
     for rid in ("leader", "f1", "f2"):
         procs.append(_start(["agent", *common, "--robot", rid, *connect], tmp_path / f"{rid}.log"))
-    garbage = [b"", b"\x00\xff" * 50, b"{not json", b'{"v":1,"kind":"peer_state","x":NaN}',
-               b'{"v":99,"kind":"command"}', b"A" * 70000]
+    garbage = [
+        b"",
+        b"\x00\xff" * 50,
+        b"{not json",
+        b'{"v":1,"kind":"peer_state","x":NaN}',
+        b'{"v":99,"kind":"command"}',
+        b"A" * 70000,
+    ]
     try:
         with open_session(ZenohSettings(mode="peer", connect=(f"tcp/127.0.0.1:{port}",))) as s:
             seen = []

@@ -258,7 +258,6 @@ def test_paper_formation_converges_through_the_router(hosts: Hosts, tmp_path: Pa
             assert proc.wait(STOP_TIMEOUT * 3) == 0, _logs(tmp_path)
         summary = summarize(read_log(str(mcap)))
         assert summary.followers and sorted(summary.followers) == ["f1", "f2"]
-        print(summary)
         assert summary.time_to_converge is not None, summary
         assert summary.final_e_F is not None and summary.final_e_F <= summary.band
     finally:

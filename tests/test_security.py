@@ -118,8 +118,13 @@ def test_router_config_is_default_deny_with_one_subject_per_user(tmp_path: Path)
     assert all(rule["permission"] == "allow" for rule in acl["rules"])
     assert {s["id"] for s in acl["subjects"]} == {"world", "recorder", *ROBOTS}
     assert config["transport"]["auth"]["usrpwd"]["dictionary_file"] == "/config/credentials.txt"
-    recorder_rules = [r for r in acl["rules"] if r["id"].startswith("recorder:")]
-    assert not any("put" in r["messages"] and r["flows"] == ["ingress"] for r in recorder_rules)
+    recorder_puts = [
+        key
+        for r in acl["rules"]
+        if r["id"].startswith("recorder:") and "put" in r["messages"] and r["flows"] == ["ingress"]
+        for key in r["key_exprs"]
+    ]
+    assert recorder_puts == [keys.hello(RUN, "recorder")]  # its start handshake, nothing else
     # zenoh accepts the file as a router config.
     router.router_config(config_file=str(dep.router))
 
@@ -246,6 +251,38 @@ def test_the_recorder_hears_everything_and_can_put_nothing(deployed: Deployed) -
         assert not any(p.startswith(b"forged") for p in at_world.get(keys.command(RUN, "f1")))
 
 
+def test_declared_publishers_reach_wildcard_subscribers(deployed: Deployed) -> None:
+    """The runtime's pattern: declared (express) publishers on exact keys, subscribers on
+    wildcards (the world on every command, the recorder on everything). A publisher sends
+    only once it has learnt of a matching subscription, so the router must pass the
+    subscription's declaration on to the publisher."""
+    with ExitStack() as stack:
+        world = stack.enter_context(open_when_up(deployed.config("world")))
+        recorder = stack.enter_context(open_when_up(deployed.config("recorder")))
+        f1 = stack.enter_context(open_when_up(deployed.config("f1")))
+        # Publishers first, as when robots start before the world: subscriptions then
+        # reach the publishers as new declarations.
+        cmd = stack.enter_context(f1.declare_publisher(keys.command(RUN, "f1"), express=True))
+        truth = stack.enter_context(world.declare_publisher(keys.world_truth(RUN)))
+        status = stack.enter_context(f1.declare_publisher(keys.status(RUN, "f1")))
+        at_world, at_recorder = Inbox(), Inbox()
+        stack.enter_context(world.declare_subscriber(keys.commands_all(RUN), at_world))
+        stack.enter_context(recorder.declare_subscriber(keys.everything(RUN), at_recorder))
+
+        def all_heard() -> bool:
+            cmd.put(b"cmd")
+            truth.put(b"truth")
+            status.put(b"status")
+            return bool(
+                at_world.get(keys.command(RUN, "f1"))
+                and at_recorder.get(keys.command(RUN, "f1"))
+                and at_recorder.get(keys.world_truth(RUN))
+                and at_recorder.get(keys.status(RUN, "f1"))
+            )
+
+        wait_for(all_heard, START_TIMEOUT, "declared publishers to reach wildcard subscribers")
+
+
 def test_a_robot_cannot_subscribe_to_other_robots_commands(deployed: Deployed) -> None:
     with ExitStack() as stack:
         f1 = stack.enter_context(open_when_up(deployed.config("f1")))
@@ -347,3 +384,18 @@ def test_mutual_tls_admits_certified_clients_and_refuses_others(tmp_path: Path) 
         for config in (no_cert, other_ca, plain_tcp):
             with pytest.raises(zenoh.ZError, match="Unable to connect"):
                 zenoh.open(config)
+
+
+def test_deploy_command_generates_the_scenarios_users(tmp_path: Path) -> None:
+    out = tmp_path / "d"
+    assert deploy.main(["paper-triangle", "--out", str(out), "--run-id", "lab1"]) == 0
+    manifest = json.loads((out / deploy.MANIFEST_FILE).read_text())
+    robots, leader = deploy.scenario_robots("paper-triangle")
+    assert manifest["robots"] == robots and manifest["leader"] == leader
+    assert set(manifest["clients"]) == {"world", "recorder", *robots}
+    client = json.loads((out / manifest["clients"]["f1"]).read_text())
+    assert client["connect"]["endpoints"] == [deploy.DEFAULT_CONNECT]
+    router_cfg = json.loads((out / deploy.ROUTER_FILE).read_text())
+    assert keys.command("lab1", "f1") in json.dumps(router_cfg["access_control"])
+    assert deploy.main(["paper-triangle", "--out", str(out), "--run-id", "bad/id"]) == 2
+    assert deploy.main(["no-such-scenario", "--out", str(out)]) == 2

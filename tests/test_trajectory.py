@@ -108,3 +108,25 @@ def test_leader_follows_plan_in_closed_loop(perturb):
             worst = max(worst, math.dist((pose.x, pose.y), (ref.x, ref.y)))
     assert out.done
     assert worst < 1.0
+
+
+def test_leader_stops_gradually_at_the_end():
+    """X11: at the end of the plan the speed falls by at most ~a_stop T per period and never
+    from cruise to 0 in one period (a one-period-late follower would overshoot its slot)."""
+    start = Pose(0.0, 0.0, 0.0)
+    plan = LeaderPlan.from_schedule(start, [ArcSegment(30.0, 0.0)])
+    lim = Limits()
+    pose, mem = start, LeaderMemory.initial()
+    speeds = []
+    for _ in range(200):
+        out = leader_step(plan, pose, mem, lim, 1.0, 2.0)
+        mem = out.memory
+        if out.done:
+            break
+        speeds.append(out.twist.v)
+        x, y, yaw = integrate_unicycle(pose, out.twist.v, out.twist.omega, 1.0)
+        pose = Pose(x, y, yaw)
+    assert out.done and plan.length - out.s <= 1e-3
+    cruise = max(speeds)
+    drops = [a - b for a, b in zip(speeds, speeds[1:], strict=False)]
+    assert max(drops) <= 0.4 and speeds[-1] < 0.01 < cruise

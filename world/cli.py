@@ -38,6 +38,21 @@ def add_override_args(p: argparse.ArgumentParser) -> None:
         metavar="SPEC",
         help="cut links in a time window, e.g. leader@60-70 (repeatable)",
     )
+    g.add_argument("--corrupt", type=float, help="probability a message's bytes are corrupted")
+    g.add_argument(
+        "--kill",
+        action="append",
+        default=[],
+        metavar="ROBOT@T[-T2]",
+        help="SIGKILL a robot's process at sim time T, restart it at T2 (repeatable)",
+    )
+    g.add_argument(
+        "--freeze",
+        action="append",
+        default=[],
+        metavar="ROBOT@T-T2",
+        help="SIGSTOP a robot's process at sim time T, SIGCONT at T2 (repeatable)",
+    )
     g.add_argument(
         "--no-compensation",
         action="store_true",
@@ -48,15 +63,38 @@ def add_override_args(p: argparse.ArgumentParser) -> None:
 def override_argv(ns: argparse.Namespace) -> list[str]:
     """The override flags of ``ns`` as arguments for a child process."""
     out: list[str] = []
-    for name in ("seed", "duration", "latency", "jitter", "loss", "burst"):
+    for name in ("seed", "duration", "latency", "jitter", "loss", "burst", "corrupt"):
         val = getattr(ns, name, None)
         if val is not None:
             out += [f"--{name}", str(val)]
-    for spec in getattr(ns, "partition", []) or []:
-        out += ["--partition", spec]
+    for flag in ("partition", "kill", "freeze"):
+        for spec in getattr(ns, flag, []) or []:
+            out += [f"--{flag}", spec]
     if getattr(ns, "no_compensation", False):
         out.append("--no-compensation")
     return out
+
+
+def parse_process_fault(text: str, kind: str):
+    """``ROBOT@T`` or ``ROBOT@T-T2`` -> ProcessFault (``--kill``, ``--freeze``)."""
+    from protocol.faults import ProcessFault
+
+    form = f"--{kind} {text!r}: expected ROBOT@T or ROBOT@T-T2 (simulated seconds)"
+    robot, sep, window = text.partition("@")
+    if not sep or not robot:
+        raise ValueError(form)
+    times = window.split("-")
+    try:
+        at = float(times[0])
+        until = float(times[1]) if len(times) == 2 else None
+    except ValueError:
+        raise ValueError(form) from None
+    if len(times) > 2 or (kind == "freeze" and until is None):
+        raise ValueError(form)
+    try:
+        return ProcessFault(robot=robot, kind=kind, at=at, until=until)
+    except ValueError as e:
+        raise ValueError(f"--{kind} {text!r}: {e}") from None
 
 
 def load_with_overrides(name: str, ns: argparse.Namespace):
@@ -93,6 +131,16 @@ def load_with_overrides(name: str, ns: argparse.Namespace):
         if ns.partition:
             parts = tuple(pf.parse_partition(s) for s in ns.partition)
             fcfg = dataclasses.replace(fcfg, partitions=fcfg.partitions + parts)
+        if ns.corrupt is not None:
+            fcfg = dataclasses.replace(fcfg, links=fcfg.links + (pf.LinkFault(corrupt=ns.corrupt),))
+        procs = tuple(parse_process_fault(x, "kill") for x in ns.kill)
+        procs += tuple(parse_process_fault(x, "freeze") for x in ns.freeze)
+        ids = {r.id for r in sc.robots}
+        for f in procs:
+            if f.robot not in ids:
+                raise ValueError(f"--{f.kind} {f.robot}: no such robot ({', '.join(sorted(ids))})")
+        if procs:
+            fcfg = dataclasses.replace(fcfg, processes=fcfg.processes + procs)
     except ValueError as e:
         raise CliError(str(e)) from None
     if ns.no_compensation:
@@ -107,10 +155,27 @@ def load_with_overrides(name: str, ns: argparse.Namespace):
     return sc
 
 
+CONNECT_RETRY = (
+    30.0  # [s wall] a client retries its router for this long (containers start in any order)
+)
+
+
 def _session(ns: argparse.Namespace):
+    import time
+
+    import zenoh
+
     from protocol.session import open_session, settings_from_args
 
-    return open_session(settings_from_args(ns))
+    settings = settings_from_args(ns)
+    deadline = time.monotonic() + CONNECT_RETRY
+    while True:
+        try:
+            return open_session(settings)
+        except zenoh.ZError as e:
+            if settings.mode != "client" or time.monotonic() > deadline:
+                raise CliError(f"cannot open a zenoh session ({settings.mode}): {e}") from None
+            time.sleep(0.2)
 
 
 def _setup_logging(verbose: bool = False) -> None:
@@ -185,17 +250,6 @@ def cmd_scenarios(ns: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_passthrough(module: str):
-    """Subcommands whose module has its own ``main(argv) -> int``."""
-
-    def run(ns: argparse.Namespace) -> int:
-        import importlib
-
-        return importlib.import_module(module).main(ns.rest)
-
-    return run
-
-
 def build_parser() -> argparse.ArgumentParser:
     from protocol.session import add_zenoh_args
 
@@ -250,20 +304,39 @@ def build_parser() -> argparse.ArgumentParser:
     add_zenoh_args(c)
     c.set_defaults(func=cmd_recorder)
 
-    for name, module, helptext in (
-        ("review", "world.review", "figures and summary from MCAP logs"),
-        ("router", "world.router", "a zenoh router from the Python package"),
-        ("deploy", "world.deploy", "router config with auth and ACL for a scenario"),
-        ("paper", "world.paper", "the paper's experiments through the real system"),
-        ("sweep", "world.sweep", "robustness sweep over latency x loss"),
+    for name, helptext in (
+        ("review", "figures and summary from MCAP logs"),
+        ("paper", "the paper's experiments through the real system"),
+        ("sweep", "robustness sweep over latency x loss"),
+        ("router", "a zenoh router from the Python package"),
+        ("deploy", "router config with auth and ACL for a scenario"),
+        ("health", "healthcheck: is a process's liveliness token seen (containers)"),
     ):
-        x = sub.add_parser(name, help=helptext, add_help=False)
-        x.add_argument("rest", nargs=argparse.REMAINDER)
-        x.set_defaults(func=cmd_passthrough(module))
+        sub.add_parser(name, help=f"{helptext} (see `formation {name} --help`)")
     return p
 
 
+PASSTHROUGH = {
+    "review": "world.review",
+    "router": "world.router",
+    "deploy": "world.deploy",
+    "paper": "world.paper",
+    "sweep": "world.sweep",
+}
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in PASSTHROUGH or argv[:1] == ["health"]:
+        # these tools parse their own arguments (flags included)
+        import importlib
+
+        _setup_logging("-v" in argv[1:])
+        if argv[0] == "health":
+            from world.deploy import health_main
+
+            return int(health_main(argv[1:]) or 0)
+        return int(importlib.import_module(PASSTHROUGH[argv[0]]).main(argv[1:]) or 0)
     parser = build_parser()
     ns = parser.parse_args(argv)
     if not getattr(ns, "func", None):

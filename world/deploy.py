@@ -11,7 +11,8 @@ process (the world, the recorder, one per robot):
   command (the leader also the leader state and the formation spec) and fault events; it may
   subscribe to the clock, world events, the leader's state, the spec and its peers' states.
   The world alone puts the clock, the ground truth and world events, and subscribes to the
-  commands. The recorder may only subscribe (to every key of the run). Every process may
+  commands. The recorder only subscribes (to every key of the run), but for its own hello
+  request of the start handshake. Every process may put its own hello, hear every hello,
   declare its own liveliness token and watch the run's tokens.
 - optionally, mutual TLS (``transport.link.tls`` with ``enable_mtls`` on both sides) with
   certificates such as ``docker/make-certs.sh`` makes: ``ca.pem``, ``router.pem/.key`` and
@@ -111,8 +112,10 @@ def principals(run_id: str, robots: Sequence[str], leader: str) -> list[Principa
             keys.world_truth(run_id),
             keys.world_event(run_id),
             keys.fault_event(run_id),
+            keys.hello(run_id, WORLD_USER),
         ),
         subscribes=(
+            keys.hello_all(run_id),
             keys.commands_all(run_id),
             keys.statuses_all(run_id),
             keys.spec(run_id),
@@ -123,7 +126,8 @@ def principals(run_id: str, robots: Sequence[str], leader: str) -> list[Principa
     recorder = Principal(
         user=RECORDER_USER,
         role=RECORDER_ROLE,
-        puts=(),
+        # Its hello request only (the start handshake): no data that a robot acts on.
+        puts=(keys.hello(run_id, RECORDER_USER),),
         subscribes=(keys.everything(run_id),),
         token=keys.alive(run_id, RECORDER_ROLE, RECORDER_USER),
     )
@@ -134,6 +138,7 @@ def principals(run_id: str, robots: Sequence[str], leader: str) -> list[Principa
             keys.status(run_id, robot),
             keys.command(run_id, robot),
             keys.fault_event(run_id),
+            keys.hello(run_id, robot),
         ]
         if robot == leader:
             puts += [keys.leader_state(run_id), keys.spec(run_id)]
@@ -143,6 +148,7 @@ def principals(run_id: str, robots: Sequence[str], leader: str) -> list[Principa
             keys.leader_state(run_id),
             keys.spec(run_id),
             keys.states_all(run_id),
+            keys.hello_all(run_id),
         )
         out.append(
             Principal(
@@ -168,12 +174,16 @@ def access_control(run_id: str, users: Iterable[Principal]) -> dict:
     subjects: list[dict] = []
     policies: list[dict] = []
     everyone_alive = [keys.alive_all(run_id)]
+    run_all = [keys.everything(run_id)]
     for p in users:
         grants: list[tuple[str, str, list[str], Sequence[str]]] = []
         if p.puts:
             grants.append(("put", "ingress", ["put"], p.puts))
-            # Tells the publisher where subscribers are (writer-side filtering).
-            grants.append(("put-interest", "egress", ["declare_subscriber"], p.puts))
+            # A publisher sends only once it knows of a matching subscription, and a rule
+            # matches a declaration only when it includes the declared key: the world's
+            # `robot/*/cmd` or the recorder's `**` must reach the robots whole. Knowing what
+            # others subscribe to grants no write.
+            grants.append(("learn-subscribers", "egress", ["declare_subscriber"], run_all))
         if p.subscribes:
             grants.append(("subscribe", "ingress", ["declare_subscriber"], p.subscribes))
             grants.append(("receive", "egress", ["put"], p.subscribes))
@@ -375,9 +385,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """``formation deploy SCENARIO --out DIR [--run-id ID] [--connect E] [--tls-dir DIR]``."""
     args = parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    robots, leader = scenario_robots(args.scenario)
     tls = TlsFiles(ca=f"{args.tls_dir}/ca.pem", directory=args.tls_dir) if args.tls_dir else None
     try:
+        robots, leader = scenario_robots(args.scenario)
         dep = generate(
             args.run_id,
             robots,
@@ -389,7 +399,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             mount=args.mount,
             tls=tls,
         )
-    except (ValueError, keys.KeyExprError) as exc:
+    except (ValueError, OSError) as exc:  # ScenarioError and KeyExprError are ValueErrors
         log.error("cannot deploy %s: %s", args.scenario, exc)
         return 2
     log.info("router config %s; client configs in %s", dep.router, dep.router.parent / CLIENTS_DIR)

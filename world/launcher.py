@@ -37,6 +37,17 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def wait_listening(port: int, world: Child, timeout: float) -> bool:
+    """Whether the world's router accepts TCP connections on loopback ``port`` in time."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and world.alive():
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return True
+        time.sleep(0.01)
+    return False
+
+
 def run_id_for(name: str, seed: int) -> str:
     base = re.sub(r"[^A-Za-z0-9_-]", "-", name)[:40]
     return f"{base}-{seed}-{secrets.token_hex(3)}"
@@ -97,8 +108,11 @@ def launch(sc, ns) -> int:
         mcap_path.unlink()
     run = run_id_for(sc.name, seed)
     port = free_port()
-    listen = ["--mode", "peer", "--listen", f"tcp/127.0.0.1:{port}"]
-    connect = ["--mode", "peer", "--connect", f"tcp/127.0.0.1:{port}"]
+    # The world's session is the run's router (zenoh routes in its own threads, outside the
+    # GIL); every other process is a client of it. A peer mesh without multicast needs every
+    # pair of peers to meet through gossip, which sometimes leaves a pair unlinked.
+    listen = ["--mode", "router", "--listen", f"tcp/127.0.0.1:{port}"]
+    connect = ["--mode", "client", "--connect", f"tcp/127.0.0.1:{port}"]
     scen_arg = sc.source[len("builtin:") :] if sc.source.startswith("builtin:") else sc.source
     common = [scen_arg, "--run-id", run, *override_argv(ns)]
     base = [sys.executable, "-m", "world.cli"]
@@ -135,13 +149,21 @@ def launch(sc, ns) -> int:
     t_start = time.monotonic()
     log.info("run %s: %s, seed %d, %d robots -> %s", run, sc.name, seed, len(sc.robots), out)
     children["world"].start(env)
+    if not wait_listening(port, children["world"], 30.0):
+        _finish(children, True)
+        print(
+            f"formation: run failed: the world never listened on port {port}; "
+            f"see {children['world'].log_path}",
+            file=sys.stderr,
+        )
+        return 1
     for name, c in children.items():
         if name != "world":
             c.start(env)
     reason = None
     deaths: list[str] = []
     try:
-        session = open_session(ZenohSettings(mode="peer", connect=(f"tcp/127.0.0.1:{port}",)))
+        session = open_session(ZenohSettings(mode="client", connect=(f"tcp/127.0.0.1:{port}",)))
     except zenoh.ZError as e:  # pragma: no cover - the world's listener is not up yet
         reason = f"cannot open a zenoh session: {e}"
         session = None
@@ -168,7 +190,13 @@ def launch(sc, ns) -> int:
                 _process_fault(children, kind, rid, env)
             for r in sc.robots:
                 c = children[r.id]
-                if not c.alive() and not c.expected_exit and not c.reported and not prog.ended:
+                # an agent leaves with exit 0 only at the world's end (or on SIGINT)
+                if (
+                    not c.alive()
+                    and c.proc.returncode != 0
+                    and not c.expected_exit
+                    and not c.reported
+                ):
                     c.reported = True
                     msg = f"robot {r.id} died (exit {c.proc.returncode}) at t={prog.t:.1f} s"
                     deaths.append(msg)

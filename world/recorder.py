@@ -221,27 +221,27 @@ def main(cfg: RecorderConfig, session) -> int:
         derive = Derive(writer, sc)
         run = cfg.run_id
         sub = session.declare_subscriber(keys.everything(run), on_sample)
-        # ready once the hello of every robot has come: no robot's tick-0 message is lost
+        # ready once every robot has answered its hello request: no tick-0 message is lost
         robots = {r.id for r in sc.robots}
         heard: set[str] = set()
+        pub_hello = session.declare_publisher(keys.hello(run, "recorder"))
+        request = messages.Hello(src="recorder").encode()
         deadline = time.monotonic() + cfg.idle_timeout
         while not robots <= heard and not stop.is_set() and time.monotonic() < deadline:
+            pub_hello.put(request)
             with cond:
                 if not box:
-                    cond.wait(0.05)
-            while box:
-                key, raw = box[0]
+                    cond.wait(0.02)
+            while box and not robots <= heard:
+                key, raw = box.popleft()
                 try:
                     msg = messages.decode(raw)
                 except messages.ProtocolError:
-                    msg = None
+                    continue
                 if isinstance(msg, messages.Hello):
                     heard.add(msg.src)
-                    box.popleft()
-                else:
-                    break
-            if box:
-                break  # the run has started: record from here
+        if not robots <= heard:
+            log.warning("recorder: no hello from %s", sorted(robots - heard))
         token = session.liveliness().declare_token(keys.alive(run, "recorder", "recorder"))
         log.info("recorder: writing %s for run %s", cfg.out, run)
         last = time.monotonic()

@@ -1,0 +1,198 @@
+"""``formation paper``: scenario variants, the measures, and the table built from real runs."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from world import paper
+from world.scenario import load_scenario
+
+CLAIM_IDS = [
+    "1a", "1b", "1c", "2a", "2b", "3a", "3b", "4a", "4b", "4c",
+    "5a", "5b", "5c", "5d", "5e", "6a", "6b", "7a", "7b", "7c",
+]  # fmt: skip
+
+
+def _same_but(variant, base, **changed):
+    """``variant`` equals ``base`` with ``changed`` fields (source and text aside)."""
+    want = dataclasses.replace(base, **changed, source=variant.source, text=variant.text)
+    assert variant == want
+
+
+# -- scenario variants ------------------------------------------------------------------------
+
+
+def test_variants_load_and_differ_as_intended(tmp_path: Path) -> None:
+    exps = paper.experiments(baselines=True)
+    paths = paper.write_variants(exps, tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(f"{e.name}.toml" for e in exps)
+    for e in exps:
+        v = load_scenario(str(paths[e.name]))
+        base = load_scenario(e.base)
+        control = dataclasses.replace(base.control, **dict(e.control))
+        robots = tuple(
+            dataclasses.replace(r, law=e.law) if e.law and r.role == "follower" else r
+            for r in base.robots
+        )
+        _same_but(v, base, control=control, robots=robots)
+    const = load_scenario(str(paths["triangle-constant"])).control
+    assert (const.variable_gains, const.k_1, const.k_2) == (False, 0.02, 0.6)
+    fast = load_scenario(str(paths["triangle-r1to3"])).control
+    slow = load_scenario(str(paths["triangle-r8to1"])).control
+    assert (fast.r_1, fast.r_2, slow.r_1, slow.r_2) == (1.0, 3.0, 8.0, 1.0)
+    desai = load_scenario(str(paths["narrow-desai-faults"]))
+    assert [r.law for r in desai.robots] == ["paper", "desai"]  # the leader keeps its law
+    assert paper.experiments(baselines=True)[0].faults is False
+    assert {e.faults for e in exps if e.name.endswith("-faults")} == {True}
+
+
+def test_quick_variants_shorten_and_drop_late_shape_changes(tmp_path: Path) -> None:
+    exps = [e for e in paper.experiments() if e.base == paper.NARROW]
+    v = load_scenario(str(paper.write_variants(exps, tmp_path, quick=True)["narrow"]))
+    base = load_scenario(paper.NARROW)
+    duration = paper.QUICK_DURATION[paper.NARROW]
+    kept = tuple(c for c in base.formation.changes if c.t < duration)
+    assert 0 < len(kept) < len(base.formation.changes)
+    _same_but(
+        v, base, duration=duration, formation=dataclasses.replace(base.formation, changes=kept)
+    )
+
+
+def test_variant_keeps_the_file_text_and_says_what_changed() -> None:
+    exp = paper.Experiment("x", paper.TRIANGLE, "x", control=paper.CONSTANT_GAINS)
+    base = paper.builtin_text(paper.TRIANGLE)
+    text = paper.variant_text(base, exp)
+    assert text.startswith("# Written by `formation paper` (x): builtin:paper-triangle")
+    assert "variable_gains = false" in text
+    kept = [ln for ln in base.splitlines() if ln.startswith("#")]
+    assert all(ln in text.splitlines() for ln in kept)  # the file's comments survive
+
+
+def test_variant_edit_that_goes_astray_is_refused() -> None:
+    # [control] given inline at the top level: a [control] table cannot be added beside it
+    text = 'name = "x"\nduration = 10.0\ncontrol = { k_l = 2.0 }\n'
+    exp = paper.Experiment("x", "x", "x", control=(("k_1", 0.5),))
+    with pytest.raises(paper.VariantError):
+        paper.variant_text(text, exp)
+
+
+def test_set_table_appends_a_missing_table_and_replaces_keys() -> None:
+    text = 'a = 1\n\n[control]\nk_1 = 0.1  # old\n\n[[robots]]\nid = "r"\n'
+    out = paper.set_table(text, "control", {"k_1": 0.3, "r_2": 3.0}, "why")
+    import tomllib
+
+    got = tomllib.loads(out)
+    assert got["control"] == {"k_1": 0.3, "r_2": 3.0}
+    assert got["robots"] == [{"id": "r"}]
+    out2 = paper.set_table('a = 1\n[[robots]]\nid = "r"\n', "sensing", {"x": True}, "why")
+    assert tomllib.loads(out2)["sensing"] == {"x": True}
+
+
+# -- the measures -----------------------------------------------------------------------------
+
+
+def test_settling_time_is_the_start_of_the_last_stay_within_the_bound() -> None:
+    t = [0.0, 1.0, 2.0, 3.0, 4.0, 5.0]
+    assert paper.settling_time(t, [3, 0.1, 2, 0.2, 0.3, 0.1], 0.5) == 3.0
+    assert paper.settling_time(t, [0.1] * 6, 0.5) == 0.0
+    assert paper.settling_time(t, [3, 0.1, 0.1, 0.1, 0.1, 2], 0.5) is None
+    # only up to t_end: the late excursion after the leader's arrival does not count
+    assert paper.settling_time(t, [3, 0.1, 0.1, 0.1, 0.1, 2], 0.5, t_end=4.0) == 1.0
+    assert paper.settling_time(t, [3, 0.1, math.nan, 0.1, 0.1, 0.1], 0.5) == 3.0
+    assert paper.settling_time([], [], 0.5) is None
+
+
+def test_window_mean_switches_and_handovers() -> None:
+    t = [0.0, 1.0, 2.0, 3.0]
+    assert paper.window_mean(t, [1.0, 2.0, 3.0, math.nan], 1.0, 3.0) == 2.5
+    assert paper.window_mean(t, [1.0] * 4, 5.0, 6.0) is None
+    segs = [(0, 1, "WAIT"), (1, 3, "ALIGN"), (3, 7, "OTR"), (7, 9, "SDR"), (9, 10, "OTR"),
+            (10, 20, "SDR")]  # fmt: skip
+    assert paper.first_regulation(segs) == "OTR"
+    assert paper.handovers(segs) == (7, 10)
+    assert paper.mode_switches(segs, 0, 20) == 3
+    assert paper.mode_switches(segs, 8, 9.5) == 1
+    assert paper.handovers([(0, 5, "SDR")]) == (None, None)
+
+
+def test_leader_arrival_and_passage_span() -> None:
+    assert paper.leader_arrival([0, 1, 2, 3], [0.0, 0.8, 0.5, 0.01]) == 2
+    assert paper.leader_arrival([0, 1], [0.0, 0.0]) is None
+    assert paper.passage_span(load_scenario(paper.NARROW).obstacles) == (95.0, 105.0)
+    assert paper.passage_span(load_scenario(paper.TRIANGLE).obstacles) is None
+
+
+def test_claims_of_failed_runs_are_not_measured() -> None:
+    rows = paper.build_claims({})
+    assert [r.id for r in rows] == CLAIM_IDS
+    assert {r.verdict for r in rows} == {paper.NOT_MEASURED}
+    assert all(r.measured.startswith("run failed") for r in rows)
+
+
+# -- the table from real runs (processes over zenoh, the pymunk world) ------------------------
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory) -> tuple[int, Path]:
+    out = tmp_path_factory.mktemp("paper")
+    rc = paper.main(["--out", str(out), "--quick", "--baselines", "--jobs", "2"])
+    return rc, out
+
+
+@pytest.mark.slow
+@pytest.mark.multiprocess
+def test_quick_paper_writes_every_claim_with_a_verdict(quick_run) -> None:
+    rc, out = quick_run
+    assert rc == 0
+    data = json.loads((out / "paper.json").read_text())
+    rows = {r["id"]: r for r in data["claims"]}
+    assert list(rows) == CLAIM_IDS
+    for r in data["claims"]:
+        assert r["verdict"] in (paper.AGREES, paper.DIFFERS, paper.NOT_MEASURED), r
+        assert r["paper"] and r["measured"] and r["criterion"], r
+        assert not r["measured"].startswith("run failed"), r
+    assert data["differs"] == [r["id"] for r in data["claims"] if r["verdict"] == paper.DIFFERS]
+    md = (out / "paper.md").read_text()
+    assert all(f"| {i} " in md for i in CLAIM_IDS)
+    laws = {(b["law"], b["faults"] != "none") for b in data["baselines"]}
+    assert laws == {(law, f) for law in paper.LAWS for f in (False, True)}
+    assert all(b["ok"] for b in data["baselines"])
+    for figs in data["figures"].values():
+        for p in figs.values():
+            assert Path(p).stat().st_size > 1000
+    assert {"gains", "ratio", "triangle", "passages", "baselines-triangle"} <= set(data["figures"])
+
+
+@pytest.mark.slow
+@pytest.mark.multiprocess
+def test_quick_paper_values_come_from_the_logs(quick_run) -> None:
+    """The table's figures agree with the run's own summary and with e(F) recomputed from
+    /world/poses alone (world.metrics.recompute_error)."""
+    from world import metrics
+    from world.mcaplog import read_log
+
+    rc, out = quick_run
+    data = json.loads((out / "paper.json").read_text())
+    rows = {r["id"]: r for r in data["claims"]}
+    summary = json.loads((out / "runs" / "narrow" / "summary.json").read_text())
+    assert rows["5c"]["values"]["robot_robot"] == summary["collisions_robot_robot"]
+    assert rows["5c"]["values"]["robot_obstacle"] == summary["collisions_robot_obstacle"]
+    assert (rows["5c"]["verdict"] == paper.AGREES) == (summary["collisions"] == 0)
+    rl = read_log(str(out / "runs" / "triangle-variable" / "run.mcap"), exclude=("/wire/",))
+    series = metrics.recompute_error(rl)
+    t_eval = data["runs"]["triangle-variable"]["t_eval"]
+    band = rows["7a"]["values"]["band"]
+    t = [s[0] for s in series]
+    e = [s[1] for s in series]
+    tc = paper.settling_time(t, e, band, t_eval)
+    assert rows["7a"]["values"]["time_to_converge"] == pytest.approx(tc, abs=1.0)
+    assert (rows["7a"]["verdict"] == paper.AGREES) == (tc is not None)
+    # baselines: the paper's own no-fault row is the triangle-variable run
+    b = next(r for r in data["baselines"] if r["law"] == "paper" and r["faults"] == "none")
+    assert b["run"] == "triangle-variable"
+    assert b["time_to_converge"] == rows["7a"]["values"]["time_to_converge"]
