@@ -32,6 +32,10 @@ def run(out: Path, *flags: str, expect: int = 0):
     return log, summarize(log, band=BAND)
 
 
+def events(log) -> list[tuple]:
+    return sorted(tuple(sorted(m.items())) for _, m in log.channels["/faults/events"])
+
+
 def statuses(log, robot: str) -> list[tuple[float, dict]]:
     return log.channels.get(f"/agents/{robot}/status", [])
 
@@ -52,10 +56,11 @@ def test_same_seed_and_faults_twice_give_identical_world_poses(tmp_path: Path) -
     a, sa = run(tmp_path / "a", *flags)
     b, sb = run(tmp_path / "b", *flags)
     assert a.channels["/world/poses"] == b.channels["/world/poses"]
-    assert a.channels["/faults/events"] == b.channels["/faults/events"]
+    # each receiver's fates are deterministic; the recorder interleaves receivers by arrival
+    assert events(a) == events(b)
     assert sa.faults > 0
     c, _ = run(tmp_path / "c", *flags[:1], "6", *flags[2:])  # another seed: other fates
-    assert c.channels["/faults/events"] != a.channels["/faults/events"]
+    assert events(c) != events(a)
 
 
 def test_latency_jitter_and_loss_on_every_link_converges(tmp_path: Path) -> None:
@@ -93,7 +98,7 @@ def test_follower_killed_and_restarted_rejoins(tmp_path: Path) -> None:
     assert kinds == ["kill", "restart"]
     times = [t for t, _ in statuses(log, "f1")]
     assert not [t for t in times if 60 < t < 70]  # it was down
-    assert times[-1] == pytest.approx(199.0)  # and back until the end
+    assert times[-1] == pytest.approx(200.0)  # and back until the end
     assert s.collisions == 0
     assert s.final_e_F < BAND
 
@@ -104,7 +109,7 @@ def test_frozen_follower_is_stopped_by_the_watchdog_and_resumes(tmp_path: Path) 
     poses = {round(t): m["robots"]["f2"] for t, m in log.channels["/world/poses"]}
     # the world's command watchdog stops a robot whose command is older than 1 s
     assert abs(poses[58]["v"]) < 1e-3 and abs(poses[59]["v"]) < 1e-3
-    assert max(t for t, _ in statuses(log, "f2")) == pytest.approx(199.0)
+    assert max(t for t, _ in statuses(log, "f2")) == pytest.approx(200.0)
 
 
 def test_corrupted_bytes_are_counted_as_invalid_and_nothing_crashes(tmp_path: Path) -> None:

@@ -107,6 +107,18 @@ def test_settling_time_is_the_start_of_the_last_stay_within_the_bound() -> None:
     assert paper.settling_time([], [], 0.5) is None
 
 
+def test_first_hold_is_the_first_stay_of_at_least_the_hold() -> None:
+    t = [float(i) for i in range(10)]
+    err = [3, 0.1, 0.1, 2, 0.1, 0.1, 0.1, 0.1, 3, 0.1]
+    assert paper.first_hold(t, err, 0.5, 3.0, t_end=9.0) == 4.0
+    # no stay of 5 s; the last one (9 s) runs into the end of the window, so it counts
+    assert paper.first_hold(t, err, 0.5, 5.0, t_end=9.0) == 9.0
+    assert paper.first_hold(t, [*err[:-1], 3], 0.5, 5.0, t_end=9.0) is None
+    # a stay cut short by the leader's arrival counts as held
+    assert paper.first_hold(t, err, 0.5, 5.0, t_end=7.0) == 4.0
+    assert paper.first_hold(t, [math.nan] * 10, 0.5, 1.0, t_end=9.0) is None
+
+
 def test_window_mean_switches_and_handovers() -> None:
     t = [0.0, 1.0, 2.0, 3.0]
     assert paper.window_mean(t, [1.0, 2.0, 3.0, math.nan], 1.0, 3.0) == 2.5
@@ -179,6 +191,8 @@ def test_quick_paper_values_come_from_the_logs(quick_run) -> None:
     rc, out = quick_run
     data = json.loads((out / "paper.json").read_text())
     rows = {r["id"]: r for r in data["claims"]}
+    scen = load_scenario(str(out / "scenarios" / "triangle-variable.toml"))
+    assert paper.check_run(str(out / "runs" / "triangle-variable" / "run.mcap"), scen) is None
     summary = json.loads((out / "runs" / "narrow" / "summary.json").read_text())
     assert rows["5c"]["values"]["robot_robot"] == summary["collisions_robot_robot"]
     assert rows["5c"]["values"]["robot_obstacle"] == summary["collisions_robot_obstacle"]

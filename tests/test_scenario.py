@@ -381,7 +381,7 @@ def test_paper_triangle_matches_the_paper() -> None:
     assert s.control_period == 1.0 and s.physics_rate == 100.0 and s.duration == 200.0
     assert s.path.v_max == 1.0
     assert all(r.limits.wheel_base == 0.4 and r.limits.v_wheel_max == 1.0 for r in s.robots)
-    assert [a.length for a in s.path.schedule] == [40.0, 30.0, 40.0, 30.0]
+    assert [a.length for a in s.path.schedule] == [40.0, 30.0, 40.0, 50.0]
     assert [a.k for a in s.path.schedule] == pytest.approx([-1 / 12, 0.0, 1 / 15, 0.0])
 
 

@@ -55,7 +55,8 @@ FAULT_FLAGS = ("--latency", "0.3", "--jitter", "0.1", "--loss", "0.2")
 FAULT_TEXT = "latency 0.3 s + U(0, 0.1) s jitter, loss 0.2 on every agent link"
 
 # -- how they are measured (docs/paper-comparison.md) ---------------------------------------
-REG_TOL = 0.5  # [m] "regulated": |x - x_q| <= REG_TOL from then on, until the leader arrives
+REG_TOL = 0.5  # [m] "regulated": |x - x_q| <= REG_TOL ...
+REG_HOLD = 20.0  # [s] ... for at least REG_HOLD from then on (docs/paper-comparison.md)
 STEADY_WINDOW = 20.0  # [s] steady values: mean over the last 20 s before the leader arrives
 V_MOVING = 0.05  # [m/s] the leader has arrived once its speed stays below this
 # --quick: shorter runs [s] (the narrow passage's recovery at 170 s falls outside: row 5e)
@@ -316,10 +317,17 @@ class Runner:
     """Runs experiments as subprocesses, ``jobs`` at a time; a failed run is run again up to
     ``retries`` times (each failure is kept in its result); stops them on request."""
 
-    def __init__(self, jobs: int, timeout: float = RUN_TIMEOUT, retries: int = 1) -> None:
+    def __init__(
+        self,
+        jobs: int,
+        timeout: float = RUN_TIMEOUT,
+        retries: int = 1,
+        check: Callable[[RunResult], str | None] | None = None,
+    ) -> None:
         self.jobs = jobs
         self.timeout = timeout
         self.retries = retries
+        self.check = check  # a completed run's log -> what is wrong with it, or None
         self._lock = threading.Lock()
         self._live: set[subprocess.Popen] = set()
         self._stopping = threading.Event()
@@ -363,6 +371,8 @@ class Runner:
             res.error = f"formation run exited {res.exit} (see {run_dir / 'paper-run.log'})"
         if res.error is None and not Path(res.mcap).is_file():
             res.error = "no MCAP log was written"
+        if res.error is None and self.check is not None:
+            res.error = self.check(res)
         log.info("%s: %s in %.1f s", exp.name, res.error or "ok", res.wall_s)
         return res
 
@@ -448,6 +458,28 @@ def leader_arrival(times: Sequence[float], speeds: Sequence[float]) -> float | N
         if abs(v) >= V_MOVING:
             last = t
     return last
+
+
+def check_run(mcap: str, scenario: Any) -> str | None:
+    """What makes a completed run unusable, or None: a robot that never sent a status, or a
+    leader that never moved (the world ran, but the robots did not take part)."""
+    from world import metrics
+    from world.mcaplog import read_log
+
+    rl = read_log(mcap, exclude=("/wire/",))
+    silent = [
+        r.id
+        for r in scenario.robots
+        if not rl.channels.get(f"{metrics.STATUS_PREFIX}{r.id}{metrics.STATUS_SUFFIX}")
+    ]
+    if silent:
+        return f"no status from {', '.join(silent)} in the log"
+    leader = scenario.leader or next(r.id for r in scenario.robots if r.role == "leader")
+    _, msgs = rl.series(metrics.POSES)
+    speeds = [m["robots"][leader]["v"] for m in msgs if leader in m["robots"]]
+    if leader_arrival(range(len(speeds)), speeds) is None:
+        return "the leader never moved"
+    return None
 
 
 def measure(result: RunResult, scenario: Any) -> Measured:
@@ -623,15 +655,47 @@ def _need(ms: Mapping[str, Measured | None], *names: str) -> str | None:
     return f"run failed: {', '.join(bad)}" if bad else None
 
 
+def first_hold(
+    t: Sequence[float], err: Sequence[float], bound: float, hold: float, t_end: float
+) -> float | None:
+    """First sample time [s] from which ``err <= bound`` holds for at least ``hold`` [s]
+    (at every sample up to ``t_end``, if that comes first); None if never."""
+    start = None
+    for ti, e in zip(t, err, strict=True):
+        if ti > t_end + 1e-9:
+            break
+        if e <= bound:
+            if start is None:
+                start = ti
+            if ti - start >= hold - 1e-9:
+                return start
+        else:
+            start = None
+    return start if start is not None and t_end - start < hold else None
+
+
 def _reg_time(m: Measured, f: str, what: str) -> float | None:
+    """Regulated: |x - x_q| <= REG_TOL for at least REG_HOLD (or until the leader arrives)."""
+    x, xq = (m.d[f], m.d_q[f]) if what == "d" else (m.l[f], m.l_q[f])
+    return first_hold(m.t, abs_error(x, xq), REG_TOL, REG_HOLD, m.t_eval)
+
+
+def _reg_final(m: Measured, f: str, what: str) -> float | None:
+    """|x - x_q| <= REG_TOL from then on until the leader arrives."""
     x, xq = (m.d[f], m.d_q[f]) if what == "d" else (m.l[f], m.l_q[f])
     return settling_time(m.t, abs_error(x, xq), REG_TOL, m.t_eval)
+
+
+def _diff_text(delta: float | None, pos: str, neg: str) -> str:
+    if delta is None:
+        return "-"
+    return f"{_s(delta)} {pos}" if delta >= 0 else f"{_s(-delta)} {neg}"
 
 
 def claims_gains(ms: Mapping[str, Measured | None]) -> list[Row]:
     """Figs 4-5: d_i regulated earlier with variable than with constant gains (rows 1a-1c)."""
     v, c = "triangle-variable", "triangle-constant"
-    reg = f"|d_i - d_iq| <= {REG_TOL:g} m from then on until the leader arrives"
+    reg = f"|d_i - d_iq| <= {REG_TOL:g} m for >= {REG_HOLD:g} s (or until the leader arrives)"
     rows = [
         Row(
             "1a",
@@ -668,7 +732,10 @@ def claims_gains(ms: Mapping[str, Measured | None]) -> list[Row]:
         t1v = _reg_time(mv, mv.followers[0], "d")
         rows[0].measured = f"{_s(t1v)}"
         rows[0].verdict = _verdict(_within(t1v, 48.0, 12.0))
-        rows[0].values = {"t_reg_variable": t1v}
+        rows[0].values = {
+            "t_reg_variable": t1v,
+            "t_final_variable": _reg_final(mv, mv.followers[0], "d"),
+        }
     why = _need(ms, v, c)
     if why:
         return [rows[0], *(_missing(r, why) for r in rows[1:])]
@@ -676,10 +743,16 @@ def claims_gains(ms: Mapping[str, Measured | None]) -> list[Row]:
         tv, tc = _reg_time(mv, f, "d"), _reg_time(mc, f, "d")
         delay = tc - tv if tv is not None and tc is not None else None
         row.measured = (
-            f"{_s(delay)} later" if delay is not None else "-"
-        ) + f" (variable {_s(tv)}, constant {_s(tc)})"
+            _diff_text(delay, "later", "earlier") + f" (variable {_s(tv)}, constant {_s(tc)})"
+        )
         row.verdict = _verdict(_within(delay, 16.0, 8.0))
-        row.values = {"t_reg_variable": tv, "t_reg_constant": tc, "delay": delay}
+        row.values = {
+            "t_reg_variable": tv,
+            "t_reg_constant": tc,
+            "delay": delay,
+            "t_final_variable": _reg_final(mv, f, "d"),
+            "t_final_constant": _reg_final(mc, f, "d"),
+        }
     return rows
 
 
@@ -725,7 +798,8 @@ def claims_ratio(ms: Mapping[str, Measured | None]) -> list[Row]:
             "~30 s sooner",
             "",
             "",
-            f"regulated: |l_{i} - l_q| <= {REG_TOL:g} m from then on until the leader arrives; "
+            f"regulated: |l_{i} - l_q| <= {REG_TOL:g} m for >= {REG_HOLD:g} s (or until the "
+            "leader arrives); "
             "gain = t_reg(8:1) - t_reg(1:3); agrees if within 30 +/- 15 s",
             [fast, slow],
         )
@@ -738,11 +812,15 @@ def claims_ratio(ms: Mapping[str, Measured | None]) -> list[Row]:
     for row, f in zip(rows, mf.followers[:2], strict=True):
         tf, tsl = _reg_time(mf, f, "l"), _reg_time(msl, f, "l")
         gain = tsl - tf if tf is not None and tsl is not None else None
-        row.measured = (
-            f"{_s(gain)} sooner" if gain is not None else "-"
-        ) + f" (1:3 {_s(tf)}, 8:1 {_s(tsl)})"
+        row.measured = _diff_text(gain, "sooner", "later") + f" (1:3 {_s(tf)}, 8:1 {_s(tsl)})"
         row.verdict = _verdict(_within(gain, 30.0, 15.0))
-        row.values = {"t_reg_1to3": tf, "t_reg_8to1": tsl, "gain": gain}
+        row.values = {
+            "t_reg_1to3": tf,
+            "t_reg_8to1": tsl,
+            "gain": gain,
+            "t_final_1to3": _reg_final(mf, f, "l"),
+            "t_final_8to1": _reg_final(msl, f, "l"),
+        }
     return rows
 
 
@@ -1243,6 +1321,7 @@ def to_json(
             "quick": quick,
             "definitions": {
                 "regulated_tolerance_m": REG_TOL,
+                "regulated_hold_s": REG_HOLD,
                 "steady_window_s": STEADY_WINDOW,
                 "leader_moving_speed_m_s": V_MOVING,
                 "faults": FAULT_TEXT,
@@ -1350,7 +1429,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"formation paper: error: {e}", file=sys.stderr)
         return 2
     print(f"formation paper: {len(exps)} runs, {ns.jobs} at a time -> {out}", flush=True)
-    runner = Runner(ns.jobs, ns.timeout, ns.retries)
+    loaded = {e.name: load_scenario(str(scenarios[e.name])) for e in exps}
+
+    def check(res: RunResult) -> str | None:
+        try:
+            return check_run(res.mcap, loaded[res.name])
+        except (OSError, ValueError, KeyError) as err:
+            return f"cannot read the log: {err}"
+
+    runner = Runner(ns.jobs, ns.timeout, ns.retries, check)
     try:
         results = runner.run_all(exps, scenarios, out / "runs")
     except KeyboardInterrupt:
@@ -1364,7 +1451,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             ms[e.name] = None
             continue
         try:
-            ms[e.name] = measure(r, load_scenario(str(scenarios[e.name])))
+            ms[e.name] = measure(r, loaded[e.name])
         except (OSError, ValueError, KeyError) as err:
             r.error = f"cannot measure: {err}"
             log.error("%s: %s", e.name, r.error)
