@@ -328,10 +328,10 @@ class FormationError:
     """Offset and spacing matrices, their desired values and the formation error (eqs 1-3)."""
 
     ids: tuple[str, ...]  # robot order of the matrices: leader first, then sorted followers
-    D: np.ndarray  # (m, m) [m] offset matrix
-    QD: np.ndarray  # (m, m) [m] desired offset matrix Q(D)
-    L: np.ndarray  # (m, m) [m] spacing matrix
-    QL: np.ndarray  # (m, m) [m] desired spacing matrix Q(L)
+    D: np.ndarray | None  # (m, m) [m] offset matrix
+    QD: np.ndarray | None  # (m, m) [m] desired offset matrix Q(D)
+    L: np.ndarray | None  # (m, m) [m] spacing matrix
+    QL: np.ndarray | None  # (m, m) [m] desired spacing matrix Q(L)
     e_D: float  # [m] sum_{i>j} |(D - Q(D))_ij|
     e_L: float  # [m] sum_{i>j} |(L - Q(L))_ij|
     e_F: float  # [m] eq 3
@@ -368,8 +368,11 @@ def formation_error(
     leader_id: str,
     leader_twist: Twist,
     slots: Mapping[str, Slot],
+    matrices: bool = True,
 ) -> FormationError:
     """D, L, Q(D), Q(L), e(d), e(l) and e(F) of a formation (eqs 1-3, 14).
+
+    ``matrices=False`` leaves D, Q(D), L, Q(L) as None (the errors only, for per-tick use).
 
     How to recompute it from logged poses and the spec alone:
 
@@ -393,32 +396,50 @@ def formation_error(
     k = curvature_of(leader_twist)
     followers = tuple(sorted(rid for rid in slots if rid in poses and rid != leader_id))
     ids = (leader_id, *followers)
+    # Plain Python on the per-tick path (the recorder's): numpy is slower for these sizes.
+    pts = [(poses[rid].x, poses[rid].y) for rid in ids]
+    d = [0.0] + [path_coords(leader, k, x, y)[1] for x, y in pts[1:]]
+    dq = [0.0] + [slots[rid].d_q for rid in followers]
+    body = [(0.0, 0.0)] + [slot_body_position(slots[rid]) for rid in followers]
+    lq0 = [0.0] + [slots[rid].l_q for rid in followers]
+    eps = [di - qi for di, qi in zip(d, dq, strict=True)]  # (D - Q(D))_ij = eps_j - eps_i
     m = len(ids)
-    d = np.zeros(m)
-    xy = np.zeros((m, 2))
-    for i, rid in enumerate(ids):
-        p = poses[rid]
-        xy[i] = (p.x, p.y)
-        if i:
-            d[i] = path_coords(leader, k, p.x, p.y)[1]
-    D = d[None, :] - d[:, None]
-    L = np.linalg.norm(xy[:, None, :] - xy[None, :, :], axis=2)
-    QD, QL = desired_matrices(slots, ids)
-    low = np.tril_indices(m, -1)
-    e_D = float(np.abs((D - QD)[low]).sum())
-    e_L = float(np.abs((L - QL)[low]).sum())
+    e_D = 0.0
+    e_L = 0.0
+    dist = [[0.0] * m for _ in range(m)]
+    qdist = [[0.0] * m for _ in range(m)]
+    for i in range(1, m):
+        xi, yi = pts[i]
+        bx, by = body[i]
+        for j in range(i):
+            xj, yj = pts[j]
+            lij = math.hypot(xi - xj, yi - yj)
+            qij = lq0[i] if j == 0 else math.hypot(bx - body[j][0], by - body[j][1])
+            dist[i][j] = dist[j][i] = lij
+            qdist[i][j] = qdist[j][i] = qij
+            e_D += abs(eps[j] - eps[i])
+            e_L += abs(lij - qij)
     e_F = 0.5 * math.hypot(e_D, e_L)
     errs = {
-        rid: FollowerError(
-            d=float(d[i]),
-            l=float(L[0, i]),
-            e_d=abs(float(d[i]) - slots[rid].d_q),
-            e_l=abs(float(L[0, i]) - slots[rid].l_q),
-        )
+        rid: FollowerError(d=d[i], l=dist[0][i], e_d=abs(eps[i]), e_l=abs(dist[0][i] - lq0[i]))
         for i, rid in enumerate(ids)
         if i
     }
-    return FormationError(ids, D, QD, L, QL, e_D, e_L, e_F, errs)
+    if not matrices:
+        return FormationError(ids, None, None, None, None, e_D, e_L, e_F, errs)
+    dv = np.asarray(d)
+    qv = np.asarray(dq)
+    return FormationError(
+        ids,
+        dv[None, :] - dv[:, None],
+        qv[None, :] - qv[:, None],
+        np.asarray(dist),
+        np.asarray(qdist),
+        e_D,
+        e_L,
+        e_F,
+        errs,
+    )
 
 
 # --- Formation shapes ---------------------------------------------------------------------

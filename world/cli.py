@@ -325,7 +325,14 @@ PASSTHROUGH = {
 }
 
 
+# zenoh delivers messages on its own threads, which need the GIL to run a Python callback;
+# Python's default switch interval (5 ms) would let a busy main thread hold them off for that
+# long per message. A short interval bounds that wait (measured: bench/bench_lockstep.py).
+SWITCH_INTERVAL = 1e-4  # [s]
+
+
 def main(argv: list[str] | None = None) -> int:
+    sys.setswitchinterval(SWITCH_INTERVAL)
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv and argv[0] in PASSTHROUGH or argv[:1] == ["health"]:
         # these tools parse their own arguments (flags included)
@@ -344,12 +351,23 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     _setup_logging(getattr(ns, "verbose", False))
     try:
-        rc = int(ns.func(ns) or 0)
+        prof_dir = os.environ.get("FORMATION_PROFILE")
+        if prof_dir and ns.command in ("world", "agent", "recorder"):
+            import cProfile
+
+            prof = cProfile.Profile()
+            rc = int(prof.runcall(ns.func, ns) or 0)
+            prof.dump_stats(os.path.join(prof_dir, f"{ns.command}-{os.getpid()}.prof"))
+        else:
+            rc = int(ns.func(ns) or 0)
         if ns.command in ("world", "agent", "recorder"):
             import resource
 
-            peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-            log.info("%s exit %d peak_rss_mb=%.1f", ns.command, rc, peak)
+            ru = resource.getrusage(resource.RUSAGE_SELF)
+            log.info(
+                "%s exit %d peak_rss_mb=%.1f cpu_s=%.2f",
+                ns.command, rc, ru.ru_maxrss / 1024.0, ru.ru_utime + ru.ru_stime,
+            )
         return rc
     except CliError as e:
         print(f"formation: error: {e}", file=sys.stderr)

@@ -27,6 +27,9 @@ from protocol import keys, messages
 
 log = logging.getLogger("formation.run")
 
+import os as _os
+MODE_WORLD = _os.environ.get("FORMATION_MODE_WORLD", "router")
+MODE_OTHERS = _os.environ.get("FORMATION_MODE_OTHERS", "client")
 STOP_GRACE = 5.0  # [s wall] for a process to exit after SIGINT before SIGKILL
 
 
@@ -111,8 +114,8 @@ def launch(sc, ns) -> int:
     # The world's session is the run's router (zenoh routes in its own threads, outside the
     # GIL); every other process is a client of it. A peer mesh without multicast needs every
     # pair of peers to meet through gossip, which sometimes leaves a pair unlinked.
-    listen = ["--mode", "router", "--listen", f"tcp/127.0.0.1:{port}"]
-    connect = ["--mode", "client", "--connect", f"tcp/127.0.0.1:{port}"]
+    listen = ["--mode", MODE_WORLD, "--listen", f"tcp/127.0.0.1:{port}"]
+    connect = ["--mode", MODE_OTHERS, "--connect", f"tcp/127.0.0.1:{port}"]
     scen_arg = sc.source[len("builtin:") :] if sc.source.startswith("builtin:") else sc.source
     common = [scen_arg, "--run-id", run, *override_argv(ns)]
     base = [sys.executable, "-m", "world.cli"]

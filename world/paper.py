@@ -1263,7 +1263,7 @@ def make_figures(
     sets = list(FIGURE_SETS)
     if baselines:
         for base in (TRIANGLE,) if quick else (TRIANGLE, NARROW, WIDE):
-            for faults in (False, True):
+            for faults in (False,) if quick else (False, True):
                 names = tuple(baseline_name(base, law, faults) for law in LAWS)
                 tag = f"baselines-{SHORT[base]}" + ("-faults" if faults else "")
                 sets.append((tag, names, f"paper vs Desai vs gradient on {base}"))
