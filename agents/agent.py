@@ -40,6 +40,7 @@ log = logging.getLogger("formation.agent")
 
 SAFETY_RADIUS = 1.2  # [m] centre distance under which a robot may not close in on a peer
 SAFETY_SLOW = 2.0  # [m] centre distance under which closing speed is scaled down
+NEIGHBOURS = 3  # followers whose state a follower listens to (nearest slots)
 HELLO_PERIOD = 0.02  # [s wall] between two hellos before tick 0
 
 
@@ -263,10 +264,21 @@ class Agent:
         return bool(self.faults.links or self.faults.partitions)
 
     def _listened(self) -> tuple[str, ...]:
-        """The peers whose messages this agent needs each tick."""
+        """The peers whose messages this agent needs each tick: its leader and its neighbours.
+
+        Neighbours are the NEIGHBOURS followers whose slots lie nearest to this follower's
+        slot in the desired shape (the peers the safety layer and the gradient law need), so
+        the traffic grows with N, not N^2.
+        """
         if self.is_leader:
             return ()
-        return tuple(r.id for r in self.sc.robots if r.id != self.id)
+        from agents.geometry import slot_body_position
+
+        slots = self.sc.formation.followers
+        mine = slot_body_position(slots[self.id])
+        others = [f for f in self.sc.followers if f != self.id and f in slots]
+        others.sort(key=lambda f: (math.dist(mine, slot_body_position(slots[f])), f))
+        return (self.sc.leader, *sorted(others[:NEIGHBOURS]))
 
     # -- receiving -------------------------------------------------------------------------
     def absorb(self, raws: list[bytes]) -> None:
@@ -649,6 +661,12 @@ def main(cfg: AgentConfig, session) -> int:
                     )
                     pub_spec.put(spec.encode())
             twist, status = agent.decide(k, t, ego)
+            if not (math.isfinite(twist.v) and math.isfinite(twist.omega)):
+                log.error("%s: t=%.2f non-finite command %s; stopping", me, t, twist)
+                twist = Twist(0.0, 0.0)
+                status = {**status, "mode": "STOP", "degraded": "stop"}
+            status = {f: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                      for f, v in status.items()}
             if agent.is_leader:
                 pub_leader.put(
                     messages.LeaderStateMsg(
@@ -661,14 +679,14 @@ def main(cfg: AgentConfig, session) -> int:
                         v=twist.v,
                         omega=twist.omega,
                         curvature=agent._curvature,
-                    ).encode()
+                    ).encode(check=False)
                 )
             pub_state.put(
                 messages.PeerState(
                     src=me, k=k, t=t, x=ego.x, y=ego.y, yaw=ego.yaw, v=twist.v, omega=twist.omega
-                ).encode()
+                ).encode(check=False)
             )
-            pub_cmd.put(messages.Command(src=me, k=k, t=t, v=twist.v, omega=twist.omega).encode())
+            pub_cmd.put(messages.Command(src=me, k=k, t=t, v=twist.v, omega=twist.omega).encode(check=False))
             c = agent.counters
             c.sent += 3 + (1 if agent.is_leader else 0)
             pub_status.put(
@@ -681,7 +699,7 @@ def main(cfg: AgentConfig, session) -> int:
                     invalid=c.invalid,
                     safety_acts=c.safety_acts,
                     **status,
-                ).encode()
+                ).encode(check=False)
             )
             for ev in agent.fault_events:
                 pub_fault.put(ev.encode())

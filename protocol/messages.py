@@ -336,13 +336,18 @@ class Message:
             obj[wire] = enc(value) if enc is not None else value
         return obj
 
-    def encode(self) -> bytes:
-        """Compact JSON bytes with the CRC trailer. EncodeError if a field is invalid."""
+    def encode(self, check: bool = True) -> bytes:
+        """Compact JSON bytes with the CRC trailer. EncodeError if a field is invalid.
+
+        ``check=False`` skips the validation (the per-tick path of a sender whose fields are
+        finite by construction); a receiver validates every message anyway.
+        """
         obj = self.to_obj()
-        try:
-            self._from_obj(obj)
-        except ValidationError as exc:
-            raise EncodeError(f"{self.KIND}: {exc}") from None
+        if check:
+            try:
+                self._from_obj(obj)
+            except ValidationError as exc:
+                raise EncodeError(f"{self.KIND}: {exc}") from None
         body = _JSON.encode(obj).encode()
         return seal(body)
 

@@ -325,14 +325,7 @@ PASSTHROUGH = {
 }
 
 
-# zenoh delivers messages on its own threads, which need the GIL to run a Python callback;
-# Python's default switch interval (5 ms) would let a busy main thread hold them off for that
-# long per message. A short interval bounds that wait (measured: bench/bench_lockstep.py).
-SWITCH_INTERVAL = 1e-4  # [s]
-
-
 def main(argv: list[str] | None = None) -> int:
-    sys.setswitchinterval(SWITCH_INTERVAL)
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv and argv[0] in PASSTHROUGH or argv[:1] == ["health"]:
         # these tools parse their own arguments (flags included)

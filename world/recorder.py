@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import json
 import logging
+import os
+import re
 import signal
 import threading
 import time
@@ -25,9 +27,11 @@ from protocol import keys, messages
 
 log = logging.getLogger("formation.recorder")
 
-SCENE_PERIOD = 0.5  # [s sim] between two /scene updates
+RECORDER_NICE = 10  # niceness added to the recorder process
+SCENE_PERIOD = 1.0  # [s sim] between two /scene updates
 QUIET = 0.3  # [s wall] after the world's end, stop once nothing came for this long
-TRAIL = 400  # points kept per robot path in /scene
+TRAIL = 200  # points kept per robot path in /scene
+_T_FIELD = re.compile(rb'"t":(-?[0-9][0-9.eE+-]*)')
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,6 +68,9 @@ class Derive:
         self.next_scene = 0.0
         self.paths: dict[str, deque] = {r.id: deque(maxlen=TRAIL) for r in scenario.robots}
         self.ended = False
+        self.t = 0.0  # [s] the run's newest simulated time seen
+        self.has_truth = False
+        self._keys: dict[str, tuple[str, str]] = {}
         self.write_spec(0.0, scenario.leader, self.slots)
 
     def write_spec(self, t: float, leader: str, slots: dict[str, Slot]) -> None:
@@ -77,23 +84,41 @@ class Derive:
             },
         )
 
+    RAW_ONLY = frozenset((keys.COMMAND, keys.STATE, keys.LEADER_STATE, keys.HELLO))
+
     def on(self, key: str, raw: bytes) -> None:
-        try:
-            _, kind, _rid = keys.parse(key)
-        except ValueError:
-            kind = "unknown"
-        suffix = key.split("/", 2)[-1] if key.count("/") >= 2 else key
+        """Record one wire message; decode (and validate) only what a derived channel needs."""
+        known = self._keys.get(key)
+        if known is None:
+            try:
+                _, kind, _rid = keys.parse(key)
+            except ValueError:
+                kind = "unknown"
+            suffix = key.split("/", 2)[-1] if key.count("/") >= 2 else key
+            known = self._keys[key] = (kind, "/wire/" + suffix)
+        kind, topic = known
+        if kind in self.RAW_ONLY:
+            # log time: the message's own stamp when it has a sane one, else the run's time
+            m = _T_FIELD.search(raw)
+            t = float(m.group(1)) if m else self.t
+            if not (0.0 <= t < 1e9):
+                t = self.t
+            self.w.write(topic, t, raw)
+            return
         try:
             msg = messages.decode(raw)
         except messages.ProtocolError as e:
-            self.w.write(
-                "/wire/invalid", 0.0, {"key": key, "error": str(e)[:200], "size": len(raw)}
-            )
+            self.w.write("/wire/invalid", self.t, {"key": key, "error": str(e)[:200], "size": len(raw)})
             return
-        t = float(getattr(msg, "t", 0.0))
-        self.w.write("/wire/" + suffix, t, raw)
+        t = float(getattr(msg, "t", self.t))
+        self.w.write(topic, t, raw)
         if isinstance(msg, messages.GroundTruth):
-            self.on_truth(msg)
+            self.has_truth = True
+            self.on_truth(msg.t, msg.robots)
+        elif isinstance(msg, messages.Tick):
+            self.t = msg.t
+            if not self.has_truth:  # without sensor noise the world sends no separate truth
+                self.on_truth(msg.t, msg.poses)
         elif isinstance(msg, messages.FormationSpecMsg):
             slots = {f: Slot(float(d), float(l)) for f, (d, l) in msg.followers.items()}
             if slots != self.slots:
@@ -109,20 +134,21 @@ class Derive:
             )
         elif isinstance(msg, messages.WorldEvent):
             self.on_world_event(msg)
-        del kind
 
-    def on_truth(self, msg) -> None:
-        t = msg.t
+    def on_truth(self, t: float, records) -> None:
+        self.t = t
         robots = {
             r: {"x": p.x, "y": p.y, "yaw": p.yaw, "v": p.v, "omega": p.omega}
-            for r, p in msg.robots.items()
+            for r, p in records.items()
         }
         self.w.write("/world/poses", t, {"t": t, "robots": robots})
-        poses = {r: Pose(p.x, p.y, p.yaw) for r, p in msg.robots.items()}
-        lead = msg.robots.get(self.sc.leader)
+        poses = {r: Pose(p.x, p.y, p.yaw) for r, p in records.items()}
+        lead = records.get(self.sc.leader)
         slots = {f: s for f, s in self.slots.items() if f in poses}
         if lead is not None and slots:
-            fe = self.formation_error(poses, self.sc.leader, Twist(lead.v, lead.omega), slots)
+            fe = self.formation_error(
+                poses, self.sc.leader, Twist(lead.v, lead.omega), slots, matrices=False
+            )
             self.w.write(
                 "/formation/error",
                 t,
@@ -184,6 +210,13 @@ class Derive:
 def main(cfg: RecorderConfig, session) -> int:
     """Record the run until the world ends it, SIGINT/SIGTERM, or idle_timeout."""
     from world.mcaplog import LogWriter
+
+    # The recorder is not part of the lockstep loop: it buffers and may lag, so it yields the
+    # CPU to the world and the robots (on a 2-core machine it otherwise slows the loop).
+    try:
+        os.nice(RECORDER_NICE)
+    except OSError:
+        log.debug("recorder: cannot lower its priority")
 
     sc = cfg.scenario
     box: deque = deque()

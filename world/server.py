@@ -127,6 +127,7 @@ def main(cfg: ServerConfig, session) -> int:
         return 2
 
     world = World(sc)
+    noisy = sc.sensing.pose_noise_xy > 0.0 or sc.sensing.pose_noise_yaw > 0.0
     K = int(round(sc.duration / T))
     faults = sc.faults
     last_cmd: dict[str, Twist] = {r: Twist(0.0, 0.0) for r in robots}
@@ -174,29 +175,21 @@ def main(cfg: ServerConfig, session) -> int:
             wait = t0_wall + t / cfg.realtime - time.monotonic()
             if wait > 0 and stop.wait(wait):
                 break
-        measured = world.measured_poses()
         truth = world.poses()
         vel = world.velocities()
-        pub_tick.put(
-            messages.Tick(
-                k=k,
-                t=t,
-                poses={
-                    r: messages.PoseRecord(p.x, p.y, p.yaw, vel[r].v, vel[r].omega)
-                    for r, p in measured.items()
-                },
-            ).encode()
-        )
-        pub_truth.put(
-            messages.GroundTruth(
-                k=k,
-                t=t,
-                robots={
-                    r: messages.PoseRecord(p.x, p.y, p.yaw, vel[r].v, vel[r].omega)
-                    for r, p in truth.items()
-                },
-            ).encode()
-        )
+        records = {
+            r: messages.PoseRecord(p.x, p.y, p.yaw, vel[r].v, vel[r].omega) for r, p in truth.items()
+        }
+        if noisy:
+            measured = {
+                r: messages.PoseRecord(p.x, p.y, p.yaw, vel[r].v, vel[r].omega)
+                for r, p in world.measured_poses().items()
+            }
+        else:
+            measured = records
+        pub_tick.put(messages.Tick(k=k, t=t, poses=measured).encode(check=False))
+        if noisy:  # without noise the tick is the ground truth: the recorder takes it
+            pub_truth.put(messages.GroundTruth(k=k, t=t, robots=records).encode(check=False))
         for c in world.contacts():
             event(c.t, "contact", a=c.a, b=c.b, impulse=c.impulse, contact=c.kind)
         if k == K:
