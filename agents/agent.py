@@ -259,6 +259,17 @@ class Agent:
         else:
             self.memory = laws.FollowerMemory.initial()
             self.law = getattr(self.spec, "law", "paper")
+            if self.law != "paper":
+                from agents import baselines
+
+                # Desai's law is continuous-time, held here for one control period T: its
+                # heading loop gain per period, v T / d for the offset point d, must stay below
+                # about 1 or the held command overshoots every period (measured on
+                # paper-triangle, T = 1 s: d = 0.3 m never converges, d = v_max T at 101 s).
+                self.desai_gains = baselines.DesaiGains(
+                    d=max(baselines.DesaiGains().d, self.limits.v_max * self.T)
+                )
+                self.gradient_gains = baselines.GradientGains()
 
     def _has_link_faults(self) -> bool:
         return bool(self.faults.links or self.faults.partitions)
@@ -480,7 +491,7 @@ class Agent:
 
         if self.law == "desai":
             twist = baselines.desai_step(
-                ego, lead, slot, baselines.DesaiGains(), self.limits, self.T
+                ego, lead, slot, self.desai_gains, self.limits, self.T
             )
         else:
             peers = {pid: p for pid, p in self.others_now(t).items() if pid != self.sc.leader}
@@ -491,7 +502,7 @@ class Agent:
                 peers,
                 self.know.slots,
                 self.sc.leader,
-                baselines.GradientGains(),
+                self.gradient_gains,
                 self.limits,
                 self.T,
             )

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import queue
 import re
 import subprocess
 import sys
@@ -122,7 +123,7 @@ def floor_world(n: int, ticks: int, port: int) -> None:
     from protocol.session import ZenohSettings, open_session
 
     run = f"floor-{n}"
-    with open_session(ZenohSettings(mode="peer", listen=(f"tcp/127.0.0.1:{port}",))) as s:
+    with open_session(ZenohSettings(mode="router", listen=(f"tcp/127.0.0.1:{port}",))) as s:
         import zenoh
 
         alive = s.liveliness().declare_subscriber(keys.alive_all(run), history=True)
@@ -131,7 +132,8 @@ def floor_world(n: int, ticks: int, port: int) -> None:
             smp = alive.recv()
             if smp.kind == zenoh.SampleKind.PUT:
                 seen.add(str(smp.key_expr))
-        sub = s.declare_subscriber(keys.commands_all(run))
+        box: queue.SimpleQueue = queue.SimpleQueue()
+        sub = s.declare_subscriber(keys.commands_all(run), lambda smp: box.put(smp.payload.to_bytes()))
         pub = s.declare_publisher(keys.clock(run), express=True)
         poses = {f"r{i}": messages.PoseRecord(float(i), 0.0, 0.0, 0.0, 0.0) for i in range(n)}
         t0 = time.monotonic()
@@ -139,7 +141,12 @@ def floor_world(n: int, ticks: int, port: int) -> None:
             pub.put(messages.Tick(k=k, t=k * 0.1, poses=poses).encode())
             got = 0
             while got < n:
-                cmd = messages.Command.decode(sub.recv().payload.to_bytes())
+                try:
+                    raw = box.get(timeout=10.0)
+                except queue.Empty:
+                    print(json.dumps({"error": f"tick {k}: {got}/{n} commands"}), flush=True)
+                    return
+                cmd = messages.Command.decode(raw)
                 if cmd.k == k:
                     got += 1
         wall = time.monotonic() - t0
@@ -155,7 +162,18 @@ def floor_agent(ident: str, n: int, port: int, ticks: int) -> None:
 
     run = f"floor-{n}"
     done = threading.Event()
-    with open_session(ZenohSettings(mode="peer", connect=(f"tcp/127.0.0.1:{port}",))) as s:
+    import zenoh
+
+    deadline = time.monotonic() + 30.0
+    while True:  # many clients at once: the router may turn some away; retry like the CLI
+        try:
+            session = open_session(ZenohSettings(mode="client", connect=(f"tcp/127.0.0.1:{port}",)))
+            break
+        except zenoh.ZError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
+    with session as s:
         pub = s.declare_publisher(keys.command(run, ident), express=True)
 
         def on_tick(smp) -> None:
@@ -189,7 +207,10 @@ def bench_floor(n: int, ticks: int) -> dict:
     ]
     out, _ = w.communicate(timeout=300)
     for a in agents:
-        a.wait(timeout=30)
+        try:
+            a.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            a.kill()
     return json.loads(out.strip().splitlines()[-1])
 
 
@@ -219,6 +240,9 @@ def main() -> int:
         for n in ns.n:
             s = bench_system(n, ns.ticks, Path(td))
             f = bench_floor(n, ns.ticks)
+            if "error" in f:
+                print(f"{n:>3} floor failed: {f['error']}")
+                f = {"ticks_per_s": float("nan")}
             if "error" in s:
                 print(f"{n:>3} system run failed: {s['error']}")
                 continue

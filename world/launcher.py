@@ -220,6 +220,8 @@ def launch(sc, ns) -> int:
     if session is not None:
         session.close()
     wall = time.monotonic() - t_start
+    if reason is None and world_rc == 3:
+        reason = f"robots did not answer the world; see {children['world'].log_path}"
     if reason is None and world_rc != 0:
         reason = f"the world stopped early (exit {world_rc}); see {children['world'].log_path}"
     rec_rc = children["recorder"].proc.returncode

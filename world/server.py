@@ -133,6 +133,7 @@ def main(cfg: ServerConfig, session) -> int:
     last_cmd: dict[str, Twist] = {r: Twist(0.0, 0.0) for r in robots}
     last_cmd_t: dict[str, float] = {r: 0.0 for r in robots}
     unresponsive: set[str] = set()
+    answered: set[str] = set()  # robots that answered at least one tick
     down: set[str] = set()
     invalid = 0
     late = 0
@@ -234,6 +235,7 @@ def main(cfg: ServerConfig, session) -> int:
                 if rid in unresponsive:
                     unresponsive.discard(rid)
                     event(t, "responsive", robot=rid, k=k)
+        answered.update(got)
         for rid, cmd in got.items():
             last_cmd[rid] = Twist(cmd.v, cmd.omega)
             last_cmd_t[rid] = t
@@ -245,7 +247,8 @@ def main(cfg: ServerConfig, session) -> int:
                 applied[rid] = last_cmd[rid]
         world.apply(applied)
         world.step(T)
-    event(k * T, "end", k=k, complete=complete, invalid=invalid, unresponsive=late)
+    silent = sorted(set(robots) - answered) if K > 0 else []
+    event(k * T, "end", k=k, complete=complete, invalid=invalid, unresponsive=late, silent=silent)
     wall = time.monotonic() - t0_wall
     log.info(
         "world: %s at t=%.1f s after %.2f s wall", "done" if complete else "stopped", k * T, wall
@@ -253,4 +256,11 @@ def main(cfg: ServerConfig, session) -> int:
     token.undeclare()
     sub_cmd.undeclare()
     sub_alive.undeclare()
-    return 0 if complete else 1
+    if not complete:
+        return 1
+    if silent or unresponsive:
+        # a run in which a robot never answered, or stopped answering, is not a result
+        log.error("world: unresponsive at the end: %s; never answered: %s",
+                  ", ".join(sorted(unresponsive)) or "-", ", ".join(silent) or "-")
+        return 3
+    return 0
