@@ -41,7 +41,7 @@ log = logging.getLogger("formation.agent")
 SAFETY_RADIUS = 1.2  # [m] centre distance under which a robot may not close in on a peer
 SAFETY_SLOW = 2.0  # [m] centre distance under which closing speed is scaled down
 NEIGHBOURS = 3  # followers whose state a follower listens to (nearest slots)
-HELLO_PERIOD = 0.02  # [s wall] between two hellos before tick 0
+HELLO_PERIOD = 0.05  # [s wall] between two hello requests (and answers) of one agent
 
 
 @dataclass(frozen=True, slots=True)
@@ -606,12 +606,20 @@ def main(cfg: AgentConfig, session) -> int:
             heard_cond.notify_all()
 
     def answerer() -> None:
+        # one answer per HELLO_PERIOD at most, however many requests came: with N agents
+        # starting at once, answering each request would be O(N^2) messages per period
         while not ended.is_set():
             try:
                 answers.get(timeout=0.5)
             except queue.Empty:
                 continue
             pub_hello.put(answer)
+            ended.wait(HELLO_PERIOD)
+            while True:
+                try:
+                    answers.get_nowait()
+                except queue.Empty:
+                    break
 
     threading.Thread(target=answerer, name="hello-answers", daemon=True).start()
     subs.append(session.declare_subscriber(keys.hello_all(run), on_hello))
