@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Set up and run the project on a fresh machine with only Python 3.11+.
 
-    python3 dev.py run [ARGS...]    set up .venv, then `formation run ARGS` (default: paper-triangle)
+    python3 dev.py run [ARGS...]    set up .venv, then `formation run ARGS` (default paper-triangle)
     python3 dev.py test [ARGS...]   set up .venv (with the test extras), then `pytest ARGS`
 
 Set-up is idempotent: a second call reuses .venv unless pyproject.toml changed.
@@ -27,7 +27,7 @@ def sh(*cmd: str, **kw) -> None:
 
 
 def setup() -> None:
-    if sys.version_info < (3, 11):
+    if sys.version_info < (3, 11):  # noqa: UP036 - dev.py runs before anything is checked
         sys.exit(f"dev.py: Python 3.11 or newer is needed, this is {sys.version.split()[0]}")
     stamp = VENV / ".installed"
     want = hashlib.sha256((ROOT / "pyproject.toml").read_bytes()).hexdigest()

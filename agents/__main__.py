@@ -1,4 +1,4 @@
-"""``python -m agents SCENARIO --robot ID --run-id RUN``: one robot process (as ``formation agent``)."""
+"""``python -m agents SCENARIO --robot ID --run-id RUN``: one robot (as ``formation agent``)."""
 
 import sys
 

@@ -490,9 +490,7 @@ class Agent:
         from agents.geometry import offset
 
         if self.law == "desai":
-            twist = baselines.desai_step(
-                ego, lead, slot, self.desai_gains, self.limits, self.T
-            )
+            twist = baselines.desai_step(ego, lead, slot, self.desai_gains, self.limits, self.T)
         else:
             peers = {pid: p for pid, p in self.others_now(t).items() if pid != self.sc.leader}
             twist = baselines.gradient_step(
@@ -684,8 +682,10 @@ def main(cfg: AgentConfig, session) -> int:
                 log.error("%s: t=%.2f non-finite command %s; stopping", me, t, twist)
                 twist = Twist(0.0, 0.0)
                 status = {**status, "mode": "STOP", "degraded": "stop"}
-            status = {f: (None if isinstance(v, float) and not math.isfinite(v) else v)
-                      for f, v in status.items()}
+            status = {
+                f: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                for f, v in status.items()
+            }
             if agent.is_leader:
                 pub_leader.put(
                     messages.LeaderStateMsg(
@@ -705,7 +705,9 @@ def main(cfg: AgentConfig, session) -> int:
                     src=me, k=k, t=t, x=ego.x, y=ego.y, yaw=ego.yaw, v=twist.v, omega=twist.omega
                 ).encode(check=False)
             )
-            pub_cmd.put(messages.Command(src=me, k=k, t=t, v=twist.v, omega=twist.omega).encode(check=False))
+            pub_cmd.put(
+                messages.Command(src=me, k=k, t=t, v=twist.v, omega=twist.omega).encode(check=False)
+            )
             c = agent.counters
             c.sent += 3 + (1 if agent.is_leader else 0)
             pub_status.put(

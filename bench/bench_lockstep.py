@@ -133,7 +133,9 @@ def floor_world(n: int, ticks: int, port: int) -> None:
             if smp.kind == zenoh.SampleKind.PUT:
                 seen.add(str(smp.key_expr))
         box: queue.SimpleQueue = queue.SimpleQueue()
-        sub = s.declare_subscriber(keys.commands_all(run), lambda smp: box.put(smp.payload.to_bytes()))
+        sub = s.declare_subscriber(
+            keys.commands_all(run), lambda smp: box.put(smp.payload.to_bytes())
+        )
         pub = s.declare_publisher(keys.clock(run), express=True)
         poses = {f"r{i}": messages.PoseRecord(float(i), 0.0, 0.0, 0.0, 0.0) for i in range(n)}
         t0 = time.monotonic()
@@ -151,6 +153,7 @@ def floor_world(n: int, ticks: int, port: int) -> None:
                     got += 1
         wall = time.monotonic() - t0
         pub.put(messages.Tick(k=ticks, t=ticks * 0.1, poses=poses).encode())
+        sub.undeclare()
         print(json.dumps({"ticks_per_s": ticks / wall}), flush=True)
 
 
@@ -248,9 +251,10 @@ def main() -> int:
                 continue
             r = s["rss_mb"]
             print(
-                f"{n:>3} {s['ticks_per_s']:>9.0f} {s['sim_per_wall']:>12.1f}x {f['ticks_per_s']:>14.0f} "
-                f"{s['ticks_per_s'] / f['ticks_per_s']:>6.2f} {r['agent_max']:>9.1f} {r['world']:>9.1f} "
-                f"{r['recorder']:>7.1f} {r['total']:>9.1f}",
+                f"{n:>3} {s['ticks_per_s']:>9.0f} {s['sim_per_wall']:>12.1f}x "
+                f"{f['ticks_per_s']:>14.0f} {s['ticks_per_s'] / f['ticks_per_s']:>6.2f} "
+                f"{r['agent_max']:>9.1f} {r['world']:>9.1f} {r['recorder']:>7.1f} "
+                f"{r['total']:>9.1f}",
                 flush=True,
             )
         t0 = time.monotonic()
@@ -263,7 +267,8 @@ def main() -> int:
         )
         wall = time.monotonic() - t0
         print(
-            f"formation run paper-triangle (200 s at T = 1 s), end to end: {wall:.2f} s wall (exit {r.returncode})"
+            "formation run paper-triangle (200 s at T = 1 s), end to end: "
+            f"{wall:.2f} s wall (exit {r.returncode})"
         )
     return 0
 

@@ -359,7 +359,10 @@ def main(argv: list[str] | None = None) -> int:
             ru = resource.getrusage(resource.RUSAGE_SELF)
             log.info(
                 "%s exit %d peak_rss_mb=%.1f cpu_s=%.2f",
-                ns.command, rc, ru.ru_maxrss / 1024.0, ru.ru_utime + ru.ru_stime,
+                ns.command,
+                rc,
+                ru.ru_maxrss / 1024.0,
+                ru.ru_utime + ru.ru_stime,
             )
         return rc
     except CliError as e:

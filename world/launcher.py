@@ -27,9 +27,10 @@ from protocol import keys, messages
 
 log = logging.getLogger("formation.run")
 
-import os as _os
-MODE_WORLD = _os.environ.get("FORMATION_MODE_WORLD", "router")
-MODE_OTHERS = _os.environ.get("FORMATION_MODE_OTHERS", "client")
+# The run's topology on loopback (see launch()); FORMATION_MODE_WORLD=peer and
+# FORMATION_MODE_OTHERS=peer give the peer mesh instead.
+MODE_WORLD = os.environ.get("FORMATION_MODE_WORLD", "router")
+MODE_OTHERS = os.environ.get("FORMATION_MODE_OTHERS", "client")
 STOP_GRACE = 5.0  # [s wall] for a process to exit after SIGINT before SIGKILL
 
 

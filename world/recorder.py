@@ -108,7 +108,9 @@ class Derive:
         try:
             msg = messages.decode(raw)
         except messages.ProtocolError as e:
-            self.w.write("/wire/invalid", self.t, {"key": key, "error": str(e)[:200], "size": len(raw)})
+            self.w.write(
+                "/wire/invalid", self.t, {"key": key, "error": str(e)[:200], "size": len(raw)}
+            )
             return
         t = float(getattr(msg, "t", self.t))
         self.w.write(topic, t, raw)

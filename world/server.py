@@ -179,7 +179,8 @@ def main(cfg: ServerConfig, session) -> int:
         truth = world.poses()
         vel = world.velocities()
         records = {
-            r: messages.PoseRecord(p.x, p.y, p.yaw, vel[r].v, vel[r].omega) for r, p in truth.items()
+            r: messages.PoseRecord(p.x, p.y, p.yaw, vel[r].v, vel[r].omega)
+            for r, p in truth.items()
         }
         if noisy:
             measured = {
@@ -260,7 +261,10 @@ def main(cfg: ServerConfig, session) -> int:
         return 1
     if silent or unresponsive:
         # a run in which a robot never answered, or stopped answering, is not a result
-        log.error("world: unresponsive at the end: %s; never answered: %s",
-                  ", ".join(sorted(unresponsive)) or "-", ", ".join(silent) or "-")
+        log.error(
+            "world: unresponsive at the end: %s; never answered: %s",
+            ", ".join(sorted(unresponsive)) or "-",
+            ", ".join(silent) or "-",
+        )
         return 3
     return 0

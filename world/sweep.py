@@ -205,12 +205,14 @@ def heatmaps(cells: list[dict], latencies, losses, path: Path) -> None:
 
 def format_cells(cells: list[dict]) -> str:
     lines = [
-        f"{'latency':>7} {'loss':>5} {'comp':>4} {'conv':>5} {'final e(F)':>10} {'t_conv [s]':>10} {'coll':>5}"
+        f"{'latency':>7} {'loss':>5} {'comp':>4} {'conv':>5} "
+        f"{'final e(F)':>10} {'t_conv [s]':>10} {'coll':>5}"
     ]
     for c in cells:
         lines.append(
             f"{c['latency']:>7g} {c['loss']:>5g} {'on' if c['compensation'] else 'off':>4} "
-            f"{c['converged']:>2}/{c['runs']:<2} {c['final_error']:>10.3f} {c['time_to_converge']:>10.1f} "
+            f"{c['converged']:>2}/{c['runs']:<2} {c['final_error']:>10.3f} "
+            f"{c['time_to_converge']:>10.1f} "
             f"{c['collisions']:>5.1f}"
         )
     return "\n".join(lines)
