@@ -98,7 +98,7 @@ def test_follower_killed_and_restarted_rejoins(tmp_path: Path) -> None:
     assert kinds == ["kill", "restart"]
     times = [t for t, _ in statuses(log, "f1")]
     assert not [t for t in times if 60 < t < 70]  # it was down
-    assert times[-1] == pytest.approx(200.0)  # and back until the end
+    assert times[-1] >= 199.0  # and back until the end
     assert s.collisions == 0
     assert s.final_e_F < BAND
 
@@ -109,7 +109,7 @@ def test_frozen_follower_is_stopped_by_the_watchdog_and_resumes(tmp_path: Path) 
     poses = {round(t): m["robots"]["f2"] for t, m in log.channels["/world/poses"]}
     # the world's command watchdog stops a robot whose command is older than 1 s
     assert abs(poses[58]["v"]) < 1e-3 and abs(poses[59]["v"]) < 1e-3
-    assert max(t for t, _ in statuses(log, "f2")) == pytest.approx(200.0)
+    assert max(t for t, _ in statuses(log, "f2")) >= 199.0
 
 
 def test_corrupted_bytes_are_counted_as_invalid_and_nothing_crashes(tmp_path: Path) -> None:

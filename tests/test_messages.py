@@ -36,6 +36,7 @@ SAMPLES: dict[str, m.Message] = {
     "spec": m.FormationSpecMsg(0.0, "leader", {"f1": (1.0, 2.0), "f2": (-1.0, 2.0)}),
     "fault": m.FaultEvent(12.5, "drop", "leader", "f1", "leader #7 loss"),
     "event": m.WorldEvent(12.5, "contact", "f1-f2 impulse 0.3"),
+    "hello": m.Hello("f1", True),
 }
 
 
