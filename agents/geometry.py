@@ -28,8 +28,10 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
-import numpy as np
+if TYPE_CHECKING:  # numpy only where matrices are built: a robot process never imports it
+    import numpy as np
 
 from agents.core import LeaderState, Pose, Slot, Twist, wrap_angle
 
@@ -157,6 +159,8 @@ def formation_matrix(frame: FormationFrame, points: Sequence[tuple[float, float]
     """
     rows = [(math.inf if frame.k == 0.0 else 1.0 / frame.k, frame.theta_p)]
     rows.extend(polar(frame, px, py) for px, py in points)
+    import numpy as np
+
     return np.array(rows, dtype=float)
 
 
@@ -348,6 +352,8 @@ def desired_matrices(
     :func:`slot_body_position` (the desired shape on a straight segment). For the paper's
     triangle (d_q = +-d+, l_q = l_d) this is the paper's Q(D), Q(L) with l_d* = 2 d+.
     """
+    import numpy as np
+
     m = len(ids)
     dq = np.zeros(m)
     pos = np.zeros((m, 2))
@@ -427,6 +433,8 @@ def formation_error(
     }
     if not matrices:
         return FormationError(ids, None, None, None, None, e_D, e_L, e_F, errs)
+    import numpy as np
+
     dv = np.asarray(d)
     qv = np.asarray(dq)
     return FormationError(

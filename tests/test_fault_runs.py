@@ -117,3 +117,14 @@ def test_corrupted_bytes_are_counted_as_invalid_and_nothing_crashes(tmp_path: Pa
     assert s.messages["invalid"] > 0
     assert s.faults_by_kind.get("corrupt", 0) >= s.messages["invalid"]
     assert s.time_to_converge is not None
+
+
+def test_delay_compensation_lowers_the_steady_error_at_half_a_second_of_latency(
+    tmp_path: Path,
+) -> None:
+    _, on = run(tmp_path / "on", "--latency", "0.5")
+    _, off = run(tmp_path / "off", "--latency", "0.5", "--no-compensation")
+    # the leader state is at least one period (1 s) old: predicted along its arc it is exact
+    assert on.time_to_converge is not None
+    assert on.final_e_F < off.final_e_F
+    assert off.time_to_converge is None or on.time_to_converge < off.time_to_converge

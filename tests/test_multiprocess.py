@@ -206,3 +206,17 @@ def test_garbage_on_a_robot_key_is_counted_and_the_run_still_converges(tmp_path:
     assert s.time_to_converge is not None
     assert s.collisions == 0
     assert math.isfinite(s.final_e_F)
+
+
+def test_a_robot_process_imports_neither_mcap_plotting_physics_nor_numpy() -> None:
+    code = (
+        "import sys\n"
+        "from agents.agent import Agent, AgentConfig\n"
+        "from world.scenario import load_scenario\n"
+        "for rid in ('leader', 'f1'):\n"
+        "    Agent(AgentConfig(scenario=load_scenario('paper-triangle'), robot=rid, run_id='x'))\n"
+        "print(sorted(m for m in ('mcap', 'matplotlib', 'pymunk', 'numpy') if m in sys.modules))\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]"

@@ -85,10 +85,13 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, help="simulated duration per run [s]")
     p.add_argument("--jobs", type=int, default=max(1, (os.cpu_count() or 2) // 2))
     p.add_argument("--out", default="runs/sweep")
+    p.add_argument("--reuse", action="store_true", help="keep runs whose summary.json exists")
     return p
 
 
-def run_cell(scenario: str, cell: Cell, out: Path, duration: float | None) -> dict:
+def run_cell(
+    scenario: str, cell: Cell, out: Path, duration: float | None, reuse: bool = False
+) -> dict:
     d = out / "runs" / cell.name()
     args = [sys.executable, "-m", "world.cli", "run", scenario, "--out", str(d), "--quiet"]
     args += ["--seed", str(cell.seed), "--latency", str(cell.latency), "--loss", str(cell.loss)]
@@ -99,7 +102,13 @@ def run_cell(scenario: str, cell: Cell, out: Path, duration: float | None) -> di
         args.append("--no-compensation")
     if duration is not None:
         args += ["--duration", str(duration)]
-    r = subprocess.run(args, capture_output=True, text=True, stdin=subprocess.DEVNULL)
+    summary = d / "summary.json"
+    if reuse and summary.exists():
+        rc = 0
+    else:
+        rc = subprocess.run(
+            args, capture_output=True, text=True, stdin=subprocess.DEVNULL
+        ).returncode
     row = {
         "latency": cell.latency,
         "loss": cell.loss,
@@ -107,22 +116,20 @@ def run_cell(scenario: str, cell: Cell, out: Path, duration: float | None) -> di
         "burst": cell.burst,
         "compensation": cell.compensation,
         "seed": cell.seed,
-        "exit": r.returncode,
+        "exit": rc,
     }
     try:
-        s = json.loads((d / "summary.json").read_text())
+        s = json.loads(summary.read_text())
     except (OSError, ValueError):
-        log.error("run %s left no summary: %s", cell.name(), r.stderr.strip()[-300:])
+        log.error("run %s left no summary (see %s)", cell.name(), d / "logs")
         return row
-    for k in (
-        "final_error",
-        "time_to_converge",
-        "collisions",
-        "min_distance",
-        "dropped",
-        "invalid",
-    ):
-        row[k] = s.get(k)
+    msgs = s.get("messages") or {}
+    row["final_error"] = s.get("final_e_F")
+    row["time_to_converge"] = s.get("time_to_converge")
+    row["collisions"] = s.get("collisions")
+    row["min_distance"] = s.get("min_spacing")
+    row["dropped"] = msgs.get("dropped")
+    row["invalid"] = msgs.get("invalid")
     return row
 
 
@@ -193,7 +200,7 @@ def heatmaps(cells: list[dict], latencies, losses, path: Path) -> None:
                     "—" if np.isnan(v) else f"{v:.2f}" if key != "time_to_converge" else f"{v:.0f}",
                     ha="center",
                     va="center",
-                    color="w",
+                    color="k" if np.isnan(v) else "w",
                     fontsize=8,
                 )
             fig.colorbar(im, ax=ax)
@@ -234,7 +241,7 @@ def main(argv: list[str]) -> int:
     ]
     print(f"sweep: {len(cells)} runs of {ns.scenario}, {ns.jobs} at a time -> {out}", flush=True)
     with ThreadPoolExecutor(max_workers=ns.jobs) as pool:
-        rows = list(pool.map(lambda c: run_cell(ns.scenario, c, out, ns.duration), cells))
+        rows = list(pool.map(lambda c: run_cell(ns.scenario, c, out, ns.duration, ns.reuse), cells))
     with open(out / "sweep.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=FIELDS)
         w.writeheader()
