@@ -52,7 +52,7 @@ class AgentConfig:
     robot: str
     run_id: str
     wait_peers: float = 2.0  # [s wall] bound on waiting for the previous tick's peer messages
-    idle_timeout: float = 60.0  # [s wall] exit if no tick arrives for this long
+    idle_timeout: float = 120.0  # [s wall] exit if no tick (or no hello) arrives for this long
 
 
 @dataclass(slots=True)

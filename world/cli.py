@@ -282,7 +282,7 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--run-id", required=True)
     w.add_argument("--realtime", type=float, metavar="FACTOR")
     w.add_argument("--deadline", type=float, default=5.0, help="per-tick command deadline [s wall]")
-    w.add_argument("--start-timeout", type=float, default=60.0, help="wait for processes [s wall]")
+    w.add_argument("--start-timeout", type=float, default=120.0, help="wait for processes [s wall]")
     w.add_argument("--no-recorder", action="store_true", help="do not wait for a recorder")
     add_override_args(w)
     add_zenoh_args(w)
