@@ -23,7 +23,11 @@ import pytest
 from agents.core import Pose, wrap_angle
 from world.mcaplog import LogWriter, channel_schema, read_log, scene_update
 
-SCHEMA_DIR = Path(__file__).resolve().parents[2] / "shared" / "foxglove-schemas"
+# Foxglove's official schemas: the shared copy beside the checkout when there is one, else the
+# copy the package ships (world/foxglove/schemas/, taken from it unchanged).
+_SHARED = Path(__file__).resolve().parents[2] / "shared" / "foxglove-schemas"
+_SHIPPED = Path(__file__).resolve().parents[1] / "world" / "foxglove" / "schemas"
+SCHEMA_DIR = _SHARED if (_SHARED / "SceneUpdate.json").exists() else _SHIPPED
 REPO = Path(__file__).resolve().parents[1]
 
 R_ARC = 20.0  # [m] leader's arc radius (counter-clockwise, centre at the origin)
