@@ -709,7 +709,7 @@ def main(cfg: AgentConfig, session) -> int:
                 messages.Command(src=me, k=k, t=t, v=twist.v, omega=twist.omega).encode(check=False)
             )
             c = agent.counters
-            c.sent += 3 + (1 if agent.is_leader else 0)
+            c.sent += 4 + (1 if agent.is_leader else 0)  # state, cmd, status (+ leader state)
             pub_status.put(
                 messages.AgentStatus(
                     src=me,
@@ -719,6 +719,8 @@ def main(cfg: AgentConfig, session) -> int:
                     dropped=c.dropped,
                     invalid=c.invalid,
                     safety_acts=c.safety_acts,
+                    sent=c.sent,
+                    compensation=agent.faults.compensation and not agent.is_leader,
                     **status,
                 ).encode(check=False)
             )

@@ -521,6 +521,7 @@ class AgentStatus(Message):
     invalid: int = 0  # payloads that failed to decode
     safety_acts: int = 0  # ticks on which the safety layer changed the command
     compensation: bool = False  # the leader state was predicted forward by its age
+    sent: int = 0  # messages the agent published
     _CHECKS: ClassVar[dict[str, Check]] = {
         "src": _ident,
         "k": _tick,
@@ -538,6 +539,7 @@ class AgentStatus(Message):
         "invalid": _count,
         "safety_acts": _count,
         "compensation": _bool,
+        "sent": _count,
     }
 
 
