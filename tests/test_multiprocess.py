@@ -123,13 +123,15 @@ def test_killed_robot_does_not_hang_the_world_and_is_reported(tmp_path: Path) ->
                 victim = pid
         time.sleep(0.05)
     assert victim is not None, "the launcher never started robot f2"
-    # let the run get going (sim time advances 25x wall), then kill the robot mid-run
-    log_path = out / "logs" / "world.log"
-    while time.monotonic() < deadline and "waiting" not in (
-        log_path.read_text() if log_path.exists() else ""
-    ):
-        time.sleep(0.05)
-    time.sleep(2.0)  # about 50 s of simulated time at 25x: mid-run
+    # kill the robot mid-run: once the log shows 40 s of simulated time (the run goes at 25x)
+    mcap = out / "run.mcap"
+    sim_t = 0.0
+    while sim_t < 40.0 and time.monotonic() < deadline + 20:
+        if mcap.exists():
+            poses = read_log(str(mcap)).channels.get("/world/poses", [])
+            sim_t = poses[-1][0] if poses else 0.0
+        time.sleep(0.1)
+    assert 40.0 <= sim_t < 190.0, sim_t
     os.kill(victim, signal.SIGKILL)
     stdout, stderr = p.communicate(timeout=60)
     assert p.returncode == 1
