@@ -33,6 +33,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from agents.core import LeaderState, Limits, Pose, Slot, Twist, wrap_angle
+from agents.geometry import integrate_unicycle
 from protocol import keys, messages
 from protocol.faults import FaultInjector, FaultsConfig
 
@@ -188,21 +189,6 @@ def safety_filter(
     if not acted:
         return twist, False
     return Twist(v, twist.omega), True
-
-
-def predict_pose(pose: Pose, v: float, omega: float, dt: float) -> Pose:
-    """A unicycle pose moved dt along its arc (exact for constant v, omega)."""
-    if abs(omega) < 1e-9:
-        return Pose(
-            pose.x + v * dt * math.cos(pose.yaw), pose.y + v * dt * math.sin(pose.yaw), pose.yaw
-        )
-    yaw = pose.yaw + omega * dt
-    r = v / omega
-    return Pose(
-        pose.x + r * (math.sin(yaw) - math.sin(pose.yaw)),
-        pose.y - r * (math.cos(yaw) - math.cos(pose.yaw)),
-        wrap_angle(yaw),
-    )
 
 
 @dataclass(slots=True)
@@ -406,7 +392,9 @@ class Agent:
             if age > self.faults.stop_after:
                 continue
             out[pid] = (
-                predict_pose(pv.pose, pv.v, pv.omega, age) if self.faults.compensation else pv.pose
+                Pose(*integrate_unicycle(pv.pose, pv.v, pv.omega, age))
+                if self.faults.compensation
+                else pv.pose
             )
         return out
 
