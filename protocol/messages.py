@@ -51,8 +51,10 @@ _ID_RE = re.compile(ID_PATTERN)
 _CRC_HEAD = b',"crc":"'
 _CRC_TAIL = b'"}'
 _TRAILER_LEN = len(_CRC_HEAD) + 8 + len(_CRC_TAIL)
+_SEALED = b"%b" + _CRC_HEAD + b"%08x" + _CRC_TAIL  # (body without its "}", CRC-32 of it)
 _ENVELOPE = ("v", "kind")
 _JSON = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+_DECODER = json.JSONDecoder()  # json.loads' own
 # Fields whose names are the envelope's go on the wire under another name.
 _WIRE_NAME = {"v": "speed", "kind": "event"}
 
@@ -105,6 +107,18 @@ class ValidationError(DecodeError):
 Check = Callable[[Any, str], Any]
 
 
+def _inline(check: Check, test: str, **consts: Any) -> Check:
+    """Give ``check`` an inline fast path for the compiled decoders (:func:`_compile`).
+
+    ``test`` is a Python expression in ``{x}`` (the value) and ``{name}`` for each of
+    ``consts``; it must be true only for values that ``check`` accepts and returns unchanged.
+    A decoder evaluates it in place of the call and calls ``check`` only when it is false: to
+    convert the value (an int to float) or to raise the precise error.
+    """
+    check.inline = (test, consts)  # type: ignore[attr-defined]
+    return check
+
+
 def _real(lo: float, hi: float) -> Check:
     """A finite number in [lo, hi], returned as float (NaN and inf fail the comparison)."""
 
@@ -116,7 +130,7 @@ def _real(lo: float, hi: float) -> Check:
             raise ValidationError(f"{name}={x!r} is not a finite number in [{lo:g}, {hi:g}]")
         raise ValidationError(f"{name} must be a number, got {t.__name__}")
 
-    return check
+    return _inline(check, "type({x}) is float and {lo} <= {x} <= {hi}", lo=lo, hi=hi)
 
 
 def _integer(lo: int, hi: int) -> Check:
@@ -127,20 +141,38 @@ def _integer(lo: int, hi: int) -> Check:
             raise ValidationError(f"{name}={x} is not in [{lo}, {hi}]")
         raise ValidationError(f"{name} must be an integer, got {type(x).__name__}")
 
-    return check
+    return _inline(check, "type({x}) is int and {lo} <= {x} <= {hi}", lo=lo, hi=hi)
 
 
 def _optional(inner: Check) -> Check:
     def check(x: Any, name: str) -> Any:
         return None if x is None else inner(x, name)
 
-    return check
+    fast = getattr(inner, "inline", None)
+    if fast is None:
+        return check
+    test, consts = fast
+    return _inline(check, f"{{x}} is None or ({test})", **consts)
+
+
+# Identifiers already validated: the same few ids come in every tick, and a set lookup costs a
+# fraction of the regex. Bounded (emptied when full) so that hostile input cannot grow it.
+_ID_CACHE_MAX = 4096
+_known_ids: set[str] = set()
 
 
 def _ident(x: Any, name: str) -> str:
+    if type(x) is str and x in _known_ids:
+        return x
     if type(x) is str and 0 < len(x) <= ID_MAX_LEN and _ID_RE.fullmatch(x) is not None:
+        if len(_known_ids) >= _ID_CACHE_MAX:
+            _known_ids.clear()
+        _known_ids.add(x)
         return x
     raise ValidationError(f"{name} must be an identifier of 1 to {ID_MAX_LEN} [A-Za-z0-9_-]")
+
+
+_inline(_ident, "type({x}) is str and {x} in {known}", known=_known_ids)
 
 
 def _link_end(x: Any, name: str) -> str:
@@ -156,10 +188,16 @@ def _text(x: Any, name: str) -> str:
     raise ValidationError(f"{name} must be a string of at most {TEXT_MAX_LEN} characters")
 
 
+_inline(_text, "type({x}) is str and len({x}) <= {n}", n=TEXT_MAX_LEN)
+
+
 def _bool(x: Any, name: str) -> bool:
     if type(x) is bool:
         return x
     raise ValidationError(f"{name} must be true or false")
+
+
+_inline(_bool, "type({x}) is bool")
 
 
 def _choice(values: tuple[str, ...]) -> Check:
@@ -170,7 +208,7 @@ def _choice(values: tuple[str, ...]) -> Check:
             return x
         raise ValidationError(f"{name}={x!r} is not one of {', '.join(values)}")
 
-    return check
+    return _inline(check, "type({x}) is str and {x} in {allowed}", allowed=allowed)
 
 
 _time = _real(0.0, TIME_MAX)
@@ -201,23 +239,71 @@ class PoseRecord:
 _POSE_KEYS = frozenset(("x", "y", "yaw", "v", "omega"))
 
 
+def _slots_twin(cls: type) -> type:
+    """A plain class with the slot layout of the frozen slotted dataclass ``cls``.
+
+    An instance made on it, its slots set by plain assignment, then given ``cls`` as its class
+    is the instance ``cls(...)`` would make (same type, equality and hash), at a third (5
+    fields) to a fifth (17) of the cost of a frozen ``__init__``, which calls
+    ``object.__setattr__`` per field. The decoders build their records and messages so, from
+    values they have validated.
+    """
+    if "__post_init__" in cls.__dict__:
+        raise TypeError(f"{cls.__name__}: a twin-built class must not need __post_init__")
+    return type(f"_{cls.__name__}Slots", cls.__bases__, {"__slots__": cls.__slots__})
+
+
+_PoseSlots = _slots_twin(PoseRecord)
+
+
 def _poses(x: Any, name: str) -> dict[str, PoseRecord]:
     if type(x) is not dict:
         raise ValidationError(f"{name} must be an object of robot id -> pose")
     if len(x) > MAX_ROBOTS:
         raise ValidationError(f"{name} holds {len(x)} robots, more than {MAX_ROBOTS}")
+    # The per-tick hot loop: the five number checks are inlined (see _real) and the record
+    # is built on its slots twin; ints and out-of-bounds values take the checks' own path.
+    known, new, pose_cls = _known_ids, object.__new__, PoseRecord
+    pos, ang, spd, rat = POS_MAX, ANGLE_MAX, SPEED_MAX, RATE_MAX
+    neg_pos, neg_ang, neg_spd, neg_rat = -pos, -ang, -spd, -rat
+    n_keys = len(_POSE_KEYS)
     out: dict[str, PoseRecord] = {}
     for rid, p in x.items():
-        _ident(rid, f"{name} key")
-        if type(p) is not dict or p.keys() != _POSE_KEYS:
+        if type(rid) is not str or rid not in known:
+            _ident(rid, f"{name} key")
+        # Five entries and each of the five keys: exactly the keys, cheaper than comparing sets.
+        if type(p) is not dict or len(p) != n_keys:
             raise ValidationError(f"{name}[{rid}] must have exactly x, y, yaw, v, omega")
-        out[rid] = PoseRecord(
-            _pos(p["x"], "x"),
-            _pos(p["y"], "y"),
-            _angle(p["yaw"], "yaw"),
-            _speed(p["v"], "v"),
-            _rate(p["omega"], "omega"),
-        )
+        try:
+            px = p["x"]
+            py = p["y"]
+            yaw = p["yaw"]
+            v = p["v"]
+            omega = p["omega"]
+        except KeyError:
+            raise ValidationError(f"{name}[{rid}] must have exactly x, y, yaw, v, omega") from None
+        if not (
+            type(px) is float
+            and neg_pos <= px <= pos
+            and type(py) is float
+            and neg_pos <= py <= pos
+            and type(yaw) is float
+            and neg_ang <= yaw <= ang
+            and type(v) is float
+            and neg_spd <= v <= spd
+            and type(omega) is float
+            and neg_rat <= omega <= rat
+        ):
+            px, py = _pos(px, "x"), _pos(py, "y")
+            yaw, v, omega = _angle(yaw, "yaw"), _speed(v, "v"), _rate(omega, "omega")
+        rec = new(_PoseSlots)
+        rec.x = px
+        rec.y = py
+        rec.yaw = yaw
+        rec.v = v
+        rec.omega = omega
+        rec.__class__ = pose_cls
+        out[rid] = rec
     return out
 
 
@@ -240,7 +326,8 @@ def _followers(x: Any, name: str) -> dict[str, tuple[float, float]]:
         raise ValidationError(f"{name} holds {len(x)} robots, more than {MAX_ROBOTS}")
     out: dict[str, tuple[float, float]] = {}
     for rid, s in x.items():
-        _ident(rid, f"{name} key")
+        if type(rid) is not str or rid not in _known_ids:
+            _ident(rid, f"{name} key")
         if type(s) is not dict or s.keys() != _SLOT_KEYS:
             raise ValidationError(f"{name}[{rid}] must be an object with exactly d_q, l_q")
         out[rid] = (_d_q(s["d_q"], "d_q"), _l_q(s["l_q"], "l_q"))
@@ -261,13 +348,13 @@ def _check_hex(n: int) -> bytes:
 def seal(body: bytes) -> bytes:
     """Append the CRC trailer to a compact, non-empty JSON object ``body`` and return it.
 
-    Used by :meth:`Message.encode`; public so that tests and tools can build payloads of any
-    content that pass the integrity check and reach validation.
+    The layout of :meth:`Message.encode`; public so that tests and tools can build payloads
+    of any content that pass the integrity check and reach validation.
     """
     if len(body) < 3 or body[:1] != b"{" or body[-1:] != b"}":
         raise EncodeError("body must be a non-empty JSON object")
     prefix = body[:-1]
-    return prefix + _CRC_HEAD + _check_hex(zlib.crc32(prefix)) + _CRC_TAIL
+    return _SEALED % (prefix, zlib.crc32(prefix))
 
 
 def _unseal(data: Any) -> dict[str, Any]:
@@ -292,7 +379,17 @@ def _unseal(data: Any) -> dict[str, Any]:
     if data[cut + len(_CRC_HEAD) : n - len(_CRC_TAIL)] != _check_hex(zlib.crc32(data[:cut])):
         raise IntegrityError("CRC-32 mismatch: the payload is corrupted")
     try:
-        obj = json.loads(data)
+        if data[0] == 0x7B and data[1]:
+            # json.loads' own steps for bytes that open with "{" then a non-NUL byte (UTF-8 to
+            # its encoding detection, no leading whitespace) at half its cost. The payload
+            # ends with "}", so a document that ends early means extra data: json.loads then
+            # raises its own error.
+            text = data.decode("utf-8", "surrogatepass")
+            obj, end = _DECODER.raw_decode(text)
+            if end != len(text):
+                obj = json.loads(data)
+        else:
+            obj = json.loads(data)
     except (ValueError, RecursionError) as exc:  # JSONDecodeError, UnicodeDecodeError, digits
         raise MalformedError(f"payload is not valid JSON: {exc}") from None
     if type(obj) is not dict:
@@ -316,7 +413,9 @@ class Message:
     """Base of every message: ``encode() -> bytes`` and ``decode(bytes) -> Self``.
 
     A subclass is a frozen slotted dataclass that names its wire ``KIND`` and a check per field
-    in ``_CHECKS``; fields whose wire form is nested have an encoder in ``_OUT``.
+    in ``_CHECKS``; fields whose wire form is nested have an encoder in ``_OUT``. ``to_obj`` and
+    ``_from_obj`` here are the reference definitions; :func:`_register` replaces them in each
+    subclass by compiled equivalents (:func:`_compile`).
     """
 
     __slots__ = ()
@@ -348,17 +447,15 @@ class Message:
                 self._from_obj(obj)
             except ValidationError as exc:
                 raise EncodeError(f"{self.KIND}: {exc}") from None
-        body = _JSON.encode(obj).encode()
-        return seal(body)
+        # seal() without its check of the body: a dict's JSON is a non-empty object.
+        prefix = _JSON.encode(obj).encode()[:-1]
+        return _SEALED % (prefix, zlib.crc32(prefix))
 
     @classmethod
     def _from_obj(cls, obj: dict[str, Any]) -> Self:
+        """Validate the wire object (``crc`` removed) and build the message from it."""
         if obj.keys() != cls._KEYS:
-            got = set(obj) - set(_ENVELOPE)
-            want = cls._KEYS - set(_ENVELOPE)
-            missing = ", ".join(sorted(want - got)) or "-"
-            extra = ", ".join(sorted(str(k)[:32] for k in got - want)) or "-"
-            raise ValidationError(f"{cls.KIND}: missing fields: {missing}; unexpected: {extra}")
+            raise _field_set_error(cls, obj)
         return cls(*[check(obj[wire], wire) for _, wire, check in cls._WIRE])
 
     @classmethod
@@ -371,6 +468,65 @@ class Message:
         return cls._from_obj(obj)
 
 
+def _field_set_error(cls: type[Message], obj: dict[str, Any]) -> ValidationError:
+    got = set(obj) - set(_ENVELOPE)
+    want = cls._KEYS - set(_ENVELOPE)
+    missing = ", ".join(sorted(want - got)) or "-"
+    extra = ", ".join(sorted(str(k)[:32] for k in got - want)) or "-"
+    return ValidationError(f"{cls.KIND}: missing fields: {missing}; unexpected: {extra}")
+
+
+def _compile(cls: type[Message]) -> None:
+    """Give ``cls`` straight-line ``to_obj`` and ``_from_obj``, as dataclasses does ``__init__``.
+
+    They do what the reference definitions in :class:`Message` do, field by field in the same
+    order with the same checks and errors, without their per-field loop and calls: a check
+    with an inline fast path (:func:`_inline`) is evaluated in place, and the message is built
+    on its slots twin (:func:`_slots_twin`). This is the per-tick path of every process.
+    """
+    ns: dict[str, Any] = {
+        "cls": cls,
+        "twin": _slots_twin(cls),
+        "new": object.__new__,
+        "keys": cls._KEYS,
+        "field_set_error": _field_set_error,
+    }
+    wire_obj = [f"'v': {SCHEMA_VERSION!r}", f"'kind': {cls.KIND!r}"]
+    decode = [
+        "def _from_obj(obj):",
+        "    if obj.keys() != keys:",
+        "        raise field_set_error(cls, obj)",
+    ]
+    for i, (name, wire, check) in enumerate(cls._WIRE):
+        enc = cls._OUT.get(name)
+        if enc is None:
+            wire_obj.append(f"{wire!r}: self.{name}")
+        else:
+            ns[f"out_{i}"] = enc
+            wire_obj.append(f"{wire!r}: out_{i}(self.{name})")
+        ns[f"check_{i}"] = check
+        decode.append(f"    x{i} = obj[{wire!r}]")
+        fast = getattr(check, "inline", None)
+        if fast is None:
+            decode.append(f"    x{i} = check_{i}(x{i}, {wire!r})")
+        else:
+            test, consts = fast
+            local = {c: f"{c}_{i}" for c in consts}
+            ns.update({local[c]: value for c, value in consts.items()})
+            decode.append(f"    if not ({test.format(x=f'x{i}', **local)}):")
+            decode.append(f"        x{i} = check_{i}(x{i}, {wire!r})")
+    decode.append("    m = new(twin)")
+    decode += [f"    m.{name} = x{i}" for i, (name, _, _) in enumerate(cls._WIRE)]
+    decode += ["    m.__class__ = cls", "    return m"]
+    encode = ["def to_obj(self):", f"    return {{{', '.join(wire_obj)}}}"]
+    exec("\n".join(encode + decode), ns)  # the source is built above from field names only
+    to_obj, from_obj = ns["to_obj"], ns["_from_obj"]
+    to_obj.__qualname__ = f"{cls.__qualname__}.to_obj"
+    from_obj.__qualname__ = f"{cls.__qualname__}._from_obj"
+    cls.to_obj = to_obj  # type: ignore[method-assign]
+    cls._from_obj = staticmethod(from_obj)  # type: ignore[method-assign, assignment]
+
+
 _REGISTRY: dict[str, type[Message]] = {}
 
 
@@ -380,6 +536,7 @@ def _register(cls: type[Message]) -> type[Message]:
         raise TypeError(f"{cls.__name__}: _CHECKS must list the fields in order")
     cls._WIRE = tuple((n, _WIRE_NAME.get(n, n), cls._CHECKS[n]) for n in names)
     cls._KEYS = frozenset(w for _, w, _ in cls._WIRE) | {"v", "kind"}
+    _compile(cls)
     _REGISTRY[cls.KIND] = cls
     return cls
 
@@ -607,6 +764,37 @@ class Hello(Message):
     src: str
     reply: bool = False  # False: a request ("answer me"); True: the answer to one
     _CHECKS: ClassVar[dict[str, Check]] = {"src": _ident, "reply": _bool}
+
+
+def _modes(x: Any, name: str) -> dict[str, str]:
+    if type(x) is not dict:
+        raise ValidationError(f"{name} must be an object of robot id -> mode")
+    if len(x) > MAX_ROBOTS:
+        raise ValidationError(f"{name} holds {len(x)} robots, more than {MAX_ROBOTS}")
+    mode = _choice(MODES)
+    for rid, m in x.items():
+        _ident(rid, f"{name} key")
+        mode(m, f"{name}[{rid}]")
+    return dict(x)
+
+
+@_register
+@dataclass(frozen=True, slots=True)
+class Progress(Message):
+    """Recorder -> launcher, a few times a second: how far the run is, for the progress line.
+
+    It spares the launcher every status of every tick.
+    """
+
+    KIND: ClassVar[str] = "progress"
+    t: float  # [s] newest simulated time recorded
+    e_F: float | None  # [m] newest e(F) from the ground truth (None before the first)
+    modes: dict[str, str]  # each follower's newest mode
+    _CHECKS: ClassVar[dict[str, Check]] = {
+        "t": _time,
+        "e_F": _optional(_real(0.0, DIST_MAX)),
+        "modes": _modes,
+    }
 
 
 MESSAGE_TYPES: tuple[type[Message], ...] = tuple(_REGISTRY.values())

@@ -7,6 +7,7 @@ layout must change SCHEMA_VERSION and the vectors together.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import random
@@ -37,6 +38,7 @@ SAMPLES: dict[str, m.Message] = {
     "fault": m.FaultEvent(12.5, "drop", "leader", "f1", "leader #7 loss"),
     "event": m.WorldEvent(12.5, "contact", "f1-f2 impulse 0.3"),
     "hello": m.Hello("f1", True),
+    "progress": m.Progress(42.0, 0.0123, {"f1": "OTR", "f2": "SDR"}),
 }
 
 
@@ -257,6 +259,157 @@ def test_decode_accepts_zenoh_bytes() -> None:
     assert m.decode(zenoh.ZBytes(data)) == SAMPLES["cmd"]
     assert m.decode(bytearray(data)) == SAMPLES["cmd"]
     assert m.decode(memoryview(data)) == SAMPLES["cmd"]
+
+
+def reference_encode(msg: m.Message) -> bytes:
+    """The wire layout as first written, kept plain: the compiled encoder must match it.
+
+    json with separators (",", ":"); keys v, kind, then the fields in dataclass order under
+    their wire names (poses as x, y, yaw, v, omega objects, slots as d_q, l_q objects); then
+    the CRC trailer as ``seal`` writes it.
+    """
+    obj: dict = {"v": m.SCHEMA_VERSION, "kind": msg.KIND}
+    for f in dataclasses.fields(msg):  # type: ignore[arg-type]
+        value = getattr(msg, f.name)
+        if isinstance(value, dict):
+            value = {
+                k: (
+                    {g.name: getattr(v, g.name) for g in dataclasses.fields(v)}
+                    if isinstance(v, m.PoseRecord)
+                    else {"d_q": v[0], "l_q": v[1]}
+                    if isinstance(v, tuple)
+                    else v
+                )
+                for k, v in value.items()
+            }
+        obj[{"v": "speed", "kind": "event"}.get(f.name, f.name)] = value
+    prefix = json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()[:-1]
+    return prefix + b',"crc":"' + b"%08x" % zlib.crc32(prefix) + b'"}'
+
+
+MANY = {f"r{i}": m.PoseRecord(1.5 * i, -0.25 * i, math.sin(i), 0.8, 0.05) for i in range(32)}
+VARIANTS: list[m.Message] = [
+    *SAMPLES.values(),
+    m.Tick(2**53, 1.0e9, MANY),
+    m.GroundTruth(0, 0.0, {}),
+    m.Tick(1, 0.5, {"a": m.PoseRecord(1, -2, 0, 0, 0)}),  # ints stay ints on the wire
+    m.Tick(1, 5e-324, {"a": m.PoseRecord(-0.0, 1e-300, -12.5, 99.99, -1e-9)}),
+    m.Command("f-1_x", 0, 0, 0, 0),
+    m.AgentStatus("f1", 0, 0.0, "ALIGN", None, None, None, None, None),
+    m.AgentStatus("f1", 7, 0.7, "STOP", -1, 2, 3, 4, 5, 6, "stop", 1, 2, 3, 4, False, 5),
+    m.FormationSpecMsg(1.0, "L", {f"f{i}": (i - 8.5, 0.25 * i + 0.1) for i in range(16)}),
+    m.FaultEvent(0.0, "kill", "*", "*", 'caf\u00e9 \u2713 "quoted" \\ \n\t\x00'),
+    m.WorldEvent(1e9, "contact", ""),
+    m.Hello("recorder"),
+]
+
+
+@pytest.mark.parametrize("msg", VARIANTS, ids=lambda msg: msg.KIND)
+def test_encoding_is_byte_identical_to_the_reference_layout(msg: m.Message) -> None:
+    want = reference_encode(msg)
+    assert msg.encode() == want
+    assert msg.encode(check=False) == want
+    assert m.decode(want) == msg
+
+
+@pytest.mark.parametrize("msg", VARIANTS, ids=lambda msg: msg.KIND)
+def test_decoded_messages_are_what_the_constructor_makes(msg: m.Message) -> None:
+    """Decoders build on slots twins: same type, values, equality, repr, hash and frozenness."""
+    cls = type(msg)
+    got = cls.decode(msg.encode())
+    # what the constructor makes of the same wire object (the reference _from_obj calls cls)
+    want = m.Message._from_obj.__func__(cls, m._unseal(msg.encode()))  # type: ignore[attr-defined]
+    assert type(got) is cls and got == want == msg and repr(got) == repr(want)
+    first = dataclasses.fields(cls)[0].name  # type: ignore[arg-type]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        setattr(got, first, getattr(got, first))
+    if not any(isinstance(getattr(got, name), dict) for name, _, _ in cls._WIRE):
+        assert hash(got) == hash(want)
+    for rec in [*getattr(got, "poses", {}).values(), *getattr(got, "robots", {}).values()]:
+        assert type(rec) is m.PoseRecord and type(rec.x) is float
+        assert hash(rec) == hash(m.PoseRecord(rec.x, rec.y, rec.yaw, rec.v, rec.omega))
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            rec.x = 0.0  # type: ignore[misc]
+
+
+HOSTILE = [None, True, False, 0, 1, -1, 1.5, -0.0, 2**60, 1e300, "", "f1", "f 1", "*", [], {}]
+
+
+@pytest.mark.parametrize("kind", sorted(SAMPLES))
+def test_compiled_codec_matches_the_reference_definitions(kind: str) -> None:
+    """Each kind's compiled to_obj/_from_obj agree with Message's loops, field by field."""
+    msg = SAMPLES[kind]
+    cls = type(msg)
+    assert msg.to_obj() == m.Message.to_obj(msg)
+    reference = m.Message._from_obj.__func__  # type: ignore[attr-defined]
+
+    def outcome(fn, obj: dict) -> tuple:
+        try:
+            got = fn(obj)
+        except m.DecodeError as exc:
+            return type(exc), str(exc)
+        return type(got), repr(got)
+
+    base = m.Message.to_obj(msg)
+    cases = [base, {**base, "extra": 1}, {k: v for k, v in base.items() if k != "t"}]
+    for wire in base:
+        cases += [{**base, wire: value} for value in HOSTILE]
+    for obj in cases:
+        assert outcome(cls._from_obj, obj) == outcome(lambda o: reference(cls, o), obj), obj
+
+
+POSE_BOUNDS = {
+    "x": m.POS_MAX,
+    "y": m.POS_MAX,
+    "yaw": m.ANGLE_MAX,
+    "v": m.SPEED_MAX,
+    "omega": m.RATE_MAX,
+}
+
+
+@pytest.mark.parametrize("key", sorted(POSE_BOUNDS))
+def test_each_pose_number_is_checked_in_the_inlined_loop(key: str) -> None:
+    hi = POSE_BOUNDS[key]
+    for value in (hi, -hi, 0, -3, 0.5):
+        obj = wire("tick") | {"poses": {"a": vars_pose() | {key: value}}}
+        got = getattr(m.Tick.decode(forge(obj)).poses["a"], key)
+        assert got == value and type(got) is float
+    beyond = math.nextafter(hi, math.inf)
+    for value in (beyond, -beyond, 2**60, True, None, "0", [], math.nan, math.inf):
+        obj = wire("tick") | {"poses": {"a": vars_pose(), "b": vars_pose() | {key: value}}}
+        with pytest.raises(m.ValidationError, match=key):
+            m.decode(forge_nan(obj))
+    obj = wire("truth") | {"robots": {"a": {k: 0.0 for k in POSE_BOUNDS if k != key} | {"z": 0.0}}}
+    with pytest.raises(m.ValidationError, match="exactly"):
+        m.decode(forge(obj))
+
+
+def test_the_shortcut_parse_reads_what_json_loads_reads() -> None:
+    def sealed(prefix: bytes) -> bytes:
+        return prefix + b',"crc":"%08x"}' % zlib.crc32(prefix)
+
+    prefix = SAMPLES["cmd"].encode()[: -len(b',"crc":"00000000"}')]
+    assert m.decode(sealed(prefix)) == SAMPLES["cmd"]
+    assert m.decode(sealed(b" \n" + prefix)) == SAMPLES["cmd"]  # json.loads skips it
+    with pytest.raises(m.MalformedError, match="Extra data"):
+        m.decode(sealed(b'{"a":1} ' + prefix))
+    for bad in (b"{\x00" + prefix[1:], prefix.replace(b'"f1"', b'"\xff"')):
+        with pytest.raises(m.MalformedError):
+            m.decode(sealed(bad))
+    with pytest.raises(m.ValidationError):  # raw UTF-8 parses, then fails the id check
+        m.decode(sealed(prefix.replace(b'"f1"', '"\u00e9"'.encode())))
+
+
+def test_identifier_cache_is_bounded_and_holds_only_valid_ids() -> None:
+    for i in range(m._ID_CACHE_MAX + 100):
+        m.Command.decode(m.Command(f"robot{i}", 0, 0.0, 0.0, 0.0).encode())
+        assert len(m._known_ids) <= m._ID_CACHE_MAX
+    bad = m.Command("f1", 0, 0.0, 0.0, 0.0).to_obj() | {"src": "f 1"}
+    with pytest.raises(m.ValidationError):
+        m.decode(forge(bad))
+    assert "f 1" not in m._known_ids
+    m.Command.decode(SAMPLES["cmd"].encode())
+    assert "f1" in m._known_ids
 
 
 def write_golden() -> None:
