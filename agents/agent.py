@@ -34,8 +34,9 @@ from dataclasses import dataclass, field
 
 from agents.core import LeaderState, Limits, Pose, Slot, Twist, wrap_angle
 from agents.geometry import integrate_unicycle
-from protocol import keys, messages
+from protocol import bundle, keys, messages
 from protocol.faults import FaultInjector, FaultsConfig
+from protocol.session import direct
 
 log = logging.getLogger("formation.agent")
 
@@ -68,62 +69,130 @@ class Counters:
     late: int = 0  # ticks at which the wait for a peer's previous-tick message timed out
 
 
-class Inbox:
-    """Messages handed over from zenoh callbacks to the control thread."""
+class Runner:
+    """Tick processing driven by arrivals, on zenoh's callback thread.
 
-    def __init__(self) -> None:
-        self._cond = threading.Condition()
-        self._ticks: list[bytes] = []
-        self._peer: list[bytes] = []
-        self._gone: set[str] = set()
-        self._back: set[str] = set()
-        self.stop = False
+    A tick is processed the moment its inputs are complete: when it arrives and every
+    expected tick-(k-1) peer message is already held (the common case: a peer publishes its
+    state before its command, and the world sends tick k only after every command of tick
+    k-1), else when the last missing peer message arrives or a peer it waits for leaves.
+    Only if none of that happens within ``wait_peers`` does the main thread process the tick
+    without it (counted as late). No thread hand-off on the hot path: the callback that
+    completes a tick computes and publishes the answer.
 
+    All state is guarded by one lock, and no zenoh call is ever made while holding it: a zenoh
+    thread blocked on it while holding zenoh's own locks would deadlock a put.
+    """
+
+    def __init__(self, agent: Agent, publish) -> None:
+        self.agent = agent
+        self.publish = publish  # (tick, ego) -> list of (publisher, payload); called locked
+        self.lock = threading.Lock()
+        self.tick: messages.Tick | None = None  # received, not yet answered
+        self.tick_wall = 0.0  # [s wall] when it came
+        self.last_k = -1  # newest tick answered
+        self.last_tick_wall = time.monotonic()
+        self.gone: set[str] = set()
+        self.failed: BaseException | None = None
+        self.stopped = threading.Event()
+
+    # -- zenoh callbacks (each catches everything: an exception would be lost in zenoh) ----
     def on_tick(self, sample) -> None:
-        with self._cond:
-            self._ticks.append(sample.payload.to_bytes())
-            self._cond.notify()
+        self._guarded(self._tick, sample.payload.to_bytes())
 
-    def on_peer(self, sample) -> None:
-        with self._cond:
-            self._peer.append(sample.payload.to_bytes())
-            self._cond.notify()
+    def on_output(self, sample, src: str) -> None:
+        """A listened peer's output (protocol.bundle) on ``output(run, src)``."""
+        self._guarded(self._peer, (src, sample.payload.to_bytes()))
 
     def on_alive(self, sample) -> None:
         parts = str(sample.key_expr).split("/")
         if len(parts) < 2 or parts[-2] != "agent":
             return
-        ident = parts[-1]
-        with self._cond:
-            if sample.kind == _DELETE:
-                self._gone.add(ident)
+        self._guarded(self._alive, (parts[-1], sample.kind == _DELETE))
+
+    def _guarded(self, fn, arg) -> None:
+        try:
+            out = fn(arg)
+            if out:
+                for pub, payload in out:
+                    pub.put(payload)
+        except Exception as exc:  # noqa: BLE001 - reported by the main thread, which exits 1
+            log.exception("%s: failure in the tick path", self.agent.id)
+            self.failed = exc
+            self.stopped.set()
+
+    def _tick(self, raw: bytes):
+        a = self.agent
+        try:
+            m = messages.Tick.decode(raw)
+        except messages.ProtocolError:
+            with self.lock:
+                a.counters.invalid += 1
+            return None
+        with self.lock:
+            if m.k <= self.last_k or (self.tick is not None and m.k <= self.tick.k):
+                return None  # old, or a duplicate
+            self.tick = m  # a newer tick replaces one still waiting: the newest wins
+            self.tick_wall = self.last_tick_wall = time.monotonic()
+            return self._step(force=False)
+
+    def _peer(self, arg: tuple[str, bytes]):
+        src, raw = arg
+        try:
+            frames = bundle.unpack(raw)
+        except messages.ProtocolError:
+            with self.lock:
+                self.agent.counters.invalid += 1
+            return None
+        with self.lock:
+            self.agent.absorb(frames, src)
+            return self._step(force=False) if self.tick is not None else None
+
+    def _alive(self, arg: tuple[str, bool]):
+        ident, deleted = arg
+        with self.lock:
+            if deleted:
+                self.gone.add(ident)
             else:
-                self._gone.discard(ident)
-            self._cond.notify()
+                self.gone.discard(ident)
+            return self._step(force=False) if self.tick is not None else None
 
-    def wake(self) -> None:
-        with self._cond:
-            self.stop = True
-            self._cond.notify_all()
+    # -- the main thread -------------------------------------------------------------------
+    def poll(self, wait_peers: float):
+        """Process a tick whose peer messages did not all come within ``wait_peers``."""
+        with self.lock:
+            if self.tick is None or time.monotonic() - self.tick_wall < wait_peers:
+                return None
+            return self._step(force=True)
 
-    def wait_tick(self, timeout: float) -> list[bytes]:
-        """Every tick payload received so far (the caller keeps the newest valid one)."""
-        with self._cond:
-            if not self._ticks and not self.stop:
-                self._cond.wait(timeout)
-            ticks, self._ticks = self._ticks, []
-            return ticks
+    def run_expired(self, wait_peers: float) -> None:
+        self._guarded(lambda _: self.poll(wait_peers), None)
 
-    def take_peer(self, timeout: float) -> list[bytes]:
-        with self._cond:
-            if not self._peer and timeout > 0 and not self.stop:
-                self._cond.wait(timeout)
-            got, self._peer = self._peer, []
-            return got
-
-    def gone(self) -> set[str]:
-        with self._cond:
-            return set(self._gone)
+    # -- locked ----------------------------------------------------------------------------
+    def _step(self, force: bool):
+        a, tick = self.agent, self.tick
+        rec = tick.poses.get(a.id)
+        if rec is None:  # not in this tick (not yet spawned): nothing to answer
+            self.tick = None
+            self.last_k = tick.k
+            return None
+        first = self.last_k < 0
+        missing = a.missing(tick.k, tick.t, first, self.gone)
+        if missing:
+            if not force:
+                return None
+            a.counters.late += 1
+            log.warning(
+                "%s: tick %d: no tick-%d message from %s",
+                a.id,
+                tick.k,
+                tick.k - 1,
+                sorted(missing),
+            )
+        self.tick = None
+        self.last_k = tick.k
+        a.take_due(tick.t, tick.k)
+        return self.publish(tick, Pose(rec.x, rec.y, rec.yaw))
 
 
 _DELETE = None  # zenoh.SampleKind.DELETE, bound in main() (zenoh is imported lazily)
@@ -278,26 +347,43 @@ class Agent:
         return (self.sc.leader, *sorted(others[:NEIGHBOURS]))
 
     # -- receiving -------------------------------------------------------------------------
-    def absorb(self, raws: list[bytes]) -> None:
-        """Decode raw peer payloads into ``pending``; invalid ones are counted and dropped."""
-        for raw in raws:
-            self.counters.received += 1
+    def absorb(self, frames, src: str) -> None:
+        """Decode the frames of ``src``'s output that this agent uses into ``pending``.
+
+        From the leader its leader state and the spec, from a peer its state; the rest of an
+        output (command, status) is not for peers. A frame that fails to decode is counted as
+        invalid; one that claims another sender than the key it came on is dropped.
+        """
+        if src not in self.listen:
+            self.counters.dropped += 1
+            return
+        wanted = _FROM_LEADER if src == self.sc.leader else _FROM_PEER
+        for raw in frames:
+            kind = bundle.kind_of(raw)
+            if kind is None:
+                self.counters.invalid += 1
+                continue
+            cls = wanted.get(kind)
+            if cls is None:
+                if kind in _FROM_LEADER:  # a non-leader speaking for the leader
+                    self.counters.dropped += 1
+                continue
             try:
-                msg = messages.decode(raw)
+                msg = cls.decode(raw)
             except messages.ProtocolError:
                 self.counters.invalid += 1
                 continue
-            kind = _KINDS.get(type(msg))
-            src = getattr(msg, "src", None) if kind != "spec" else self.sc.leader
-            if kind is None or src not in self.listen:
-                self.counters.dropped += 1
-                continue
-            # a spec is not tick-stamped: it belongs to the tick of its time
-            k = msg.k if kind != "spec" else int(round(msg.t / self.T))
-            if kind in ("leader", "spec") and src != self.sc.leader:
-                self.counters.dropped += 1
-                continue
-            self.pending[(src, kind, k)] = (raw, msg)
+            if kind == "spec":
+                if msg.leader != src:
+                    self.counters.dropped += 1
+                    continue
+                k = int(round(msg.t / self.T))  # not tick-stamped: the tick of its time
+            else:
+                if msg.src != src:
+                    self.counters.dropped += 1
+                    continue
+                k = msg.k
+            self.pending[(src, _KINDS[cls], k)] = (raw, msg)
 
     def expected(self, k_prev: int, t_prev: float, gone: set[str]) -> set[tuple[str, str]]:
         """The (src, kind) messages of tick k_prev this agent waits for."""
@@ -310,31 +396,25 @@ class Agent:
             need.add((src, "leader" if src == self.sc.leader else "peer"))
         return need
 
-    def collect(self, inbox: Inbox, k: int, t: float, first: bool = False) -> None:
-        """Wait (bounded) for every expected tick-(k-1) message, then deliver what is due.
+    def missing(self, k: int, t: float, first: bool, gone: set[str]) -> set[tuple[str, str]]:
+        """The expected tick-(k-1) messages not yet held (none at an agent's first tick).
 
         At its first tick (the run's, or a restarted agent's) an agent holds no earlier
         message and waits for none.
         """
-        need = set() if first else self.expected(k - 1, t - self.T, inbox.gone())
-        deadline = time.monotonic() + self.cfg.wait_peers
-        self.absorb(inbox.take_peer(0.0))
-        while need:
-            have = {(s, kind) for (s, kind, kk) in self.pending if kk == k - 1}
-            missing = need - have
-            if not missing:
-                break
-            remaining = deadline - time.monotonic()
-            if remaining <= 0 or inbox.stop:
-                self.counters.late += 1
-                log.warning(
-                    "%s: tick %d: no tick-%d message from %s", self.id, k, k - 1, sorted(missing)
-                )
-                break
-            self.absorb(inbox.take_peer(remaining))
-            if not first:
-                need = self.expected(k - 1, t - self.T, inbox.gone())
+        if first:
+            return set()
+        need = self.expected(k - 1, t - self.T, gone)
+        if not need:
+            return need
+        have = {(s, kind) for (s, kind, kk) in self.pending if kk == k - 1}
+        return need - have
+
+    def take_due(self, t: float, k: int) -> None:
+        """Hand every held message older than tick k, in a fixed order, to the fault model;
+        deliver what it says is due at t."""
         ready = sorted(key for key in self.pending if key[2] < k)
+        self.counters.received += len(ready)  # counted here, not on arrival: no race
         if self.injector is None:
             for key in ready:
                 raw, msg = self.pending.pop(key)
@@ -519,6 +599,74 @@ _KINDS = {
     messages.PeerState: "peer",
     messages.FormationSpecMsg: "spec",
 }
+_FROM_LEADER = {"leader": messages.LeaderStateMsg, "spec": messages.FormationSpecMsg}
+_FROM_PEER = {"peer": messages.PeerState}
+
+
+def outputs(agent: Agent, pubs: dict, tick: messages.Tick, ego: Pose) -> list:
+    """Decide tick ``tick`` and build what to publish: one output (protocol.bundle) with,
+    in order, the spec when due, the states peers need, the command the world waits for and
+    the status; then the fault events the injector logged, each on the fault key."""
+    me, k, t = agent.id, tick.k, tick.t
+    frames = []
+    if agent.is_leader:
+        change = agent.spec_due(t)
+        if k == 0 or change is not None:
+            if change is not None:
+                agent.know.slots = change
+            spec = messages.FormationSpecMsg(
+                t=t,
+                leader=me,
+                followers={f: (s.d_q, s.l_q) for f, s in agent.know.slots.items()},
+            )
+            frames.append(spec.encode())
+    twist, status = agent.decide(k, t, ego)
+    if not (math.isfinite(twist.v) and math.isfinite(twist.omega)):
+        log.error("%s: t=%.2f non-finite command %s; stopping", me, t, twist)
+        twist = Twist(0.0, 0.0)
+        status = {**status, "mode": "STOP", "degraded": "stop"}
+    status = {
+        f: (None if isinstance(v, float) and not math.isfinite(v) else v) for f, v in status.items()
+    }
+    if agent.is_leader:
+        leader = messages.LeaderStateMsg(
+            src=me,
+            k=k,
+            t=t,
+            x=ego.x,
+            y=ego.y,
+            yaw=ego.yaw,
+            v=twist.v,
+            omega=twist.omega,
+            curvature=agent._curvature,
+        )
+        frames.append(leader.encode(check=False))
+    state = messages.PeerState(
+        src=me, k=k, t=t, x=ego.x, y=ego.y, yaw=ego.yaw, v=twist.v, omega=twist.omega
+    )
+    frames.append(state.encode(check=False))
+    cmd = messages.Command(src=me, k=k, t=t, v=twist.v, omega=twist.omega)
+    frames.append(cmd.encode(check=False))
+    c = agent.counters
+    c.sent += len(frames) + 1 + len(agent.fault_events)  # messages, the status included
+    report = messages.AgentStatus(
+        src=me,
+        k=k,
+        t=t,
+        received=c.received,
+        dropped=c.dropped,
+        invalid=c.invalid,
+        safety_acts=c.safety_acts,
+        sent=c.sent,
+        compensation=agent.faults.compensation and not agent.is_leader,
+        **status,
+    )
+    frames.append(report.encode(check=False))
+    out = [(pubs["out"], bundle.pack(frames))]
+    for ev in agent.fault_events:
+        out.append((pubs["fault"], ev.encode()))
+    agent.fault_events.clear()
+    return out
 
 
 def main(cfg: AgentConfig, session) -> int:
@@ -529,7 +677,6 @@ def main(cfg: AgentConfig, session) -> int:
     _DELETE = zenoh.SampleKind.DELETE
     run, me = cfg.run_id, cfg.robot
     agent = Agent(cfg)
-    inbox = Inbox()
     ended = threading.Event()
 
     def on_event(sample) -> None:
@@ -539,34 +686,27 @@ def main(cfg: AgentConfig, session) -> int:
             return
         if isinstance(ev, messages.WorldEvent) and ev.kind == "end":
             ended.set()
-            inbox.wake()
 
     def stop(signum, frame) -> None:
         ended.set()
-        inbox.wake()
 
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
 
-    subs = [
-        session.declare_subscriber(keys.clock(run), inbox.on_tick),
-        session.declare_subscriber(keys.world_event(run), on_event),
-    ]
+    pubs = {
+        "out": session.declare_publisher(keys.output(run, me), express=True),
+        "fault": session.declare_publisher(keys.fault_event(run)),
+    }
+    runner = Runner(agent, lambda tick, ego: outputs(agent, pubs, tick, ego))
+    # Outputs that come before the handshake ends are kept: the first tick's wait ignores
+    # them, and later ticks need them.
+    subs = [session.declare_subscriber(keys.world_event(run), direct(on_event))]
     for src in agent.listen:
-        if src == cfg.scenario.leader:
-            subs.append(session.declare_subscriber(keys.leader_state(run), inbox.on_peer))
-            subs.append(session.declare_subscriber(keys.spec(run), inbox.on_peer))
-        else:
-            subs.append(session.declare_subscriber(keys.state(run, src), inbox.on_peer))
-    subs.append(session.liveliness().declare_subscriber(keys.alive_all(run), inbox.on_alive))
-    pub_cmd = session.declare_publisher(keys.command(run, me), express=True)
-    pub_state = session.declare_publisher(keys.state(run, me), express=True)
-    pub_status = session.declare_publisher(keys.status(run, me))
-    pub_fault = session.declare_publisher(keys.fault_event(run))
-    pub_leader = (
-        session.declare_publisher(keys.leader_state(run), express=True) if agent.is_leader else None
+        handler = direct(lambda sample, src=src: runner.on_output(sample, src))
+        subs.append(session.declare_subscriber(keys.output(run, src), handler))
+    subs.append(
+        session.liveliness().declare_subscriber(keys.alive_all(run), direct(runner.on_alive))
     )
-    pub_spec = session.declare_publisher(keys.spec(run)) if agent.is_leader else None
     # Hello handshake (protocol.messages.Hello): request until the hello of every listened
     # peer has come, answer every request (also mid-run, for a restarted peer), and declare the
     # token (ready) only then, so every route exists before this agent's first tick.
@@ -608,7 +748,7 @@ def main(cfg: AgentConfig, session) -> int:
                     break
 
     threading.Thread(target=answerer, name="hello-answers", daemon=True).start()
-    subs.append(session.declare_subscriber(keys.hello_all(run), on_hello))
+    subs.append(session.declare_subscriber(keys.hello_all(run), direct(on_hello)))
     deadline = time.monotonic() + cfg.idle_timeout
     while not ended.is_set():
         with heard_cond:
@@ -622,102 +762,27 @@ def main(cfg: AgentConfig, session) -> int:
         with heard_cond:
             heard_cond.wait_for(lambda: set(agent.listen) <= heard, HELLO_PERIOD)
     pub_hello.put(request)  # the recorder and the world may still be listening for it
-    agent.counters.received = 0
+    with runner.lock:
+        agent.counters.received = 0
+    subs.append(session.declare_subscriber(keys.clock(run), direct(runner.on_tick)))
     token = session.liveliness().declare_token(keys.alive(run, "agent", me))
     log.info("agent %s (%s) ready in run %s", me, agent.spec.role, run)
-
-    last_k = -1
-    last_tick = time.monotonic()
+    runner.last_tick_wall = time.monotonic()
+    rc = 0
     try:
-        while not ended.is_set():
-            raws = inbox.wait_tick(0.5)
-            tick = None
-            for raw in raws:
-                try:
-                    m = messages.Tick.decode(raw)
-                except messages.ProtocolError:
-                    agent.counters.invalid += 1
-                    continue
-                if m.k > last_k and (tick is None or m.k > tick.k):
-                    tick = m
-            if tick is None:
-                if time.monotonic() - last_tick > cfg.idle_timeout:
-                    log.error("%s: no tick for %.0f s; leaving", me, cfg.idle_timeout)
-                    return 3
-                continue
-            last_tick = time.monotonic()
-            k, t = tick.k, tick.t
-            first = last_k < 0
-            last_k = k
-            rec = tick.poses.get(me)
-            if rec is None:
-                continue
-            ego = Pose(rec.x, rec.y, rec.yaw)
-            agent.collect(inbox, k, t, first)
-            if agent.is_leader:
-                change = agent.spec_due(t)
-                if k == 0 or change is not None:
-                    if change is not None:
-                        agent.know.slots = change
-                    spec = messages.FormationSpecMsg(
-                        t=t,
-                        leader=me,
-                        followers={f: (s.d_q, s.l_q) for f, s in agent.know.slots.items()},
-                    )
-                    pub_spec.put(spec.encode())
-            twist, status = agent.decide(k, t, ego)
-            if not (math.isfinite(twist.v) and math.isfinite(twist.omega)):
-                log.error("%s: t=%.2f non-finite command %s; stopping", me, t, twist)
-                twist = Twist(0.0, 0.0)
-                status = {**status, "mode": "STOP", "degraded": "stop"}
-            status = {
-                f: (None if isinstance(v, float) and not math.isfinite(v) else v)
-                for f, v in status.items()
-            }
-            if agent.is_leader:
-                pub_leader.put(
-                    messages.LeaderStateMsg(
-                        src=me,
-                        k=k,
-                        t=t,
-                        x=ego.x,
-                        y=ego.y,
-                        yaw=ego.yaw,
-                        v=twist.v,
-                        omega=twist.omega,
-                        curvature=agent._curvature,
-                    ).encode(check=False)
-                )
-            pub_state.put(
-                messages.PeerState(
-                    src=me, k=k, t=t, x=ego.x, y=ego.y, yaw=ego.yaw, v=twist.v, omega=twist.omega
-                ).encode(check=False)
-            )
-            pub_cmd.put(
-                messages.Command(src=me, k=k, t=t, v=twist.v, omega=twist.omega).encode(check=False)
-            )
-            c = agent.counters
-            c.sent += 4 + (1 if agent.is_leader else 0)  # state, cmd, status (+ leader state)
-            pub_status.put(
-                messages.AgentStatus(
-                    src=me,
-                    k=k,
-                    t=t,
-                    received=c.received,
-                    dropped=c.dropped,
-                    invalid=c.invalid,
-                    safety_acts=c.safety_acts,
-                    sent=c.sent,
-                    compensation=agent.faults.compensation and not agent.is_leader,
-                    **status,
-                ).encode(check=False)
-            )
-            for ev in agent.fault_events:
-                pub_fault.put(ev.encode())
-            agent.fault_events.clear()
+        while not ended.is_set() and not runner.stopped.is_set():
+            ended.wait(0.05)
+            runner.run_expired(cfg.wait_peers)
+            if time.monotonic() - runner.last_tick_wall > cfg.idle_timeout:
+                log.error("%s: no tick for %.0f s; leaving", me, cfg.idle_timeout)
+                rc = 3
+                break
     finally:
         token.undeclare()
         for s in subs:
             s.undeclare()
-    log.info("agent %s done at tick %d", me, last_k)
-    return 0
+    if runner.failed is not None:
+        log.error("%s: stopped by %r", me, runner.failed)
+        return 1
+    log.info("agent %s done at tick %d", me, runner.last_k)
+    return rc

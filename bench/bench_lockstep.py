@@ -18,11 +18,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import queue
 import re
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -118,9 +118,12 @@ def bench_system(n: int, ticks: int, tmp: Path) -> dict:
 
 
 # -- the bare floor: a world that publishes ticks and waits, trivial agents that answer ---------
+# The same wire pattern as the system, with nothing else: the world's session is the router, a
+# tick with N poses out, each agent's output (one bundle with its command) back, answered and
+# gathered on zenoh's threads (direct callbacks), one wake-up of the world per tick.
 def floor_world(n: int, ticks: int, port: int) -> None:
-    from protocol import keys, messages
-    from protocol.session import ZenohSettings, open_session
+    from protocol import bundle, keys, messages
+    from protocol.session import ZenohSettings, direct, open_session
 
     run = f"floor-{n}"
     with open_session(ZenohSettings(mode="router", listen=(f"tcp/127.0.0.1:{port}",))) as s:
@@ -132,25 +135,31 @@ def floor_world(n: int, ticks: int, port: int) -> None:
             smp = alive.recv()
             if smp.kind == zenoh.SampleKind.PUT:
                 seen.add(str(smp.key_expr))
-        box: queue.SimpleQueue = queue.SimpleQueue()
-        sub = s.declare_subscriber(
-            keys.commands_all(run), lambda smp: box.put(smp.payload.to_bytes())
-        )
+        cond = threading.Condition()
+        state = {"k": -1, "got": 0}
+
+        def on_output(smp) -> None:
+            for frame in bundle.unpack(smp.payload.to_bytes()):
+                if bundle.kind_of(frame) == "cmd":
+                    cmd = messages.Command.decode(frame)
+                    with cond:
+                        if cmd.k == state["k"]:
+                            state["got"] += 1
+                            if state["got"] == n:
+                                cond.notify()
+
+        sub = s.declare_subscriber(keys.outputs_all(run), direct(on_output))
         pub = s.declare_publisher(keys.clock(run), express=True)
         poses = {f"r{i}": messages.PoseRecord(float(i), 0.0, 0.0, 0.0, 0.0) for i in range(n)}
         t0 = time.monotonic()
         for k in range(ticks):
-            pub.put(messages.Tick(k=k, t=k * 0.1, poses=poses).encode())
-            got = 0
-            while got < n:
-                try:
-                    raw = box.get(timeout=10.0)
-                except queue.Empty:
-                    print(json.dumps({"error": f"tick {k}: {got}/{n} commands"}), flush=True)
+            with cond:
+                state["k"], state["got"] = k, 0
+            pub.put(messages.Tick(k=k, t=k * 0.1, poses=poses).encode(check=False))
+            with cond:
+                if not cond.wait_for(lambda: state["got"] == n, 10.0):
+                    print(json.dumps({"error": f"tick {k}: {state['got']}/{n} commands"}))
                     return
-                cmd = messages.Command.decode(raw)
-                if cmd.k == k:
-                    got += 1
         wall = time.monotonic() - t0
         pub.put(messages.Tick(k=ticks, t=ticks * 0.1, poses=poses).encode())
         sub.undeclare()
@@ -158,10 +167,8 @@ def floor_world(n: int, ticks: int, port: int) -> None:
 
 
 def floor_agent(ident: str, n: int, port: int, ticks: int) -> None:
-    import threading
-
-    from protocol import keys, messages
-    from protocol.session import ZenohSettings, open_session
+    from protocol import bundle, keys, messages
+    from protocol.session import ZenohSettings, direct, open_session
 
     run = f"floor-{n}"
     done = threading.Event()
@@ -177,16 +184,17 @@ def floor_agent(ident: str, n: int, port: int, ticks: int) -> None:
                 raise
             time.sleep(0.2)
     with session as s:
-        pub = s.declare_publisher(keys.command(run, ident), express=True)
+        pub = s.declare_publisher(keys.output(run, ident), express=True)
 
         def on_tick(smp) -> None:
             tick = messages.Tick.decode(smp.payload.to_bytes())
             if tick.k >= ticks:
                 done.set()
                 return
-            pub.put(messages.Command(src=ident, k=tick.k, t=tick.t, v=0.1, omega=0.0).encode())
+            cmd = messages.Command(src=ident, k=tick.k, t=tick.t, v=0.1, omega=0.0)
+            pub.put(bundle.pack([cmd.encode(check=False)]))
 
-        sub = s.declare_subscriber(keys.clock(run), on_tick)
+        sub = s.declare_subscriber(keys.clock(run), direct(on_tick))
         tok = s.liveliness().declare_token(keys.alive(run, "agent", ident))
         done.wait(120)
         tok.undeclare()

@@ -20,27 +20,21 @@ _ID_RE = re.compile(ID_PATTERN)
 CLOCK = "clock"
 WORLD_TRUTH = "world_truth"
 WORLD_EVENT = "world_event"
-COMMAND = "command"
-STATE = "state"
-LEADER_STATE = "leader_state"
-STATUS = "status"
-SPEC = "spec"
+OUTPUT = "output"
 FAULT_EVENT = "fault_event"
 ALIVE = "alive"
 HELLO = "hello"
+PROGRESS = "progress"
 
 KINDS = (
     CLOCK,
     WORLD_TRUTH,
     WORLD_EVENT,
-    COMMAND,
-    STATE,
-    LEADER_STATE,
-    STATUS,
-    SPEC,
+    OUTPUT,
     FAULT_EVENT,
     ALIVE,
     HELLO,
+    PROGRESS,
 )
 
 
@@ -81,34 +75,20 @@ def world_event(run: str) -> str:
     return f"{_base(run)}/world/event"
 
 
-def command(run: str, robot: str) -> str:
-    """A robot's command to the world (Command)."""
-    return f"{_base(run)}/robot/{check_id(robot, 'robot id')}/cmd"
-
-
-def state(run: str, robot: str) -> str:
-    """A robot's state as its peers hear it (PeerState)."""
-    return f"{_base(run)}/robot/{check_id(robot, 'robot id')}/state"
-
-
-def status(run: str, robot: str) -> str:
-    """A robot's status: mode, errors, degradation, counters (AgentStatus)."""
-    return f"{_base(run)}/robot/{check_id(robot, 'robot id')}/status"
-
-
-def leader_state(run: str) -> str:
-    """The leader's state (LeaderStateMsg): pose, v, omega, curvature."""
-    return f"{_base(run)}/leader/state"
-
-
-def spec(run: str) -> str:
-    """The formation's desired shape (FormationSpecMsg)."""
-    return f"{_base(run)}/formation/spec"
+def output(run: str, robot: str) -> str:
+    """A robot's output of one tick (protocol.bundle): its PeerState, Command and AgentStatus,
+    the leader's also its LeaderStateMsg and, when due, the FormationSpecMsg; fault events."""
+    return f"{_base(run)}/robot/{check_id(robot, 'robot id')}/out"
 
 
 def fault_event(run: str) -> str:
     """Injected faults (FaultEvent)."""
     return f"{_base(run)}/fault/event"
+
+
+def progress(run: str) -> str:
+    """The recorder's running summary for the launcher's progress line (Progress)."""
+    return f"{_base(run)}/run/progress"
 
 
 def alive(run: str, role: str, ident: str) -> str:
@@ -131,19 +111,9 @@ def alive_all(run: str) -> str:
     return f"{_base(run)}/alive/*/*"
 
 
-def commands_all(run: str) -> str:
-    """Every robot's command (the world's subscription)."""
-    return f"{_base(run)}/robot/*/cmd"
-
-
-def states_all(run: str) -> str:
-    """Every robot's peer state."""
-    return f"{_base(run)}/robot/*/state"
-
-
-def statuses_all(run: str) -> str:
-    """Every robot's status."""
-    return f"{_base(run)}/robot/*/status"
+def outputs_all(run: str) -> str:
+    """Every robot's output (the world's subscription, for the commands)."""
+    return f"{_base(run)}/robot/*/out"
 
 
 def everything(run: str) -> str:
@@ -155,17 +125,16 @@ _FIXED = {
     ("clock",): CLOCK,
     ("world", "truth"): WORLD_TRUTH,
     ("world", "event"): WORLD_EVENT,
-    ("leader", "state"): LEADER_STATE,
-    ("formation", "spec"): SPEC,
     ("fault", "event"): FAULT_EVENT,
+    ("run", "progress"): PROGRESS,
 }
-_ROBOT = {"cmd": COMMAND, "state": STATE, "status": STATUS}
+_ROBOT = {"out": OUTPUT}
 
 
 def parse(key: str) -> tuple[str, str, str | None]:
     """Split a concrete key of a run into ``(run, kind, robot)``.
 
-    ``robot`` is the robot id for command/state/status keys, the process id for liveliness
+    ``robot`` is the robot id for output keys, the process id for liveliness
     keys (use :func:`parse_alive` for the role too), and None otherwise.
     Raises KeyExprError for any key this module does not build.
     """

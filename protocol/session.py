@@ -190,3 +190,16 @@ def open_session(settings: ZenohSettings) -> zenoh.Session:
 
     log.debug("opening zenoh session %s", settings)
     return zenoh.open(zenoh_config(settings))
+
+
+def direct(callback):
+    """A subscriber handler that runs ``callback`` on zenoh's network thread.
+
+    zenoh-python's default for a plain function hands every sample to a Python thread of its
+    own (one per subscriber): a thread wake-up per message on the per-tick path. A direct
+    callback saves that hand-off; it must be short and must never block on anything a
+    zenoh call may wait for (it holds up the link's other messages while it runs).
+    """
+    import zenoh
+
+    return zenoh.handlers.Callback(callback, indirect=False)

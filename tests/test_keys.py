@@ -14,13 +14,11 @@ def test_every_key_is_under_the_run() -> None:
         keys.clock("r1"),
         keys.world_truth("r1"),
         keys.world_event("r1"),
-        keys.command("r1", "f1"),
-        keys.state("r1", "f1"),
-        keys.leader_state("r1"),
-        keys.status("r1", "f1"),
-        keys.spec("r1"),
+        keys.output("r1", "f1"),
         keys.fault_event("r1"),
         keys.alive("r1", "agent", "f1"),
+        keys.hello("r1", "f1"),
+        keys.progress("r1"),
     ]
     assert len(set(built)) == len(built)
     assert all(k.startswith("formation/r1/") for k in built)
@@ -33,11 +31,9 @@ def test_every_key_is_under_the_run() -> None:
         (keys.clock("run-7"), ("run-7", keys.CLOCK, None)),
         (keys.world_truth("run-7"), ("run-7", keys.WORLD_TRUTH, None)),
         (keys.world_event("run-7"), ("run-7", keys.WORLD_EVENT, None)),
-        (keys.command("run-7", "f_2"), ("run-7", keys.COMMAND, "f_2")),
-        (keys.state("run-7", "f_2"), ("run-7", keys.STATE, "f_2")),
-        (keys.status("run-7", "f_2"), ("run-7", keys.STATUS, "f_2")),
-        (keys.leader_state("run-7"), ("run-7", keys.LEADER_STATE, None)),
-        (keys.spec("run-7"), ("run-7", keys.SPEC, None)),
+        (keys.output("run-7", "f_2"), ("run-7", keys.OUTPUT, "f_2")),
+        (keys.hello("run-7", "f_2"), ("run-7", keys.HELLO, "f_2")),
+        (keys.progress("run-7"), ("run-7", keys.PROGRESS, None)),
         (keys.fault_event("run-7"), ("run-7", keys.FAULT_EVENT, None)),
         (keys.alive("run-7", "world", "w"), ("run-7", keys.ALIVE, "w")),
     ],
@@ -59,13 +55,13 @@ def test_unsafe_ids_are_refused(bad: object) -> None:
     with pytest.raises(KeyExprError):
         keys.clock(bad)  # type: ignore[arg-type]
     with pytest.raises(KeyExprError):
-        keys.command("r", bad)  # type: ignore[arg-type]
+        keys.output("r", bad)  # type: ignore[arg-type]
     with pytest.raises(KeyExprError):
         keys.alive("r", "agent", bad)  # type: ignore[arg-type]
 
 
 def test_id_length_bounds() -> None:
-    assert keys.state("r", "x" * 64).endswith("/" + "x" * 64 + "/state")
+    assert keys.output("r", "x" * 64).endswith("/" + "x" * 64 + "/out")
 
 
 @pytest.mark.parametrize(
@@ -77,7 +73,9 @@ def test_id_length_bounds() -> None:
         "formation/r1/clock/extra",
         "formation/r1/robot/f1",
         "formation/r1/robot/f1/unknown",
-        "formation/r1/robot/f*/cmd",
+        "formation/r1/robot/f*/out",
+        "formation/r1/robot/f1/cmd",
+        "formation/r1/leader/state",
         "formation/r*/clock",
         "formation/r1/alive/agent",
         "formation/r1/**",
@@ -97,14 +95,13 @@ def test_wildcards_match_the_concrete_keys() -> None:
     import zenoh
 
     pairs = [
-        (keys.commands_all("r"), keys.command("r", "f1")),
-        (keys.states_all("r"), keys.state("r", "f1")),
-        (keys.statuses_all("r"), keys.status("r", "f1")),
+        (keys.outputs_all("r"), keys.output("r", "f1")),
         (keys.alive_all("r"), keys.alive("r", "agent", "f1")),
-        (keys.everything("r"), keys.command("r", "f1")),
+        (keys.hello_all("r"), keys.hello("r", "f1")),
+        (keys.everything("r"), keys.output("r", "f1")),
         (keys.everything("r"), keys.clock("r")),
     ]
     for pattern, key in pairs:
         assert zenoh.KeyExpr(pattern).intersects(zenoh.KeyExpr(key))
     assert not zenoh.KeyExpr(keys.everything("r")).intersects(zenoh.KeyExpr(keys.clock("r2")))
-    assert not zenoh.KeyExpr(keys.commands_all("r")).intersects(zenoh.KeyExpr(keys.state("r", "a")))
+    assert not zenoh.KeyExpr(keys.outputs_all("r")).intersects(zenoh.KeyExpr(keys.clock("r")))

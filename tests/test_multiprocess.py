@@ -16,6 +16,7 @@ import pytest
 
 from agents.core import Pose, Slot, Twist
 from agents.geometry import formation_error
+from protocol import bundle, keys, messages
 from world.launcher import free_port
 from world.mcaplog import read_log
 from world.metrics import summarize
@@ -154,7 +155,6 @@ def _start(args: list[str], log_file: Path) -> subprocess.Popen:
 def test_garbage_on_a_robot_key_is_counted_and_the_run_still_converges(tmp_path: Path) -> None:
     import zenoh
 
-    from protocol import keys
     from protocol.session import ZenohSettings, open_session
 
     port = free_port()
@@ -178,16 +178,22 @@ def test_garbage_on_a_robot_key_is_counted_and_the_run_still_converges(tmp_path:
     try:
         with open_session(ZenohSettings(mode="peer", connect=(f"tcp/127.0.0.1:{port}",))) as s:
             seen = []
-            sub = s.declare_subscriber(keys.status(run, "f1"), lambda smp: seen.append(1))
+            sub = s.declare_subscriber(keys.output(run, "f1"), lambda smp: seen.append(1))
             deadline = time.monotonic() + 30
             while not seen and time.monotonic() < deadline:
                 time.sleep(0.02)
             assert seen, "the run never started"
+            # a follower's key carrying a leader state far away: only the leader's key counts
+            forged = messages.LeaderStateMsg(
+                src="leader", k=1, t=0.0, x=500.0, y=500.0, yaw=0.0, v=1.0, omega=0.0, curvature=0.0
+            ).encode()
             for _ in range(5):
                 for g in garbage:
-                    s.put(keys.state(run, "f2"), g)
-                    s.put(keys.leader_state(run), g)
-                    s.put(keys.command(run, "f1"), g)
+                    for rid in ("leader", "f1", "f2"):
+                        s.put(keys.output(run, rid), g)  # not a bundle
+                        if 0 < len(g) < 60000:
+                            s.put(keys.output(run, rid), bundle.pack([g]))  # bad frames
+                s.put(keys.output(run, "f2"), bundle.pack([forged]))
                 time.sleep(0.05)
             sub.undeclare()
             assert procs[0].wait(timeout=60) == 0

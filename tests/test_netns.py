@@ -187,7 +187,7 @@ def test_a_message_crosses_hosts_only_through_the_router(hosts: Hosts, tmp_path:
     dep = _deployment(tmp_path, ("f1", "f2"), "f1")
     procs = [_start_router(hosts, dep, tmp_path)]
     try:
-        key = keys.state(RUN, "f1")
+        key = keys.output(RUN, "f1")
         sub = _spawn(
             hosts,
             "f2",

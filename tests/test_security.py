@@ -124,7 +124,8 @@ def test_router_config_is_default_deny_with_one_subject_per_user(tmp_path: Path)
         if r["id"].startswith("recorder:") and "put" in r["messages"] and r["flows"] == ["ingress"]
         for key in r["key_exprs"]
     ]
-    assert recorder_puts == [keys.hello(RUN, "recorder")]  # its start handshake, nothing else
+    # its start handshake and the launcher's progress summary: nothing a robot acts on
+    assert recorder_puts == [keys.hello(RUN, "recorder"), keys.progress(RUN)]
     # zenoh accepts the file as a router config.
     router.router_config(config_file=str(dep.router))
 
@@ -170,20 +171,18 @@ def test_a_robot_cannot_command_another_robot(deployed: Deployed) -> None:
         f1 = stack.enter_context(open_when_up(deployed.config("f1")))
         f2 = stack.enter_context(open_when_up(deployed.config("f2")))
         inbox = Inbox()
-        stack.enter_context(world.declare_subscriber(keys.commands_all(RUN), inbox))
-        settle_route(f2, keys.command(RUN, "f2"), inbox)
-        settle_route(f1, keys.command(RUN, "f1"), inbox)
+        stack.enter_context(world.declare_subscriber(keys.outputs_all(RUN), inbox))
+        settle_route(f2, keys.output(RUN, "f2"), inbox)
+        settle_route(f1, keys.output(RUN, "f1"), inbox)
         for i in range(ROUNDS):
-            f1.put(keys.command(RUN, "f2"), f"forged {i}".encode())  # denied
-            f1.put(keys.command(RUN, "f1"), f"own {i}".encode())  # allowed, after it
-            f2.put(keys.command(RUN, "f2"), f"f2 {i}".encode())  # positive control
+            f1.put(keys.output(RUN, "f2"), f"forged {i}".encode())  # denied
+            f1.put(keys.output(RUN, "f1"), f"own {i}".encode())  # allowed, after it
+            f2.put(keys.output(RUN, "f2"), f"f2 {i}".encode())  # positive control
         last_f1, last_f2 = f"own {ROUNDS - 1}".encode(), f"f2 {ROUNDS - 1}".encode()
-        wait_for(lambda: last_f1 in inbox.get(keys.command(RUN, "f1")), START_TIMEOUT, "f1's own")
-        wait_for(lambda: last_f2 in inbox.get(keys.command(RUN, "f2")), START_TIMEOUT, "f2's own")
-        assert not any(p.startswith(b"forged") for p in inbox.get(keys.command(RUN, "f2")))
-        assert (
-            len([p for p in inbox.get(keys.command(RUN, "f2")) if p.startswith(b"f2 ")]) == ROUNDS
-        )
+        wait_for(lambda: last_f1 in inbox.get(keys.output(RUN, "f1")), START_TIMEOUT, "f1's own")
+        wait_for(lambda: last_f2 in inbox.get(keys.output(RUN, "f2")), START_TIMEOUT, "f2's own")
+        assert not any(p.startswith(b"forged") for p in inbox.get(keys.output(RUN, "f2")))
+        assert len([p for p in inbox.get(keys.output(RUN, "f2")) if p.startswith(b"f2 ")]) == ROUNDS
 
 
 def test_only_the_world_ticks_and_only_the_leader_speaks_for_the_leader(deployed: Deployed) -> None:
@@ -193,29 +192,21 @@ def test_only_the_world_ticks_and_only_the_leader_speaks_for_the_leader(deployed
         f1 = stack.enter_context(open_when_up(deployed.config("f1")))
         f2 = stack.enter_context(open_when_up(deployed.config("f2")))
         inbox = Inbox()
-        for key in (keys.clock(RUN), keys.leader_state(RUN), keys.spec(RUN)):
-            stack.enter_context(f2.declare_subscriber(key, inbox))
-        stack.enter_context(f2.declare_subscriber(keys.states_all(RUN), inbox))
+        stack.enter_context(f2.declare_subscriber(keys.clock(RUN), inbox))
+        stack.enter_context(f2.declare_subscriber(keys.outputs_all(RUN), inbox))
         settle_route(world, keys.clock(RUN), inbox)
-        settle_route(leader, keys.leader_state(RUN), inbox)
-        settle_route(f1, keys.state(RUN, "f1"), inbox)
+        settle_route(leader, keys.output(RUN, "leader"), inbox)
+        settle_route(f1, keys.output(RUN, "f1"), inbox)
         for i in range(ROUNDS):
             f1.put(keys.clock(RUN), b"forged tick")
-            f1.put(keys.leader_state(RUN), b"forged leader")
-            f1.put(keys.spec(RUN), b"forged spec")
-            f1.put(keys.state(RUN, "leader"), b"forged state")
-            f1.put(keys.state(RUN, "f1"), f"f1 {i}".encode())
+            f1.put(keys.output(RUN, "leader"), b"forged leader")  # the leader state's only key
+            f1.put(keys.output(RUN, "f1"), f"f1 {i}".encode())
         last = f"f1 {ROUNDS - 1}".encode()
-        wait_for(lambda: last in inbox.get(keys.state(RUN, "f1")), START_TIMEOUT, "f1's state")
-        for key in (
-            keys.clock(RUN),
-            keys.leader_state(RUN),
-            keys.spec(RUN),
-            keys.state(RUN, "leader"),
-        ):
+        wait_for(lambda: last in inbox.get(keys.output(RUN, "f1")), START_TIMEOUT, "f1's output")
+        for key in (keys.clock(RUN), keys.output(RUN, "leader")):
             assert not any(p.startswith(b"forged") for p in inbox.get(key)), key
-        # The leader's spec does go through (it may publish it).
-        settle_route(leader, keys.spec(RUN), inbox)
+        # The leader's own output does go through.
+        settle_route(leader, keys.output(RUN, "leader"), inbox)
 
 
 def test_the_recorder_hears_everything_and_can_put_nothing(deployed: Deployed) -> None:
@@ -225,35 +216,35 @@ def test_the_recorder_hears_everything_and_can_put_nothing(deployed: Deployed) -
         f1 = stack.enter_context(open_when_up(deployed.config("f1")))
         at_recorder, at_world, at_f1 = Inbox(), Inbox(), Inbox()
         stack.enter_context(recorder.declare_subscriber(keys.everything(RUN), at_recorder))
-        stack.enter_context(world.declare_subscriber(keys.commands_all(RUN), at_world))
+        stack.enter_context(world.declare_subscriber(keys.outputs_all(RUN), at_world))
         stack.enter_context(f1.declare_subscriber(keys.clock(RUN), at_f1))
         settle_route(world, keys.clock(RUN), at_f1)
-        settle_route(f1, keys.command(RUN, "f1"), at_world)
-        wait_for(lambda: at_recorder.get(keys.command(RUN, "f1")), START_TIMEOUT, "recorder hears")
+        settle_route(f1, keys.output(RUN, "f1"), at_world)
+        wait_for(lambda: at_recorder.get(keys.output(RUN, "f1")), START_TIMEOUT, "recorder hears")
         assert at_recorder.get(keys.clock(RUN))
         for i in range(ROUNDS):
-            recorder.put(keys.command(RUN, "f1"), b"forged cmd")
+            recorder.put(keys.output(RUN, "f1"), b"forged cmd")
             recorder.put(keys.clock(RUN), b"forged tick")
             # Markers from other sessions, sent after each forged pair.
             world.put(keys.clock(RUN), f"tick {i}".encode())
-            f1.put(keys.command(RUN, "f1"), f"cmd {i}".encode())
+            f1.put(keys.output(RUN, "f1"), f"cmd {i}".encode())
         wait_for(
             lambda: f"tick {ROUNDS - 1}".encode() in at_f1.get(keys.clock(RUN)),
             START_TIMEOUT,
             "ticks",
         )
         wait_for(
-            lambda: f"cmd {ROUNDS - 1}".encode() in at_world.get(keys.command(RUN, "f1")),
+            lambda: f"cmd {ROUNDS - 1}".encode() in at_world.get(keys.output(RUN, "f1")),
             START_TIMEOUT,
             "commands",
         )
         assert not any(p.startswith(b"forged") for p in at_f1.get(keys.clock(RUN)))
-        assert not any(p.startswith(b"forged") for p in at_world.get(keys.command(RUN, "f1")))
+        assert not any(p.startswith(b"forged") for p in at_world.get(keys.output(RUN, "f1")))
 
 
 def test_declared_publishers_reach_wildcard_subscribers(deployed: Deployed) -> None:
     """The runtime's pattern: declared (express) publishers on exact keys, subscribers on
-    wildcards (the world on every command, the recorder on everything). A publisher sends
+    wildcards (the world on every output, the recorder on everything). A publisher sends
     only once it has learnt of a matching subscription, so the router must pass the
     subscription's declaration on to the publisher."""
     with ExitStack() as stack:
@@ -262,41 +253,42 @@ def test_declared_publishers_reach_wildcard_subscribers(deployed: Deployed) -> N
         f1 = stack.enter_context(open_when_up(deployed.config("f1")))
         # Publishers first, as when robots start before the world: subscriptions then
         # reach the publishers as new declarations.
-        cmd = stack.enter_context(f1.declare_publisher(keys.command(RUN, "f1"), express=True))
+        out = stack.enter_context(f1.declare_publisher(keys.output(RUN, "f1"), express=True))
         truth = stack.enter_context(world.declare_publisher(keys.world_truth(RUN)))
-        status = stack.enter_context(f1.declare_publisher(keys.status(RUN, "f1")))
+        fault = stack.enter_context(f1.declare_publisher(keys.fault_event(RUN)))
         at_world, at_recorder = Inbox(), Inbox()
-        stack.enter_context(world.declare_subscriber(keys.commands_all(RUN), at_world))
+        stack.enter_context(world.declare_subscriber(keys.outputs_all(RUN), at_world))
         stack.enter_context(recorder.declare_subscriber(keys.everything(RUN), at_recorder))
 
         def all_heard() -> bool:
-            cmd.put(b"cmd")
+            out.put(b"out")
             truth.put(b"truth")
-            status.put(b"status")
+            fault.put(b"fault")
             return bool(
-                at_world.get(keys.command(RUN, "f1"))
-                and at_recorder.get(keys.command(RUN, "f1"))
+                at_world.get(keys.output(RUN, "f1"))
+                and at_recorder.get(keys.output(RUN, "f1"))
                 and at_recorder.get(keys.world_truth(RUN))
-                and at_recorder.get(keys.status(RUN, "f1"))
+                and at_recorder.get(keys.fault_event(RUN))
             )
 
         wait_for(all_heard, START_TIMEOUT, "declared publishers to reach wildcard subscribers")
 
 
-def test_a_robot_cannot_subscribe_to_other_robots_commands(deployed: Deployed) -> None:
+def test_a_robot_cannot_subscribe_to_the_ground_truth(deployed: Deployed) -> None:
     with ExitStack() as stack:
+        world = stack.enter_context(open_when_up(deployed.config("world")))
         f1 = stack.enter_context(open_when_up(deployed.config("f1")))
         f2 = stack.enter_context(open_when_up(deployed.config("f2")))
         inbox = Inbox()
-        stack.enter_context(f1.declare_subscriber(keys.commands_all(RUN), inbox))  # denied
-        stack.enter_context(f1.declare_subscriber(keys.state(RUN, "f2"), inbox))  # allowed
-        settle_route(f2, keys.state(RUN, "f2"), inbox)
+        stack.enter_context(f1.declare_subscriber(keys.world_truth(RUN), inbox))  # denied
+        stack.enter_context(f1.declare_subscriber(keys.output(RUN, "f2"), inbox))  # allowed
+        settle_route(f2, keys.output(RUN, "f2"), inbox)
         for i in range(ROUNDS):
-            f2.put(keys.command(RUN, "f2"), b"secret")
-            f2.put(keys.state(RUN, "f2"), f"state {i}".encode())
-        last = f"state {ROUNDS - 1}".encode()
-        wait_for(lambda: last in inbox.get(keys.state(RUN, "f2")), START_TIMEOUT, "f2's state")
-        assert inbox.get(keys.command(RUN, "f2")) == []
+            world.put(keys.world_truth(RUN), b"secret")
+            f2.put(keys.output(RUN, "f2"), f"out {i}".encode())
+        last = f"out {ROUNDS - 1}".encode()
+        wait_for(lambda: last in inbox.get(keys.output(RUN, "f2")), START_TIMEOUT, "f2's output")
+        assert inbox.get(keys.world_truth(RUN)) == []
 
 
 def test_health_probe_sees_a_live_token_through_the_router(deployed: Deployed) -> None:
@@ -356,17 +348,17 @@ def test_mutual_tls_admits_certified_clients_and_refuses_others(tmp_path: Path) 
             )
             f1 = stack.enter_context(open_when_up(zenoh.Config.from_file(str(dep.clients["f1"]))))
             inbox = Inbox()
-            stack.enter_context(world.declare_subscriber(keys.commands_all(RUN), inbox))
-            settle_route(f1, keys.command(RUN, "f1"), inbox)
+            stack.enter_context(world.declare_subscriber(keys.outputs_all(RUN), inbox))
+            settle_route(f1, keys.output(RUN, "f1"), inbox)
             # ACL still applies over TLS.
             for i in range(ROUNDS):
-                f1.put(keys.command(RUN, "f2"), b"forged")
-                f1.put(keys.command(RUN, "f1"), f"own {i}".encode())
+                f1.put(keys.output(RUN, "f2"), b"forged")
+                f1.put(keys.output(RUN, "f1"), f"own {i}".encode())
             last = f"own {ROUNDS - 1}".encode()
             wait_for(
-                lambda: last in inbox.get(keys.command(RUN, "f1")), START_TIMEOUT, "f1 over TLS"
+                lambda: last in inbox.get(keys.output(RUN, "f1")), START_TIMEOUT, "f1 over TLS"
             )
-            assert inbox.get(keys.command(RUN, "f2")) == []
+            assert inbox.get(keys.output(RUN, "f2")) == []
 
         no_cert = zenoh.Config.from_file(str(dep.clients["f1"]))
         no_cert.insert_json5("transport/link/tls/enable_mtls", "false")
@@ -396,6 +388,6 @@ def test_deploy_command_generates_the_scenarios_users(tmp_path: Path) -> None:
     client = json.loads((out / manifest["clients"]["f1"]).read_text())
     assert client["connect"]["endpoints"] == [deploy.DEFAULT_CONNECT]
     router_cfg = json.loads((out / deploy.ROUTER_FILE).read_text())
-    assert keys.command("lab1", "f1") in json.dumps(router_cfg["access_control"])
+    assert keys.output("lab1", "f1") in json.dumps(router_cfg["access_control"])
     assert deploy.main(["paper-triangle", "--out", str(out), "--run-id", "bad/id"]) == 2
     assert deploy.main(["no-such-scenario", "--out", str(out)]) == 2

@@ -278,7 +278,7 @@ def child(name: str, port: int, role: str) -> int:
 
     with zenoh.open(zenoh_config(settings)) as session:
         token = session.liveliness().declare_token(keys.alive(RUN, "test", name))
-        states = session.declare_subscriber(keys.states_all(RUN), on_state)
+        states = session.declare_subscriber(keys.outputs_all(RUN), on_state)
         tokens = session.liveliness().declare_subscriber(
             keys.alive_all(RUN), on_alive, history=True
         )
@@ -288,7 +288,7 @@ def child(name: str, port: int, role: str) -> int:
             for line in sys.stdin:
                 if line.strip() == "put":
                     msg = PeerState(name, k, 0.1 * k, 0.0, 0.0, 0.0, 0.0, 0.0)
-                    session.put(keys.state(RUN, name), msg.encode())
+                    session.put(keys.output(RUN, name), msg.encode())
                     k += 1
         except KeyboardInterrupt:
             pass

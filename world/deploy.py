@@ -7,12 +7,14 @@ process (the world, the recorder, one per robot):
   The router reads the users from a credentials file; each client config holds its own user
   and password. Every file with a secret is written with mode 0600.
 - access control: ``access_control`` with ``default_permission: "deny"`` on the router, and
-  one subject (the user name) per process. Robot ``i`` may put only its own state, status and
-  command (the leader also the leader state and the formation spec) and fault events; it may
-  subscribe to the clock, world events, the leader's state, the spec and its peers' states.
-  The world alone puts the clock, the ground truth and world events, and subscribes to the
-  commands. The recorder only subscribes (to every key of the run), but for its own hello
-  request of the start handshake. Every process may put its own hello, hear every hello,
+  one subject (the user name) per process. Robot ``i`` may put only its own output
+  (``robot/i/out``: its state, command and status, the leader's also the leader state and the
+  spec) and fault events; it may subscribe to the clock, world events and the robots'
+  outputs. Only the leader's key carries what speaks for the leader (agents drop a leader
+  state or spec on any other key). The world alone puts the clock, the ground truth and world
+  events, and subscribes to the outputs (for the commands). The recorder only subscribes (to
+  every key of the run), but for its own hello request of the start handshake and its
+  progress summary. Every process may put its own hello, hear every hello,
   declare its own liveliness token and watch the run's tokens.
 - optionally, mutual TLS (``transport.link.tls`` with ``enable_mtls`` on both sides) with
   certificates such as ``docker/make-certs.sh`` makes: ``ca.pem``, ``router.pem/.key`` and
@@ -116,9 +118,7 @@ def principals(run_id: str, robots: Sequence[str], leader: str) -> list[Principa
         ),
         subscribes=(
             keys.hello_all(run_id),
-            keys.commands_all(run_id),
-            keys.statuses_all(run_id),
-            keys.spec(run_id),
+            keys.outputs_all(run_id),
             keys.fault_event(run_id),
         ),
         token=keys.alive(run_id, WORLD_ROLE, WORLD_USER),
@@ -126,28 +126,25 @@ def principals(run_id: str, robots: Sequence[str], leader: str) -> list[Principa
     recorder = Principal(
         user=RECORDER_USER,
         role=RECORDER_ROLE,
-        # Its hello request only (the start handshake): no data that a robot acts on.
-        puts=(keys.hello(run_id, RECORDER_USER),),
+        # Its hello request (the start handshake) and its progress summary (for a launcher):
+        # no data that a robot acts on.
+        puts=(keys.hello(run_id, RECORDER_USER), keys.progress(run_id)),
         subscribes=(keys.everything(run_id),),
         token=keys.alive(run_id, RECORDER_ROLE, RECORDER_USER),
     )
     out = [world, recorder]
     for robot in robots:
+        # Its own output only (a peer's key is another principal's): what speaks for the
+        # leader comes on the leader's key, which no follower may write.
         puts = [
-            keys.state(run_id, robot),
-            keys.status(run_id, robot),
-            keys.command(run_id, robot),
+            keys.output(run_id, robot),
             keys.fault_event(run_id),
             keys.hello(run_id, robot),
         ]
-        if robot == leader:
-            puts += [keys.leader_state(run_id), keys.spec(run_id)]
         subscribes = (
             keys.clock(run_id),
             keys.world_event(run_id),
-            keys.leader_state(run_id),
-            keys.spec(run_id),
-            keys.states_all(run_id),
+            keys.outputs_all(run_id),
             keys.hello_all(run_id),
         )
         out.append(
@@ -181,7 +178,7 @@ def access_control(run_id: str, users: Iterable[Principal]) -> dict:
             grants.append(("put", "ingress", ["put"], p.puts))
             # A publisher sends only once it knows of a matching subscription, and a rule
             # matches a declaration only when it includes the declared key: the world's
-            # `robot/*/cmd` or the recorder's `**` must reach the robots whole. Knowing what
+            # `robot/*/out` or the recorder's `**` must reach the robots whole. Knowing what
             # others subscribe to grants no write.
             grants.append(("learn-subscribers", "egress", ["declare_subscriber"], run_all))
         if p.subscribes:

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from protocol import keys, messages
+from protocol.session import direct
 
 log = logging.getLogger("formation.run")
 
@@ -94,7 +95,7 @@ class Progress:
     lock: threading.Lock = field(default_factory=threading.Lock)
     t: float = 0.0
     modes: dict[str, str] = field(default_factory=dict)
-    e_f: dict[str, float] = field(default_factory=dict)
+    e_F: float | None = None  # [m] the recorder's newest e(F)
     ended: bool = False
     faults: list = field(default_factory=list)  # process faults to carry out
 
@@ -245,16 +246,17 @@ def launch(sc, ns) -> int:
 
 
 def _subscribe(session, run: str, prog: Progress) -> list:
-    def on_status(sample) -> None:
+    """Subscribers for the progress line (the recorder's summary), faults and the end."""
+
+    def on_progress(sample) -> None:
         try:
-            m = messages.AgentStatus.decode(sample.payload.to_bytes())
+            m = messages.Progress.decode(sample.payload.to_bytes())
         except messages.ProtocolError:
             return
         with prog.lock:
             prog.t = max(prog.t, m.t)
-            if m.mode != "LEAD":
-                prog.modes[m.src] = m.mode
-                prog.e_f[m.src] = m.e_F
+            prog.modes = dict(m.modes)
+            prog.e_F = m.e_F
 
     def on_fault(sample) -> None:
         try:
@@ -275,9 +277,9 @@ def _subscribe(session, run: str, prog: Progress) -> list:
                 prog.ended = True
 
     return [
-        session.declare_subscriber(keys.statuses_all(run), on_status),
-        session.declare_subscriber(keys.fault_event(run), on_fault),
-        session.declare_subscriber(keys.world_event(run), on_event),
+        session.declare_subscriber(keys.progress(run), direct(on_progress)),
+        session.declare_subscriber(keys.fault_event(run), direct(on_fault)),
+        session.declare_subscriber(keys.world_event(run), direct(on_event)),
     ]
 
 
@@ -307,8 +309,9 @@ def _show(prog: Progress, sc, final: bool = False) -> None:
     with prog.lock:
         t = prog.t
         modes = " ".join(f"{f}:{m}" for f, m in sorted(prog.modes.items()))
-        worst = max(prog.e_f.values(), default=0.0)
-    line = f"t={t:7.1f}/{sc.duration:.0f} s  e(F)~{worst:6.2f} m  {modes}"
+        e_F = prog.e_F
+    err = "   -  " if e_F is None else f"{e_F:6.2f}"
+    line = f"t={t:7.1f}/{sc.duration:.0f} s  e(F)={err} m  {modes}"
     if sys.stderr.isatty():
         sys.stderr.write("\r" + line[:120].ljust(120) + ("\n" if final else ""))
         sys.stderr.flush()

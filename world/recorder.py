@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import re
 import signal
 import threading
@@ -23,14 +22,18 @@ from collections import deque
 from dataclasses import dataclass
 
 from agents.core import Pose, Slot, Twist
-from protocol import keys, messages
+from protocol import bundle, keys, messages
 
 log = logging.getLogger("formation.recorder")
 
-RECORDER_NICE = 10  # niceness added to the recorder process
-SCENE_PERIOD = 1.0  # [s sim] between two /scene updates
+SCENE_PERIOD = 1.0  # [s sim] between two /scene updates of the robots
+PATH_PERIOD = 5.0  # [s sim] between two updates of the paths (the costly part of a scene)
+TRAIL_STEP = 0.5  # [s sim] between two points of a robot's path
+DRAIN_PERIOD = 0.02  # [s wall] between two batches taken from zenoh's channel
+CHANNEL_CAPACITY = 1 << 16  # samples zenoh may hold for the recorder between two batches
+PROGRESS_PERIOD = 0.25  # [s wall] between two progress summaries for the launcher
 QUIET = 0.3  # [s wall] after the world's end, stop once nothing came for this long
-TRAIL = 200  # points kept per robot path in /scene
+TRAIL = 200  # points kept per robot path in /scene (100 s at TRAIL_STEP)
 _T_FIELD = re.compile(rb'"t":(-?[0-9][0-9.eE+-]*)')
 
 
@@ -66,10 +69,14 @@ class Derive:
         self.formation_error = formation_error
         self.slots: dict[str, Slot] = dict(scenario.formation.followers)
         self.next_scene = 0.0
+        self.next_path = 0.0
+        self.next_trail = 0.0
         self.paths: dict[str, deque] = {r.id: deque(maxlen=TRAIL) for r in scenario.robots}
         self.ended = False
         self.t = 0.0  # [s] the run's newest simulated time seen
         self.has_truth = False
+        self.e_F: float | None = None  # [m] the newest e(F), for the progress summary
+        self.modes: dict[str, str] = {}  # each follower's newest mode
         self._keys: dict[str, tuple[str, str]] = {}
         self.write_spec(0.0, scenario.leader, self.slots)
 
@@ -84,33 +91,74 @@ class Derive:
             },
         )
 
-    RAW_ONLY = frozenset((keys.COMMAND, keys.STATE, keys.LEADER_STATE, keys.HELLO))
+    # frames of a robot's output, by kind: the channel each is logged on (as if it had come on
+    # a key of its own), and whether a derived channel needs it decoded
+    FRAME_TOPIC = {
+        "cmd": ("/wire/robot/{rid}/cmd", False),
+        "peer": ("/wire/robot/{rid}/state", False),
+        "leader": ("/wire/leader/state", False),
+        "status": ("/wire/robot/{rid}/status", True),
+        "spec": ("/wire/formation/spec", True),
+    }
 
     def on(self, key: str, raw: bytes) -> None:
-        """Record one wire message; decode (and validate) only what a derived channel needs."""
+        """Record one wire message (a robot's output: each of its frames); decode (and
+        validate) only what a derived channel needs."""
         known = self._keys.get(key)
         if known is None:
+            rid = None
             try:
-                _, kind, _rid = keys.parse(key)
+                _, kind, rid = keys.parse(key)
             except ValueError:
                 kind = "unknown"
             suffix = key.split("/", 2)[-1] if key.count("/") >= 2 else key
-            known = self._keys[key] = (kind, "/wire/" + suffix)
-        kind, topic = known
-        if kind in self.RAW_ONLY:
-            # log time: the message's own stamp when it has a sane one, else the run's time
-            m = _T_FIELD.search(raw)
-            t = float(m.group(1)) if m else self.t
-            if not (0.0 <= t < 1e9):
-                t = self.t
-            self.w.write(topic, t, raw)
+            known = self._keys[key] = (kind, "/wire/" + suffix, rid)
+        kind, topic, rid = known
+        if kind == keys.PROGRESS:  # the launcher's, derived from this log: not recorded
             return
+        if kind == keys.HELLO:
+            self.raw(topic, raw)
+            return
+        if kind != keys.OUTPUT:
+            self.one(key, topic, raw)
+            return
+        try:
+            frames = bundle.unpack(raw)
+        except messages.ProtocolError as e:
+            self.invalid(key, e, raw)
+            return
+        for frame in frames:
+            fkind = bundle.kind_of(frame) or ""
+            where = self.FRAME_TOPIC.get(fkind)
+            if fkind in ("leader", "spec") and rid != self.sc.leader:
+                where = None  # only the leader speaks for the leader
+            if where is None:
+                self.one(key, f"/wire/robot/{rid}/other", frame)
+            elif where[1]:
+                self.one(key, where[0].format(rid=rid), frame)
+            else:
+                self.raw(where[0].format(rid=rid), frame)
+
+    def raw(self, topic: str, raw: bytes) -> None:
+        """Log a message as it came, without decoding it."""
+        # log time: the message's own stamp when it has a sane one, else the run's time
+        m = _T_FIELD.search(raw)
+        t = float(m.group(1)) if m else self.t
+        if not (0.0 <= t < 1e9):
+            t = self.t
+        self.w.write(topic, t, raw)
+
+    def invalid(self, key: str, error: Exception, raw: bytes) -> None:
+        self.w.write(
+            "/wire/invalid", self.t, {"key": key, "error": str(error)[:200], "size": len(raw)}
+        )
+
+    def one(self, key: str, topic: str, raw: bytes) -> None:
+        """Log one message and feed the derived channels that need it."""
         try:
             msg = messages.decode(raw)
         except messages.ProtocolError as e:
-            self.w.write(
-                "/wire/invalid", self.t, {"key": key, "error": str(e)[:200], "size": len(raw)}
-            )
+            self.invalid(key, e, raw)
             return
         t = float(getattr(msg, "t", self.t))
         self.w.write(topic, t, raw)
@@ -128,6 +176,8 @@ class Derive:
                 self.write_spec(msg.t, msg.leader, slots)
         elif isinstance(msg, messages.AgentStatus):
             self.w.write(f"/agents/{msg.src}/status", t, raw)
+            if msg.mode != "LEAD":
+                self.modes[msg.src] = msg.mode
         elif isinstance(msg, messages.FaultEvent):
             self.w.write(
                 "/faults/events",
@@ -151,6 +201,7 @@ class Derive:
             fe = self.formation_error(
                 poses, self.sc.leader, Twist(lead.v, lead.omega), slots, matrices=False
             )
+            self.e_F = float(fe.e_F)
             self.w.write(
                 "/formation/error",
                 t,
@@ -170,18 +221,23 @@ class Derive:
                     },
                 },
             )
-        for r, p in poses.items():
-            self.paths.setdefault(r, deque(maxlen=TRAIL)).append((p.x, p.y))
+        if t + 1e-9 >= self.next_trail:
+            self.next_trail = t + TRAIL_STEP
+            for r, p in poses.items():
+                self.paths.setdefault(r, deque(maxlen=TRAIL)).append((p.x, p.y))
         if t + 1e-9 >= self.next_scene:
             self.next_scene = t + SCENE_PERIOD
-            self.w.scene(
-                t,
-                poses,
-                {r: list(pts) for r, pts in self.paths.items()},
-                self.sc.obstacles,
-                self.sc.arena,
-                leader=self.sc.leader,
-            )
+            # paths and the static scene persist in a viewer until replaced: sent less often
+            if t + 1e-9 >= self.next_path:
+                self.next_path = t + PATH_PERIOD
+                paths = {r: list(pts) for r, pts in self.paths.items()}
+                self.w.scene(t, poses, paths, self.sc.obstacles, self.sc.arena, self.sc.leader)
+            else:
+                self.w.scene(t, poses, leader=self.sc.leader)
+
+    def progress(self) -> messages.Progress:
+        """The running summary: newest simulated time, e(F) and each follower's mode."""
+        return messages.Progress(t=self.t, e_F=self.e_F, modes=dict(self.modes))
 
     def on_world_event(self, msg) -> None:
         t = msg.t
@@ -211,29 +267,17 @@ class Derive:
 
 def main(cfg: RecorderConfig, session) -> int:
     """Record the run until the world ends it, SIGINT/SIGTERM, or idle_timeout."""
+    # The recorder runs at normal priority: a starved recorder does not read its socket, and
+    # the router's puts to it then wait (measured: nice 10 made 16 robots 40% slower).
+    import zenoh
+
     from world.mcaplog import LogWriter
 
-    # The recorder is not part of the lockstep loop: it buffers and may lag, so it yields the
-    # CPU to the world and the robots (on a 2-core machine it otherwise slows the loop).
-    try:
-        os.nice(RECORDER_NICE)
-    except OSError:
-        log.debug("recorder: cannot lower its priority")
-
     sc = cfg.scenario
-    box: deque = deque()
-    cond = threading.Condition()
     stop = threading.Event()
-
-    def on_sample(sample) -> None:
-        box.append((str(sample.key_expr), sample.payload.to_bytes()))
-        with cond:
-            cond.notify()
 
     def on_signal(signum, frame) -> None:
         stop.set()
-        with cond:
-            cond.notify()
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
@@ -255,20 +299,33 @@ def main(cfg: RecorderConfig, session) -> int:
     with LogWriter(cfg.out, meta) as writer:
         derive = Derive(writer, sc)
         run = cfg.run_id
-        sub = session.declare_subscriber(keys.everything(run), on_sample)
+        # Zenoh queues the samples in its own channel, without the GIL; this loop takes them
+        # in batches every DRAIN_PERIOD, not one thread hand-off per message.
+        sub = session.declare_subscriber(
+            keys.everything(run), zenoh.handlers.FifoChannel(CHANNEL_CAPACITY)
+        )
+
+        def drain(limit: int):
+            out = []
+            for _ in range(limit):
+                sample = sub.try_recv()
+                if sample is None:
+                    break
+                out.append((str(sample.key_expr), sample.payload.to_bytes()))
+            return out
+
         # ready once every robot has answered its hello request: no tick-0 message is lost
         robots = {r.id for r in sc.robots}
         heard: set[str] = set()
+        early: list = []  # what came before the handshake ended, recorded in order
         pub_hello = session.declare_publisher(keys.hello(run, "recorder"))
         request = messages.Hello(src="recorder").encode()
         deadline = time.monotonic() + cfg.idle_timeout
         while not robots <= heard and not stop.is_set() and time.monotonic() < deadline:
             pub_hello.put(request)
-            with cond:
-                if not box:
-                    cond.wait(0.02)
-            while box and not robots <= heard:
-                key, raw = box.popleft()
+            stop.wait(0.02)
+            for key, raw in drain(CHANNEL_CAPACITY):
+                early.append((key, raw))
                 try:
                     msg = messages.decode(raw)
                 except messages.ProtocolError:
@@ -277,35 +334,43 @@ def main(cfg: RecorderConfig, session) -> int:
                     heard.add(msg.src)
         if not robots <= heard:
             log.warning("recorder: no hello from %s", sorted(robots - heard))
+        for key, raw in early:
+            derive.on(key, raw)
+        written += len(early)
         token = session.liveliness().declare_token(keys.alive(run, "recorder", "recorder"))
         log.info("recorder: writing %s for run %s", cfg.out, run)
-        last = time.monotonic()
+        # the launcher's progress line comes from here, not from every status of every tick
+        pub_progress = session.declare_publisher(
+            keys.progress(run), allowed_destination=zenoh.Locality.REMOTE
+        )
+        last = last_progress = time.monotonic()
         try:
             while True:
-                with cond:
-                    if not box and not stop.is_set():
-                        cond.wait(0.1)
-                n = len(box)
-                for _ in range(n):
-                    key, raw = box.popleft()
+                batch = drain(CHANNEL_CAPACITY)
+                for key, raw in batch:
                     derive.on(key, raw)
-                written += n
+                written += len(batch)
                 now = time.monotonic()
-                if n:
+                if batch:
                     last = now
-                if stop.is_set() and not box:
+                    if now - last_progress >= PROGRESS_PERIOD:
+                        last_progress = now
+                        pub_progress.put(derive.progress().encode())
+                if stop.is_set():
                     break
                 if derive.ended and now - last > QUIET:
                     break
                 if now - last > cfg.idle_timeout:
                     log.error("recorder: nothing for %.0f s; closing", cfg.idle_timeout)
                     break
+                if len(batch) < CHANNEL_CAPACITY:
+                    stop.wait(DRAIN_PERIOD)
         finally:
             token.undeclare()
+            rest = drain(CHANNEL_CAPACITY)  # the channel goes with its subscriber
             sub.undeclare()
-            while box:
-                key, raw = box.popleft()
+            for key, raw in rest:
                 derive.on(key, raw)
-                written += 1
+            written += len(rest)
     log.info("recorder: %d messages recorded to %s", written, cfg.out)
     return 0

@@ -21,14 +21,14 @@ from __future__ import annotations
 
 import json
 import logging
-import queue
 import signal
 import threading
 import time
 from dataclasses import dataclass
 
 from agents.core import Twist
-from protocol import keys, messages
+from protocol import bundle, keys, messages
+from protocol.session import direct
 
 log = logging.getLogger("formation.world")
 
@@ -48,10 +48,10 @@ class ServerConfig:
 class Liveliness:
     """The set of live tokens under alive/<role>/<id>, kept by a liveliness subscriber."""
 
-    def __init__(self, wake: queue.SimpleQueue) -> None:
+    def __init__(self, on_change) -> None:
         self._cond = threading.Condition()
         self._alive: set[tuple[str, str]] = set()
-        self._wake = wake
+        self._on_change = on_change
         self._delete = None
 
     def bind(self, delete_kind) -> None:
@@ -66,7 +66,7 @@ class Liveliness:
             else:
                 self._alive.add(ident)
             self._cond.notify_all()
-        self._wake.put(None)  # wake a world waiting for commands
+        self._on_change()  # wake a world waiting for commands (no lock held here)
 
     def snapshot(self) -> set[tuple[str, str]]:
         with self._cond:
@@ -75,6 +75,60 @@ class Liveliness:
     def wait_for(self, pred, timeout: float) -> bool:
         with self._cond:
             return self._cond.wait_for(lambda: pred(self._alive), timeout)
+
+
+class Commands:
+    """The commands of the current tick, gathered on zenoh's thread.
+
+    The callback decodes and files each command and wakes the world once, when the last
+    expected one is in (not once per command): one thread hand-off per tick.
+    """
+
+    def __init__(self, robots) -> None:
+        self.cond = threading.Condition(threading.Lock())
+        self.robots = frozenset(robots)
+        self.k = -1  # the tick whose commands are gathered
+        self.expected: frozenset[str] = frozenset()
+        self.got: dict[str, messages.Command] = {}
+        self.invalid = 0
+        self.changed = False  # liveliness changed since the world last looked
+
+    def on_sample(self, sample) -> None:
+        """A robot's output (protocol.bundle): its command frame is what the world takes."""
+        try:
+            cmd = None
+            for frame in bundle.unpack(sample.payload.to_bytes()):
+                if bundle.kind_of(frame) == "cmd":
+                    cmd = messages.Command.decode(frame)
+                    break
+            _, _, rid = keys.parse(str(sample.key_expr))
+        except (messages.ProtocolError, ValueError):
+            cmd = None
+        if cmd is None:
+            with self.cond:
+                self.invalid += 1
+            return
+        with self.cond:
+            if rid != cmd.src or rid not in self.robots:
+                self.invalid += 1
+                return
+            if cmd.k != self.k:
+                return  # an answer to an earlier tick, after its deadline
+            self.got[rid] = cmd
+            if self.expected <= self.got.keys():
+                self.cond.notify()
+
+    def wake(self) -> None:
+        with self.cond:
+            self.changed = True
+            self.cond.notify()
+
+    def open(self, k: int) -> None:
+        """Start gathering tick k (before the tick is published)."""
+        with self.cond:
+            self.k = k
+            self.got = {}
+            self.expected = frozenset()
 
 
 def main(cfg: ServerConfig, session) -> int:
@@ -95,16 +149,12 @@ def main(cfg: ServerConfig, session) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
 
-    inbox: queue.SimpleQueue = queue.SimpleQueue()
-    alive = Liveliness(inbox)
+    box = Commands(robots)
+    alive = Liveliness(box.wake)
     alive.bind(zenoh.SampleKind.DELETE)
-
-    def on_command(sample) -> None:
-        inbox.put((str(sample.key_expr), sample.payload.to_bytes()))
-
-    sub_cmd = session.declare_subscriber(keys.commands_all(run), on_command)
+    sub_cmd = session.declare_subscriber(keys.outputs_all(run), direct(box.on_sample))
     sub_alive = session.liveliness().declare_subscriber(
-        keys.alive_all(run), alive.on_sample, history=True
+        keys.alive_all(run), direct(alive.on_sample), history=True
     )
     pub_tick = session.declare_publisher(keys.clock(run), express=True)
     pub_truth = session.declare_publisher(keys.world_truth(run))
@@ -135,7 +185,6 @@ def main(cfg: ServerConfig, session) -> int:
     unresponsive: set[str] = set()
     answered: set[str] = set()  # robots that answered at least one tick
     down: set[str] = set()
-    invalid = 0
     late = 0
     pending_faults = sorted(
         [(f.at, "kill" if f.kind == "kill" else "freeze", f.robot) for f in faults.processes]
@@ -189,6 +238,7 @@ def main(cfg: ServerConfig, session) -> int:
             }
         else:
             measured = records
+        box.open(k)
         pub_tick.put(messages.Tick(k=k, t=t, poses=measured).encode(check=False))
         if noisy:  # without noise the tick is the ground truth: the recorder takes it
             pub_truth.put(messages.GroundTruth(k=k, t=t, robots=records).encode(check=False))
@@ -197,45 +247,35 @@ def main(cfg: ServerConfig, session) -> int:
         if k == K:
             complete = True
             break
-        live = {i for role, i in alive.snapshot() if role == "agent"}
-        got: dict[str, messages.Command] = {}
         deadline = time.monotonic() + cfg.deadline
-        while not stop.is_set():
-            expected = {r for r in robots if r in live and r not in down and r not in unresponsive}
-            if expected <= got.keys():
-                break
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                for r in sorted(expected - got.keys()):
-                    unresponsive.add(r)
-                    late += 1
-                    log.warning("world: t=%.2f %s unresponsive", t, r)
-                    event(t, "unresponsive", robot=r, k=k)
-                break
-            try:
-                item = inbox.get(timeout=remaining)
-            except queue.Empty:
-                continue
-            if item is None:  # liveliness changed
+        silent_now: list[str] = []
+        with box.cond:  # no zenoh call while holding it: its callback takes it
+            while not stop.is_set():
+                box.changed = False
                 live = {i for role, i in alive.snapshot() if role == "agent"}
-                continue
-            key, raw = item
-            try:
-                cmd = messages.Command.decode(raw)
-                _, _, rid = keys.parse(key)
-            except (messages.ProtocolError, ValueError):
-                invalid += 1
-                continue
-            if rid != cmd.src or rid not in last_cmd:
-                invalid += 1
-                continue
-            if rid in down:
-                continue
-            if cmd.k == k:
-                got[rid] = cmd
-                if rid in unresponsive:
-                    unresponsive.discard(rid)
-                    event(t, "responsive", robot=rid, k=k)
+                expected = frozenset(
+                    r for r in robots if r in live and r not in down and r not in unresponsive
+                )
+                box.expected = expected
+                if expected <= box.got.keys():
+                    break
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    silent_now = sorted(expected - box.got.keys())
+                    break
+                if not box.changed:  # slices: a signal or a liveliness change ends the wait
+                    box.cond.wait(min(remaining, 0.1))
+            got = {r: c for r, c in box.got.items() if r not in down}
+            box.k = -1
+        for r in silent_now:
+            unresponsive.add(r)
+            late += 1
+            log.warning("world: t=%.2f %s unresponsive", t, r)
+            event(t, "unresponsive", robot=r, k=k)
+        for rid in got:
+            if rid in unresponsive:
+                unresponsive.discard(rid)
+                event(t, "responsive", robot=rid, k=k)
         answered.update(got)
         for rid, cmd in got.items():
             last_cmd[rid] = Twist(cmd.v, cmd.omega)
@@ -249,7 +289,9 @@ def main(cfg: ServerConfig, session) -> int:
         world.apply(applied)
         world.step(T)
     silent = sorted(set(robots) - answered) if K > 0 else []
-    event(k * T, "end", k=k, complete=complete, invalid=invalid, unresponsive=late, silent=silent)
+    event(
+        k * T, "end", k=k, complete=complete, invalid=box.invalid, unresponsive=late, silent=silent
+    )
     wall = time.monotonic() - t0_wall
     log.info(
         "world: %s at t=%.1f s after %.2f s wall", "done" if complete else "stopped", k * T, wall
