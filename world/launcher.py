@@ -214,8 +214,6 @@ def launch(sc, ns) -> int:
     finally:
         signal.signal(signal.SIGINT, old_int)
         signal.signal(signal.SIGTERM, old_term)
-    if show:
-        _show(prog, sc, final=True)
     world_rc = _finish(children, reason is not None)
     for s in subs:
         s.undeclare()
@@ -230,6 +228,12 @@ def launch(sc, ns) -> int:
     if reason is None and rec_rc not in (0, None):
         reason = f"the recorder failed (exit {rec_rc}); see {children['recorder'].log_path}"
     summary = _summarize(mcap_path, sc, wall, deaths, reason)
+    if show:  # the last line from the log itself: the world (the router) may end first
+        if summary is not None and summary.t_end is not None:
+            with prog.lock:
+                prog.t, prog.e_F = summary.t_end, summary.final_e_F
+                prog.modes.update({f: segs[-1][2] for f, segs in summary.modes.items() if segs})
+        _show(prog, sc, final=True)
     if summary is not None:
         print(summary.format_table())
         data = summary.to_json()
