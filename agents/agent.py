@@ -1,9 +1,9 @@
 """The robot process: inputs -> estimate -> law -> command, one process per robot.
 
 Each control tick the world publishes the measured poses (``clock``). An agent answers every
-tick with its command (``robot/<id>/cmd``), its state for its peers (``robot/<id>/state``) and
-its status for the log (``robot/<id>/status``); the leader also publishes ``leader/state`` and,
-at the start and on every shape change, ``formation/spec``.
+tick with one output on ``robot/<id>/out`` (protocol.bundle): its state for its peers, its
+command for the world and its status for the log; the leader's also holds its leader state
+and, at the start and on every shape change, the formation spec.
 
 Lockstep determinism although agents talk to each other directly: a message sent during tick k
 is due no earlier than tick k+1. At tick k an agent first waits (bounded, wall clock) until it
