@@ -158,15 +158,15 @@ class Runner:
             return self._step(force=False) if self.tick is not None else None
 
     # -- the main thread -------------------------------------------------------------------
-    def poll(self, wait_peers: float):
+    def run_expired(self, wait_peers: float) -> None:
         """Process a tick whose peer messages did not all come within ``wait_peers``."""
+        self._guarded(self._expired, wait_peers)
+
+    def _expired(self, wait_peers: float):
         with self.lock:
             if self.tick is None or time.monotonic() - self.tick_wall < wait_peers:
                 return None
             return self._step(force=True)
-
-    def run_expired(self, wait_peers: float) -> None:
-        self._guarded(lambda _: self.poll(wait_peers), None)
 
     # -- locked ----------------------------------------------------------------------------
     def _step(self, force: bool):
@@ -762,8 +762,6 @@ def main(cfg: AgentConfig, session) -> int:
         with heard_cond:
             heard_cond.wait_for(lambda: set(agent.listen) <= heard, HELLO_PERIOD)
     pub_hello.put(request)  # the recorder and the world may still be listening for it
-    with runner.lock:
-        agent.counters.received = 0
     subs.append(session.declare_subscriber(keys.clock(run), direct(runner.on_tick)))
     token = session.liveliness().declare_token(keys.alive(run, "agent", me))
     log.info("agent %s (%s) ready in run %s", me, agent.spec.role, run)

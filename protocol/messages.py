@@ -651,6 +651,7 @@ class LeaderStateMsg(Message):
 
 
 _opt_dist = _optional(_dist)
+_mode = _choice(MODES)
 
 
 @_register
@@ -683,7 +684,7 @@ class AgentStatus(Message):
         "src": _ident,
         "k": _tick,
         "t": _time,
-        "mode": _choice(MODES),
+        "mode": _mode,
         "d": _opt_dist,
         "l": _opt_dist,
         "e_d": _opt_dist,
@@ -771,10 +772,9 @@ def _modes(x: Any, name: str) -> dict[str, str]:
         raise ValidationError(f"{name} must be an object of robot id -> mode")
     if len(x) > MAX_ROBOTS:
         raise ValidationError(f"{name} holds {len(x)} robots, more than {MAX_ROBOTS}")
-    mode = _choice(MODES)
     for rid, m in x.items():
         _ident(rid, f"{name} key")
-        mode(m, f"{name}[{rid}]")
+        _mode(m, f"{name}[{rid}]")
     return dict(x)
 
 

@@ -155,18 +155,15 @@ def test_a_missing_peer_is_waited_for_only_up_to_the_bound() -> None:
     assert a.counters.late == 1
 
 
-def test_a_peer_that_leaves_is_not_waited_for() -> None:
+def test_a_peer_that_leaves_is_not_waited_for(monkeypatch: pytest.MonkeyPatch) -> None:
     sc, a, runner, sent = make("f1")
     runner.on_tick(sample(tick(sc, 0)))
     runner.on_output(leader_out(sc, 0), "leader")
     runner.on_tick(sample(tick(sc, 1)))
     assert [c.k for c in commands(sent)] == [0]
     gone = Sample(keys.alive(RUN, "agent", "f2"), Payload(b""), kind="delete")
-    agent_mod._DELETE = "delete"
-    try:
-        runner.on_alive(gone)
-    finally:
-        agent_mod._DELETE = None
+    monkeypatch.setattr(agent_mod, "_DELETE", "delete")
+    runner.on_alive(gone)
     assert [c.k for c in commands(sent)] == [0, 1]
     assert a.counters.late == 0
 
@@ -206,7 +203,7 @@ def cmd_sample(src: str, k: int, key_robot: str | None = None) -> Sample:
 
 
 def test_commands_are_filed_for_the_open_tick_only() -> None:
-    box = Commands(["leader", "f1"])
+    box = Commands(RUN, ["leader", "f1"])
     box.open(3)
     box.expected = frozenset({"leader", "f1"})
     box.on_sample(cmd_sample("leader", 2))  # late answer to an earlier tick: ignored
@@ -221,7 +218,7 @@ def test_commands_are_filed_for_the_open_tick_only() -> None:
 
 @pytest.mark.parametrize("n", [1, 2])
 def test_the_world_is_woken_once_the_last_expected_command_is_in(n: int) -> None:
-    box = Commands(["leader", "f1"])
+    box = Commands(RUN, ["leader", "f1"])
     box.open(0)
     box.expected = frozenset(["leader", "f1"][:n])
     notified = []

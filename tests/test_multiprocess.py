@@ -9,6 +9,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -177,12 +178,9 @@ def test_garbage_on_a_robot_key_is_counted_and_the_run_still_converges(tmp_path:
     ]
     try:
         with open_session(ZenohSettings(mode="peer", connect=(f"tcp/127.0.0.1:{port}",))) as s:
-            seen = []
-            sub = s.declare_subscriber(keys.output(run, "f1"), lambda smp: seen.append(1))
-            deadline = time.monotonic() + 30
-            while not seen and time.monotonic() < deadline:
-                time.sleep(0.02)
-            assert seen, "the run never started"
+            seen = threading.Event()
+            sub = s.declare_subscriber(keys.output(run, "f1"), lambda smp: seen.set())
+            assert seen.wait(30), "the run never started"
             # a follower's key carrying a leader state far away: only the leader's key counts
             forged = messages.LeaderStateMsg(
                 src="leader", k=1, t=0.0, x=500.0, y=500.0, yaw=0.0, v=1.0, omega=0.0, curvature=0.0

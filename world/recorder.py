@@ -77,7 +77,7 @@ class Derive:
         self.has_truth = False
         self.e_F: float | None = None  # [m] the newest e(F), for the progress summary
         self.modes: dict[str, str] = {}  # each follower's newest mode
-        self._keys: dict[str, tuple[str, str]] = {}
+        self._keys: dict[str, tuple] = {}  # key -> (kind, topic, frame topics, other topic)
         self.write_spec(0.0, scenario.leader, self.slots)
 
     def write_spec(self, t: float, leader: str, slots: dict[str, Slot]) -> None:
@@ -101,6 +101,16 @@ class Derive:
         "spec": ("/wire/formation/spec", True),
     }
 
+    def _frame_topics(self, rid: str | None) -> dict[str, tuple[str, bool]]:
+        """For robot ``rid``'s output: frame kind -> (channel, decode it?). Only the leader
+        speaks for the leader; any other frame goes to ``/wire/robot/<rid>/other``, decoded."""
+        out = {}
+        for kind, (topic, decode) in self.FRAME_TOPIC.items():
+            if kind in ("leader", "spec") and rid != self.sc.leader:
+                continue
+            out[kind] = (topic.format(rid=rid), decode)
+        return out
+
     def on(self, key: str, raw: bytes) -> None:
         """Record one wire message (a robot's output: each of its frames); decode (and
         validate) only what a derived channel needs."""
@@ -112,12 +122,13 @@ class Derive:
             except ValueError:
                 kind = "unknown"
             suffix = key.split("/", 2)[-1] if key.count("/") >= 2 else key
-            known = self._keys[key] = (kind, "/wire/" + suffix, rid)
-        kind, topic, rid = known
+            frames = self._frame_topics(rid) if kind == keys.OUTPUT else {}
+            known = self._keys[key] = (kind, "/wire/" + suffix, frames, f"/wire/robot/{rid}/other")
+        kind, topic, frame_topics, other = known
         if kind == keys.PROGRESS:  # the launcher's, derived from this log: not recorded
             return
         if kind == keys.HELLO:
-            self.raw(topic, raw)
+            self.write_raw(topic, raw)
             return
         if kind != keys.OUTPUT:
             self.one(key, topic, raw)
@@ -125,21 +136,18 @@ class Derive:
         try:
             frames = bundle.unpack(raw)
         except messages.ProtocolError as e:
-            self.invalid(key, e, raw)
+            self.write_invalid(key, e, raw)
             return
         for frame in frames:
-            fkind = bundle.kind_of(frame) or ""
-            where = self.FRAME_TOPIC.get(fkind)
-            if fkind in ("leader", "spec") and rid != self.sc.leader:
-                where = None  # only the leader speaks for the leader
+            where = frame_topics.get(bundle.kind_of(frame) or "")
             if where is None:
-                self.one(key, f"/wire/robot/{rid}/other", frame)
+                self.one(key, other, frame)
             elif where[1]:
-                self.one(key, where[0].format(rid=rid), frame)
+                self.one(key, where[0], frame)
             else:
-                self.raw(where[0].format(rid=rid), frame)
+                self.write_raw(where[0], frame)
 
-    def raw(self, topic: str, raw: bytes) -> None:
+    def write_raw(self, topic: str, raw: bytes) -> None:
         """Log a message as it came, without decoding it."""
         # log time: the message's own stamp when it has a sane one, else the run's time
         m = _T_FIELD.search(raw)
@@ -148,7 +156,7 @@ class Derive:
             t = self.t
         self.w.write(topic, t, raw)
 
-    def invalid(self, key: str, error: Exception, raw: bytes) -> None:
+    def write_invalid(self, key: str, error: Exception, raw: bytes) -> None:
         self.w.write(
             "/wire/invalid", self.t, {"key": key, "error": str(error)[:200], "size": len(raw)}
         )
@@ -158,7 +166,7 @@ class Derive:
         try:
             msg = messages.decode(raw)
         except messages.ProtocolError as e:
-            self.invalid(key, e, raw)
+            self.write_invalid(key, e, raw)
             return
         t = float(getattr(msg, "t", self.t))
         self.w.write(topic, t, raw)

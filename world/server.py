@@ -84,9 +84,9 @@ class Commands:
     expected one is in (not once per command): one thread hand-off per tick.
     """
 
-    def __init__(self, robots) -> None:
+    def __init__(self, run: str, robots) -> None:
         self.cond = threading.Condition(threading.Lock())
-        self.robots = frozenset(robots)
+        self.robot_of = {keys.output(run, r): r for r in robots}  # the only keys it takes
         self.k = -1  # the tick whose commands are gathered
         self.expected: frozenset[str] = frozenset()
         self.got: dict[str, messages.Command] = {}
@@ -95,21 +95,18 @@ class Commands:
 
     def on_sample(self, sample) -> None:
         """A robot's output (protocol.bundle): its command frame is what the world takes."""
-        try:
-            cmd = None
-            for frame in bundle.unpack(sample.payload.to_bytes()):
-                if bundle.kind_of(frame) == "cmd":
-                    cmd = messages.Command.decode(frame)
-                    break
-            _, _, rid = keys.parse(str(sample.key_expr))
-        except (messages.ProtocolError, ValueError):
-            cmd = None
-        if cmd is None:
-            with self.cond:
-                self.invalid += 1
-            return
+        rid = self.robot_of.get(str(sample.key_expr))
+        cmd = None
+        if rid is not None:
+            try:
+                for frame in bundle.unpack(sample.payload.to_bytes()):
+                    if bundle.kind_of(frame) == "cmd":
+                        cmd = messages.Command.decode(frame)
+                        break
+            except messages.ProtocolError:
+                cmd = None
         with self.cond:
-            if rid != cmd.src or rid not in self.robots:
+            if cmd is None or rid != cmd.src:
                 self.invalid += 1
                 return
             if cmd.k != self.k:
@@ -149,7 +146,7 @@ def main(cfg: ServerConfig, session) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
 
-    box = Commands(robots)
+    box = Commands(run, robots)
     alive = Liveliness(box.wake)
     alive.bind(zenoh.SampleKind.DELETE)
     sub_cmd = session.declare_subscriber(keys.outputs_all(run), direct(box.on_sample))
