@@ -61,6 +61,16 @@ def test_paper_triangle_converges_without_collisions(paper_run: Path) -> None:
     assert summary["time_to_converge"] == pytest.approx(s.time_to_converge)
 
 
+def test_the_log_holds_every_robots_output_of_every_tick(paper_run: Path) -> None:
+    """The last tick's outputs too: the world (the router) waits for them before it ends."""
+    log = read_log(str(paper_run / "run.mcap"))
+    ticks = [t for t, _ in log.channels["/wire/clock"]]
+    assert len(ticks) == 201 and ticks[-1] == pytest.approx(200.0)
+    for rid in ("leader", "f1", "f2"):
+        for channel in (f"/wire/robot/{rid}/cmd", f"/agents/{rid}/status"):
+            assert [t for t, _ in log.channels[channel]] == ticks, channel
+
+
 def test_logged_error_agrees_with_one_recomputed_from_the_contract_channels(
     paper_run: Path,
 ) -> None:

@@ -241,9 +241,6 @@ def main(cfg: ServerConfig, session) -> int:
             pub_truth.put(messages.GroundTruth(k=k, t=t, robots=records).encode(check=False))
         for c in world.contacts():
             event(c.t, "contact", a=c.a, b=c.b, impulse=c.impulse, contact=c.kind)
-        if k == K:
-            complete = True
-            break
         deadline = time.monotonic() + cfg.deadline
         silent_now: list[str] = []
         with box.cond:  # no zenoh call while holding it: its callback takes it
@@ -273,6 +270,11 @@ def main(cfg: ServerConfig, session) -> int:
             if rid in unresponsive:
                 unresponsive.discard(rid)
                 event(t, "responsive", robot=rid, k=k)
+        if k == K:
+            # the last tick's answers are waited for too (and not applied): the router (this
+            # process) then ends only after it has passed every output on to the recorder
+            complete = True
+            break
         answered.update(got)
         for rid, cmd in got.items():
             last_cmd[rid] = Twist(cmd.v, cmd.omega)
