@@ -191,6 +191,8 @@ def test_eqs_9_13_against_cartesian(x, y, yaw, k_old, ratio, flip, rel_angle, re
     rho_true, theta_true = polar(new, *f)
     rho_f, theta_f = update_follower_polar(rho_f_old, theta_f_old, old.theta_p, k_old, k_new)
     assert rho_f == pytest.approx(rho_true, rel=1e-9, abs=1e-9)
+    if rho_true < 1e-6:
+        return  # the follower at the new centre: its polar angle is undefined, eq 13 divides by 0
     assert wrap_angle(theta_f - theta_true) == pytest.approx(0.0, abs=1e-7)
     # Eq 13 as printed: rho always; theta where its asin is defined (acute angle at O).
     rho_pr, theta_pr = update_follower_polar_printed(

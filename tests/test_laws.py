@@ -18,6 +18,7 @@ from agents.laws import (
     otr_gains,
     otr_printed,
     otr_target,
+    otr_target_path,
     pursue,
     saturate,
     sdr_command,
@@ -70,9 +71,10 @@ def test_slot_sigma_is_eq20(k, d_q, l_d):
     leader = Pose(0.0, 0.0, 0.0)
     fr = formation_frame(leader, k)
     rho_d = fr.rho_p + d_q * math.copysign(1.0, k)
-    arg = (fr.rho_p**2 + rho_d**2 - l_d**2) / (2 * fr.rho_p * rho_d)
     sig = slot_sigma(k, d_q, l_d)
-    if -1.0 < arg < 1.0 and rho_d > 0:
+    # the printed arccos argument; undefined for a slot at the curvature centre (rho_d = 0)
+    arg = (fr.rho_p**2 + rho_d**2 - l_d**2) / (2 * fr.rho_p * rho_d) if rho_d > 0 else math.inf
+    if -1.0 < arg < 1.0:
         th = theta_d_printed(fr.theta_p, fr.rho_p, rho_d, l_d, k)
         assert wrap_angle(fr.theta_p + k * sig - th) == pytest.approx(0.0, abs=1e-7)
     else:
@@ -171,9 +173,16 @@ def test_follower_step_is_pure():
 @given(st.floats(-30, 30), st.floats(-30, 30), st.floats(-math.pi, math.pi))
 def test_otr_target_never_ahead_of_leader_eq17(x, y, yaw):
     leader = LeaderState(Pose(0.0, 0.0, 0.0), 0.7, -0.7 / 12, -1 / 12, 0.0)
-    gx, gy = otr_target(Pose(x, y, yaw), leader, Slot(2.0, 4.0), Gains(), 1.0)
-    sigma_g, _ = path_coords(leader.pose, leader.curvature, gx, gy)
-    assert sigma_g <= 1e-9
+    ego, slot = Pose(x, y, yaw), Slot(2.0, 4.0)
+    sigma_g, _ = otr_target_path(ego, leader, slot, Gains(), 1.0)
+    assert sigma_g <= 0.0
+    # The world point G reads back as the same arc length, but for G more than half a circle
+    # behind the leader (|sigma| > pi R), which on the closed arc is also less than half a
+    # circle ahead of it: path_coords wraps there (a follower at (0, -20) is such a case).
+    gx, gy = otr_target(ego, leader, slot, Gains(), 1.0)
+    if sigma_g > -math.pi / abs(leader.curvature) + 1e-6:
+        back, _ = path_coords(leader.pose, leader.curvature, gx, gy)
+        assert back <= 1e-9
 
 
 def _straight_pursuit(look_ahead, y0=1.5, steps=12):
