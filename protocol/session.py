@@ -21,7 +21,7 @@ import argparse
 import json
 import logging
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Literal
 
 if TYPE_CHECKING:  # zenoh is imported only when a session is configured
@@ -38,7 +38,7 @@ ENV_CONFIG = "ZENOH_CONFIG"
 
 @dataclass(frozen=True, slots=True)
 class ZenohSettings:
-    """How a process opens its zenoh session (the zenoh examples' flags)."""
+    """How a process opens its zenoh session (its flags win over a scenario's table)."""
 
     mode: Literal["peer", "client", "router"] = "peer"
     connect: tuple[str, ...] = ()  # endpoints, e.g. "tcp/127.0.0.1:7447"
@@ -123,21 +123,28 @@ def _file_mode(path: str) -> Mode:
     return mode if mode in MODES else "peer"
 
 
-def settings_from_args(ns: argparse.Namespace) -> ZenohSettings:
-    """ZenohSettings from parsed :func:`add_zenoh_args` flags; ``$ZENOH_CONFIG`` if no --config.
+def settings_from_args(ns: argparse.Namespace, base: ZenohSettings | None = None) -> ZenohSettings:
+    """ZenohSettings from parsed :func:`add_zenoh_args` flags over ``base`` (a scenario's
+    ``[zenoh]`` table; the defaults without one).
 
-    Without --mode the mode is the config file's, else peer.
+    A flag given wins over ``base``: the config file (--config, else ``$ZENOH_CONFIG``, else
+    the base's), the endpoints, multicast scouting (either turns it on). The mode is --mode's,
+    else the config file's, else the base's. The transport settings (low latency, lease,
+    keep-alive) have no flag: they are the base's.
     """
-    config = ns.config or os.environ.get(ENV_CONFIG) or None
+    base = base or ZenohSettings()
+    config = ns.config or os.environ.get(ENV_CONFIG) or base.config
     mode = ns.mode
     if mode is None:
-        mode = _file_mode(config) if config else "peer"
-    return ZenohSettings(
+        mode = _file_mode(config) if config else base.mode
+    return replace(
+        base,
         mode=mode,
-        connect=tuple(ns.connect),
-        listen=tuple(ns.listen),
+        connect=tuple(ns.connect) or base.connect,
+        listen=tuple(ns.listen) or base.listen,
         config=config,
-        multicast_scouting=bool(getattr(ns, "multicast_scouting", False)),
+        multicast_scouting=bool(getattr(ns, "multicast_scouting", False))
+        or base.multicast_scouting,
     )
 
 
@@ -190,6 +197,13 @@ def open_session(settings: ZenohSettings) -> zenoh.Session:
 
     log.debug("opening zenoh session %s", settings)
     return zenoh.open(zenoh_config(settings))
+
+
+def transport(settings: ZenohSettings) -> str:
+    """The unicast transport a session of ``settings`` has: ``"low-latency"``, or zenoh's default
+    ``"batched"`` (a config file may choose another than the settings' ``low_latency``)."""
+    on = json.loads(zenoh_config(settings).get_json("transport/unicast/lowlatency"))
+    return "low-latency" if on else "batched"
 
 
 def direct(callback):

@@ -30,6 +30,7 @@ from protocol.session import (
     loopback_settings,
     settings_from_args,
     tcp,
+    transport,
     zenoh_config,
 )
 
@@ -79,6 +80,29 @@ def test_config_file_from_environment(tmp_path: Path, monkeypatch: pytest.Monkey
     # An explicit flag wins over the file.
     s = parse(["--mode", "peer", "--listen", "tcp/127.0.0.1:0"])
     assert json.loads(zenoh_config(s).get_json("mode")) == "peer"
+
+
+def test_a_scenarios_settings_are_the_base_and_flags_win(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("ZENOH_CONFIG", raising=False)
+    args = add_zenoh_args(argparse.ArgumentParser())
+    base = ZenohSettings(
+        mode="client", connect=("tcp/10.0.0.9:7447",), low_latency=False, lease_ms=5000
+    )
+    s = settings_from_args(args.parse_args([]), base)
+    assert s == base
+    cfg = zenoh_config(s)
+    assert json.loads(cfg.get_json("transport/unicast/lowlatency")) is False
+    assert json.loads(cfg.get_json("transport/link/tx/lease")) == 5000
+    assert transport(s) == "batched" and transport(ZenohSettings()) == "low-latency"
+    s = settings_from_args(args.parse_args(["-m", "peer", "-e", "tcp/127.0.0.1:7500"]), base)
+    assert (s.mode, s.connect) == ("peer", ("tcp/127.0.0.1:7500",))
+    assert (s.low_latency, s.lease_ms) == (False, 5000)  # no flag for them: the base's
+
+
+def test_a_config_file_decides_the_transport(tmp_path: Path) -> None:
+    path = tmp_path / "z.json5"
+    path.write_text('{mode: "client", connect: {endpoints: ["tcp/10.1.2.3:7447"]}}')
+    assert transport(ZenohSettings(mode="client", config=str(path))) == "batched"
 
 
 @pytest.mark.parametrize(

@@ -160,14 +160,16 @@ CONNECT_RETRY = (
 )
 
 
-def _session(ns: argparse.Namespace):
+def _session(ns: argparse.Namespace, sc=None):
+    """The process's zenoh session: its flags over scenario ``sc``'s [zenoh] table."""
     import time
 
     import zenoh
 
-    from protocol.session import open_session, settings_from_args
+    from protocol.session import open_session, settings_from_args, transport
 
-    settings = settings_from_args(ns)
+    settings = settings_from_args(ns, sc.zenoh if sc is not None else None)
+    log.info("zenoh %s session, %s transport", settings.mode, transport(settings))
     deadline = time.monotonic() + CONNECT_RETRY
     while True:
         try:
@@ -201,7 +203,7 @@ def cmd_world(ns: argparse.Namespace) -> int:
         start_timeout=ns.start_timeout,
         expect_recorder=not ns.no_recorder,
     )
-    with _session(ns) as session:
+    with _session(ns, sc) as session:
         return main(cfg, session)
 
 
@@ -215,7 +217,7 @@ def cmd_agent(ns: argparse.Namespace) -> int:
             f"--robot: {ns.robot!r} is not in scenario {sc.name} (robots: {', '.join(ids)})"
         )
     cfg = AgentConfig(scenario=sc, robot=ns.robot, run_id=ns.run_id)
-    with _session(ns) as session:
+    with _session(ns, sc) as session:
         return main(cfg, session)
 
 
@@ -227,7 +229,7 @@ def cmd_recorder(ns: argparse.Namespace) -> int:
     cfg = RecorderConfig(
         scenario=sc, run_id=ns.run_id, out=ns.out, metadata={"command": " ".join(sys.argv)}
     )
-    with _session(ns) as session:
+    with _session(ns, sc) as session:
         return main(cfg, session)
 
 

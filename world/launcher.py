@@ -20,7 +20,7 @@ import subprocess
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from protocol import keys, messages
@@ -145,7 +145,7 @@ def launch(sc, ns) -> int:
 
     import zenoh
 
-    from protocol.session import ZenohSettings, open_session
+    from protocol.session import open_session
 
     interrupted = threading.Event()
     old_int = signal.signal(signal.SIGINT, lambda s, f: interrupted.set())
@@ -168,7 +168,9 @@ def launch(sc, ns) -> int:
     reason = None
     deaths: list[str] = []
     try:
-        session = open_session(ZenohSettings(mode="client", connect=(f"tcp/127.0.0.1:{port}",)))
+        # the scenario's session settings, as its processes have them, on the run's router
+        mine = replace(sc.zenoh, mode="client", connect=(f"tcp/127.0.0.1:{port}",), listen=())
+        session = open_session(mine)
     except zenoh.ZError as e:  # pragma: no cover - the world's listener is not up yet
         reason = f"cannot open a zenoh session: {e}"
         session = None
