@@ -36,7 +36,7 @@ from agents.core import LeaderState, Limits, Pose, Slot, Twist, wrap_angle
 from agents.geometry import integrate_unicycle
 from protocol import bundle, keys, messages
 from protocol.faults import FaultInjector, FaultsConfig
-from protocol.session import direct
+from protocol.session import direct, lossless
 
 log = logging.getLogger("formation.agent")
 
@@ -694,8 +694,8 @@ def main(cfg: AgentConfig, session) -> int:
     signal.signal(signal.SIGTERM, stop)
 
     pubs = {
-        "out": session.declare_publisher(keys.output(run, me), express=True),
-        "fault": session.declare_publisher(keys.fault_event(run)),
+        "out": session.declare_publisher(keys.output(run, me), express=True, **lossless()),
+        "fault": session.declare_publisher(keys.fault_event(run), **lossless()),
     }
     runner = Runner(agent, lambda tick, ego: outputs(agent, pubs, tick, ego))
     # Outputs that come before the handshake ends are kept: the first tick's wait ignores

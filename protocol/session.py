@@ -206,6 +206,18 @@ def transport(settings: ZenohSettings) -> str:
     return "low-latency" if on else "batched"
 
 
+def lossless() -> dict:
+    """Publisher options for what the lockstep and the log must never lose: every tick, output,
+    event and fault. zenoh's default congestion control drops a message that finds its link's
+    queue full (zenoh's batched transport, after 1 ms); a lost tick-k message then stalls its
+    receivers for their whole wait bound and ends the run's determinism. Blocking instead holds
+    the sender until the link drains, as the low-latency transport's blocking write does anyway.
+    """
+    import zenoh
+
+    return {"congestion_control": zenoh.CongestionControl.BLOCK}
+
+
 def direct(callback):
     """A subscriber handler that runs ``callback`` on zenoh's network thread.
 

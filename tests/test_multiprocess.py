@@ -103,6 +103,33 @@ def test_same_seed_twice_gives_identical_world_poses(tmp_path: Path) -> None:
     assert runs[0] == runs[1]
 
 
+def test_the_batched_transport_loses_no_lockstep_message(tmp_path: Path) -> None:
+    """On zenoh's default batched transport (any config file without ``lowlatency``, as in a
+    deployment) a run at full speed is the same run as on the low-latency one: no tick waited
+    out, no robot declared unresponsive, identical ``/world/poses``. zenoh's default congestion
+    control dropped a message that found its link's queue full: here, within 1000 ticks."""
+    text = (
+        Path(__file__).parent.parent / "world" / "scenarios" / "paper-triangle.toml"
+    ).read_text()
+    text = text.replace("control_period = 1.0", "control_period = 0.1")
+    assert "control_period = 0.1" in text
+    runs = {}
+    for low in (True, False):
+        sc = tmp_path / f"fast-{low}.toml"
+        sc.write_text(text + f"\n[zenoh]\nlow_latency = {str(low).lower()}\n")
+        out = tmp_path / f"run-{low}"
+        r = run_cli("run", str(sc), "--duration", "100", "--out", str(out), "--quiet")
+        assert r.returncode == 0, r.stdout + r.stderr
+        logs = {p.stem: p.read_text() for p in (out / "logs").glob("*.log")}
+        want = "low-latency transport" if low else "batched transport"
+        for name in ("world", "recorder", "leader", "f1", "f2"):
+            assert want in logs[name], name
+            assert "unresponsive" not in logs[name] and "no tick-" not in logs[name], name
+        runs[low] = poses_of(read_log(str(out / "run.mcap")))
+    assert len(runs[True]) == 1001
+    assert runs[False] == runs[True]
+
+
 def _children(pid: int) -> list[tuple[int, str]]:
     out = []
     for entry in os.listdir("/proc"):

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 from agents.core import Twist
 from protocol import bundle, keys, messages
-from protocol.session import direct
+from protocol.session import direct, lossless
 
 log = logging.getLogger("formation.world")
 
@@ -153,10 +153,10 @@ def main(cfg: ServerConfig, session) -> int:
     sub_alive = session.liveliness().declare_subscriber(
         keys.alive_all(run), direct(alive.on_sample), history=True
     )
-    pub_tick = session.declare_publisher(keys.clock(run), express=True)
-    pub_truth = session.declare_publisher(keys.world_truth(run))
-    pub_event = session.declare_publisher(keys.world_event(run))
-    pub_fault = session.declare_publisher(keys.fault_event(run))
+    pub_tick = session.declare_publisher(keys.clock(run), express=True, **lossless())
+    pub_truth = session.declare_publisher(keys.world_truth(run), **lossless())
+    pub_event = session.declare_publisher(keys.world_event(run), **lossless())
+    pub_fault = session.declare_publisher(keys.fault_event(run), **lossless())
     token = session.liveliness().declare_token(keys.alive(run, "world", "world"))
 
     def event(t: float, kind: str, **detail) -> None:
