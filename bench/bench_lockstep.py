@@ -7,10 +7,16 @@ For N = 3, 8, 16, 32 robots at 10 Hz control and 100 Hz physics, lockstep:
   wall second and ticks per second of the world's loop (process start excluded);
 - ``floor``: a bare zenoh lockstep loop in the same run: a world process publishes a tick with
   N poses and waits for N commands; N trivial agents answer each tick from a callback;
+- ``wire floor``: the same trivial loop with the system's own message pattern: each follower
+  also listens to the outputs of the peers the real agent listens to (its leader and nearest
+  neighbours) and answers tick k only once it holds their tick-(k-1) outputs, and a trivial
+  recorder takes every message of the run and drops it. ``system / wire floor`` is then the
+  cost of what the system computes (law, physics, codec, log); ``wire floor / floor`` the cost
+  of the decentralized design's extra messages;
 - peak RSS per kind of process (world, recorder, agent) and in all.
 Then ``formation run paper-triangle`` end to end (200 s at T = 1 s), process start included.
 
-    python bench/bench_lockstep.py [--n 3 8 16 32] [--ticks 1000]
+    python bench/bench_lockstep.py [--n 3 8 16 32] [--ticks 1000] [--repeat 1]
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ import argparse
 import json
 import os
 import re
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -121,7 +128,7 @@ def bench_system(n: int, ticks: int, tmp: Path) -> dict:
 # The same wire pattern as the system, with nothing else: the world's session is the router, a
 # tick with N poses out, each agent's output (one bundle with its command) back, answered and
 # gathered on zenoh's threads (direct callbacks), one wake-up of the world per tick.
-def floor_world(n: int, ticks: int, port: int) -> None:
+def floor_world(n: int, ticks: int, port: int, wire: bool) -> None:
     from protocol import bundle, keys, messages
     from protocol.session import ZenohSettings, direct, open_session
 
@@ -131,9 +138,15 @@ def floor_world(n: int, ticks: int, port: int) -> None:
 
         alive = s.liveliness().declare_subscriber(keys.alive_all(run), history=True)
         seen = set()
-        while len(seen) < n:
-            smp = alive.recv()
-            if smp.kind == zenoh.SampleKind.PUT:
+        deadline = time.monotonic() + 60.0
+        while len(seen) < n + wire:  # the agents, and in the wire floor the recorder
+            smp = alive.try_recv()
+            if smp is None:
+                if time.monotonic() > deadline:
+                    print(json.dumps({"error": f"{len(seen)}/{n + wire} processes alive"}))
+                    return
+                time.sleep(0.01)
+            elif smp.kind == zenoh.SampleKind.PUT:
                 seen.add(str(smp.key_expr))
         cond = threading.Condition()
         state = {"k": -1, "got": 0}
@@ -150,7 +163,7 @@ def floor_world(n: int, ticks: int, port: int) -> None:
 
         sub = s.declare_subscriber(keys.outputs_all(run), direct(on_output))
         pub = s.declare_publisher(keys.clock(run), express=True)
-        poses = {f"r{i}": messages.PoseRecord(float(i), 0.0, 0.0, 0.0, 0.0) for i in range(n)}
+        poses = {r: messages.PoseRecord(float(i), 0.0, 0.0, 0.0, 0.0) for i, r in enumerate(ids(n))}
         t0 = time.monotonic()
         for k in range(ticks):
             with cond:
@@ -166,63 +179,169 @@ def floor_world(n: int, ticks: int, port: int) -> None:
         print(json.dumps({"ticks_per_s": ticks / wall}), flush=True)
 
 
-def floor_agent(ident: str, n: int, port: int, ticks: int) -> None:
-    from protocol import bundle, keys, messages
-    from protocol.session import ZenohSettings, direct, open_session
-
-    run = f"floor-{n}"
-    done = threading.Event()
+def floor_client(port: int):
+    """A client session of the floor's router, retried like the CLI's: the router may not listen
+    yet, or turn some of many clients away."""
     import zenoh
 
+    from protocol.session import ZenohSettings, open_session
+
     deadline = time.monotonic() + 30.0
-    while True:  # many clients at once: the router may turn some away; retry like the CLI
+    while True:
         try:
-            session = open_session(ZenohSettings(mode="client", connect=(f"tcp/127.0.0.1:{port}",)))
-            break
+            return open_session(ZenohSettings(mode="client", connect=(f"tcp/127.0.0.1:{port}",)))
         except zenoh.ZError:
             if time.monotonic() > deadline:
                 raise
             time.sleep(0.2)
+
+
+def floor_agent(ident: str, n: int, port: int, ticks: int, listen: tuple[str, ...]) -> None:
+    """A trivial agent: answers tick k with one output (its state and command) as soon as it
+    holds the tick-(k-1) output of every peer in ``listen`` (none in the bare floor)."""
+    from protocol import bundle, keys, messages
+    from protocol.session import direct
+
+    run = f"floor-{n}"
+    done = threading.Event()
+    session = floor_client(port)
+    lock = threading.Lock()
+    newest = dict.fromkeys(listen, -1)  # peer -> newest tick of an output held
+    waiting: list = []  # the tick not yet answered, if its peer outputs are not all held
+
     with session as s:
         pub = s.declare_publisher(keys.output(run, ident), express=True)
+
+        def answer(tick) -> bytes:
+            state = messages.PeerState(
+                src=ident, k=tick.k, t=tick.t, x=0.0, y=0.0, yaw=0.0, v=0.1, omega=0.0
+            )
+            cmd = messages.Command(src=ident, k=tick.k, t=tick.t, v=0.1, omega=0.0)
+            return bundle.pack([state.encode(check=False), cmd.encode(check=False)])
+
+        def ready(k: int) -> bool:
+            return k == 0 or all(v >= k - 1 for v in newest.values())
 
         def on_tick(smp) -> None:
             tick = messages.Tick.decode(smp.payload.to_bytes())
             if tick.k >= ticks:
                 done.set()
                 return
-            cmd = messages.Command(src=ident, k=tick.k, t=tick.t, v=0.1, omega=0.0)
-            pub.put(bundle.pack([cmd.encode(check=False)]))
+            with lock:
+                if not ready(tick.k):
+                    waiting[:] = [tick]
+                    return
+            pub.put(answer(tick))
 
-        sub = s.declare_subscriber(keys.clock(run), direct(on_tick))
+        def on_peer(smp, src: str) -> None:
+            k = -1
+            for frame in bundle.unpack(smp.payload.to_bytes()):
+                if bundle.kind_of(frame) == "peer":
+                    k = messages.PeerState.decode(frame).k
+            if k < 0:
+                return
+            with lock:
+                newest[src] = max(newest[src], k)
+                tick = waiting[0] if waiting and ready(waiting[0].k) else None
+                if tick is not None:
+                    waiting.clear()
+            if tick is not None:
+                pub.put(answer(tick))
+
+        subs = [
+            s.declare_subscriber(
+                keys.output(run, src), direct(lambda smp, src=src: on_peer(smp, src))
+            )
+            for src in listen
+        ]
+        subs.append(s.declare_subscriber(keys.clock(run), direct(on_tick)))
         tok = s.liveliness().declare_token(keys.alive(run, "agent", ident))
         done.wait(120)
+        tok.undeclare()
+        for sub in subs:
+            sub.undeclare()
+
+
+def floor_recorder(n: int, port: int) -> None:
+    """A trivial recorder: takes every message of the run as the recorder does (zenoh's FIFO
+    channel, drained every 20 ms) and drops it; ends 1 s after the last one."""
+    import zenoh
+
+    from protocol import keys
+
+    run = f"floor-{n}"
+    with floor_client(port) as s:
+        sub = s.declare_subscriber(keys.everything(run), zenoh.handlers.FifoChannel(1 << 16))
+        tok = s.liveliness().declare_token(keys.alive(run, "recorder", "recorder"))
+        got, last = 0, time.monotonic()
+        while got == 0 or time.monotonic() - last < 1.0:
+            while (sample := sub.try_recv()) is not None:
+                sample.payload.to_bytes()
+                got += 1
+                last = time.monotonic()
+            if time.monotonic() - last > 120.0:
+                break
+            time.sleep(0.02)
         tok.undeclare()
         sub.undeclare()
 
 
-def bench_floor(n: int, ticks: int) -> dict:
+def ids(n: int) -> list[str]:
+    """The robots of the wedge scenario: the leader and n-1 followers."""
+    return ["leader"] + [f"f{i}" for i in range(1, n)]
+
+
+def listened(n: int, ticks: int, tmp: Path) -> dict[str, tuple[str, ...]]:
+    """Who listens to whom in the system's run of the wedge: the real agents' own choice."""
+    from agents.agent import Agent, AgentConfig
+    from world.scenario import load_scenario
+
+    sc_path = tmp / f"bench-{n}.toml"
+    sc_path.write_text(wedge_scenario(n, ticks))
+    sc = load_scenario(str(sc_path))
+    return {r: Agent(AgentConfig(scenario=sc, robot=r, run_id="x")).listen for r in ids(n)}
+
+
+def bench_floor(n: int, ticks: int, listen: dict[str, tuple[str, ...]] | None = None) -> dict:
+    """The bare floor, or with ``listen`` (who listens to whom) the wire floor."""
     port = free_port()
     me = str(Path(__file__).resolve())
+    wire = listen is not None
     w = subprocess.Popen(
-        [PY, me, "--floor-world", str(n), str(ticks), str(port)],
+        [PY, me, "--floor-world", str(n), str(ticks), str(port), str(int(wire))],
         stdout=subprocess.PIPE,
         text=True,
         cwd=ROOT,
     )
-    agents = [
+    procs = [
         subprocess.Popen(
-            [PY, me, "--floor-agent", f"r{i}", str(n), str(port), str(ticks)], cwd=ROOT
+            [PY, me, "--floor-agent", r, str(n), str(port), str(ticks), ",".join(listen[r])]
+            if wire
+            else [PY, me, "--floor-agent", r, str(n), str(port), str(ticks), ""],
+            cwd=ROOT,
         )
-        for i in range(n)
+        for r in ids(n)
     ]
+    if wire:
+        procs.append(subprocess.Popen([PY, me, "--floor-recorder", str(n), str(port)], cwd=ROOT))
     out, _ = w.communicate(timeout=300)
-    for a in agents:
+    for a in procs:
         try:
             a.wait(timeout=5)
         except subprocess.TimeoutExpired:
             a.kill()
     return json.loads(out.strip().splitlines()[-1])
+
+
+def format_row(label: str, row: tuple) -> str:
+    """One line of the table: (system ticks/s, sim s per wall s, floor and wire floor ticks/s,
+    peak RSS of an agent, the world, the recorder and in all)."""
+    sys_t, sim, floor_t, wire_t, agent, world, rec, total = row
+    return (
+        f"{label:>3} {sys_t:>9.0f} {sim:>12.1f}x {floor_t:>14.0f} {sys_t / floor_t:>6.2f} "
+        f"{wire_t:>13.0f} {sys_t / wire_t:>9.2f} {wire_t / floor_t:>11.2f} "
+        f"{agent:>9.1f} {world:>9.1f} {rec:>7.1f} {total:>9.1f}"
+    )
 
 
 def main() -> int:
@@ -231,53 +350,84 @@ def main() -> int:
     )
     ap.add_argument("--n", type=int, nargs="+", default=[3, 8, 16, 32])
     ap.add_argument("--ticks", type=int, default=1000, help="control ticks per measurement")
-    ap.add_argument("--floor-world", nargs=3, help=argparse.SUPPRESS)
-    ap.add_argument("--floor-agent", nargs=4, help=argparse.SUPPRESS)
+    ap.add_argument(
+        "--repeat", type=int, default=1, help="measurements per N (then also their median)"
+    )
+    ap.add_argument("--floor-world", nargs=4, help=argparse.SUPPRESS)
+    ap.add_argument("--floor-agent", nargs=5, help=argparse.SUPPRESS)
+    ap.add_argument("--floor-recorder", nargs=2, help=argparse.SUPPRESS)
     ns = ap.parse_args()
     if ns.floor_world:
-        floor_world(int(ns.floor_world[0]), int(ns.floor_world[1]), int(ns.floor_world[2]))
+        n, ticks, port, wire = (int(x) for x in ns.floor_world)
+        floor_world(n, ticks, port, bool(wire))
         return 0
     if ns.floor_agent:
         a = ns.floor_agent
-        floor_agent(a[0], int(a[1]), int(a[2]), int(a[3]))
+        floor_agent(a[0], int(a[1]), int(a[2]), int(a[3]), tuple(x for x in a[4].split(",") if x))
+        return 0
+    if ns.floor_recorder:
+        floor_recorder(int(ns.floor_recorder[0]), int(ns.floor_recorder[1]))
         return 0
     print(f"lockstep, 10 Hz control, 100 Hz physics, {ns.ticks} ticks; {os.cpu_count()} cores")
+    print("ratio = system / floor (the target); wire = the floor with the system's messages")
     hdr = (
         f"{'N':>3} {'ticks/s':>9} {'sim s/wall s':>13} {'floor ticks/s':>14} {'ratio':>6} "
+        f"{'wire ticks/s':>13} {'sys/wire':>9} {'wire/floor':>11} "
         f"{'agent MB':>9} {'world MB':>9} {'rec MB':>7} {'total MB':>9}"
     )
     print(hdr)
+    nan = float("nan")
     with tempfile.TemporaryDirectory() as td:
         for n in ns.n:
-            s = bench_system(n, ns.ticks, Path(td))
-            f = bench_floor(n, ns.ticks)
-            if "error" in f:
-                print(f"{n:>3} floor failed: {f['error']}")
-                f = {"ticks_per_s": float("nan")}
-            if "error" in s:
-                print(f"{n:>3} system run failed: {s['error']}")
-                continue
-            r = s["rss_mb"]
+            listen = listened(n, ns.ticks, Path(td))
+            rows = []
+            for _ in range(ns.repeat):
+                s = bench_system(n, ns.ticks, Path(td))
+                f = bench_floor(n, ns.ticks)
+                wf = bench_floor(n, ns.ticks, listen)
+                for name, res in (("system run", s), ("floor", f), ("wire floor", wf)):
+                    if "error" in res:
+                        print(f"{n:>3} {name} failed: {res['error']}")
+                if "error" in s:
+                    continue
+                r = s["rss_mb"]
+                rows.append(
+                    (
+                        s["ticks_per_s"],
+                        s["sim_per_wall"],
+                        f.get("ticks_per_s", nan),
+                        wf.get("ticks_per_s", nan),
+                        r["agent_max"],
+                        r["world"],
+                        r["recorder"],
+                        r["total"],
+                    )
+                )
+                print(format_row(str(n), rows[-1]), flush=True)
+            if len(rows) > 1:
+                med = tuple(statistics.median(col) for col in zip(*rows, strict=True))
+                print(format_row("med", med), flush=True)
+        walls = []
+        for _ in range(ns.repeat):
+            t0 = time.monotonic()
+            out = Path(td) / "paper"
+            r = subprocess.run(
+                [PY, "-m", "world.cli", "run", "paper-triangle", "--out", str(out), "--quiet"],
+                capture_output=True,
+                text=True,
+                cwd=ROOT,
+            )
+            walls.append(time.monotonic() - t0)
             print(
-                f"{n:>3} {s['ticks_per_s']:>9.0f} {s['sim_per_wall']:>12.1f}x "
-                f"{f['ticks_per_s']:>14.0f} {s['ticks_per_s'] / f['ticks_per_s']:>6.2f} "
-                f"{r['agent_max']:>9.1f} {r['world']:>9.1f} {r['recorder']:>7.1f} "
-                f"{r['total']:>9.1f}",
+                "formation run paper-triangle (200 s at T = 1 s), end to end: "
+                f"{walls[-1]:.2f} s wall (exit {r.returncode})",
                 flush=True,
             )
-        t0 = time.monotonic()
-        out = Path(td) / "paper"
-        r = subprocess.run(
-            [PY, "-m", "world.cli", "run", "paper-triangle", "--out", str(out), "--quiet"],
-            capture_output=True,
-            text=True,
-            cwd=ROOT,
-        )
-        wall = time.monotonic() - t0
-        print(
-            "formation run paper-triangle (200 s at T = 1 s), end to end: "
-            f"{wall:.2f} s wall (exit {r.returncode})"
-        )
+        if len(walls) > 1:
+            print(
+                f"paper-triangle end to end, median of {len(walls)}: "
+                f"{statistics.median(walls):.2f} s"
+            )
     return 0
 
 
