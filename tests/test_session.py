@@ -106,6 +106,28 @@ def test_a_config_file_decides_the_transport(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(
+    ("flags", "reason"),
+    [
+        (["--mode", "client"], "client mode needs --connect"),
+        (["--listen", "nowhere"], "listen endpoint 'nowhere' is not like"),
+    ],
+)
+def test_a_process_with_bad_zenoh_flags_fails_with_one_line(flags: list, reason: str) -> None:
+    r = subprocess.run(
+        [sys.executable, "-m", "world.cli", "agent", "paper-triangle", "--robot", "f1"]
+        + ["--run-id", "x", *flags],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=ROOT,
+    )
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    assert lines[0].startswith("formation: error: zenoh settings: ") and reason in lines[0]
+
+
+@pytest.mark.parametrize(
     "kwargs",
     [
         {"mode": "bridge"},

@@ -168,7 +168,10 @@ def _session(ns: argparse.Namespace, sc=None):
 
     from protocol.session import open_session, settings_from_args, transport
 
-    settings = settings_from_args(ns, sc.zenoh if sc is not None else None)
+    try:
+        settings = settings_from_args(ns, sc.zenoh if sc is not None else None)
+    except ValueError as e:  # e.g. client mode without an endpoint to connect to
+        raise CliError(f"zenoh settings: {e}") from None
     log.info("zenoh %s session, %s transport", settings.mode, transport(settings))
     deadline = time.monotonic() + CONNECT_RETRY
     while True:
