@@ -110,6 +110,7 @@ def test_a_config_file_decides_the_transport(tmp_path: Path) -> None:
     [
         (["--mode", "client"], "client mode needs --connect"),
         (["--listen", "nowhere"], "listen endpoint 'nowhere' is not like"),
+        (["--config", "/nonexistent/z.json5"], "No such file"),
     ],
 )
 def test_a_process_with_bad_zenoh_flags_fails_with_one_line(flags: list, reason: str) -> None:
@@ -124,7 +125,7 @@ def test_a_process_with_bad_zenoh_flags_fails_with_one_line(flags: list, reason:
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1, r.stderr
-    assert lines[0].startswith("formation: error: zenoh settings: ") and reason in lines[0]
+    assert lines[0].startswith("formation: error: zenoh ") and reason in lines[0]
 
 
 @pytest.mark.parametrize(

@@ -170,9 +170,12 @@ def _session(ns: argparse.Namespace, sc=None):
 
     try:
         settings = settings_from_args(ns, sc.zenoh if sc is not None else None)
+        kind = transport(settings)
     except ValueError as e:  # e.g. client mode without an endpoint to connect to
         raise CliError(f"zenoh settings: {e}") from None
-    log.info("zenoh %s session, %s transport", settings.mode, transport(settings))
+    except zenoh.ZError as e:  # a config file that is missing or that zenoh refuses
+        raise CliError(f"zenoh config: {' '.join(str(e).split())}") from None
+    log.info("zenoh %s session, %s transport", settings.mode, kind)
     deadline = time.monotonic() + CONNECT_RETRY
     while True:
         try:
