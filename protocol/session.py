@@ -191,6 +191,28 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
     return cfg
 
 
+# zenoh's runtimes (ZENOH_RUNTIME, RON) for a client process: every pool handed over to one
+# application thread. By default a message that arrives on one of two rx workers wakes another
+# thread to drive the runtime, and each send from a callback hands its worker over to a
+# blocking thread (the low-latency transport's block_in_place): several thread switches per
+# message. A client has a single link, so one thread loses no parallelism. Measured here
+# (1000 ticks of 8 robots, four runs each): 4.67-5.08 s against 5.44-6.16 s.
+CLIENT_RUNTIME = (
+    "(rx: (handover: app), acc: (handover: app), tx: (handover: app), "
+    "net: (handover: app), app: (worker_threads: 1))"
+)
+
+
+def use_client_runtime(settings: ZenohSettings) -> None:
+    """Give a client process :data:`CLIENT_RUNTIME`, unless ``$ZENOH_RUNTIME`` says otherwise.
+
+    zenoh reads the variable when it starts its first runtime: call this before opening the
+    process's first session.
+    """
+    if settings.mode == "client":
+        os.environ.setdefault("ZENOH_RUNTIME", CLIENT_RUNTIME)
+
+
 def open_session(settings: ZenohSettings) -> zenoh.Session:
     """Open a zenoh session with ``settings`` (use it in a ``with`` block)."""
     import zenoh

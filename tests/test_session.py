@@ -25,12 +25,14 @@ import pytest
 from protocol import keys
 from protocol.messages import PeerState, decode
 from protocol.session import (
+    CLIENT_RUNTIME,
     ZenohSettings,
     add_zenoh_args,
     loopback_settings,
     settings_from_args,
     tcp,
     transport,
+    use_client_runtime,
     zenoh_config,
 )
 
@@ -103,6 +105,19 @@ def test_a_config_file_decides_the_transport(tmp_path: Path) -> None:
     path = tmp_path / "z.json5"
     path.write_text('{mode: "client", connect: {endpoints: ["tcp/10.1.2.3:7447"]}}')
     assert transport(ZenohSettings(mode="client", config=str(path))) == "batched"
+
+
+def test_a_client_gets_the_one_thread_runtime_unless_zenoh_runtime_is_set(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.delenv("ZENOH_RUNTIME", raising=False)
+    use_client_runtime(ZenohSettings(mode="router"))
+    assert "ZENOH_RUNTIME" not in os.environ
+    use_client_runtime(ZenohSettings(mode="client", connect=("tcp/127.0.0.1:7447",)))
+    assert os.environ["ZENOH_RUNTIME"] == CLIENT_RUNTIME
+    monkeypatch.setenv("ZENOH_RUNTIME", "(app: (worker_threads: 2))")
+    use_client_runtime(ZenohSettings(mode="client", connect=("tcp/127.0.0.1:7447",)))
+    assert os.environ["ZENOH_RUNTIME"] == "(app: (worker_threads: 2))"
 
 
 @pytest.mark.parametrize(

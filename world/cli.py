@@ -166,10 +166,11 @@ def _session(ns: argparse.Namespace, sc=None):
 
     import zenoh
 
-    from protocol.session import open_session, settings_from_args, transport
+    from protocol.session import open_session, settings_from_args, transport, use_client_runtime
 
     try:
         settings = settings_from_args(ns, sc.zenoh if sc is not None else None)
+        use_client_runtime(settings)
         kind = transport(settings)
     except ValueError as e:  # e.g. client mode without an endpoint to connect to
         raise CliError(f"zenoh settings: {e}") from None
