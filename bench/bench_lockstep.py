@@ -180,16 +180,18 @@ def floor_world(n: int, ticks: int, port: int, wire: bool) -> None:
 
 
 def floor_client(port: int):
-    """A client session of the floor's router, retried like the CLI's: the router may not listen
-    yet, or turn some of many clients away."""
+    """A client session of the floor's router, with the system's client runtime, retried like
+    the CLI's: the router may not listen yet, or turn some of many clients away."""
     import zenoh
 
-    from protocol.session import ZenohSettings, open_session
+    from protocol.session import ZenohSettings, open_session, use_client_runtime
 
+    settings = ZenohSettings(mode="client", connect=(f"tcp/127.0.0.1:{port}",))
+    use_client_runtime(settings)
     deadline = time.monotonic() + 30.0
     while True:
         try:
-            return open_session(ZenohSettings(mode="client", connect=(f"tcp/127.0.0.1:{port}",)))
+            return open_session(settings)
         except zenoh.ZError:
             if time.monotonic() > deadline:
                 raise
