@@ -383,7 +383,7 @@ class Agent:
                     self.counters.dropped += 1
                     continue
                 k = msg.k
-            self.pending[(src, _KINDS[cls], k)] = (raw, msg)
+            self.pending[(src, kind, k)] = (raw, msg)
 
     def expected(self, k_prev: int, t_prev: float, gone: set[str]) -> set[tuple[str, str]]:
         """The (src, kind) messages of tick k_prev this agent waits for."""
@@ -594,11 +594,6 @@ def plan_from_path(trajectory, path, start: Pose):
     return trajectory.LeaderPlan.from_waypoints(start, path.waypoints, path.k_max)
 
 
-_KINDS = {
-    messages.LeaderStateMsg: "leader",
-    messages.PeerState: "peer",
-    messages.FormationSpecMsg: "spec",
-}
 _FROM_LEADER = {"leader": messages.LeaderStateMsg, "spec": messages.FormationSpecMsg}
 _FROM_PEER = {"peer": messages.PeerState}
 
@@ -628,23 +623,12 @@ def outputs(agent: Agent, pubs: dict, tick: messages.Tick, ego: Pose) -> list:
     status = {
         f: (None if isinstance(v, float) and not math.isfinite(v) else v) for f, v in status.items()
     }
+    # the fields a leader state and a peer state share
+    moving = dict(src=me, k=k, t=t, x=ego.x, y=ego.y, yaw=ego.yaw, v=twist.v, omega=twist.omega)
     if agent.is_leader:
-        leader = messages.LeaderStateMsg(
-            src=me,
-            k=k,
-            t=t,
-            x=ego.x,
-            y=ego.y,
-            yaw=ego.yaw,
-            v=twist.v,
-            omega=twist.omega,
-            curvature=agent._curvature,
-        )
+        leader = messages.LeaderStateMsg(**moving, curvature=agent._curvature)
         frames.append(leader.encode(check=False))
-    state = messages.PeerState(
-        src=me, k=k, t=t, x=ego.x, y=ego.y, yaw=ego.yaw, v=twist.v, omega=twist.omega
-    )
-    frames.append(state.encode(check=False))
+    frames.append(messages.PeerState(**moving).encode(check=False))
     cmd = messages.Command(src=me, k=k, t=t, v=twist.v, omega=twist.omega)
     frames.append(cmd.encode(check=False))
     c = agent.counters

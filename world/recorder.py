@@ -322,6 +322,11 @@ def main(cfg: RecorderConfig, session) -> int:
                 out.append((str(sample.key_expr), sample.payload.to_bytes()))
             return out
 
+        def record(batch) -> int:
+            for key, raw in batch:
+                derive.on(key, raw)
+            return len(batch)
+
         # ready once every robot has answered its hello request: no tick-0 message is lost
         robots = {r.id for r in sc.robots}
         heard: set[str] = set()
@@ -342,9 +347,7 @@ def main(cfg: RecorderConfig, session) -> int:
                     heard.add(msg.src)
         if not robots <= heard:
             log.warning("recorder: no hello from %s", sorted(robots - heard))
-        for key, raw in early:
-            derive.on(key, raw)
-        written += len(early)
+        written += record(early)
         token = session.liveliness().declare_token(keys.alive(run, "recorder", "recorder"))
         log.info("recorder: writing %s for run %s", cfg.out, run)
         # the launcher's progress line comes from here, not from every status of every tick
@@ -355,9 +358,7 @@ def main(cfg: RecorderConfig, session) -> int:
         try:
             while True:
                 batch = drain(CHANNEL_CAPACITY)
-                for key, raw in batch:
-                    derive.on(key, raw)
-                written += len(batch)
+                written += record(batch)
                 now = time.monotonic()
                 if batch:
                     last = now
@@ -377,8 +378,6 @@ def main(cfg: RecorderConfig, session) -> int:
             token.undeclare()
             rest = drain(CHANNEL_CAPACITY)  # the channel goes with its subscriber
             sub.undeclare()
-            for key, raw in rest:
-                derive.on(key, raw)
-            written += len(rest)
+            written += record(rest)
     log.info("recorder: %d messages recorded to %s", written, cfg.out)
     return 0
