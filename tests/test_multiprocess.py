@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -18,6 +19,7 @@ import pytest
 from agents.core import Pose, Slot, Twist
 from agents.geometry import formation_error
 from protocol import bundle, keys, messages
+from protocol.session import ZenohSettings, open_session
 from world.launcher import free_port
 from world.mcaplog import read_log
 from world.metrics import summarize
@@ -154,23 +156,38 @@ def test_killed_robot_does_not_hang_the_world_and_is_reported(tmp_path: Path) ->
         stderr=subprocess.PIPE,
         text=True,
     )
-    victim = None
+    # the launcher starts the robots once the world listens; the world's command line says
+    # where the run's router listens and the run's id
+    victim = world_cmd = None
     deadline = time.monotonic() + 20
     while victim is None and time.monotonic() < deadline:
         for pid, cmd in _children(p.pid):
             if "--robot f2" in cmd:
                 victim = pid
-        time.sleep(0.05)
-    assert victim is not None, "the launcher never started robot f2"
-    # kill the robot mid-run: once the log shows 40 s of simulated time (the run goes at 25x)
-    mcap = out / "run.mcap"
-    sim_t = 0.0
-    while sim_t < 40.0 and time.monotonic() < deadline + 20:
-        if mcap.exists():
-            poses = read_log(str(mcap)).channels.get("/world/poses", [])
-            sim_t = poses[-1][0] if poses else 0.0
-        time.sleep(0.1)
-    assert 40.0 <= sim_t < 190.0, sim_t
+            elif " world " in cmd:
+                world_cmd = cmd
+        time.sleep(0.05)  # a process to appear: nothing to wait on but /proc
+    assert victim is not None and world_cmd is not None, "the launcher never started f2"
+    port = re.search(r"--listen tcp/127\.0\.0\.1:(\d+)", world_cmd).group(1)
+    run = re.search(r"--run-id (\S+)", world_cmd).group(1)
+    # kill the robot mid-run: once the recorder's progress says 40 s of simulated time
+    reached: list[float] = []
+    mid_run = threading.Event()
+
+    def on_progress(sample) -> None:
+        try:
+            t = messages.Progress.decode(sample.payload.to_bytes()).t
+        except messages.ProtocolError:
+            return
+        if t >= 40.0 and not mid_run.is_set():
+            reached.append(t)
+            mid_run.set()
+
+    with open_session(ZenohSettings(mode="client", connect=(f"tcp/127.0.0.1:{port}",))) as s:
+        sub = s.declare_subscriber(keys.progress(run), on_progress)
+        assert mid_run.wait(60), "no progress past 40 s of simulated time"
+        sub.undeclare()
+    assert reached[0] < 190.0, reached
     os.kill(victim, signal.SIGKILL)
     stdout, stderr = p.communicate(timeout=60)
     assert p.returncode == 1
@@ -192,8 +209,6 @@ def _start(args: list[str], log_file: Path) -> subprocess.Popen:
 
 def test_garbage_on_a_robot_key_is_counted_and_the_run_still_converges(tmp_path: Path) -> None:
     import zenoh
-
-    from protocol.session import ZenohSettings, open_session
 
     port = free_port()
     run = "garbage-test"
