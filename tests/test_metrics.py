@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import re
 from pathlib import Path
 
 import pytest
@@ -187,3 +188,47 @@ def test_truncated_summary_reports_loss(synthetic, tmp_path):
     assert s.t_end < synthetic.duration
     assert "truncated" in s.format_table()
     json.loads(s.to_json())
+
+
+def _poses(times):
+    return [("/world/poses", t, {"t": t, "robots": {}}) for t in times]
+
+
+@pytest.mark.parametrize(
+    ("ks", "expected"),
+    [
+        (range(10), []),
+        ([0, 1, 2, 6, 7], [(0.3, 0.5, 3)]),
+        ([0, 2, 3, 9], [(0.1, 0.1, 1), (0.4, 0.8, 5)]),
+        ([0], []),
+        ([], []),
+    ],
+)
+def test_log_gaps_are_the_ticks_missing_between_logged_ones(ks, expected):
+    got = metrics.log_gaps([k * 0.1 for k in ks], 0.1)
+    assert [(round(a, 9), round(b, 9), n) for a, b, n in got] == expected
+
+
+def test_summary_reports_the_ticks_missing_from_the_log(tmp_path):
+    ks = [*range(0, 40), *range(52, 60)]  # ticks 40-51 never logged
+    rl = _small_log(tmp_path, _poses([k * 0.25 for k in ks]))
+    assert rl.metadata["run"].get("control_period") is None  # T from the ticks themselves
+    s = metrics.summarize(rl)
+    assert s.ticks_missing == 12
+    assert s.log_gaps == [pytest.approx((10.0, 12.75))]
+    assert "12 ticks (t=10.0-12.8 s)" in s.format_table()
+    assert json.loads(s.to_json())["ticks_missing"] == 12
+    whole = metrics.summarize(_small_log(tmp_path, _poses([k * 0.25 for k in range(60)])))
+    assert whole.ticks_missing == 0 and whole.log_gaps == []
+    assert re.search(r"log gaps\s+none", whole.format_table())
+
+
+def test_control_period_comes_from_the_run_metadata(tmp_path):
+    p = tmp_path / "meta.mcap"
+    with LogWriter(str(p), {"scenario": "small", "control_period": "0.5"}) as w:
+        for t in (0.0, 1.0, 2.0, 3.0):  # every other tick: the shortest step is not T
+            w.write("/world/poses", t, {"t": t, "robots": {}})
+    s = metrics.summarize(read_log(str(p)))
+    assert s.ticks_missing == 3
+    assert s.log_gaps == [pytest.approx((0.5, 0.5)), pytest.approx((1.5, 1.5)), (2.5, 2.5)]
+    assert "3 ticks (3 gaps)" in s.format_table()

@@ -7,6 +7,7 @@ Everything here is computed from a :class:`world.mcaplog.RunLog` (the MCAP chann
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from collections.abc import Mapping
@@ -61,6 +62,8 @@ class RunSummary:
     bytes_lost: int
     seconds_lost: float  # [s] approximate simulated time lost (0 when nothing was)
     messages_read: int
+    ticks_missing: int = 0  # control ticks absent from /world/poses between its first and last
+    log_gaps: list[tuple[float, float]] = field(default_factory=list)  # [s] missing tick spans
     metadata: dict[str, str] = field(default_factory=dict)
 
     def to_json(self) -> str:
@@ -117,6 +120,7 @@ def format_tables(summaries: list[RunSummary]) -> str:
     followers = sorted({f for s in summaries for f in s.followers})
     for f in followers:
         rows.append((f"OTR->SDR {f} [s]", [_fmt(s.handover.get(f), digits=1) for s in summaries]))
+    rows.append(("log gaps", [_gaps(s) for s in summaries]))
     if any(s.truncated for s in summaries):
         rows.append(("truncated", [_loss(s) for s in summaries]))
     w0 = max(len(r[0]) for r in rows)
@@ -140,6 +144,14 @@ def _collisions(s: RunSummary) -> str:
     return f"{s.collisions} ({s.collisions_robot_robot} / {s.collisions_robot_obstacle})"
 
 
+def _gaps(s: RunSummary) -> str:
+    if not s.ticks_missing:
+        return "none"
+    (a, _), (_, b) = s.log_gaps[0], s.log_gaps[-1]
+    where = f"t={a:.1f}-{b:.1f} s" if len(s.log_gaps) == 1 else f"{len(s.log_gaps)} gaps"
+    return f"{s.ticks_missing} ticks ({where})"
+
+
 def _loss(s: RunSummary) -> str:
     if not s.truncated:
         return "no"
@@ -147,6 +159,37 @@ def _loss(s: RunSummary) -> str:
 
 
 # ---------------------------------------------------------------------------------------------
+
+
+def control_period(log: RunLog, times: list[float]) -> float | None:
+    """The run's control period T [s]: the recorder's metadata, else the shortest step
+    between two ticks of ``times`` (None with fewer than two)."""
+    try:
+        T = float(log.metadata.get("run", {}).get("control_period", "nan"))
+    except (TypeError, ValueError):
+        T = math.nan
+    if math.isfinite(T) and T > 0.0:
+        return T
+    steps = [b - a for a, b in itertools.pairwise(times) if b > a]
+    return min(steps) if steps else None
+
+
+def log_gaps(times: list[float], T: float | None) -> list[tuple[float, float, int]]:
+    """Spans of control ticks missing from a tick series ``times`` [s] at period ``T``:
+    (first missing tick, last missing tick, how many), in time order.
+
+    The world sends every tick and the recorder logs each one on /world/poses, so a step
+    longer than 1.5 T means the recorder never got the ticks in between (its link was closed,
+    e.g. while it was frozen longer than the zenoh lease).
+    """
+    if T is None or T <= 0.0:
+        return []
+    out = []
+    for a, b in itertools.pairwise(times):
+        if b - a > 1.5 * T:
+            n = round((b - a) / T) - 1
+            out.append((a + T, b - T, n))
+    return out
 
 
 def error_series(log: RunLog) -> list[tuple[float, float]]:
@@ -331,6 +374,7 @@ def summarize(log: RunLog, band: float | None = None, label: str | None = None) 
     n_rr = sum(1 for c in contacts if c.get("kind") == "robot-robot")
     n_ro = sum(1 for c in contacts if c.get("kind") == "robot-obstacle")
     dmin, pair, t_min = min_spacing(log)
+    gaps = log_gaps(times, control_period(log, times))
     modes = {f: mode_segments(log, f, t_end) for f in followers}
     faults = [m for _, m in log.channels.get(FAULTS, ())]
     by_kind: dict[str, int] = {}
@@ -363,6 +407,8 @@ def summarize(log: RunLog, band: float | None = None, label: str | None = None) 
         bytes_lost=log.bytes_lost if log.truncated else 0,
         seconds_lost=log.seconds_lost,
         messages_read=log.messages_read,
+        ticks_missing=sum(n for _, _, n in gaps),
+        log_gaps=[(a, b) for a, b, _ in gaps],
         metadata={k: v for k, v in md.items() if k != "scenario_toml"},
     )
 
