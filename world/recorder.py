@@ -74,6 +74,7 @@ class Derive:
         self.paths: dict[str, deque] = {r.id: deque(maxlen=TRAIL) for r in scenario.robots}
         self.ended = False
         self.t = 0.0  # [s] the run's newest simulated time seen
+        self.k = -1  # the newest tick seen
         self.has_truth = False
         self.e_F: float | None = None  # [m] the newest e(F), for the progress summary
         self.modes: dict[str, str] = {}  # each follower's newest mode
@@ -174,6 +175,16 @@ class Derive:
             self.has_truth = True
             self.on_truth(msg.t, msg.robots)
         elif isinstance(msg, messages.Tick):
+            if self.k >= 0 and msg.k > self.k + 1:
+                log.warning(
+                    "recorder: ticks %d-%d (t=%.1f-%.1f s) never came: the link to the run "
+                    "was closed (this process frozen or cut off longer than the zenoh lease?)",
+                    self.k + 1,
+                    msg.k - 1,
+                    self.t + self.sc.control_period,
+                    msg.t - self.sc.control_period,
+                )
+            self.k = max(self.k, msg.k)
             self.t = msg.t
             if not self.has_truth:  # without sensor noise the world sends no separate truth
                 self.on_truth(msg.t, msg.poses)
@@ -267,7 +278,7 @@ class Derive:
             )
             return
         self.w.write("/world/events", t, {"t": t, "kind": msg.kind, "detail": detail})
-        level = "WARNING" if msg.kind in ("unresponsive", "abort") else "INFO"
+        level = "WARNING" if msg.kind in ("unresponsive", "abort", "recorder_back") else "INFO"
         self.w.log(t, level, f"{msg.kind}: {json.dumps(detail)}", "world")
         if msg.kind in ("end", "abort"):
             self.ended = True

@@ -45,6 +45,9 @@ class ServerConfig:
     expect_recorder: bool = True
 
 
+RECORDER = ("recorder", "recorder")  # the recorder's (role, id) in liveliness
+
+
 class Liveliness:
     """The set of live tokens under alive/<role>/<id>, kept by a liveliness subscriber."""
 
@@ -72,9 +75,22 @@ class Liveliness:
         with self._cond:
             return set(self._alive)
 
-    def wait_for(self, pred, timeout: float) -> bool:
+    def __contains__(self, ident: tuple[str, str]) -> bool:
         with self._cond:
-            return self._cond.wait_for(lambda: pred(self._alive), timeout)
+            return ident in self._alive
+
+    def wait_for(self, pred, timeout: float, stop: threading.Event | None = None) -> bool:
+        """Wait until ``pred(alive)``, at most ``timeout`` [s wall]; in slices when ``stop``
+        is given, so that setting it ends the wait (False)."""
+        end = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                if pred(self._alive):
+                    return True
+                left = end - time.monotonic()
+                if left <= 0 or (stop is not None and stop.is_set()):
+                    return False
+                self._cond.wait(min(left, 0.1) if stop is not None else left)
 
 
 class Commands:
@@ -128,6 +144,44 @@ class Commands:
             self.expected = frozenset()
 
 
+def await_recorder(
+    alive: Liveliness, stop: threading.Event, timeout: float, t: float, truth=None
+) -> float | None:
+    """Wait for the recorder to come back; the wait [s wall], None if it did not in ``timeout``
+    (or ``stop`` was set).
+
+    Its token goes when its link to the run does (it froze, or its network was cut, for longer
+    than the zenoh lease): what the world sends from then on would never be logged, so the run
+    waits. The ticks sent before the lease ran out are lost; the summary counts them. Back
+    means its token and, when the world's ground-truth publisher ``truth`` is given, its
+    subscription to the run (the one subscriber of that key): zenoh re-declares both when the
+    link is up again, in no order the world can rely on.
+    """
+    gone = time.monotonic()
+    end = gone + timeout
+    log.warning("world: t=%.2f the recorder is gone; waiting up to %.0f s for it", t, timeout)
+    back = alive.wait_for(lambda a: RECORDER in a, timeout, stop)
+    if back and truth is not None:
+        matched = threading.Event()
+        listener = truth.declare_matching_listener(lambda st: st.matching and matched.set())
+        try:
+            if truth.matching_status.matching:
+                matched.set()
+            while not matched.wait(0.1):
+                if stop.is_set() or time.monotonic() > end:
+                    back = False
+                    break
+        finally:
+            listener.undeclare()
+    if not back:
+        if not stop.is_set():
+            log.error("world: t=%.2f the recorder did not come back; stopping", t)
+        return None
+    waited = time.monotonic() - gone
+    log.info("world: t=%.2f the recorder is back after %.1f s", t, waited)
+    return waited
+
+
 def main(cfg: ServerConfig, session) -> int:
     """Run the world until the scenario's duration; 0 on a complete run."""
     import zenoh
@@ -164,7 +218,7 @@ def main(cfg: ServerConfig, session) -> int:
 
     needed = {("agent", r) for r in robots}
     if cfg.expect_recorder:
-        needed.add(("recorder", "recorder"))
+        needed.add(RECORDER)
     log.info("world: waiting for %d processes of run %s", len(needed), run)
     if not alive.wait_for(lambda a: needed <= a, cfg.start_timeout):
         missing = sorted(f"{role}/{i}" for role, i in needed - alive.snapshot())
@@ -218,6 +272,14 @@ def main(cfg: ServerConfig, session) -> int:
                 world.set_enabled(rid, True)
             else:
                 down.discard(rid)
+        if cfg.expect_recorder and RECORDER not in alive:
+            waited = await_recorder(alive, stop, cfg.start_timeout, t, pub_truth)
+            if waited is None:
+                if not stop.is_set():
+                    event(t, "abort", reason="recorder lost", k=k)
+                break
+            t0_wall += waited  # real-time pacing resumes where it paused, without a rush
+            event(t, "recorder_back", k=k, waited_s=round(waited, 3))
         if cfg.realtime:
             wait = t0_wall + t / cfg.realtime - time.monotonic()
             if wait > 0 and stop.wait(wait):
