@@ -278,3 +278,83 @@ def test_a_robot_process_imports_neither_mcap_plotting_physics_nor_numpy() -> No
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "[]"
+
+
+def _run_parts(launcher: subprocess.Popen, role: str) -> tuple[int, str]:
+    """The pid of the launcher's child whose command is ``role``, and the world's command line
+    (where the run's router listens and the run's id)."""
+    target = world_cmd = None
+    deadline = time.monotonic() + 20
+    while (target is None or world_cmd is None) and time.monotonic() < deadline:
+        for pid, cmd in _children(launcher.pid):
+            if role in cmd:
+                target = pid
+            if " world " in cmd:
+                world_cmd = cmd
+        time.sleep(0.05)  # a process to appear: nothing to wait on but /proc
+    assert target is not None and world_cmd is not None, f"the launcher never started {role}"
+    return target, world_cmd
+
+
+def _wait_progress(world_cmd: str, t_min: float, timeout: float = 60.0) -> float:
+    """Wait until the recorder's progress reports ``t_min`` of simulated time; the time seen."""
+    port = re.search(r"--listen tcp/127\.0\.0\.1:(\d+)", world_cmd).group(1)
+    run = re.search(r"--run-id (\S+)", world_cmd).group(1)
+    reached: list[float] = []
+    done = threading.Event()
+
+    def on_progress(sample) -> None:
+        try:
+            t = messages.Progress.decode(sample.payload.to_bytes()).t
+        except messages.ProtocolError:
+            return
+        if t >= t_min and not done.is_set():
+            reached.append(t)
+            done.set()
+
+    with open_session(ZenohSettings(mode="client", connect=(f"tcp/127.0.0.1:{port}",))) as s:
+        sub = s.declare_subscriber(keys.progress(run), on_progress)
+        assert done.wait(timeout), f"no progress past {t_min} s of simulated time"
+        sub.undeclare()
+    return reached[0]
+
+
+def test_a_frozen_recorder_pauses_the_run_and_the_gap_is_reported(tmp_path: Path) -> None:
+    # frozen 4 s, twice the zenoh lease: zenoh closes its link, and the messages of that
+    # moment are lost. The world waits for it instead of running on unrecorded; the summary
+    # and the exit code say what the log lacks.
+    out = tmp_path / "freeze"
+    p = subprocess.Popen(
+        [*CLI, "run", "paper-triangle", "--out", str(out), "--realtime", "25", "--quiet"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    recorder, world_cmd = _run_parts(p, " recorder ")
+    assert _wait_progress(world_cmd, 40.0) < 150.0
+    os.kill(recorder, signal.SIGSTOP)
+    time.sleep(4.0)  # [s wall]: 100 ticks at 25x real time
+    os.kill(recorder, signal.SIGCONT)
+    stdout, stderr = p.communicate(timeout=90)
+    assert p.returncode == 1, stdout + stderr
+    assert "the log is missing" in stderr and "recorder" in stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert "log is missing" in summary["failure"]
+    missing, gaps = summary["ticks_missing"], summary["log_gaps"]
+    assert len(gaps) == 1 and 40.0 < gaps[0][0] <= gaps[0][1] < 200.0
+    # the run waited for the recorder: fewer ticks are missing than the freeze lasted
+    assert 0 < missing < 90, missing
+    world_log = (out / "logs" / "world.log").read_text()
+    assert "the recorder is gone" in world_log
+    waited = float(re.search(r"the recorder is back after ([0-9.]+) s", world_log).group(1))
+    assert waited >= 1.0
+    assert "never came" in (out / "logs" / "recorder.log").read_text()
+    log = read_log(str(out / "run.mcap"))
+    poses = log.channels["/world/poses"]
+    assert poses[-1][0] == pytest.approx(200.0)  # the run went on to its end
+    assert len(poses) + missing == 201
+    assert summarize(log).ticks_missing == missing
+    back = [m for _, m in log.channels["/world/events"] if m["kind"] == "recorder_back"]
+    assert len(back) == 1 and back[0]["detail"]["waited_s"] == pytest.approx(waited, abs=0.06)
+    # recorded from the moment the world resumed: its gap ends just before that tick
+    assert gaps[0][1] == pytest.approx(back[0]["t"] - 1.0)

@@ -230,6 +230,13 @@ def launch(sc, ns) -> int:
     if reason is None and rec_rc not in (0, None):
         reason = f"the recorder failed (exit {rec_rc}); see {children['recorder'].log_path}"
     summary = _summarize(mcap_path, sc, wall, deaths, reason)
+    if reason is None and summary is not None and summary.ticks_missing:
+        # the run went on, but its record did not: the log is the run's result
+        reason = (
+            f"the log is missing {summary.ticks_missing} control ticks "
+            f"({_spans(summary.log_gaps)}): the recorder lost its link to the run; "
+            f"see {children['recorder'].log_path}"
+        )
     if show:  # the last line from the log itself: the world (the router) may end first
         if summary is not None and summary.t_end is not None:
             with prog.lock:
@@ -360,6 +367,12 @@ def _finish(children: dict[str, Child], abort: bool) -> int:
             c.signal(signal.SIGKILL)
             c.proc.wait()
     return w.proc.returncode if w.proc is not None else 1
+
+
+def _spans(spans: list[tuple[float, float]]) -> str:
+    """``t=a-b s, ...`` for simulated-time spans, at most three of them."""
+    text = ", ".join(f"t={a:.1f}-{b:.1f} s" for a, b in spans[:3])
+    return text + (f" and {len(spans) - 3} more" if len(spans) > 3 else "")
 
 
 def _summarize(mcap_path: Path, sc, wall: float, deaths: list[str], reason: str | None):
