@@ -13,6 +13,8 @@ For N = 3, 8, 16, 32 robots at 10 Hz control and 100 Hz physics, lockstep:
   recorder takes every message of the run and drops it. ``system / wire floor`` is then the
   cost of what the system computes (law, physics, codec, log); ``wire floor / floor`` the cost
   of the decentralized design's extra messages;
+- ``raw floor``: the bare loop without the project's codec: an 8-byte tick out, 8 bytes back
+  from each of N trivial agents; what zenoh and N+1 Python processes alone allow here;
 - peak RSS per kind of process (world, recorder, agent) and in all.
 Then ``formation run paper-triangle`` end to end (200 s at T = 1 s), process start included.
 
@@ -179,6 +181,89 @@ def floor_world(n: int, ticks: int, port: int, wire: bool) -> None:
         print(json.dumps({"ticks_per_s": ticks / wall}), flush=True)
 
 
+# -- the raw floor: the same loop with 8-byte payloads and no codec ---------------------------
+def raw_world(n: int, ticks: int, port: int) -> None:
+    from protocol.session import ZenohSettings, direct, open_session
+
+    run = f"raw-{n}"
+    with open_session(ZenohSettings(mode="router", listen=(f"tcp/127.0.0.1:{port}",))) as s:
+        alive = s.liveliness().declare_subscriber(f"{run}/alive/*", history=True)
+        seen: set[str] = set()
+        while len(seen) < n:
+            smp = alive.recv()
+            seen.add(str(smp.key_expr))
+        cond = threading.Condition()
+        state = {"k": -1, "got": 0}
+
+        def on_output(smp) -> None:
+            k = int.from_bytes(smp.payload.to_bytes(), "big")
+            with cond:
+                if k == state["k"]:
+                    state["got"] += 1
+                    if state["got"] == n:
+                        cond.notify()
+
+        sub = s.declare_subscriber(f"{run}/out/*", direct(on_output))
+        pub = s.declare_publisher(f"{run}/tick", express=True)
+        t0 = time.monotonic()
+        for k in range(ticks):
+            with cond:
+                state["k"], state["got"] = k, 0
+            pub.put(k.to_bytes(8, "big"))
+            with cond:
+                if not cond.wait_for(lambda: state["got"] == n, 10.0):
+                    print(json.dumps({"error": f"tick {k}: {state['got']}/{n} answers"}))
+                    return
+        wall = time.monotonic() - t0
+        pub.put(ticks.to_bytes(8, "big"))
+        sub.undeclare()
+        print(json.dumps({"ticks_per_s": ticks / wall}), flush=True)
+
+
+def raw_agent(ident: str, n: int, port: int, ticks: int) -> None:
+    from protocol.session import direct
+
+    run = f"raw-{n}"
+    done = threading.Event()
+    with floor_client(port) as s:
+        pub = s.declare_publisher(f"{run}/out/{ident}", express=True)
+
+        def on_tick(smp) -> None:
+            payload = smp.payload.to_bytes()
+            if int.from_bytes(payload, "big") >= ticks:
+                done.set()
+            else:
+                pub.put(payload)
+
+        sub = s.declare_subscriber(f"{run}/tick", direct(on_tick))
+        tok = s.liveliness().declare_token(f"{run}/alive/{ident}")
+        done.wait(120)
+        tok.undeclare()
+        sub.undeclare()
+
+
+def bench_raw(n: int, ticks: int) -> dict:
+    port = free_port()
+    me = str(Path(__file__).resolve())
+    w = subprocess.Popen(
+        [PY, me, "--raw-world", str(n), str(ticks), str(port)],
+        stdout=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
+    procs = [
+        subprocess.Popen([PY, me, "--raw-agent", r, str(n), str(port), str(ticks)], cwd=ROOT)
+        for r in ids(n)
+    ]
+    out, _ = w.communicate(timeout=300)
+    for a in procs:
+        try:
+            a.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            a.kill()
+    return json.loads(out.strip().splitlines()[-1])
+
+
 def floor_client(port: int):
     """A client session of the floor's router, with the system's client runtime, retried like
     the CLI's: the router may not listen yet, or turn some of many clients away."""
@@ -336,12 +421,12 @@ def bench_floor(n: int, ticks: int, listen: dict[str, tuple[str, ...]] | None = 
 
 
 def format_row(label: str, row: tuple) -> str:
-    """One line of the table: (system ticks/s, sim s per wall s, floor and wire floor ticks/s,
-    peak RSS of an agent, the world, the recorder and in all)."""
-    sys_t, sim, floor_t, wire_t, agent, world, rec, total = row
+    """One line of the table: (system ticks/s, sim s per wall s, floor, wire floor and raw floor
+    ticks/s, peak RSS of an agent, the world, the recorder and in all)."""
+    sys_t, sim, floor_t, wire_t, raw_t, agent, world, rec, total = row
     return (
         f"{label:>3} {sys_t:>9.0f} {sim:>12.1f}x {floor_t:>14.0f} {sys_t / floor_t:>6.2f} "
-        f"{wire_t:>13.0f} {sys_t / wire_t:>9.2f} {wire_t / floor_t:>11.2f} "
+        f"{wire_t:>13.0f} {sys_t / wire_t:>9.2f} {wire_t / floor_t:>11.2f} {raw_t:>12.0f} "
         f"{agent:>9.1f} {world:>9.1f} {rec:>7.1f} {total:>9.1f}"
     )
 
@@ -358,6 +443,8 @@ def main() -> int:
     ap.add_argument("--floor-world", nargs=4, help=argparse.SUPPRESS)
     ap.add_argument("--floor-agent", nargs=5, help=argparse.SUPPRESS)
     ap.add_argument("--floor-recorder", nargs=2, help=argparse.SUPPRESS)
+    ap.add_argument("--raw-world", nargs=3, help=argparse.SUPPRESS)
+    ap.add_argument("--raw-agent", nargs=4, help=argparse.SUPPRESS)
     ns = ap.parse_args()
     if ns.floor_world:
         n, ticks, port, wire = (int(x) for x in ns.floor_world)
@@ -367,14 +454,24 @@ def main() -> int:
         a = ns.floor_agent
         floor_agent(a[0], int(a[1]), int(a[2]), int(a[3]), tuple(x for x in a[4].split(",") if x))
         return 0
+    if ns.raw_world:
+        raw_world(*(int(x) for x in ns.raw_world))
+        return 0
+    if ns.raw_agent:
+        a = ns.raw_agent
+        raw_agent(a[0], int(a[1]), int(a[2]), int(a[3]))
+        return 0
     if ns.floor_recorder:
         floor_recorder(int(ns.floor_recorder[0]), int(ns.floor_recorder[1]))
         return 0
     print(f"lockstep, 10 Hz control, 100 Hz physics, {ns.ticks} ticks; {os.cpu_count()} cores")
-    print("ratio = system / floor (the target); wire = the floor with the system's messages")
+    print(
+        "ratio = system / floor (the target); wire = the floor with the system's messages; "
+        "raw = the floor without the codec"
+    )
     hdr = (
         f"{'N':>3} {'ticks/s':>9} {'sim s/wall s':>13} {'floor ticks/s':>14} {'ratio':>6} "
-        f"{'wire ticks/s':>13} {'sys/wire':>9} {'wire/floor':>11} "
+        f"{'wire ticks/s':>13} {'sys/wire':>9} {'wire/floor':>11} {'raw ticks/s':>12} "
         f"{'agent MB':>9} {'world MB':>9} {'rec MB':>7} {'total MB':>9}"
     )
     print(hdr)
@@ -387,7 +484,9 @@ def main() -> int:
                 s = bench_system(n, ns.ticks, Path(td))
                 f = bench_floor(n, ns.ticks)
                 wf = bench_floor(n, ns.ticks, listen)
-                for name, res in (("system run", s), ("floor", f), ("wire floor", wf)):
+                raw = bench_raw(n, ns.ticks)
+                results = (("system run", s), ("floor", f), ("wire floor", wf), ("raw floor", raw))
+                for name, res in results:
                     if "error" in res:
                         print(f"{n:>3} {name} failed: {res['error']}")
                 if "error" in s:
@@ -399,6 +498,7 @@ def main() -> int:
                         s["sim_per_wall"],
                         f.get("ticks_per_s", nan),
                         wf.get("ticks_per_s", nan),
+                        raw.get("ticks_per_s", nan),
                         r["agent_max"],
                         r["world"],
                         r["recorder"],
