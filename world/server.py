@@ -15,6 +15,10 @@ Process faults (kill/restart, freeze/resume) are announced here as fault events 
 tick at or after their time; the launcher, which owns the processes, carries them out. The world
 waits (bounded) for a killed robot's liveliness to go and for a restarted one's to come back, so
 the tick at which a robot leaves or rejoins never depends on process timing.
+
+The recorder is waited for too: no tick is published while its liveliness token is gone (its
+link closed: it froze or was cut off for longer than the zenoh lease), so that a run does not go
+on unrecorded (:func:`await_recorder`).
 """
 
 from __future__ import annotations
