@@ -242,6 +242,17 @@ def raw_agent(ident: str, n: int, port: int, ticks: int) -> None:
         sub.undeclare()
 
 
+def collect(world: subprocess.Popen, procs: list[subprocess.Popen]) -> dict:
+    """The floor world's result (its last line of output); its clients then get 5 s to end."""
+    out, _ = world.communicate(timeout=300)
+    for a in procs:
+        try:
+            a.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            a.kill()
+    return json.loads(out.strip().splitlines()[-1])
+
+
 def bench_raw(n: int, ticks: int) -> dict:
     port = free_port()
     me = str(Path(__file__).resolve())
@@ -255,13 +266,7 @@ def bench_raw(n: int, ticks: int) -> dict:
         subprocess.Popen([PY, me, "--raw-agent", r, str(n), str(port), str(ticks)], cwd=ROOT)
         for r in ids(n)
     ]
-    out, _ = w.communicate(timeout=300)
-    for a in procs:
-        try:
-            a.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            a.kill()
-    return json.loads(out.strip().splitlines()[-1])
+    return collect(w, procs)
 
 
 def floor_client(port: int):
@@ -411,13 +416,7 @@ def bench_floor(n: int, ticks: int, listen: dict[str, tuple[str, ...]] | None = 
     ]
     if wire:
         procs.append(subprocess.Popen([PY, me, "--floor-recorder", str(n), str(port)], cwd=ROOT))
-    out, _ = w.communicate(timeout=300)
-    for a in procs:
-        try:
-            a.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            a.kill()
-    return json.loads(out.strip().splitlines()[-1])
+    return collect(w, procs)
 
 
 def format_row(label: str, row: tuple) -> str:

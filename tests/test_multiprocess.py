@@ -148,6 +148,45 @@ def _children(pid: int) -> list[tuple[int, str]]:
     return out
 
 
+def _run_parts(launcher: subprocess.Popen, role: str) -> tuple[int, str]:
+    """The pid of the launcher's child whose command line holds ``role``, and the world's one
+    (where the run's router listens and the run's id)."""
+    target = world_cmd = None
+    deadline = time.monotonic() + 20
+    while (target is None or world_cmd is None) and time.monotonic() < deadline:
+        for pid, cmd in _children(launcher.pid):
+            if role in cmd:
+                target = pid
+            if " world " in cmd:
+                world_cmd = cmd
+        time.sleep(0.05)  # a process to appear: nothing to wait on but /proc
+    assert target is not None and world_cmd is not None, f"the launcher never started {role}"
+    return target, world_cmd
+
+
+def _wait_progress(world_cmd: str, t_min: float, timeout: float = 60.0) -> float:
+    """Wait until the recorder's progress reports ``t_min`` of simulated time; the time seen."""
+    port = re.search(r"--listen tcp/127\.0\.0\.1:(\d+)", world_cmd).group(1)
+    run = re.search(r"--run-id (\S+)", world_cmd).group(1)
+    reached: list[float] = []
+    done = threading.Event()
+
+    def on_progress(sample) -> None:
+        try:
+            t = messages.Progress.decode(sample.payload.to_bytes()).t
+        except messages.ProtocolError:
+            return
+        if t >= t_min and not done.is_set():
+            reached.append(t)
+            done.set()
+
+    with open_session(ZenohSettings(mode="client", connect=(f"tcp/127.0.0.1:{port}",))) as s:
+        sub = s.declare_subscriber(keys.progress(run), on_progress)
+        assert done.wait(timeout), f"no progress past {t_min} s of simulated time"
+        sub.undeclare()
+    return reached[0]
+
+
 def test_killed_robot_does_not_hang_the_world_and_is_reported(tmp_path: Path) -> None:
     out = tmp_path / "kill"
     p = subprocess.Popen(
@@ -156,38 +195,9 @@ def test_killed_robot_does_not_hang_the_world_and_is_reported(tmp_path: Path) ->
         stderr=subprocess.PIPE,
         text=True,
     )
-    # the launcher starts the robots once the world listens; the world's command line says
-    # where the run's router listens and the run's id
-    victim = world_cmd = None
-    deadline = time.monotonic() + 20
-    while victim is None and time.monotonic() < deadline:
-        for pid, cmd in _children(p.pid):
-            if "--robot f2" in cmd:
-                victim = pid
-            elif " world " in cmd:
-                world_cmd = cmd
-        time.sleep(0.05)  # a process to appear: nothing to wait on but /proc
-    assert victim is not None and world_cmd is not None, "the launcher never started f2"
-    port = re.search(r"--listen tcp/127\.0\.0\.1:(\d+)", world_cmd).group(1)
-    run = re.search(r"--run-id (\S+)", world_cmd).group(1)
+    victim, world_cmd = _run_parts(p, "--robot f2")
     # kill the robot mid-run: once the recorder's progress says 40 s of simulated time
-    reached: list[float] = []
-    mid_run = threading.Event()
-
-    def on_progress(sample) -> None:
-        try:
-            t = messages.Progress.decode(sample.payload.to_bytes()).t
-        except messages.ProtocolError:
-            return
-        if t >= 40.0 and not mid_run.is_set():
-            reached.append(t)
-            mid_run.set()
-
-    with open_session(ZenohSettings(mode="client", connect=(f"tcp/127.0.0.1:{port}",))) as s:
-        sub = s.declare_subscriber(keys.progress(run), on_progress)
-        assert mid_run.wait(60), "no progress past 40 s of simulated time"
-        sub.undeclare()
-    assert reached[0] < 190.0, reached
+    assert _wait_progress(world_cmd, 40.0) < 190.0
     os.kill(victim, signal.SIGKILL)
     stdout, stderr = p.communicate(timeout=60)
     assert p.returncode == 1
@@ -278,45 +288,6 @@ def test_a_robot_process_imports_neither_mcap_plotting_physics_nor_numpy() -> No
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "[]"
-
-
-def _run_parts(launcher: subprocess.Popen, role: str) -> tuple[int, str]:
-    """The pid of the launcher's child whose command is ``role``, and the world's command line
-    (where the run's router listens and the run's id)."""
-    target = world_cmd = None
-    deadline = time.monotonic() + 20
-    while (target is None or world_cmd is None) and time.monotonic() < deadline:
-        for pid, cmd in _children(launcher.pid):
-            if role in cmd:
-                target = pid
-            if " world " in cmd:
-                world_cmd = cmd
-        time.sleep(0.05)  # a process to appear: nothing to wait on but /proc
-    assert target is not None and world_cmd is not None, f"the launcher never started {role}"
-    return target, world_cmd
-
-
-def _wait_progress(world_cmd: str, t_min: float, timeout: float = 60.0) -> float:
-    """Wait until the recorder's progress reports ``t_min`` of simulated time; the time seen."""
-    port = re.search(r"--listen tcp/127\.0\.0\.1:(\d+)", world_cmd).group(1)
-    run = re.search(r"--run-id (\S+)", world_cmd).group(1)
-    reached: list[float] = []
-    done = threading.Event()
-
-    def on_progress(sample) -> None:
-        try:
-            t = messages.Progress.decode(sample.payload.to_bytes()).t
-        except messages.ProtocolError:
-            return
-        if t >= t_min and not done.is_set():
-            reached.append(t)
-            done.set()
-
-    with open_session(ZenohSettings(mode="client", connect=(f"tcp/127.0.0.1:{port}",))) as s:
-        sub = s.declare_subscriber(keys.progress(run), on_progress)
-        assert done.wait(timeout), f"no progress past {t_min} s of simulated time"
-        sub.undeclare()
-    return reached[0]
 
 
 def test_a_frozen_recorder_pauses_the_run_and_the_gap_is_reported(tmp_path: Path) -> None:
