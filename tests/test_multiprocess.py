@@ -187,14 +187,20 @@ def _wait_progress(world_cmd: str, t_min: float, timeout: float = 60.0) -> float
     return reached[0]
 
 
-def test_killed_robot_does_not_hang_the_world_and_is_reported(tmp_path: Path) -> None:
-    out = tmp_path / "kill"
-    p = subprocess.Popen(
+def _launch_paper_at_25x(out: Path) -> subprocess.Popen:
+    """``formation run paper-triangle`` paced at 25x real time (8 s of wall time), in the
+    background: time to act on its processes mid-run."""
+    return subprocess.Popen(
         [*CLI, "run", "paper-triangle", "--out", str(out), "--realtime", "25", "--quiet"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
     )
+
+
+def test_killed_robot_does_not_hang_the_world_and_is_reported(tmp_path: Path) -> None:
+    out = tmp_path / "kill"
+    p = _launch_paper_at_25x(out)
     victim, world_cmd = _run_parts(p, "--robot f2")
     # kill the robot mid-run: once the recorder's progress says 40 s of simulated time
     assert _wait_progress(world_cmd, 40.0) < 190.0
@@ -295,12 +301,7 @@ def test_a_frozen_recorder_pauses_the_run_and_the_gap_is_reported(tmp_path: Path
     # moment are lost. The world waits for it instead of running on unrecorded; the summary
     # and the exit code say what the log lacks.
     out = tmp_path / "freeze"
-    p = subprocess.Popen(
-        [*CLI, "run", "paper-triangle", "--out", str(out), "--realtime", "25", "--quiet"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    p = _launch_paper_at_25x(out)
     recorder, world_cmd = _run_parts(p, " recorder ")
     assert _wait_progress(world_cmd, 40.0) < 150.0
     os.kill(recorder, signal.SIGSTOP)
