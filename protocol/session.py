@@ -21,6 +21,7 @@ import argparse
 import json
 import logging
 import os
+from collections.abc import MutableMapping
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Literal
 
@@ -196,21 +197,24 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
 # thread to drive the runtime, and each send from a callback hands its worker over to a
 # blocking thread (the low-latency transport's block_in_place): several thread switches per
 # message. A client has a single link, so one thread loses no parallelism. Measured here
-# (1000 ticks of 8 robots, four runs each): 4.67-5.08 s against 5.44-6.16 s.
+# (1000 ticks of 8 robots, four runs each): 4.67-5.08 s against 5.44-6.16 s. Only for clients:
+# a peer or a router has many links, and the router measured no gain from it.
 CLIENT_RUNTIME = (
     "(rx: (handover: app), acc: (handover: app), tx: (handover: app), "
     "net: (handover: app), app: (worker_threads: 1))"
 )
 
 
-def use_client_runtime(settings: ZenohSettings) -> None:
+def use_client_runtime(
+    settings: ZenohSettings, environ: MutableMapping[str, str] | None = None
+) -> None:
     """Give a client process :data:`CLIENT_RUNTIME`, unless ``$ZENOH_RUNTIME`` says otherwise.
 
-    zenoh reads the variable when it starts its first runtime: call this before opening the
-    process's first session.
+    zenoh reads the variable (from ``environ``, the process's environment) when it starts its
+    first runtime: call this before opening the process's first session.
     """
     if settings.mode == "client":
-        os.environ.setdefault("ZENOH_RUNTIME", CLIENT_RUNTIME)
+        (os.environ if environ is None else environ).setdefault("ZENOH_RUNTIME", CLIENT_RUNTIME)
 
 
 def open_session(settings: ZenohSettings) -> zenoh.Session:

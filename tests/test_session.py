@@ -107,17 +107,18 @@ def test_a_config_file_decides_the_transport(tmp_path: Path) -> None:
     assert transport(ZenohSettings(mode="client", config=str(path))) == "batched"
 
 
-def test_a_client_gets_the_one_thread_runtime_unless_zenoh_runtime_is_set(
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
-    monkeypatch.delenv("ZENOH_RUNTIME", raising=False)
-    use_client_runtime(ZenohSettings(mode="router"))
-    assert "ZENOH_RUNTIME" not in os.environ
-    use_client_runtime(ZenohSettings(mode="client", connect=("tcp/127.0.0.1:7447",)))
-    assert os.environ["ZENOH_RUNTIME"] == CLIENT_RUNTIME
-    monkeypatch.setenv("ZENOH_RUNTIME", "(app: (worker_threads: 2))")
-    use_client_runtime(ZenohSettings(mode="client", connect=("tcp/127.0.0.1:7447",)))
-    assert os.environ["ZENOH_RUNTIME"] == "(app: (worker_threads: 2))"
+def test_a_client_gets_the_one_thread_runtime_unless_zenoh_runtime_is_set() -> None:
+    # an environment of its own: the variable must not reach the peers and routers that later
+    # tests start from this process
+    env: dict[str, str] = {}
+    use_client_runtime(ZenohSettings(mode="router"), env)
+    use_client_runtime(ZenohSettings(mode="peer"), env)
+    assert "ZENOH_RUNTIME" not in env
+    use_client_runtime(ZenohSettings(mode="client", connect=("tcp/127.0.0.1:7447",)), env)
+    assert env["ZENOH_RUNTIME"] == CLIENT_RUNTIME
+    env["ZENOH_RUNTIME"] = "(app: (worker_threads: 2))"
+    use_client_runtime(ZenohSettings(mode="client", connect=("tcp/127.0.0.1:7447",)), env)
+    assert env["ZENOH_RUNTIME"] == "(app: (worker_threads: 2))"
 
 
 @pytest.mark.parametrize(
