@@ -317,6 +317,9 @@ def child(name: str, port: int, role: str) -> int:
     """The child program: see the module docstring."""
     import zenoh
 
+    # SIGINT ends it (KeyboardInterrupt), also when started by a shell's background job,
+    # which hands its commands SIGINT ignored: Python then installs no handler of its own
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     if role == "router":
         settings = loopback_settings(port, listen=True, mode="router")
     elif role == "client":
