@@ -195,3 +195,27 @@ def test_foxglove_layout_refers_to_recorded_channels():
     }
     modes = [p["value"] for p in panels["StateTransitions!formation-modes"]["paths"]]
     assert all(v.endswith("/status.mode") for v in modes)
+
+
+def test_ticks_missing_from_the_log_are_hatched_and_counted(runs, tmp_path):
+    from world.mcaplog import LogWriter
+
+    full = read_log(runs[0].path)
+    gapped = tmp_path / "gapped.mcap"
+    with LogWriter(str(gapped), {"scenario": "synthetic-arc", "label": "gapped"}) as w:
+        for channel in ("/world/poses", "/formation/spec", "/formation/error"):
+            for t, m in full.channels[channel]:
+                if not 40.0 < t < 50.0:  # what a recorder without its link never got
+                    w.write(channel, t, m)
+    res = review.review([str(gapped)], str(tmp_path / "figs"))
+    s = res.summaries[0]
+    assert s.ticks_missing == 99 and s.log_gaps == [pytest.approx((40.1, 49.9))]
+    fig = review.plot_error(res.runs)
+    (ax,) = fig.axes
+    legend = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert "not recorded" in legend
+    hatched = [p for p in ax.patches if p.get_hatch() == "//"]
+    assert len(hatched) == 1
+    box = hatched[0].get_bbox()  # in data x, axes y
+    assert (box.x0, box.x1) == (pytest.approx(40.1), pytest.approx(49.9))
+    assert "99 ticks (t=40.1-49.9 s)" in res.format_table()

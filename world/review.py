@@ -40,6 +40,7 @@ MODE_COLORS = {
     "LEAD": "#6a51a3",
 }
 FAULT_COLOR = "#9b59b6"
+GAP_COLOR = "#7f7f7f"
 COLLISION_COLOR = "#d62728"
 _RUN_STYLES = ("-", "--", "-.", ":")
 _EXCLUDE = ("/wire/",)  # raw wire copies: not needed for review
@@ -167,9 +168,17 @@ def _all_followers(runs: Sequence[RunData]) -> list[str]:
 
 
 def _mark_events(ax, runs: Sequence[RunData], legend: set[str]) -> None:
-    """Faults shaded, collisions as vertical lines, on a time axis."""
+    """Faults shaded, collisions as vertical lines, ticks missing from the log hatched, on a
+    time axis."""
     for r in runs:
         who = f"{r.label}: " if len(runs) > 1 else ""
+        for t0, t1 in r.summary.log_gaps:  # a line drawn across one joins what was logged
+            label = f"{who}not recorded"
+            lab = label if label not in legend else None
+            legend.add(label)
+            ax.axvspan(
+                t0, max(t1, t0 + 1e-9), color=GAP_COLOR, alpha=0.25, lw=0, hatch="//", label=lab
+            )
         for t0, t1, kind in r.faults:
             label = f"{who}fault: {kind}"
             lab = label if label not in legend else None
