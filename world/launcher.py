@@ -33,6 +33,7 @@ log = logging.getLogger("formation.run")
 MODE_WORLD = os.environ.get("FORMATION_MODE_WORLD", "router")
 MODE_OTHERS = os.environ.get("FORMATION_MODE_OTHERS", "client")
 STOP_GRACE = 5.0  # [s wall] for a process to exit after SIGINT before SIGKILL
+STALLED = 30.0  # [s wall] without progress: a recorder that exits then was starved, not broken
 
 
 def free_port() -> int:
@@ -96,6 +97,7 @@ class Progress:
     t: float = 0.0
     modes: dict[str, str] = field(default_factory=dict)
     e_F: float | None = None  # [m] the recorder's newest e(F)
+    advanced: float = field(default_factory=time.monotonic)  # [s wall] when t last grew
     ended: bool = False
     faults: list = field(default_factory=list)  # process faults to carry out
 
@@ -189,7 +191,9 @@ def launch(sc, ns) -> int:
                 break
             rec = children["recorder"]
             if not rec.alive():
-                reason = f"the recorder died (exit {rec.proc.returncode}); see {rec.log_path}"
+                with prog.lock:
+                    stalled, t_last = time.monotonic() - prog.advanced, prog.t
+                reason = _recorder_gone(rec, w, stalled, t_last)
                 break
             with prog.lock:
                 todo, prog.faults = prog.faults, []
@@ -267,7 +271,8 @@ def _subscribe(session, run: str, prog: Progress) -> list:
         except messages.ProtocolError:
             return
         with prog.lock:
-            prog.t = max(prog.t, m.t)
+            if m.t > prog.t:
+                prog.t, prog.advanced = m.t, time.monotonic()
             prog.modes = dict(m.modes)
             prog.e_F = m.e_F
 
@@ -367,6 +372,19 @@ def _finish(children: dict[str, Child], abort: bool) -> int:
             c.signal(signal.SIGKILL)
             c.proc.wait()
     return w.proc.returncode if w.proc is not None else 1
+
+
+def _recorder_gone(rec: Child, world: Child, stalled: float, t: float) -> str:
+    """Why the run stops when the recorder has exited before the end. A recorder ends by itself
+    when nothing has come for its idle timeout: then the run had stopped advancing, and the
+    cause is upstream (a world frozen or stuck), not the recorder."""
+    rc = rec.proc.returncode
+    if stalled > STALLED:
+        return (
+            f"the run made no progress for {stalled:.0f} s after t={t:.1f} s (the world frozen "
+            f"or stuck?), and the recorder gave up (exit {rc}); see {world.log_path}"
+        )
+    return f"the recorder died (exit {rc}); see {rec.log_path}"
 
 
 def _spans(spans: list[tuple[float, float]]) -> str:
