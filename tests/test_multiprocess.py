@@ -164,10 +164,15 @@ def _run_parts(launcher: subprocess.Popen, role: str) -> tuple[int, str]:
     return target, world_cmd
 
 
-def _wait_progress(world_cmd: str, t_min: float, timeout: float = 60.0) -> float:
-    """Wait until the recorder's progress reports ``t_min`` of simulated time; the time seen."""
+def _router_of(world_cmd: str) -> tuple[ZenohSettings, str]:
+    """Client settings for the run's router, and the run's id, from the world's command line."""
     port = re.search(r"--listen tcp/127\.0\.0\.1:(\d+)", world_cmd).group(1)
     run = re.search(r"--run-id (\S+)", world_cmd).group(1)
+    return ZenohSettings(mode="client", connect=(f"tcp/127.0.0.1:{port}",)), run
+
+
+def _wait_progress(session, run: str, t_min: float, timeout: float = 60.0) -> float:
+    """Wait until the recorder's progress reports ``t_min`` of simulated time; the time seen."""
     reached: list[float] = []
     done = threading.Event()
 
@@ -180,10 +185,9 @@ def _wait_progress(world_cmd: str, t_min: float, timeout: float = 60.0) -> float
             reached.append(t)
             done.set()
 
-    with open_session(ZenohSettings(mode="client", connect=(f"tcp/127.0.0.1:{port}",))) as s:
-        sub = s.declare_subscriber(keys.progress(run), on_progress)
-        assert done.wait(timeout), f"no progress past {t_min} s of simulated time"
-        sub.undeclare()
+    sub = session.declare_subscriber(keys.progress(run), on_progress)
+    assert done.wait(timeout), f"no progress past {t_min} s of simulated time"
+    sub.undeclare()
     return reached[0]
 
 
@@ -202,8 +206,10 @@ def test_killed_robot_does_not_hang_the_world_and_is_reported(tmp_path: Path) ->
     out = tmp_path / "kill"
     p = _launch_paper_at_25x(out)
     victim, world_cmd = _run_parts(p, "--robot f2")
+    settings, run = _router_of(world_cmd)
     # kill the robot mid-run: once the recorder's progress says 40 s of simulated time
-    assert _wait_progress(world_cmd, 40.0) < 190.0
+    with open_session(settings) as s:
+        assert _wait_progress(s, run, 40.0) < 190.0
     os.kill(victim, signal.SIGKILL)
     stdout, stderr = p.communicate(timeout=60)
     assert p.returncode == 1
@@ -297,16 +303,45 @@ def test_a_robot_process_imports_neither_mcap_plotting_physics_nor_numpy() -> No
 
 
 def test_a_frozen_recorder_pauses_the_run_and_the_gap_is_reported(tmp_path: Path) -> None:
-    # frozen 4 s, twice the zenoh lease: zenoh closes its link, and the messages of that
-    # moment are lost. The world waits for it instead of running on unrecorded; the summary
-    # and the exit code say what the log lacks.
+    # frozen past the zenoh lease: zenoh closes its link, and the messages of that moment are
+    # lost. The world waits for it instead of running on unrecorded; the summary and the exit
+    # code say what the log lacks.
+    import zenoh
+
     out = tmp_path / "freeze"
     p = _launch_paper_at_25x(out)
     recorder, world_cmd = _run_parts(p, " recorder ")
-    assert _wait_progress(world_cmd, 40.0) < 150.0
-    os.kill(recorder, signal.SIGSTOP)
-    time.sleep(4.0)  # [s wall]: 100 ticks at 25x real time
-    os.kill(recorder, signal.SIGCONT)
+    settings, run = _router_of(world_cmd)
+    gone = threading.Event()
+    ticks = threading.Condition()
+    newest = [-1]  # the newest tick the world published
+
+    def on_tick(sample) -> None:
+        k = messages.Tick.decode(sample.payload.to_bytes()).k
+        with ticks:
+            newest[0] = max(newest[0], k)
+            ticks.notify_all()
+
+    def on_token(sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            gone.set()
+
+    # ticks only: a subscriber of the whole run would stand in for the recorder's
+    with open_session(settings) as s:
+        subs = [
+            s.declare_subscriber(keys.clock(run), on_tick),
+            s.liveliness().declare_subscriber(keys.alive(run, "recorder", "recorder"), on_token),
+        ]
+        assert _wait_progress(s, run, 40.0) < 150.0
+        os.kill(recorder, signal.SIGSTOP)
+        assert gone.wait(15.0), "the frozen recorder's token never went"
+        with ticks:  # frozen on: would the world go on without it? (38 ticks at 25x if so)
+            k_gone = newest[0]
+            ran_on = ticks.wait_for(lambda: newest[0] > k_gone + 1, timeout=1.5)
+        os.kill(recorder, signal.SIGCONT)
+        for sub in subs:
+            sub.undeclare()
+    assert not ran_on, f"ticks {k_gone + 2}-{newest[0]} went out with the recorder gone"
     stdout, stderr = p.communicate(timeout=90)
     assert p.returncode == 1, stdout + stderr
     assert "the log is missing" in stderr and "recorder" in stderr

@@ -15,20 +15,29 @@ def sample(key: str, kind: str = PUT) -> SimpleNamespace:
     return SimpleNamespace(key_expr=key, kind=kind)
 
 
-def tracker() -> Liveliness:
-    alive = Liveliness(lambda: None)
-    alive.bind(DELETE)
-    return alive
+class Watched(Liveliness):
+    """The world's liveliness set, telling when a wait on it has begun."""
+
+    def __init__(self) -> None:
+        super().__init__(lambda: None)
+        self.bind(DELETE)
+        self.waiting = threading.Event()
+
+    def wait_for(self, pred, timeout, stop=None):
+        self.waiting.set()
+        return super().wait_for(pred, timeout, stop)
 
 
-def later(delay: float, fn) -> threading.Timer:
-    timer = threading.Timer(delay, fn)
-    timer.start()
-    return timer
+def in_background(fn, *args, **kwargs) -> tuple[threading.Thread, list]:
+    """Run ``fn`` on a thread of its own; the list gets its result."""
+    out: list = []
+    th = threading.Thread(target=lambda: out.append(fn(*args, **kwargs)), daemon=True)
+    th.start()
+    return th, out
 
 
 def test_tokens_come_and_go():
-    alive = tracker()
+    alive = Watched()
     alive.on_sample(sample("run/alive/recorder/recorder"))
     alive.on_sample(sample("run/alive/agent/f1"))
     assert RECORDER in alive and ("agent", "f1") in alive
@@ -37,24 +46,28 @@ def test_tokens_come_and_go():
 
 
 def test_the_recorder_wait_ends_when_its_token_comes_back():
-    alive = tracker()
-    later(0.3, lambda: alive.on_sample(sample("run/alive/recorder/recorder")))
-    waited = await_recorder(alive, threading.Event(), timeout=10.0, t=12.0)
-    assert waited is not None and 0.25 <= waited < 5.0
+    alive = Watched()
+    th, out = in_background(await_recorder, alive, threading.Event(), timeout=30.0, t=12.0)
+    assert alive.waiting.wait(5.0)
+    assert th.is_alive()  # no token: it cannot end before its 30 s bound
+    alive.on_sample(sample("run/alive/recorder/recorder"))
+    th.join(5.0)
+    assert not th.is_alive() and out[0] is not None and out[0] < 30.0
 
 
 def test_the_recorder_wait_gives_up_after_its_bound():
     t0 = time.monotonic()
-    assert await_recorder(tracker(), threading.Event(), timeout=0.3, t=0.0) is None
+    assert await_recorder(Watched(), threading.Event(), timeout=0.3, t=0.0) is None
     assert 0.3 <= time.monotonic() - t0 < 5.0
 
 
 def test_a_stop_ends_the_recorder_wait():
-    stop = threading.Event()
-    later(0.2, stop.set)
-    t0 = time.monotonic()
-    assert await_recorder(tracker(), stop, timeout=60.0, t=0.0) is None
-    assert time.monotonic() - t0 < 5.0  # in slices of 0.1 s, not the whole bound
+    alive, stop = Watched(), threading.Event()
+    th, out = in_background(await_recorder, alive, stop, timeout=60.0, t=0.0)
+    assert alive.waiting.wait(5.0)
+    stop.set()
+    th.join(5.0)  # in slices of 0.1 s, not the whole bound
+    assert not th.is_alive() and out == [None]
 
 
 class Publisher:
@@ -64,9 +77,11 @@ class Publisher:
         self.matching_status = SimpleNamespace(matching=matching)
         self.listeners: list = []
         self.undeclared = 0
+        self.declared = threading.Event()
 
     def declare_matching_listener(self, callback):
         self.listeners.append(callback)
+        self.declared.set()
         return SimpleNamespace(undeclare=lambda: setattr(self, "undeclared", self.undeclared + 1))
 
     def match(self) -> None:
@@ -76,16 +91,21 @@ class Publisher:
 
 
 def test_back_means_the_token_and_the_subscription():
-    alive, truth = tracker(), Publisher(matching=False)
+    alive, truth = Watched(), Publisher(matching=False)
     alive.on_sample(sample("run/alive/recorder/recorder"))  # the token first
-    later(0.3, truth.match)  # its subscription later
-    waited = await_recorder(alive, threading.Event(), timeout=10.0, t=0.0, truth=truth)
-    assert waited is not None and waited >= 0.25
+    th, out = in_background(
+        await_recorder, alive, threading.Event(), timeout=30.0, t=0.0, truth=truth
+    )
+    assert truth.declared.wait(5.0)
+    assert th.is_alive()  # the token alone does not end it
+    truth.match()  # its subscription later
+    th.join(5.0)
+    assert not th.is_alive() and out[0] is not None
     assert truth.undeclared == 1
 
 
 def test_a_subscription_that_never_comes_back_ends_the_wait_at_its_bound():
-    alive, truth = tracker(), Publisher(matching=False)
+    alive, truth = Watched(), Publisher(matching=False)
     alive.on_sample(sample("run/alive/recorder/recorder"))
     assert await_recorder(alive, threading.Event(), timeout=0.3, t=0.0, truth=truth) is None
     assert truth.undeclared == 1
