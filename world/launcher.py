@@ -236,9 +236,10 @@ def launch(sc, ns) -> int:
     summary = _summarize(mcap_path, sc, wall, deaths, reason)
     if reason is None and summary is not None and summary.ticks_missing:
         # the run went on, but its record did not: the log is the run's result
+        from world.metrics import gaps_text
+
         reason = (
-            f"the log is missing {summary.ticks_missing} control ticks "
-            f"({_spans(summary.log_gaps)}): the recorder lost its link to the run; "
+            f"the log is missing {gaps_text(summary)}: the recorder lost its link to the run; "
             f"see {children['recorder'].log_path}"
         )
     if show:  # the last line from the log itself: the world (the router) may end first
@@ -385,12 +386,6 @@ def _recorder_gone(rec: Child, world: Child, stalled: float, t: float) -> str:
             f"or stuck?), and the recorder gave up (exit {rc}); see {world.log_path}"
         )
     return f"the recorder died (exit {rc}); see {rec.log_path}"
-
-
-def _spans(spans: list[tuple[float, float]]) -> str:
-    """``t=a-b s, ...`` for simulated-time spans, at most three of them."""
-    text = ", ".join(f"t={a:.1f}-{b:.1f} s" for a, b in spans[:3])
-    return text + (f" and {len(spans) - 3} more" if len(spans) > 3 else "")
 
 
 def _summarize(mcap_path: Path, sc, wall: float, deaths: list[str], reason: str | None):

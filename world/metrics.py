@@ -120,7 +120,7 @@ def format_tables(summaries: list[RunSummary]) -> str:
     followers = sorted({f for s in summaries for f in s.followers})
     for f in followers:
         rows.append((f"OTR->SDR {f} [s]", [_fmt(s.handover.get(f), digits=1) for s in summaries]))
-    rows.append(("log gaps", [_gaps(s) for s in summaries]))
+    rows.append(("log gaps", [gaps_text(s) for s in summaries]))
     if any(s.truncated for s in summaries):
         rows.append(("truncated", [_loss(s) for s in summaries]))
     w0 = max(len(r[0]) for r in rows)
@@ -144,7 +144,9 @@ def _collisions(s: RunSummary) -> str:
     return f"{s.collisions} ({s.collisions_robot_robot} / {s.collisions_robot_obstacle})"
 
 
-def _gaps(s: RunSummary) -> str:
+def gaps_text(s: RunSummary) -> str:
+    """The ticks missing from a run's log, in words: ``none``, ``N ticks (t=a-b s)``, or
+    ``N ticks (G gaps)``."""
     if not s.ticks_missing:
         return "none"
     (a, _), (_, b) = s.log_gaps[0], s.log_gaps[-1]

@@ -170,27 +170,28 @@ def _all_followers(runs: Sequence[RunData]) -> list[str]:
 def _mark_events(ax, runs: Sequence[RunData], legend: set[str]) -> None:
     """Faults shaded, collisions as vertical lines, ticks missing from the log hatched, on a
     time axis."""
+
+    def once(label: str) -> str | None:  # one legend entry per label
+        if label in legend:
+            return None
+        legend.add(label)
+        return label
+
     for r in runs:
         who = f"{r.label}: " if len(runs) > 1 else ""
         for t0, t1 in r.summary.log_gaps:  # a line drawn across one joins what was logged
-            label = f"{who}not recorded"
-            lab = label if label not in legend else None
-            legend.add(label)
+            lab = once(f"{who}not recorded")
             ax.axvspan(
                 t0, max(t1, t0 + 1e-9), color=GAP_COLOR, alpha=0.25, lw=0, hatch="//", label=lab
             )
         for t0, t1, kind in r.faults:
-            label = f"{who}fault: {kind}"
-            lab = label if label not in legend else None
-            legend.add(label)
+            lab = once(f"{who}fault: {kind}")
             if t1 is not None and t1 > t0:
                 ax.axvspan(t0, t1, color=FAULT_COLOR, alpha=0.12, lw=0, label=lab)
             else:
                 ax.axvline(t0, color=FAULT_COLOR, lw=1.0, ls="--", alpha=0.8, label=lab)
         for c in r.contacts:
-            label = f"{who}collision"
-            lab = label if label not in legend else None
-            legend.add(label)
+            lab = once(f"{who}collision")
             ax.axvline(float(c["t"]), color=COLLISION_COLOR, lw=0.8, ls=":", label=lab)
 
 
