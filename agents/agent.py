@@ -678,7 +678,8 @@ def main(cfg: AgentConfig, session) -> int:
     signal.signal(signal.SIGTERM, stop)
 
     pubs = {
-        "out": session.declare_publisher(keys.output(run, me), express=True, **lossless()),
+        # not express: it may share a write with other messages to the same link (session)
+        "out": session.declare_publisher(keys.output(run, me), **lossless()),
         "fault": session.declare_publisher(keys.fault_event(run), **lossless()),
     }
     runner = Runner(agent, lambda tick, ego: outputs(agent, pubs, tick, ego))

@@ -18,7 +18,11 @@ For N = 3, 8, 16, 32 robots at 10 Hz control and 100 Hz physics, lockstep:
 - peak RSS per kind of process (world, recorder, agent) and in all.
 Then ``formation run paper-triangle`` end to end (200 s at T = 1 s), process start included.
 
+Every part runs on one zenoh transport (``--transport``, the project's default: batched), with
+no publisher express, as in the system (protocol/session.py).
+
     python bench/bench_lockstep.py [--n 3 8 16 32] [--ticks 1000] [--repeat 1]
+                                   [--transport batched|low-latency]
 """
 
 from __future__ import annotations
@@ -41,6 +45,8 @@ sys.path.insert(0, str(ROOT))
 from world.launcher import free_port  # noqa: E402
 
 PY = sys.executable
+TRANSPORTS = ("batched", "low-latency")
+LOW_LATENCY = False  # the zenoh transport of every part (--transport); set in main()
 
 
 def wedge_scenario(n: int, ticks: int) -> str:
@@ -92,7 +98,7 @@ def peak_rss_mb(log_text: str) -> float | None:
 
 def bench_system(n: int, ticks: int, tmp: Path) -> dict:
     sc = tmp / f"bench-{n}.toml"
-    sc.write_text(wedge_scenario(n, ticks))
+    sc.write_text(wedge_scenario(n, ticks) + f"[zenoh]\nlow_latency = {str(LOW_LATENCY).lower()}\n")
     out = tmp / f"run-{n}"
     t0 = time.monotonic()
     r = subprocess.run(
@@ -130,12 +136,20 @@ def bench_system(n: int, ticks: int, tmp: Path) -> dict:
 # The same wire pattern as the system, with nothing else: the world's session is the router, a
 # tick with N poses out, each agent's output (one bundle with its command) back, answered and
 # gathered on zenoh's threads (direct callbacks), one wake-up of the world per tick.
+def floor_router(port: int):
+    """The floor world's session: the router of the floor's run on loopback ``port``."""
+    from protocol.session import ZenohSettings, open_session
+
+    listen = (f"tcp/127.0.0.1:{port}",)
+    return open_session(ZenohSettings(mode="router", listen=listen, low_latency=LOW_LATENCY))
+
+
 def floor_world(n: int, ticks: int, port: int, wire: bool) -> None:
     from protocol import bundle, keys, messages
-    from protocol.session import ZenohSettings, direct, open_session
+    from protocol.session import direct
 
     run = f"floor-{n}"
-    with open_session(ZenohSettings(mode="router", listen=(f"tcp/127.0.0.1:{port}",))) as s:
+    with floor_router(port) as s:
         import zenoh
 
         alive = s.liveliness().declare_subscriber(keys.alive_all(run), history=True)
@@ -164,7 +178,7 @@ def floor_world(n: int, ticks: int, port: int, wire: bool) -> None:
                                 cond.notify()
 
         sub = s.declare_subscriber(keys.outputs_all(run), direct(on_output))
-        pub = s.declare_publisher(keys.clock(run), express=True)
+        pub = s.declare_publisher(keys.clock(run))
         poses = {r: messages.PoseRecord(float(i), 0.0, 0.0, 0.0, 0.0) for i, r in enumerate(ids(n))}
         t0 = time.monotonic()
         for k in range(ticks):
@@ -183,10 +197,10 @@ def floor_world(n: int, ticks: int, port: int, wire: bool) -> None:
 
 # -- the raw floor: the same loop with 8-byte payloads and no codec ---------------------------
 def raw_world(n: int, ticks: int, port: int) -> None:
-    from protocol.session import ZenohSettings, direct, open_session
+    from protocol.session import direct
 
     run = f"raw-{n}"
-    with open_session(ZenohSettings(mode="router", listen=(f"tcp/127.0.0.1:{port}",))) as s:
+    with floor_router(port) as s:
         alive = s.liveliness().declare_subscriber(f"{run}/alive/*", history=True)
         seen: set[str] = set()
         while len(seen) < n:
@@ -204,7 +218,7 @@ def raw_world(n: int, ticks: int, port: int) -> None:
                         cond.notify()
 
         sub = s.declare_subscriber(f"{run}/out/*", direct(on_output))
-        pub = s.declare_publisher(f"{run}/tick", express=True)
+        pub = s.declare_publisher(f"{run}/tick")
         t0 = time.monotonic()
         for k in range(ticks):
             with cond:
@@ -226,7 +240,7 @@ def raw_agent(ident: str, n: int, port: int, ticks: int) -> None:
     run = f"raw-{n}"
     done = threading.Event()
     with floor_client(port) as s:
-        pub = s.declare_publisher(f"{run}/out/{ident}", express=True)
+        pub = s.declare_publisher(f"{run}/out/{ident}")
 
         def on_tick(smp) -> None:
             payload = smp.payload.to_bytes()
@@ -253,17 +267,22 @@ def collect(world: subprocess.Popen, procs: list[subprocess.Popen]) -> dict:
     return json.loads(out.strip().splitlines()[-1])
 
 
+def part(*argv: str) -> list[str]:
+    """The command line of a floor's process: this script, in this run's transport."""
+    transport = TRANSPORTS[LOW_LATENCY]
+    return [PY, str(Path(__file__).resolve()), *argv, "--transport", transport]
+
+
 def bench_raw(n: int, ticks: int) -> dict:
     port = free_port()
-    me = str(Path(__file__).resolve())
     w = subprocess.Popen(
-        [PY, me, "--raw-world", str(n), str(ticks), str(port)],
+        part("--raw-world", str(n), str(ticks), str(port)),
         stdout=subprocess.PIPE,
         text=True,
         cwd=ROOT,
     )
     procs = [
-        subprocess.Popen([PY, me, "--raw-agent", r, str(n), str(port), str(ticks)], cwd=ROOT)
+        subprocess.Popen(part("--raw-agent", r, str(n), str(port), str(ticks)), cwd=ROOT)
         for r in ids(n)
     ]
     return collect(w, procs)
@@ -276,7 +295,9 @@ def floor_client(port: int):
 
     from protocol.session import ZenohSettings, open_session, use_client_runtime
 
-    settings = ZenohSettings(mode="client", connect=(f"tcp/127.0.0.1:{port}",))
+    settings = ZenohSettings(
+        mode="client", connect=(f"tcp/127.0.0.1:{port}",), low_latency=LOW_LATENCY
+    )
     use_client_runtime(settings)
     deadline = time.monotonic() + 30.0
     while True:
@@ -302,7 +323,7 @@ def floor_agent(ident: str, n: int, port: int, ticks: int, listen: tuple[str, ..
     waiting: list = []  # the tick not yet answered, if its peer outputs are not all held
 
     with session as s:
-        pub = s.declare_publisher(keys.output(run, ident), express=True)
+        pub = s.declare_publisher(keys.output(run, ident))
 
         def answer(tick) -> bytes:
             state = messages.PeerState(
@@ -397,25 +418,24 @@ def listened(n: int, ticks: int, tmp: Path) -> dict[str, tuple[str, ...]]:
 def bench_floor(n: int, ticks: int, listen: dict[str, tuple[str, ...]] | None = None) -> dict:
     """The bare floor, or with ``listen`` (who listens to whom) the wire floor."""
     port = free_port()
-    me = str(Path(__file__).resolve())
     wire = listen is not None
     w = subprocess.Popen(
-        [PY, me, "--floor-world", str(n), str(ticks), str(port), str(int(wire))],
+        part("--floor-world", str(n), str(ticks), str(port), str(int(wire))),
         stdout=subprocess.PIPE,
         text=True,
         cwd=ROOT,
     )
     procs = [
         subprocess.Popen(
-            [PY, me, "--floor-agent", r, str(n), str(port), str(ticks), ",".join(listen[r])]
+            part("--floor-agent", r, str(n), str(port), str(ticks), ",".join(listen[r]))
             if wire
-            else [PY, me, "--floor-agent", r, str(n), str(port), str(ticks), ""],
+            else part("--floor-agent", r, str(n), str(port), str(ticks), ""),
             cwd=ROOT,
         )
         for r in ids(n)
     ]
     if wire:
-        procs.append(subprocess.Popen([PY, me, "--floor-recorder", str(n), str(port)], cwd=ROOT))
+        procs.append(subprocess.Popen(part("--floor-recorder", str(n), str(port)), cwd=ROOT))
     return collect(w, procs)
 
 
@@ -439,12 +459,20 @@ def main() -> int:
     ap.add_argument(
         "--repeat", type=int, default=1, help="measurements per N (then also their median)"
     )
+    ap.add_argument(
+        "--transport",
+        choices=TRANSPORTS,
+        default=TRANSPORTS[0],
+        help="zenoh transport of the system and the floors (default: the project's, batched)",
+    )
     ap.add_argument("--floor-world", nargs=4, help=argparse.SUPPRESS)
     ap.add_argument("--floor-agent", nargs=5, help=argparse.SUPPRESS)
     ap.add_argument("--floor-recorder", nargs=2, help=argparse.SUPPRESS)
     ap.add_argument("--raw-world", nargs=3, help=argparse.SUPPRESS)
     ap.add_argument("--raw-agent", nargs=4, help=argparse.SUPPRESS)
     ns = ap.parse_args()
+    global LOW_LATENCY
+    LOW_LATENCY = ns.transport == "low-latency"
     if ns.floor_world:
         n, ticks, port, wire = (int(x) for x in ns.floor_world)
         floor_world(n, ticks, port, bool(wire))
@@ -463,7 +491,10 @@ def main() -> int:
     if ns.floor_recorder:
         floor_recorder(int(ns.floor_recorder[0]), int(ns.floor_recorder[1]))
         return 0
-    print(f"lockstep, 10 Hz control, 100 Hz physics, {ns.ticks} ticks; {os.cpu_count()} cores")
+    print(
+        f"lockstep, 10 Hz control, 100 Hz physics, {ns.ticks} ticks; {os.cpu_count()} cores; "
+        f"{ns.transport} transport"
+    )
     print(
         "ratio = system / floor (the target); wire = the floor with the system's messages; "
         "raw = the floor without the codec"

@@ -11,6 +11,16 @@ dial and both fail; the ``greater-zid`` gossip autoconnect strategy (only one si
 makes the mesh form reliably. Liveliness tokens are not relayed by peers either, so a process
 that sees another's token has a direct link to it: the token is the readiness signal.
 
+The transport is zenoh's default, batched one, and no publisher of a run is express: a message
+not marked express may wait for the link's other messages of the moment and go out in one write
+with them (a follower's tick and its peers' outputs; every output of a tick, to the recorder).
+That saves wake-ups, which are what the per-tick path costs on a small machine. Measured here
+(lockstep, 1000-2000 ticks, three or four runs each, ticks/s): 3 robots 471-592 against 456-509
+on the low-latency transport, 8 robots 177-212 against 149-170, 16 robots 90-117 against 76-88,
+32 robots 38-44 against 35-37; with express outputs the batched transport was no faster than the
+low-latency one. ``low_latency`` gives the low-latency transport, whose round trip of a message
+alone is the shorter (DESIGN.md).
+
 A short lease (``transport/link/tx/lease``, with ``keep_alive`` messages per lease) makes a
 frozen (SIGSTOP) process's token vanish in about 1 to 2 s instead of 10 s.
 """
@@ -46,7 +56,7 @@ class ZenohSettings:
     listen: tuple[str, ...] = ()  # endpoints; peer default: an ephemeral loopback port
     config: str | None = None  # path of a zenoh JSON5 config file (or ZENOH_CONFIG)
     multicast_scouting: bool = False
-    low_latency: bool = True  # transport/unicast/lowlatency, with qos off (DESIGN.md)
+    low_latency: bool = False  # transport/unicast/lowlatency, qos off; else batched (session.py)
     lease_ms: int = 2000  # [ms] transport/link/tx/lease: a silent peer is dropped after this
     keep_alive: int = 4  # keep-alive messages per lease
 
@@ -156,9 +166,10 @@ def _insert(cfg: zenoh.Config, key: str, value: object) -> None:
 def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
     """The zenoh.Config of ``settings``.
 
-    Without a config file: the project's defaults (multicast scouting off, low latency, short
-    lease, gossip with the greater-zid strategy, loopback listeners). With one: the file, over
-    which only the mode and any given endpoints are set.
+    Without a config file: the project's defaults (multicast scouting off, zenoh's batched
+    transport unless ``low_latency``, short lease, gossip with the greater-zid strategy,
+    loopback listeners). With one: the file, over which only the mode and any given endpoints
+    are set.
     """
     import zenoh
 
@@ -197,7 +208,9 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
 # thread to drive the runtime, and each send from a callback hands its worker over to a
 # blocking thread (the low-latency transport's block_in_place): several thread switches per
 # message. A client has a single link, so one thread loses no parallelism. Measured here
-# (1000 ticks of 8 robots, four runs each): 4.67-5.08 s against 5.44-6.16 s. Only for clients:
+# (1000 ticks of 8 robots, four runs each): 4.67-5.08 s against 5.44-6.16 s on the low-latency
+# transport; on the batched one, 1500 ticks of 16 robots at 93-106 ticks/s against 69-96 with
+# zenoh's default runtimes (three runs each). Only for clients:
 # a peer or a router has many links, and the router measured no gain from it.
 CLIENT_RUNTIME = (
     "(rx: (handover: app), acc: (handover: app), tx: (handover: app), "

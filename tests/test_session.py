@@ -56,9 +56,11 @@ def test_flags_default_to_peer_mode_on_loopback(monkeypatch: pytest.MonkeyPatch)
     assert json.loads(cfg.get_json("mode")) == "peer"
     assert json.loads(cfg.get_json("scouting/multicast/enabled")) is False
     assert json.loads(cfg.get_json("listen/endpoints")) == ["tcp/127.0.0.1:0"]
-    assert json.loads(cfg.get_json("transport/unicast/lowlatency")) is True
-    assert json.loads(cfg.get_json("transport/unicast/qos/enabled")) is False
+    assert json.loads(cfg.get_json("transport/unicast/lowlatency")) is False  # batched
     assert json.loads(cfg.get_json("transport/link/tx/lease")) == 2000
+    low = zenoh_config(ZenohSettings(low_latency=True))
+    assert json.loads(low.get_json("transport/unicast/lowlatency")) is True
+    assert json.loads(low.get_json("transport/unicast/qos/enabled")) is False
 
 
 def test_flags_are_applied(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -88,23 +90,28 @@ def test_a_scenarios_settings_are_the_base_and_flags_win(monkeypatch: pytest.Mon
     monkeypatch.delenv("ZENOH_CONFIG", raising=False)
     args = add_zenoh_args(argparse.ArgumentParser())
     base = ZenohSettings(
-        mode="client", connect=("tcp/10.0.0.9:7447",), low_latency=False, lease_ms=5000
+        mode="client", connect=("tcp/10.0.0.9:7447",), low_latency=True, lease_ms=5000
     )
     s = settings_from_args(args.parse_args([]), base)
     assert s == base
     cfg = zenoh_config(s)
-    assert json.loads(cfg.get_json("transport/unicast/lowlatency")) is False
+    assert json.loads(cfg.get_json("transport/unicast/lowlatency")) is True
     assert json.loads(cfg.get_json("transport/link/tx/lease")) == 5000
-    assert transport(s) == "batched" and transport(ZenohSettings()) == "low-latency"
+    assert transport(s) == "low-latency" and transport(ZenohSettings()) == "batched"
     s = settings_from_args(args.parse_args(["-m", "peer", "-e", "tcp/127.0.0.1:7500"]), base)
     assert (s.mode, s.connect) == ("peer", ("tcp/127.0.0.1:7500",))
-    assert (s.low_latency, s.lease_ms) == (False, 5000)  # no flag for them: the base's
+    assert (s.low_latency, s.lease_ms) == (True, 5000)  # no flag for them: the base's
 
 
 def test_a_config_file_decides_the_transport(tmp_path: Path) -> None:
     path = tmp_path / "z.json5"
     path.write_text('{mode: "client", connect: {endpoints: ["tcp/10.1.2.3:7447"]}}')
-    assert transport(ZenohSettings(mode="client", config=str(path))) == "batched"
+    assert transport(ZenohSettings(mode="client", config=str(path), low_latency=True)) == "batched"
+    path.write_text(
+        '{mode: "client", connect: {endpoints: ["tcp/10.1.2.3:7447"]},'
+        " transport: {unicast: {lowlatency: true, qos: {enabled: false}}}}"
+    )
+    assert transport(ZenohSettings(mode="client", config=str(path))) == "low-latency"
 
 
 def test_a_client_gets_the_one_thread_runtime_unless_zenoh_runtime_is_set() -> None:

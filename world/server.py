@@ -211,7 +211,8 @@ def main(cfg: ServerConfig, session) -> int:
     sub_alive = session.liveliness().declare_subscriber(
         keys.alive_all(run), direct(alive.on_sample), history=True
     )
-    pub_tick = session.declare_publisher(keys.clock(run), express=True, **lossless())
+    # not express, as no publisher of a run is (protocol.session): fewer writes, fewer wake-ups
+    pub_tick = session.declare_publisher(keys.clock(run), **lossless())
     pub_truth = session.declare_publisher(keys.world_truth(run), **lossless())
     pub_event = session.declare_publisher(keys.world_event(run), **lossless())
     pub_fault = session.declare_publisher(keys.fault_event(run), **lossless())
