@@ -14,10 +14,8 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import re
 import signal
-import sys
 import threading
 import time
 from collections import deque
@@ -36,7 +34,6 @@ CHANNEL_CAPACITY = 1 << 16  # samples zenoh may hold for the recorder between tw
 PROGRESS_PERIOD = 0.25  # [s wall] between two progress summaries for the launcher
 QUIET = 0.3  # [s wall] after the world's end, stop once nothing came for this long
 TRAIL = 200  # points kept per robot path in /scene (100 s at TRAIL_STEP)
-DRAIN_NICE = 19  # the nice value of the thread that writes the log (lower_thread_priority)
 _T_FIELD = re.compile(rb'"t":(-?[0-9][0-9.eE+-]*)')
 
 
@@ -287,30 +284,10 @@ class Derive:
             self.ended = True
 
 
-def lower_thread_priority(nice: int) -> int | None:
-    """Give the calling thread the CPU priority ``nice`` if that is lower than its own; the
-    thread's nice value then, or None where a thread has no priority of its own.
-
-    On Linux the nice value belongs to a thread, and a thread started later inherits its
-    creator's. So the recorder calls this from the thread that decodes and writes the log, once
-    its zenoh session runs: zenoh's threads, which read the socket into the subscriber's channel
-    and keep the link alive, keep their priority. No privilege is needed to lower a priority.
-    """
-    if sys.platform != "linux":  # elsewhere a priority is the whole process's
-        return None
-    tid = threading.get_native_id()
-    try:
-        now = os.getpriority(os.PRIO_PROCESS, tid)
-        if nice > now:
-            os.setpriority(os.PRIO_PROCESS, tid, nice)
-        return os.getpriority(os.PRIO_PROCESS, tid)
-    except OSError as e:
-        log.debug("recorder: priority left as it is: %s", e)
-        return None
-
-
 def main(cfg: RecorderConfig, session) -> int:
     """Record the run until the world ends it, SIGINT/SIGTERM, or idle_timeout."""
+    # The recorder runs at normal priority: a starved recorder does not read its socket, and
+    # the router's puts to it then wait (measured: nice 10 made 16 robots 40% slower).
     import zenoh
 
     from world.mcaplog import LogWriter
@@ -383,15 +360,7 @@ def main(cfg: RecorderConfig, session) -> int:
             log.warning("recorder: no hello from %s", sorted(robots - heard))
         written += record(early)
         token = session.liveliness().declare_token(keys.alive(run, "recorder", "recorder"))
-        # The log is not on the lockstep's path: the writing thread yields the CPU to the world
-        # and the agents and takes what zenoh's channel holds when they wait. zenoh's own threads
-        # keep reading the socket at normal priority, so the router's puts to the recorder do
-        # not wait (a whole recorder process at nice 10 made 16 robots 40 % slower). Measured
-        # here, ticks/s against the writer at nice 0 (three runs each, alternating): 3 robots
-        # 529-623 against 515-560, 8 robots 238-260 against 204-232, 16 robots 110-125 against
-        # 100-110; 32 robots 36-38 either way (two runs each).
-        nice = lower_thread_priority(DRAIN_NICE)
-        log.info("recorder: writing %s for run %s (writer at nice %s)", cfg.out, run, nice)
+        log.info("recorder: writing %s for run %s", cfg.out, run)
         # the launcher's progress line comes from here, not from every status of every tick
         pub_progress = session.declare_publisher(
             keys.progress(run), allowed_destination=zenoh.Locality.REMOTE
