@@ -91,6 +91,23 @@ def wedge_scenario(n: int, ticks: int) -> str:
     return "\n".join(lines) + "\n"
 
 
+def stamp(line: str) -> float:
+    """The wall time [s] of a process's log line (its logging timestamp, to the millisecond)."""
+    import datetime as dt
+
+    day, clock = line.split()[:2]
+    when = dt.datetime.strptime(f"{day} {clock}", "%Y-%m-%d %H:%M:%S,%f")
+    return when.timestamp()
+
+
+def recorder_lag(world_log: str, recorder_log: str) -> float | None:
+    """[s wall] from the world's last tick to the recorder's last message written (its 0.3 s
+    quiet wait after the world's end included): what the log still lagged behind the run."""
+    done = re.search(r"^.*done at t=.*$", world_log, re.M)
+    end = re.search(r"^.*messages recorded to.*$", recorder_log, re.M)
+    return stamp(end.group(0)) - stamp(done.group(0)) if done and end else None
+
+
 def peak_rss_mb(log_text: str) -> float | None:
     m = re.findall(r"peak_rss_mb=([0-9.]+)", log_text)
     return float(m[-1]) if m else None
@@ -113,9 +130,9 @@ def bench_system(n: int, ticks: int, tmp: Path) -> dict:
     if r.returncode != 0 or not m:
         return {"n": n, "error": (r.stderr or world_log)[-400:]}
     sim, wall = float(m.group(1)), float(m.group(2))
+    recorder_log = (out / "logs" / "recorder.log").read_text()
     rss = {"world": peak_rss_mb(world_log)}
-    rss["recorder"] = peak_rss_mb((out / "logs" / "recorder.log").read_text())
-    agents = [peak_rss_mb(p.read_text()) for p in (out / "logs").glob("*.log")]
+    rss["recorder"] = peak_rss_mb(recorder_log)
     agents = [
         peak_rss_mb((out / "logs" / f"{rid}.log").read_text())
         for rid in ["leader"] + [f"f{i}" for i in range(1, n)]
@@ -128,6 +145,7 @@ def bench_system(n: int, ticks: int, tmp: Path) -> dict:
         "sim_per_wall": sim / wall,
         "wall_loop_s": wall,
         "wall_total_s": total,
+        "recorder_lag_s": recorder_lag(world_log, recorder_log),
         "rss_mb": rss,
     }
 
@@ -440,12 +458,13 @@ def bench_floor(n: int, ticks: int, listen: dict[str, tuple[str, ...]] | None = 
 
 
 def format_row(label: str, row: tuple) -> str:
-    """One line of the table: (system ticks/s, sim s per wall s, floor, wire floor and raw floor
-    ticks/s, peak RSS of an agent, the world, the recorder and in all)."""
-    sys_t, sim, floor_t, wire_t, raw_t, agent, world, rec, total = row
+    """One line of the table: (system ticks/s, sim s per wall s, the recorder's lag [s], floor,
+    wire floor and raw floor ticks/s, peak RSS of an agent, the world, the recorder and in all)."""
+    sys_t, sim, lag, floor_t, wire_t, raw_t, agent, world, rec, total = row
     return (
-        f"{label:>3} {sys_t:>9.0f} {sim:>12.1f}x {floor_t:>14.0f} {sys_t / floor_t:>6.2f} "
-        f"{wire_t:>13.0f} {sys_t / wire_t:>9.2f} {wire_t / floor_t:>11.2f} {raw_t:>12.0f} "
+        f"{label:>3} {sys_t:>9.0f} {sim:>12.1f}x {lag:>8.2f} {floor_t:>14.0f} "
+        f"{sys_t / floor_t:>6.2f} {wire_t:>13.0f} {sys_t / wire_t:>9.2f} "
+        f"{wire_t / floor_t:>11.2f} {raw_t:>12.0f} "
         f"{agent:>9.1f} {world:>9.1f} {rec:>7.1f} {total:>9.1f}"
     )
 
@@ -497,10 +516,12 @@ def main() -> int:
     )
     print(
         "ratio = system / floor (the target); wire = the floor with the system's messages; "
-        "raw = the floor without the codec"
+        "raw = the floor without the codec; rec lag [s] = from the world's last tick to the "
+        "recorder's last write (its 0.3 s quiet wait included)"
     )
     hdr = (
-        f"{'N':>3} {'ticks/s':>9} {'sim s/wall s':>13} {'floor ticks/s':>14} {'ratio':>6} "
+        f"{'N':>3} {'ticks/s':>9} {'sim s/wall s':>13} {'rec lag':>8} {'floor ticks/s':>14} "
+        f"{'ratio':>6} "
         f"{'wire ticks/s':>13} {'sys/wire':>9} {'wire/floor':>11} {'raw ticks/s':>12} "
         f"{'agent MB':>9} {'world MB':>9} {'rec MB':>7} {'total MB':>9}"
     )
@@ -526,6 +547,7 @@ def main() -> int:
                     (
                         s["ticks_per_s"],
                         s["sim_per_wall"],
+                        nan if s["recorder_lag_s"] is None else s["recorder_lag_s"],
                         f.get("ticks_per_s", nan),
                         wf.get("ticks_per_s", nan),
                         raw.get("ticks_per_s", nan),
