@@ -7,6 +7,7 @@ import json
 import math
 import os
 import re
+import select
 import signal
 import subprocess
 import sys
@@ -148,27 +149,42 @@ def _children(pid: int) -> list[tuple[int, str]]:
     return out
 
 
-def _run_parts(launcher: subprocess.Popen, role: str) -> tuple[int, str]:
-    """The pid of the launcher's child whose command line holds ``role``, and the world's one
-    (where the run's router listens and the run's id)."""
-    target = world_cmd = None
-    deadline = time.monotonic() + 20
-    while (target is None or world_cmd is None) and time.monotonic() < deadline:
-        for pid, cmd in _children(launcher.pid):
-            if role in cmd:
-                target = pid
-            if " world " in cmd:
-                world_cmd = cmd
-        time.sleep(0.05)  # a process to appear: nothing to wait on but /proc
-    assert target is not None and world_cmd is not None, f"the launcher never started {role}"
-    return target, world_cmd
+def _pid_of(launcher: subprocess.Popen, role: str) -> int:
+    """The pid of the launcher's child whose command line holds ``role`` (running by now)."""
+    pids = [pid for pid, cmd in _children(launcher.pid) if role in cmd]
+    assert len(pids) == 1, f"{role}: {pids}"
+    return pids[0]
 
 
-def _router_of(world_cmd: str) -> tuple[ZenohSettings, str]:
-    """Client settings for the run's router, and the run's id, from the world's command line."""
-    port = re.search(r"--listen tcp/127\.0\.0\.1:(\d+)", world_cmd).group(1)
-    run = re.search(r"--run-id (\S+)", world_cmd).group(1)
-    return ZenohSettings(mode="client", connect=(f"tcp/127.0.0.1:{port}",)), run
+def _run_of(launcher: subprocess.Popen, timeout: float = 30.0) -> tuple[ZenohSettings, str]:
+    """Client settings for the run's router, and the run's id, from the launcher's line that
+    says where the router listens.
+
+    Read byte by byte from its unbuffered stderr, waiting on the pipe with a bound: nothing
+    after that line is read ahead, so ``communicate`` still gets all the rest.
+    """
+    deadline = time.monotonic() + timeout
+    line = b""
+    while True:
+        remaining = deadline - time.monotonic()
+        assert remaining > 0, "the launcher never said where the router listens"
+        if not select.select([launcher.stderr], [], [], remaining)[0]:
+            continue
+        c = launcher.stderr.read(1)
+        assert c, "the launcher ended before it said where the router listens"
+        if c != b"\n":
+            line += c
+            continue
+        m = re.search(rb"run (\S+): router listening on (tcp/\S+)$", line)
+        if m:
+            return ZenohSettings(mode="client", connect=(m.group(2).decode(),)), m.group(1).decode()
+        line = b""
+
+
+def _outputs(launcher: subprocess.Popen, timeout: float) -> tuple[str, str]:
+    """The launcher's stdout and the rest of its stderr, once it ended."""
+    out, err = launcher.communicate(timeout=timeout)
+    return out.decode(), err.decode()
 
 
 def _wait_progress(session, run: str, t_min: float, timeout: float = 60.0) -> float:
@@ -193,25 +209,25 @@ def _wait_progress(session, run: str, t_min: float, timeout: float = 60.0) -> fl
 
 def _launch_paper_at_25x(out: Path) -> subprocess.Popen:
     """``formation run paper-triangle`` paced at 25x real time (8 s of wall time), in the
-    background: time to act on its processes mid-run."""
+    background: time to act on its processes mid-run. Its pipes are unbuffered bytes
+    (:func:`_run_of`, :func:`_outputs`)."""
     return subprocess.Popen(
         [*CLI, "run", "paper-triangle", "--out", str(out), "--realtime", "25", "--quiet"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
-        text=True,
+        bufsize=0,
     )
 
 
 def test_killed_robot_does_not_hang_the_world_and_is_reported(tmp_path: Path) -> None:
     out = tmp_path / "kill"
     p = _launch_paper_at_25x(out)
-    victim, world_cmd = _run_parts(p, "--robot f2")
-    settings, run = _router_of(world_cmd)
+    settings, run = _run_of(p)
     # kill the robot mid-run: once the recorder's progress says 40 s of simulated time
     with open_session(settings) as s:
         assert _wait_progress(s, run, 40.0) < 190.0
-    os.kill(victim, signal.SIGKILL)
-    stdout, stderr = p.communicate(timeout=60)
+    os.kill(_pid_of(p, "--robot f2"), signal.SIGKILL)
+    stdout, stderr = _outputs(p, 60)
     assert p.returncode == 1
     assert "robot f2 died" in stderr
     log = read_log(str(out / "run.mcap"))
@@ -310,8 +326,7 @@ def test_a_frozen_recorder_pauses_the_run_and_the_gap_is_reported(tmp_path: Path
 
     out = tmp_path / "freeze"
     p = _launch_paper_at_25x(out)
-    recorder, world_cmd = _run_parts(p, " recorder ")
-    settings, run = _router_of(world_cmd)
+    settings, run = _run_of(p)
     gone = threading.Event()
     ticks = threading.Condition()
     newest = [-1]  # the newest tick the world published
@@ -333,6 +348,7 @@ def test_a_frozen_recorder_pauses_the_run_and_the_gap_is_reported(tmp_path: Path
             s.liveliness().declare_subscriber(keys.alive(run, "recorder", "recorder"), on_token),
         ]
         assert _wait_progress(s, run, 40.0) < 150.0
+        recorder = _pid_of(p, " recorder ")
         os.kill(recorder, signal.SIGSTOP)
         assert gone.wait(15.0), "the frozen recorder's token never went"
         with ticks:  # frozen on: would the world go on without it? (38 ticks at 25x if so)
@@ -342,7 +358,7 @@ def test_a_frozen_recorder_pauses_the_run_and_the_gap_is_reported(tmp_path: Path
         for sub in subs:
             sub.undeclare()
     assert not ran_on, f"ticks {k_gone + 2}-{newest[0]} went out with the recorder gone"
-    stdout, stderr = p.communicate(timeout=90)
+    stdout, stderr = _outputs(p, 90)
     assert p.returncode == 1, stdout + stderr
     assert "the log is missing" in stderr and "recorder" in stderr
     summary = json.loads((out / "summary.json").read_text())

@@ -164,6 +164,8 @@ def launch(sc, ns) -> int:
             file=sys.stderr,
         )
         return 1
+    # where to attach to the run (a subscriber, a viewer): the world's session is its router
+    log.info("run %s: router listening on tcp/127.0.0.1:%d", run, port)
     for name, c in children.items():
         if name != "world":
             c.start(env)
