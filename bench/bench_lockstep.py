@@ -28,6 +28,7 @@ no publisher express, as in the system (protocol/session.py).
 from __future__ import annotations
 
 import argparse
+import datetime as dt
 import json
 import os
 import re
@@ -46,7 +47,7 @@ from world.launcher import free_port  # noqa: E402
 
 PY = sys.executable
 TRANSPORTS = ("batched", "low-latency")
-LOW_LATENCY = False  # the zenoh transport of every part (--transport); set in main()
+LOW_LATENCY = False  # the zenoh transport of every part is the low-latency one; set in main()
 
 
 def wedge_scenario(n: int, ticks: int) -> str:
@@ -93,8 +94,6 @@ def wedge_scenario(n: int, ticks: int) -> str:
 
 def stamp(line: str) -> float:
     """The wall time [s] of a process's log line (its logging timestamp, to the millisecond)."""
-    import datetime as dt
-
     day, clock = line.split()[:2]
     when = dt.datetime.strptime(f"{day} {clock}", "%Y-%m-%d %H:%M:%S,%f")
     return when.timestamp()
@@ -287,7 +286,7 @@ def collect(world: subprocess.Popen, procs: list[subprocess.Popen]) -> dict:
 
 def part(*argv: str) -> list[str]:
     """The command line of a floor's process: this script, in this run's transport."""
-    transport = TRANSPORTS[LOW_LATENCY]
+    transport = "low-latency" if LOW_LATENCY else "batched"
     return [PY, str(Path(__file__).resolve()), *argv, "--transport", transport]
 
 

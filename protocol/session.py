@@ -207,11 +207,11 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
 # application thread. By default a message that arrives on one of two rx workers wakes another
 # thread to drive the runtime, and each send from a callback hands its worker over to a
 # blocking thread (the low-latency transport's block_in_place): several thread switches per
-# message. A client has a single link, so one thread loses no parallelism. Measured here
-# (1000 ticks of 8 robots, four runs each): 4.67-5.08 s against 5.44-6.16 s on the low-latency
-# transport; on the batched one, 1500 ticks of 16 robots at 93-106 ticks/s against 69-96 with
-# zenoh's default runtimes (three runs each). Only for clients:
-# a peer or a router has many links, and the router measured no gain from it.
+# message. A client has a single link, so one thread loses no parallelism. Measured here: on
+# the low-latency transport, 1000 ticks of 8 robots in 4.67-5.08 s against 5.44-6.16 s (four
+# runs each); on the batched one, 1500 ticks of 16 robots at 93-106 ticks/s against 69-96 with
+# zenoh's default runtimes (three runs each). Only for clients: a peer or a router has many
+# links, and the router measured no gain from it (on either transport).
 CLIENT_RUNTIME = (
     "(rx: (handover: app), acc: (handover: app), tx: (handover: app), "
     "net: (handover: app), app: (worker_threads: 1))"
