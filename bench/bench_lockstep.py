@@ -43,7 +43,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from world.launcher import free_port  # noqa: E402
+from formation.run import free_port  # noqa: E402
 
 PY = sys.executable
 TRANSPORTS = ("batched", "low-latency")
@@ -118,7 +118,7 @@ def bench_system(n: int, ticks: int, tmp: Path) -> dict:
     out = tmp / f"run-{n}"
     t0 = time.monotonic()
     r = subprocess.run(
-        [PY, "-m", "world.cli", "run", str(sc), "--out", str(out), "--quiet"],
+        [PY, "-m", "formation.cli", "run", str(sc), "--out", str(out), "--quiet"],
         capture_output=True,
         text=True,
         cwd=ROOT,
@@ -565,7 +565,7 @@ def main() -> int:
             t0 = time.monotonic()
             out = Path(td) / "paper"
             r = subprocess.run(
-                [PY, "-m", "world.cli", "run", "paper-triangle", "--out", str(out), "--quiet"],
+                [PY, "-m", "formation.cli", "run", "paper-triangle", "--out", str(out), "--quiet"],
                 capture_output=True,
                 text=True,
                 cwd=ROOT,

@@ -1,1 +1,5 @@
-"""What crosses the wire: key expressions, messages and codec, zenoh sessions, fault models."""
+"""What crosses the wire: key expressions, messages and codec, an agent's bundle, zenoh sessions,
+fault models.
+
+Imports nothing of ``agents``, ``world`` or ``formation``.
+"""

@@ -20,8 +20,8 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from formation import deploy
 from tests.test_router import RouterProcess, free_port
-from world import deploy
 
 REPO = Path(__file__).resolve().parents[1]
 DOCKER = REPO / "docker"
@@ -214,7 +214,7 @@ def test_static_zenoh_configs_load_with_multicast_scouting_off(name: str) -> Non
 
 @needs_compose
 def test_every_formation_command_the_compose_file_uses_exists(resolved: dict) -> None:
-    from world import cli
+    from formation import cli
 
     parser = cli.build_parser()
     sub = next(a for a in parser._actions if a.dest == "command")
@@ -233,7 +233,7 @@ def test_formation_router_passes_its_flags_through_the_cli() -> None:
     """`formation router --listen E` (the compose file's router command) reaches the router."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "world.cli", "router", "--listen", endpoint],
+        [sys.executable, "-m", "formation.cli", "router", "--listen", endpoint],
         cwd=REPO,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,

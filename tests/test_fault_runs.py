@@ -9,12 +9,12 @@ from pathlib import Path
 
 import pytest
 
+from formation.metrics import summarize
 from world.mcaplog import read_log
-from world.metrics import summarize
 
 pytestmark = pytest.mark.multiprocess
 
-CLI = [sys.executable, "-m", "world.cli"]
+CLI = [sys.executable, "-m", "formation.cli"]
 BAND = 0.5  # [m] paper-triangle's e_2
 
 

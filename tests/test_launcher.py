@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from types import SimpleNamespace
 
-from world.launcher import STALLED, Child, _recorder_gone
+from formation.run import STALLED, Child, _recorder_gone
 
 
 def child(name: str, returncode: int | None = None) -> Child:

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from formation import metrics
 from tests.test_mcaplog import CONTACTS, HANDOVER, Synthetic, write_synthetic_run
-from world import metrics
 from world.mcaplog import LogWriter, RunLog, read_log
 
 

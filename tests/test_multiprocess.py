@@ -19,15 +19,15 @@ import pytest
 
 from agents.core import Pose, Slot, Twist
 from agents.geometry import formation_error
+from formation.metrics import summarize
+from formation.run import free_port
 from protocol import bundle, keys, messages
 from protocol.session import ZenohSettings, open_session
-from world.launcher import free_port
 from world.mcaplog import read_log
-from world.metrics import summarize
 
 pytestmark = pytest.mark.multiprocess
 
-CLI = [sys.executable, "-m", "world.cli"]
+CLI = [sys.executable, "-m", "formation.cli"]
 
 
 def run_cli(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:

@@ -3,7 +3,7 @@
 The fixture makes a router namespace holding a bridge (10.231.0.1/24) and one namespace per
 host, each joined to the bridge by a veth pair, with its own address 10.231.0.<n>/24 and no
 other route. These namespaces and addresses exist only inside this test; nothing else is
-addressed. The router (world.router with the deployment's secured config) runs in the router
+addressed. The router (formation.router with the deployment's secured config) runs in the router
 namespace; every other process runs in its own host namespace and reaches the others only
 through the router. The test skips where namespaces cannot be made (not root, no ``ip``,
 EPERM in a container without CAP_SYS_ADMIN).
@@ -23,9 +23,9 @@ from pathlib import Path
 
 import pytest
 
+from formation import deploy
 from protocol import keys
 from tests.test_router import REPO, START_TIMEOUT, STOP_TIMEOUT, wait_for
-from world import deploy
 
 SUBNET = "10.231.0"  # private /24 that exists only inside the test's namespaces
 ROUTER_ADDR = f"{SUBNET}.1"
@@ -132,7 +132,7 @@ def _spawn(hosts: Hosts, host: str, *args: str, log: Path) -> subprocess.Popen:
 def _start_router(hosts: Hosts, dep: deploy.Deployment, tmp_path: Path) -> subprocess.Popen:
     """The secured router in the router namespace, once it listens."""
     log = tmp_path / "router.log"
-    proc = _spawn(hosts, "router", "-m", "world.router", "--config", str(dep.router), log=log)
+    proc = _spawn(hosts, "router", "-m", "formation.router", "--config", str(dep.router), log=log)
 
     def listening() -> bool:
         return "listening on" in log.read_text() or proc.poll() is not None
@@ -227,15 +227,15 @@ def _logs(tmp_path: Path) -> str:
 @pytest.mark.parametrize("hosts", [PAPER_HOSTS], indirect=True)
 def test_paper_formation_converges_through_the_router(hosts: Hosts, tmp_path: Path) -> None:
     """The whole runtime, one namespace per process, secured router: the formation converges."""
+    from formation.metrics import summarize
     from world.mcaplog import read_log
-    from world.metrics import summarize
 
     robots, leader = deploy.scenario_robots("paper-triangle")
     assert sorted(robots) == sorted(["leader", "f1", "f2"])
     dep = _deployment(tmp_path, tuple(robots), leader)
     mcap = tmp_path / "run.mcap"
     common = ["--run-id", RUN, "--mode", "client", "--connect", f"tcp/{ROUTER_ADDR}:{PORT}"]
-    cli = ["-m", "world.cli"]
+    cli = ["-m", "formation.cli"]
     procs = [_start_router(hosts, dep, tmp_path)]
     try:
         children = {

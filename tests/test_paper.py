@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from world import paper
+from formation import paper
 from world.scenario import load_scenario
 
 CLAIM_IDS = [
@@ -184,8 +184,8 @@ def test_quick_paper_writes_every_claim_with_a_verdict(quick_run) -> None:
 @pytest.mark.multiprocess
 def test_quick_paper_values_come_from_the_logs(quick_run) -> None:
     """The table's figures agree with the run's own summary and with e(F) recomputed from
-    /world/poses alone (world.metrics.recompute_error)."""
-    from world import metrics
+    /world/poses alone (formation.metrics.recompute_error)."""
+    from formation import metrics
     from world.mcaplog import read_log
 
     rc, out = quick_run

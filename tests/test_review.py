@@ -6,8 +6,9 @@ from pathlib import Path
 
 import pytest
 
+from formation import metrics, review
 from tests.test_mcaplog import HANDOVER, SLOTS, Synthetic, write_synthetic_run
-from world import metrics, review
+from world import mcaplog
 from world.mcaplog import read_log
 
 
@@ -169,7 +170,7 @@ def test_foxglove_layout_refers_to_recorded_channels():
     import json
 
     layout = json.loads(
-        (Path(review.__file__).parent / "foxglove" / "formation-layout.json").read_text()
+        (Path(mcaplog.__file__).parent / "foxglove" / "formation-layout.json").read_text()
     )
     panels = layout["configById"]
 

@@ -1,4 +1,4 @@
-"""The router from the wheel (world.router): config, routing between clients, clean stop.
+"""The router from the wheel (formation.router): config, routing between clients, clean stop.
 
 The helpers at the top are shared by the other deployment tests (security, namespaces).
 """
@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from world import router
+from formation import router
 
 REPO = Path(__file__).resolve().parents[1]
 START_TIMEOUT = 20.0  # [s] a router process is up well within this on a loaded 2-core machine
@@ -85,7 +85,7 @@ def delivered(publisher: zenoh.Session, subscriber: zenoh.Session, key: str) -> 
 
 @contextmanager
 def router_thread(config: zenoh.Config) -> Iterator[zenoh.Session]:
-    """Run :func:`world.router.serve` in a thread; yield its session once it is open."""
+    """Run :func:`formation.router.serve` in a thread; yield its session once it is open."""
     stop = threading.Event()
     ready: list[zenoh.Session] = []
     is_ready = threading.Event()
@@ -113,7 +113,7 @@ def router_thread(config: zenoh.Config) -> Iterator[zenoh.Session]:
 
 
 class RouterProcess:
-    """``formation router ARGS`` as a child process (python -m world.router); its stderr lines
+    """``formation router ARGS`` as a child process (python -m formation.router); its stderr lines
     are collected as they come."""
 
     def __init__(self, proc: subprocess.Popen) -> None:
@@ -150,7 +150,7 @@ class RouterProcess:
 def router_process(*args: str, env: dict[str, str] | None = None) -> Iterator[RouterProcess]:
     """Start ``formation router ARGS``; wait until it listens; kill it at exit if still up."""
     proc = subprocess.Popen(
-        [sys.executable, "-m", "world.router", *args],
+        [sys.executable, "-m", "formation.router", *args],
         cwd=REPO,
         env={**os.environ, **(env or {})},
         stdout=subprocess.DEVNULL,

@@ -1,7 +1,7 @@
-"""Authentication, access control and mutual TLS of a generated deployment (world.deploy).
+"""Authentication, access control and mutual TLS of a generated deployment (formation.deploy).
 
-Every test runs a real router (world.router.serve, in a thread) with the router config that
-world.deploy writes, and real client sessions on loopback with the client configs it writes.
+Every test runs a real router (formation.router.serve, in a thread) with the router config that
+formation.deploy writes, and real client sessions on loopback with the client configs it writes.
 An ACL denial is silent to the publisher, so a denied put is shown by a subscriber that is
 allowed to receive it and never does, while it does receive an allowed put sent after it on
 the same session (zenoh keeps a session's messages of one priority in order).
@@ -22,6 +22,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from formation import deploy, router
 from protocol import keys
 from tests.test_router import (
     REPO,
@@ -31,7 +32,6 @@ from tests.test_router import (
     router_thread,
     wait_for,
 )
-from world import deploy, router
 
 RUN = "sec"
 ROBOTS = ("leader", "f1", "f2")

@@ -138,7 +138,7 @@ def test_a_client_gets_the_one_thread_runtime_unless_zenoh_runtime_is_set() -> N
 )
 def test_a_process_with_bad_zenoh_flags_fails_with_one_line(flags: list, reason: str) -> None:
     r = subprocess.run(
-        [sys.executable, "-m", "world.cli", "agent", "paper-triangle", "--robot", "f1"]
+        [sys.executable, "-m", "formation.cli", "agent", "paper-triangle", "--robot", "f1"]
         + ["--run-id", "x", *flags],
         capture_output=True,
         text=True,

@@ -3,7 +3,7 @@
 A zenoh session opened in router mode routes between client sessions exactly as the ``zenohd``
 binary does (the wheel embeds the same Rust runtime), so a deployment needs no extra binary.
 It takes the router's JSON5 config (``--config`` or ``ZENOH_CONFIG``), e.g. the one that
-:mod:`world.deploy` generates with authentication and access control; ``--listen`` overrides
+:mod:`formation.deploy` generates with authentication and access control; ``--listen`` overrides
 the config's endpoints. Multicast scouting is always off: every process connects to the router
 by its address. Sessions that come and go are logged; SIGINT or SIGTERM closes the router.
 """

@@ -93,7 +93,7 @@ def run_cell(
     scenario: str, cell: Cell, out: Path, duration: float | None, reuse: bool = False
 ) -> dict:
     d = out / "runs" / cell.name()
-    args = [sys.executable, "-m", "world.cli", "run", scenario, "--out", str(d), "--quiet"]
+    args = [sys.executable, "-m", "formation.cli", "run", scenario, "--out", str(d), "--quiet"]
     args += ["--seed", str(cell.seed), "--latency", str(cell.latency), "--loss", str(cell.loss)]
     args += ["--jitter", str(cell.jitter)]
     if cell.burst:

@@ -23,6 +23,7 @@ import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from formation.overrides import override_argv
 from protocol import keys, messages
 from protocol.session import direct
 
@@ -104,8 +105,6 @@ class Progress:
 
 def launch(sc, ns) -> int:
     """Run scenario ``sc`` as separate processes; 0 when the run completed and was recorded."""
-    from world.cli import override_argv
-
     seed = sc.seed
     out = Path(ns.out or f"runs/{sc.name}-{seed}")
     out.mkdir(parents=True, exist_ok=True)
@@ -122,7 +121,7 @@ def launch(sc, ns) -> int:
     connect = ["--mode", MODE_OTHERS, "--connect", f"tcp/127.0.0.1:{port}"]
     scen_arg = sc.source[len("builtin:") :] if sc.source.startswith("builtin:") else sc.source
     common = [scen_arg, "--run-id", run, *override_argv(ns)]
-    base = [sys.executable, "-m", "world.cli"]
+    base = [sys.executable, "-m", "formation.cli"]
     env = dict(os.environ)
     env.setdefault("PYTHONUNBUFFERED", "1")
     env.pop("ZENOH_CONFIG", None)  # the launcher's loopback settings are explicit
@@ -238,7 +237,7 @@ def launch(sc, ns) -> int:
     summary = _summarize(mcap_path, sc, wall, deaths, reason)
     if reason is None and summary is not None and summary.ticks_missing:
         # the run went on, but its record did not: the log is the run's result
-        from world.metrics import gaps_text
+        from formation.metrics import gaps_text
 
         reason = (
             f"the log is missing {gaps_text(summary)}: the recorder lost its link to the run; "
@@ -394,8 +393,8 @@ def _summarize(mcap_path: Path, sc, wall: float, deaths: list[str], reason: str 
     if not mcap_path.exists():
         log.error("no log was written (%s)", mcap_path)
         return None
+    from formation.metrics import summarize
     from world.mcaplog import read_log
-    from world.metrics import summarize
 
     try:
         return summarize(read_log(str(mcap_path)), band=sc.control.e_2)

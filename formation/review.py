@@ -25,7 +25,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from world import metrics
+from formation import metrics
 from world.mcaplog import SCENE_CHANNEL, RunLog, read_log
 
 log = logging.getLogger(__name__)

@@ -1,0 +1,66 @@
+"""``formation paper``: the paper's Sec. 4 experiments through the real system, claim by claim.
+
+``plan`` (which runs, their scenario files, running them) -> ``measure`` (one run's log) ->
+``claims`` (each claim judged) -> ``report`` (tables, JSON, figures); ``command`` is the CLI.
+Imports ``formation.review``, ``world`` and ``agents``.
+"""
+
+from formation.paper.claims import build_claims, first_hold
+from formation.paper.command import main, parser
+from formation.paper.measure import (
+    check_run,
+    first_regulation,
+    handovers,
+    leader_arrival,
+    mode_switches,
+    passage_span,
+    settling_time,
+    window_mean,
+)
+from formation.paper.plan import (
+    AGREES,
+    CONSTANT_GAINS,
+    DIFFERS,
+    LAWS,
+    NARROW,
+    NOT_MEASURED,
+    QUICK_DURATION,
+    TRIANGLE,
+    Experiment,
+    VariantError,
+    builtin_text,
+    experiments,
+    set_table,
+    variant_text,
+    write_variants,
+)
+
+__all__ = [
+    "AGREES",
+    "CONSTANT_GAINS",
+    "DIFFERS",
+    "LAWS",
+    "NARROW",
+    "NOT_MEASURED",
+    "QUICK_DURATION",
+    "TRIANGLE",
+    "Experiment",
+    "VariantError",
+    "build_claims",
+    "builtin_text",
+    "check_run",
+    "experiments",
+    "first_hold",
+    "first_regulation",
+    "handovers",
+    "leader_arrival",
+    "main",
+    "mode_switches",
+    "parser",
+    "passage_span",
+    "set_table",
+    "settling_time",
+    "variant_text",
+    "window_mean",
+    "write_variants",
+]

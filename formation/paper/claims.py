@@ -1,0 +1,586 @@
+"""The claims of the paper's Sec. 4 and the baselines' rows: how each is judged from the
+measured runs (definitions: docs/paper-comparison.md)."""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+from formation.paper.measure import (
+    Measured,
+    abs_error,
+    first_regulation,
+    handovers,
+    mode_switches,
+    settling_time,
+    window_mean,
+)
+from formation.paper.plan import (
+    AGREES,
+    DIFFERS,
+    FAULT_TEXT,
+    LAWS,
+    NARROW,
+    NOT_MEASURED,
+    REG_HOLD,
+    REG_TOL,
+    STEADY_WINDOW,
+    TRIANGLE,
+    WIDE,
+    baseline_name,
+)
+
+log = logging.getLogger("formation.paper")
+
+
+# The claims of Sec. 4 and the baselines' rows.
+
+
+@dataclass(slots=True)
+class Row:
+    """One claim of the paper beside what was measured."""
+
+    id: str
+    claim: str
+    paper: str
+    measured: str
+    verdict: str  # AGREES, DIFFERS or NOT_MEASURED (a run failed or was too short)
+    criterion: str
+    runs: list[str]
+    values: dict[str, float | int | str | None] = field(default_factory=dict)
+
+
+def _s(v: float | None, unit: str = " s", digits: int = 0) -> str:
+    if v is None or not math.isfinite(v):
+        return "never"
+    return f"{v:.{digits}f}{unit}"
+
+
+def _m(v: float | None, digits: int = 2) -> str:
+    return "-" if v is None or not math.isfinite(v) else f"{v:.{digits}f} m"
+
+
+def _verdict(ok: bool) -> str:
+    return AGREES if ok else DIFFERS
+
+
+def _missing(row: Row, why: str) -> Row:
+    row.measured = why
+    row.verdict = NOT_MEASURED
+    return row
+
+
+def _within(v: float | None, target: float, tol: float) -> bool:
+    return v is not None and math.isfinite(v) and abs(v - target) <= tol
+
+
+def _need(ms: Mapping[str, Measured | None], *names: str) -> str | None:
+    bad = [n for n in names if ms.get(n) is None]
+    return f"run failed: {', '.join(bad)}" if bad else None
+
+
+def first_hold(
+    t: Sequence[float], err: Sequence[float], bound: float, hold: float, t_end: float
+) -> float | None:
+    """First sample time [s] from which ``err <= bound`` holds for at least ``hold`` [s]
+    (at every sample up to ``t_end``, if that comes first); None if never."""
+    start = None
+    for ti, e in zip(t, err, strict=True):
+        if ti > t_end + 1e-9:
+            break
+        if e <= bound:
+            if start is None:
+                start = ti
+            if ti - start >= hold - 1e-9:
+                return start
+        else:
+            start = None
+    return start if start is not None and t_end - start < hold else None
+
+
+def _reg_time(m: Measured, f: str, what: str) -> float | None:
+    """Regulated: |x - x_q| <= REG_TOL for at least REG_HOLD (or until the leader arrives)."""
+    x, xq = (m.d[f], m.d_q[f]) if what == "d" else (m.l[f], m.l_q[f])
+    return first_hold(m.t, abs_error(x, xq), REG_TOL, REG_HOLD, m.t_eval)
+
+
+def _reg_final(m: Measured, f: str, what: str) -> float | None:
+    """|x - x_q| <= REG_TOL from then on until the leader arrives."""
+    x, xq = (m.d[f], m.d_q[f]) if what == "d" else (m.l[f], m.l_q[f])
+    return settling_time(m.t, abs_error(x, xq), REG_TOL, m.t_eval)
+
+
+def _diff_text(delta: float | None, pos: str, neg: str) -> str:
+    if delta is None:
+        return "-"
+    return f"{_s(delta)} {pos}" if delta >= 0 else f"{_s(-delta)} {neg}"
+
+
+def claims_gains(ms: Mapping[str, Measured | None]) -> list[Row]:
+    """Figs 4-5: d_i regulated earlier with variable than with constant gains (rows 1a-1c)."""
+    v, c = "triangle-variable", "triangle-constant"
+    reg = f"|d_i - d_iq| <= {REG_TOL:g} m for >= {REG_HOLD:g} s (or until the leader arrives)"
+    rows = [
+        Row(
+            "1a",
+            "d_1 regulated with variable gains k_1 = 0.2e^{-0.8e(d)}, k_2 = 0.6e^{0.7e(d)}",
+            "~48 s",
+            "",
+            "",
+            f"regulated: {reg}; agrees if within 48 +/- 12 s",
+            [v],
+        ),
+        Row(
+            "1b",
+            "constant gains k_1 = 0.02, k_2 = 0.6 regulate d_1 later",
+            "~16 s later",
+            "",
+            "",
+            "delay = t_reg(constant) - t_reg(variable); agrees if within 16 +/- 8 s",
+            [v, c],
+        ),
+        Row(
+            "1c",
+            "the same for d_2 ('almost the same')",
+            "~16 s later",
+            "",
+            "",
+            "as 1b for d_2; agrees if within 16 +/- 8 s",
+            [v, c],
+        ),
+    ]
+    mv, mc = ms.get(v), ms.get(c)
+    if mv is None:
+        _missing(rows[0], f"run failed: {v}")
+    else:
+        t1v = _reg_time(mv, mv.followers[0], "d")
+        rows[0].measured = f"{_s(t1v)}"
+        rows[0].verdict = _verdict(_within(t1v, 48.0, 12.0))
+        rows[0].values = {
+            "t_reg_variable": t1v,
+            "t_final_variable": _reg_final(mv, mv.followers[0], "d"),
+        }
+    why = _need(ms, v, c)
+    if why:
+        return [rows[0], *(_missing(r, why) for r in rows[1:])]
+    for row, f in ((rows[1], mv.followers[0]), (rows[2], mv.followers[1])):
+        tv, tc = _reg_time(mv, f, "d"), _reg_time(mc, f, "d")
+        delay = tc - tv if tv is not None and tc is not None else None
+        row.measured = (
+            _diff_text(delay, "later", "earlier") + f" (variable {_s(tv)}, constant {_s(tc)})"
+        )
+        row.verdict = _verdict(_within(delay, 16.0, 8.0))
+        row.values = {
+            "t_reg_variable": tv,
+            "t_reg_constant": tc,
+            "delay": delay,
+            "t_final_variable": _reg_final(mv, f, "d"),
+            "t_final_constant": _reg_final(mc, f, "d"),
+        }
+    return rows
+
+
+def claims_decline(ms: Mapping[str, Measured | None]) -> list[Row]:
+    """Sec. 4 on Figs 4-5: the offset errors decline by ~3 m and ~7 m (rows 2a-2b)."""
+    v = "triangle-variable"
+    rows = []
+    for i, target in ((1, 3.0), (2, 7.0)):
+        rows.append(
+            Row(
+                f"2{'ab'[i - 1]}",
+                f"offset error e(d_{i}) declines by (variable gains)",
+                f"~{target:g} m",
+                "",
+                "",
+                f"e(d_{i}) at the first sample minus its mean over the last "
+                f"{STEADY_WINDOW:g} s before the leader arrives; agrees if within +/- 25 %",
+                [v],
+            )
+        )
+    why = _need(ms, v)
+    if why:
+        return [_missing(r, why) for r in rows]
+    m = ms[v]
+    for row, f, target in ((rows[0], m.followers[0], 3.0), (rows[1], m.followers[1], 7.0)):
+        e = abs_error(m.d[f], m.d_q[f])
+        e0 = next((x for x in e if math.isfinite(x)), None)
+        e1 = window_mean(m.t, e, m.t_eval - STEADY_WINDOW, m.t_eval)
+        decline = e0 - e1 if e0 is not None and e1 is not None else None
+        row.measured = f"{_m(decline)} ({_m(e0)} -> {_m(e1)})"
+        row.verdict = _verdict(_within(decline, target, 0.25 * target))
+        row.values = {"e_start": e0, "e_steady": e1, "decline": decline}
+    return rows
+
+
+def claims_ratio(ms: Mapping[str, Measured | None]) -> list[Row]:
+    """Figs 6-7: spacing regulated ~30 s faster with r_1 : r_2 = 1 : 3 than 8 : 1 (3a-3b)."""
+    fast, slow = "triangle-r1to3", "triangle-r8to1"
+    rows = [
+        Row(
+            f"3{'ab'[i - 1]}",
+            f"spacing l_{i} regulated sooner with r_1 : r_2 = 1 : 3 than 8 : 1",
+            "~30 s sooner",
+            "",
+            "",
+            f"regulated: |l_{i} - l_q| <= {REG_TOL:g} m for >= {REG_HOLD:g} s (or until the "
+            "leader arrives); "
+            "gain = t_reg(8:1) - t_reg(1:3); agrees if within 30 +/- 15 s",
+            [fast, slow],
+        )
+        for i in (1, 2)
+    ]
+    why = _need(ms, fast, slow)
+    if why:
+        return [_missing(r, why) for r in rows]
+    mf, msl = ms[fast], ms[slow]
+    for row, f in zip(rows, mf.followers[:2], strict=True):
+        tf, tsl = _reg_time(mf, f, "l"), _reg_time(msl, f, "l")
+        gain = tsl - tf if tf is not None and tsl is not None else None
+        row.measured = _diff_text(gain, "sooner", "later") + f" (1:3 {_s(tf)}, 8:1 {_s(tsl)})"
+        row.verdict = _verdict(_within(gain, 30.0, 15.0))
+        row.values = {
+            "t_reg_1to3": tf,
+            "t_reg_8to1": tsl,
+            "gain": gain,
+            "t_final_1to3": _reg_final(mf, f, "l"),
+            "t_final_8to1": _reg_final(msl, f, "l"),
+        }
+    return rows
+
+
+def claims_modes(ms: Mapping[str, Measured | None]) -> list[Row]:
+    """Figs 6-7 and 10: OTR acts first, then hands over to SDR at ~30-40 s (4a-4c)."""
+    v = "triangle-variable"
+    crit = "first OTR -> SDR switch of every follower; agrees if within [25, 45] s"
+    rows = [
+        Row(
+            "4a",
+            "OTR acts first (triangle)",
+            "OTR first",
+            "",
+            "",
+            "the first of OTR/SDR each follower runs (after WAIT and the initial ALIGN)",
+            [v],
+        ),
+        Row(
+            "4b",
+            "handover from OTR to SDR (triangle, Figs 6-7)",
+            "~30-40 s (l_2 30 s, l_1 40 s)",
+            "",
+            "",
+            crit + " (last switch shown too)",
+            [v],
+        ),
+        Row(
+            "4c",
+            "handover from OTR to SDR (passages, Fig. 10)",
+            "~35 s",
+            "",
+            "",
+            crit,
+            ["narrow", "wide"],
+        ),
+    ]
+    m = ms.get(v)
+    if m is None:
+        _missing(rows[0], f"run failed: {v}")
+        _missing(rows[1], f"run failed: {v}")
+    else:
+        firsts = {f: first_regulation(m.modes[f]) for f in m.followers}
+        align = {f: next((s for s in m.modes[f] if s[2] == "ALIGN"), None) for f in m.followers}
+        rows[0].measured = ", ".join(
+            f"{f}: {firsts[f] or '-'}"
+            + (f" (after ALIGN {align[f][0]:.0f}-{align[f][1]:.0f} s)" if align[f] else "")
+            for f in m.followers
+        )
+        rows[0].verdict = _verdict(all(x == "OTR" for x in firsts.values()))
+        rows[0].values = dict(firsts)
+        parts, ok, vals = [], True, {}
+        for f in m.followers:
+            first, last = handovers(m.modes[f])
+            ok = ok and first is not None and 25.0 <= first <= 45.0
+            parts.append(f"{f} {_s(first)} (last {_s(last)})")
+            vals[f"{f}_first"], vals[f"{f}_last"] = first, last
+        rows[1].measured = ", ".join(parts)
+        rows[1].verdict = _verdict(ok)
+        rows[1].values = vals
+    why = _need(ms, "narrow", "wide")
+    if why:
+        _missing(rows[2], why)
+    else:
+        parts, ok, vals = [], True, {}
+        for name in ("narrow", "wide"):
+            mm = ms[name]
+            for f in mm.followers:
+                first, _ = handovers(mm.modes[f])
+                ok = ok and first is not None and 25.0 <= first <= 45.0
+                parts.append(f"{name} {f} {_s(first)}")
+                vals[f"{name}_{f}"] = first
+        rows[2].measured = ", ".join(parts)
+        rows[2].verdict = _verdict(ok)
+        rows[2].values = vals
+    return rows
+
+
+def _in_passage(m: Measured, f: str) -> list[int]:
+    if m.passage is None:
+        return []
+    lo, hi = m.passage
+    return [i for i, x in enumerate(m.x[f]) if lo <= x <= hi and m.t[i] <= m.t_eval + 1e-9]
+
+
+def _collision_text(m: Measured) -> str:
+    n = m.collisions_rr + m.collisions_ro
+    return (
+        f"{n} (robot-robot {m.collisions_rr}, robot-obstacle {m.collisions_ro}); "
+        f"min spacing {_m(m.min_spacing)}"
+    )
+
+
+def claims_narrow(ms: Mapping[str, Measured | None]) -> list[Row]:
+    """Fig. 9 left and Fig. 10 upper: the narrow passage (rows 5a-5e)."""
+    n = "narrow"
+    rows = [
+        Row(
+            "5a",
+            "narrow passage: offset before the shape change",
+            "5 m",
+            "",
+            "",
+            f"mean d_1 over the {STEADY_WINDOW:g} s before the first shape change; agrees if "
+            "within 5 +/- 0.5 m",
+            [n],
+        ),
+        Row(
+            "5b",
+            "narrow passage: offset in the passage (district b)",
+            "1 m",
+            "",
+            "",
+            "mean d_1 while the follower is between the passage's blocks (their shared x-span); "
+            "agrees if within 1 +/- 0.5 m",
+            [n],
+        ),
+        Row(
+            "5c",
+            "narrow passage: no collision",
+            "none",
+            "",
+            "",
+            "contacts robot-robot and robot-obstacle over the whole run; agrees if 0",
+            [n],
+        ),
+        Row(
+            "5d",
+            "narrow passage: OTR and SDR alternate while the shape changes",
+            "alternate (100 s < t < 138 s)",
+            "",
+            "",
+            "OTR <-> SDR switches from the shape change to its recovery (or the leader's arrival); "
+            "agrees if >= 2",
+            [n],
+        ),
+        Row(
+            "5e",
+            "narrow passage: the follower recovers its position after the passage",
+            "back to 5 m",
+            "",
+            "",
+            f"mean d_1 over the last {STEADY_WINDOW:g} s before the leader arrives, after the "
+            "recovery; agrees if within the original d_q +/- 0.5 m",
+            [n],
+        ),
+    ]
+    m = ms.get(n)
+    if m is None:
+        return [_missing(r, f"run failed: {n}") for r in rows]
+    f = m.followers[0]
+    d0 = m.d_q[f][0] if m.d_q[f] else math.nan
+    changes = [t for t in m.spec_times if t > 0.0]
+    if changes:
+        t_c = changes[0]
+        before = window_mean(m.t, m.d[f], t_c - STEADY_WINDOW, t_c)
+        rows[0].measured = f"{_m(before)} (d_q {d0:g} m until {t_c:g} s)"
+        rows[0].verdict = _verdict(_within(before, 5.0, 0.5))
+        rows[0].values = {"d_before": before, "t_change": t_c}
+    else:
+        _missing(rows[0], "no shape change in the run")
+    idx = _in_passage(m, f)
+    if idx:
+        vals = [m.d[f][i] for i in idx]
+        mean = sum(vals) / len(vals)
+        span = f"t {m.t[idx[0]]:.0f}-{m.t[idx[-1]]:.0f} s"
+        rows[1].measured = f"{_m(mean)} ({min(vals):.2f}-{max(vals):.2f} m, {span})"
+        rows[1].verdict = _verdict(_within(mean, 1.0, 0.5))
+        rows[1].values = {"d_passage": mean, "d_min": min(vals), "d_max": max(vals)}
+    else:
+        _missing(rows[1], "the follower did not reach the passage")
+    rows[2].measured = _collision_text(m)
+    rows[2].verdict = _verdict(m.collisions_rr + m.collisions_ro == 0)
+    rows[2].values = {"robot_robot": m.collisions_rr, "robot_obstacle": m.collisions_ro}
+    if changes:
+        t1 = changes[1] if len(changes) > 1 else m.t_eval
+        k = mode_switches(m.modes[f], changes[0], t1)
+        rows[3].measured = f"{k} switches in {changes[0]:g}-{t1:g} s"
+        rows[3].verdict = _verdict(k >= 2)
+        rows[3].values = {"switches": k, "t0": changes[0], "t1": t1}
+    else:
+        _missing(rows[3], "no shape change in the run")
+    if len(changes) > 1 and changes[1] < m.t_eval:
+        t0 = max(changes[1], m.t_eval - STEADY_WINDOW)
+        after = window_mean(m.t, m.d[f], t0, m.t_eval)
+        rows[4].measured = f"{_m(after)} (recovery at {changes[1]:g} s)"
+        rows[4].verdict = _verdict(_within(after, d0, 0.5))
+        rows[4].values = {"d_after": after}
+    else:
+        _missing(rows[4], "no recovery within the run (shortened?)")
+    return rows
+
+
+def claims_wide(ms: Mapping[str, Measured | None]) -> list[Row]:
+    """Fig. 9 right: the wide passage with a rigid shape (rows 6a-6b)."""
+    w = "wide"
+    rows = [
+        Row(
+            "6a",
+            "wide passage: rigid shape through the passage",
+            "shape kept (5 m)",
+            "",
+            "",
+            f"no shape change, and |d_1 - d_q| <= {REG_TOL:g} m while the follower is in the "
+            "passage",
+            [w],
+        ),
+        Row(
+            "6b",
+            "wide passage: no collision",
+            "none",
+            "",
+            "",
+            "contacts robot-robot and robot-obstacle over the whole run; agrees if 0",
+            [w],
+        ),
+    ]
+    m = ms.get(w)
+    if m is None:
+        return [_missing(r, f"run failed: {w}") for r in rows]
+    f = m.followers[0]
+    idx = _in_passage(m, f)
+    changes = [t for t in m.spec_times if t > 0.0]
+    if idx:
+        err = max(abs(m.d[f][i] - m.d_q[f][i]) for i in idx)
+        mean = sum(m.d[f][i] for i in idx) / len(idx)
+        rows[0].measured = (
+            f"d_1 {_m(mean)} in the passage, max |d_1 - d_q| {_m(err)}; "
+            f"{len(changes)} shape changes"
+        )
+        rows[0].verdict = _verdict(err <= REG_TOL and not changes)
+        rows[0].values = {"d_passage": mean, "max_error": err, "changes": len(changes)}
+    else:
+        _missing(rows[0], "the follower did not reach the passage")
+    rows[1].measured = _collision_text(m)
+    rows[1].verdict = _verdict(m.collisions_rr + m.collisions_ro == 0)
+    rows[1].values = {"robot_robot": m.collisions_rr, "robot_obstacle": m.collisions_ro}
+    return rows
+
+
+def claims_convergence(ms: Mapping[str, Measured | None]) -> list[Row]:
+    """Sec. 4 conclusion: e(F) converges (below its permitted band e_2) (rows 7a-7c)."""
+    rows = []
+    for rid, name, what in (
+        ("7a", "triangle-variable", "triangle"),
+        ("7b", "narrow", "narrow passage"),
+        ("7c", "wide", "wide passage"),
+    ):
+        row = Row(
+            rid,
+            f"e(F) converges below its band e_2 ({what})",
+            "converges (to ~0)",
+            "",
+            "",
+            "e(F) (eq 3) <= e_2 from then on until the leader arrives; agrees if it does",
+            [name],
+        )
+        m = ms.get(name)
+        if m is None:
+            rows.append(_missing(row, f"run failed: {name}"))
+            continue
+        tc = settling_time(m.t, m.e_F, m.band, m.t_eval)
+        steady = window_mean(m.t, m.e_F, m.t_eval - STEADY_WINDOW, m.t_eval)
+        row.measured = (
+            f"{'at ' + _s(tc) if tc is not None else 'never'} (e_2 {m.band:g} m; steady "
+            f"e(F) {_m(steady)})"
+        )
+        row.verdict = _verdict(tc is not None)
+        row.values = {"time_to_converge": tc, "steady_e_F": steady, "band": m.band}
+        rows.append(row)
+    return rows
+
+
+def build_claims(ms: Mapping[str, Measured | None]) -> list[Row]:
+    """Every claim row of Sec. 4, in order."""
+    return [
+        *claims_gains(ms),
+        *claims_decline(ms),
+        *claims_ratio(ms),
+        *claims_modes(ms),
+        *claims_narrow(ms),
+        *claims_wide(ms),
+        *claims_convergence(ms),
+    ]
+
+
+@dataclass(slots=True)
+class BaselineRow:
+    """One (scenario, law, faults) run of the baselines' comparison."""
+
+    scenario: str
+    law: str
+    faults: str  # "none" or FAULT_TEXT
+    run: str
+    time_to_converge: float | None  # [s] e(F) <= e_2 from then on until the leader arrives
+    steady_e_F: float | None  # [m] mean e(F) over the last STEADY_WINDOW before arrival
+    max_e_F: float | None  # [m]
+    collisions_rr: int | None
+    collisions_ro: int | None
+    min_spacing: float | None  # [m]
+    ok: bool
+
+
+def build_baselines(ms: Mapping[str, Measured | None], quick: bool = False) -> list[BaselineRow]:
+    """Rows for every law on every scenario of the baselines' comparison."""
+    rows = []
+    for base in (TRIANGLE,) if quick else (TRIANGLE, NARROW, WIDE):
+        for law in LAWS:
+            for faults in (False, True):
+                name = baseline_name(base, law, faults)
+                m = ms.get(name)
+                fault_text = FAULT_TEXT if faults else "none"
+                if m is None:
+                    rows.append(
+                        BaselineRow(
+                            base, law, fault_text, name, None, None, None, None, None, None, False
+                        )
+                    )
+                    continue
+                tc = settling_time(m.t, m.e_F, m.band, m.t_eval)
+                steady = window_mean(m.t, m.e_F, m.t_eval - STEADY_WINDOW, m.t_eval)
+                finite = [e for e in m.e_F if math.isfinite(e)]
+                rows.append(
+                    BaselineRow(
+                        base,
+                        law,
+                        fault_text,
+                        name,
+                        tc,
+                        steady,
+                        max(finite) if finite else None,
+                        m.collisions_rr,
+                        m.collisions_ro,
+                        m.min_spacing,
+                        True,
+                    )
+                )
+    return rows

@@ -1,0 +1,246 @@
+"""The report of ``formation paper``: tables (markdown, also what is printed), JSON, figures."""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from formation.paper.claims import BaselineRow, Row, _m, _s
+from formation.paper.measure import Measured
+from formation.paper.plan import (
+    AGREES,
+    DIFFERS,
+    FAULT_TEXT,
+    LAWS,
+    NARROW,
+    NOT_MEASURED,
+    REG_HOLD,
+    REG_TOL,
+    SHORT,
+    STEADY_WINDOW,
+    TRIANGLE,
+    V_MOVING,
+    WIDE,
+    Experiment,
+    RunResult,
+    baseline_name,
+)
+
+log = logging.getLogger("formation.paper")
+
+
+# ---------------------------------------------------------------------------------------------
+# Output: tables (markdown, also what is printed), JSON, figures.
+
+
+def _md_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    cells = [list(header), *[[c.replace("|", "/") for c in r] for r in rows]]
+    widths = [max(len(r[i]) for r in cells) for i in range(len(header))]
+    out = []
+    for k, r in enumerate(cells):
+        out.append("| " + " | ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)) + " |")
+        if k == 0:
+            out.append("|" + "|".join("-" * (w + 2) for w in widths) + "|")
+    return "\n".join(out)
+
+
+def format_claims(rows: Sequence[Row], criteria: bool = False) -> str:
+    """The claims table; with ``criteria``, the criterion of each row as a last column."""
+    header = ["#", "claim (paper Sec. 4)", "paper", "this system", "verdict"]
+    body = [[r.id, r.claim, r.paper, r.measured, r.verdict] for r in rows]
+    if criteria:
+        header.append("how it is measured")
+        for b, r in zip(body, rows, strict=True):
+            b.append(r.criterion)
+    table = _md_table(header, body)
+    differs = [r.id for r in rows if r.verdict == DIFFERS]
+    missing = [r.id for r in rows if r.verdict == NOT_MEASURED]
+    agree = sum(1 for r in rows if r.verdict == AGREES)
+    tail = f"\n{agree} of {len(rows)} claims agree."
+    if differs:
+        tail += f" Differs: {', '.join(differs)}."
+    if missing:
+        tail += f" Not measured: {', '.join(missing)}."
+    return table + tail
+
+
+def format_baselines(rows: Sequence[BaselineRow]) -> str:
+    """The baselines' table."""
+    header = [
+        "scenario",
+        "law",
+        "faults",
+        "time to converge",
+        "steady e(F)",
+        "max e(F)",
+        "collisions r-r / r-o",
+        "min spacing",
+    ]
+    body = []
+    for r in rows:
+        if not r.ok:
+            body.append(
+                [r.scenario, r.law, _faults_short(r.faults), "run failed", "-", "-", "-", "-"]
+            )
+            continue
+        body.append(
+            [
+                r.scenario,
+                r.law,
+                _faults_short(r.faults),
+                _s(r.time_to_converge),
+                _m(r.steady_e_F),
+                _m(r.max_e_F),
+                f"{r.collisions_rr} / {r.collisions_ro}",
+                _m(r.min_spacing),
+            ]
+        )
+    return _md_table(header, body)
+
+
+def _faults_short(text: str) -> str:
+    return "none" if text == "none" else "lat 0.3 + jit 0.1 s, loss 0.2"
+
+
+FIGURE_SETS: tuple[tuple[str, tuple[str, ...], str], ...] = (
+    (
+        "gains",
+        ("triangle-variable", "triangle-constant"),
+        "offsets d_i: variable vs constant gains (Figs 4-5)",
+    ),
+    (
+        "ratio",
+        ("triangle-r1to3", "triangle-r8to1"),
+        "spacings l_i: r_1 : r_2 = 1 : 3 vs 8 : 1 (Figs 6-7)",
+    ),
+    ("triangle", ("triangle-variable",), "the triangle manoeuvre: paths (Fig. 8), e(F), modes"),
+    ("passages", ("narrow", "wide"), "the passages: paths (Fig. 9), modes (Fig. 10), offsets"),
+)
+
+
+def make_figures(
+    results: Mapping[str, RunResult],
+    exps: Sequence[Experiment],
+    out: Path,
+    baselines: bool,
+    quick: bool,
+) -> dict[str, dict[str, str]]:
+    """The review figures of each comparison (``formation.review``), runs overlaid and labelled."""
+    from formation.review import review
+
+    labels = {e.name: e.label for e in exps}
+    sets = list(FIGURE_SETS)
+    if baselines:
+        for base in (TRIANGLE,) if quick else (TRIANGLE, NARROW, WIDE):
+            for faults in (False,) if quick else (False, True):
+                names = tuple(baseline_name(base, law, faults) for law in LAWS)
+                tag = f"baselines-{SHORT[base]}" + ("-faults" if faults else "")
+                sets.append((tag, names, f"paper vs Desai vs gradient on {base}"))
+    written: dict[str, dict[str, str]] = {}
+    for tag, names, _ in sets:
+        ok = [n for n in names if n in results and results[n].ok]
+        if not ok:
+            continue
+        try:
+            res = review(
+                [results[n].mcap for n in ok],
+                str(out / tag),
+                labels=[labels[n] for n in ok],
+                dpi=110 if quick else 130,
+            )
+        except (OSError, ValueError) as e:
+            log.error("figures %s: %s", tag, e)
+            continue
+        written[tag] = res.figures
+    return written
+
+
+def to_json(
+    claims: Sequence[Row],
+    base_rows: Sequence[BaselineRow],
+    results: Mapping[str, RunResult],
+    exps: Sequence[Experiment],
+    figures: Mapping[str, Mapping[str, str]],
+    ms: Mapping[str, Measured | None],
+    quick: bool,
+) -> dict[str, Any]:
+    """Everything of the comparison, for DIR/paper.json (NaN as null)."""
+
+    def finite(o: Any) -> Any:
+        if isinstance(o, float):
+            return o if math.isfinite(o) else None
+        if isinstance(o, dict):
+            return {k: finite(v) for k, v in o.items()}
+        if isinstance(o, list | tuple):
+            return [finite(v) for v in o]
+        return o
+
+    runs = {}
+    for e in exps:
+        r = results.get(e.name)
+        m = ms.get(e.name)
+        runs[e.name] = {
+            "experiment": asdict(e),
+            "result": asdict(r) if r is not None else None,
+            "t_eval": m.t_eval if m is not None else None,
+            "summary": m.summary if m is not None else None,
+        }
+    return finite(
+        {
+            "quick": quick,
+            "definitions": {
+                "regulated_tolerance_m": REG_TOL,
+                "regulated_hold_s": REG_HOLD,
+                "steady_window_s": STEADY_WINDOW,
+                "leader_moving_speed_m_s": V_MOVING,
+                "faults": FAULT_TEXT,
+            },
+            "claims": [asdict(r) for r in claims],
+            "differs": [r.id for r in claims if r.verdict == DIFFERS],
+            "baselines": [asdict(r) for r in base_rows],
+            "runs": runs,
+            "figures": figures,
+        }
+    )
+
+
+def to_markdown(
+    claims: Sequence[Row],
+    base_rows: Sequence[BaselineRow],
+    figures: Mapping[str, Mapping[str, str]],
+    out: Path,
+    quick: bool,
+) -> str:
+    lines = [
+        "# The paper's Sec. 4 claims, measured on this system",
+        "",
+        "Written by `formation paper`"
+        + (" --quick (durations shortened)" if quick else "")
+        + "; every value is measured from the runs' MCAP logs under `runs/`. Definitions: "
+        "docs/paper-comparison.md.",
+        "",
+        format_claims(claims, criteria=True),
+        "",
+    ]
+    if base_rows:
+        lines += [
+            "## Baselines",
+            "",
+            f"Every follower runs the given law. Time to converge: e(F) <= e_2 from then on "
+            f"until the leader arrives; steady e(F): mean over the last {STEADY_WINDOW:g} s "
+            f"before it arrives. Faults: {FAULT_TEXT}.",
+            "",
+            format_baselines(base_rows),
+            "",
+        ]
+    if figures:
+        lines += ["## Figures", ""]
+        for tag, figs in figures.items():
+            rel = ", ".join(f"[{k}]({Path(p).relative_to(out)})" for k, p in figs.items())
+            lines.append(f"- {tag}: {rel}")
+        lines.append("")
+    return "\n".join(lines)
