@@ -197,6 +197,21 @@ PASSTHROUGH = {
 }
 
 
+def _exit_process(rc: int) -> None:
+    """End a run's process now, its session closed and its log flushed. Interpreter shutdown
+    can still meet a zenoh thread inside a Python callback; the thread is then unwound through
+    the binding's Rust frames and the process aborts (SIGABRT, "FATAL: exception not rethrown")
+    after a clean exit 0, seen about once in a few hundred process ends. Nothing is left to run
+    at that point, so the process skips the interpreter's shutdown."""
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(rc)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv and argv[0] in PASSTHROUGH or argv[:1] == ["health"]:
@@ -236,6 +251,7 @@ def main(argv: list[str] | None = None) -> int:
                 ru.ru_maxrss / 1024.0,
                 ru.ru_utime + ru.ru_stime,
             )
+            _exit_process(rc)
         return rc
     except CliError as e:
         print(f"formation: error: {e}", file=sys.stderr)
