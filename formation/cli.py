@@ -9,13 +9,32 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import re
 import sys
+from pathlib import Path
 
-from formation.overrides import CliError, add_override_args, load_with_overrides
+from formation.overrides import (
+    CliError,
+    HelpFormatter,
+    Parser,
+    add_override_args,
+    faults_outside,
+    load_with_overrides,
+    positive,
+)
 
 log = logging.getLogger("formation")
 
 DEFAULT_SCENARIO = "paper-triangle"
+RUNS_DIR = "runs"  # without --out, a run goes to RUNS_DIR/<scenario>-<n>, n = 1, 2, ...
+# What marks a folder as a run's (what `formation run` writes into it) ...
+RUN_MARKS = ("run.mcap", "summary.json", "logs/world.log")
+# ... and what --force clears of it: the run's own files and the review's figures, nothing else.
+RUN_ENTRIES = ("run.mcap", "summary.json", "logs", "figures")
+
+
+class RunFailed(Exception):
+    """A run that started and did not complete: one line, exit code 1."""
 
 
 CONNECT_RETRY = (
@@ -63,8 +82,6 @@ def cmd_world(ns: argparse.Namespace) -> int:
     from world.server import ServerConfig, main
 
     sc = load_with_overrides(ns.scenario, ns)
-    if ns.realtime is not None and not ns.realtime > 0:
-        raise CliError(f"--realtime: expected a positive speed factor, got {ns.realtime}")
     cfg = ServerConfig(
         scenario=sc,
         run_id=ns.run_id,
@@ -95,7 +112,10 @@ def cmd_recorder(ns: argparse.Namespace) -> int:
     from world.recorder import RecorderConfig, main
 
     sc = load_with_overrides(ns.scenario, ns)
-    os.makedirs(os.path.dirname(os.path.abspath(ns.out)), exist_ok=True)
+    try:
+        os.makedirs(os.path.dirname(os.path.abspath(ns.out)), exist_ok=True)
+    except OSError as e:
+        raise CliError(f"--out {ns.out}: cannot create its folder: {_os_text(e)}") from None
     cfg = RecorderConfig(
         scenario=sc, run_id=ns.run_id, out=ns.out, metadata={"command": " ".join(sys.argv)}
     )
@@ -104,17 +124,108 @@ def cmd_recorder(ns: argparse.Namespace) -> int:
 
 
 def cmd_run(ns: argparse.Namespace) -> int:
+    sc = load_with_overrides(ns.scenario or DEFAULT_SCENARIO, ns)
+    never = faults_outside(sc, ns)
+    if never:
+        what = "; ".join(never) + f", at or after the run's end ({sc.duration:g} s)"
+        if not ns.force:
+            raise CliError(f"{what}: it would never happen (--force runs anyway)")
+        log.warning("%s: it will never happen (--force)", what)
+    ns.out = str(prepare_out(ns.out, sc.name, ns.force))
+    print(f"formation run: {sc.name} -> {ns.out}", flush=True)
     from formation.run import launch
 
-    sc = load_with_overrides(ns.scenario or DEFAULT_SCENARIO, ns)
-    if ns.realtime is not None and not ns.realtime > 0:
-        raise CliError(f"--realtime: expected a positive speed factor, got {ns.realtime}")
-    return launch(sc, ns)
+    try:
+        return launch(sc, ns)
+    except OSError as e:  # the disk filled up, a folder vanished: the run failed, not the input
+        raise RunFailed(_os_text(e)) from None
+
+
+def is_run_dir(path: Path) -> bool:
+    """Whether ``path`` holds a run of `formation run` (its log, summary or world log)."""
+    return any((path / m).exists() for m in RUN_MARKS)
+
+
+def _os_text(e: OSError) -> str:
+    """An OSError in one line: what failed and on which path, without errno noise."""
+    why = e.strerror or str(e)
+    return f"{e.filename}: {why}" if e.filename else why
+
+
+def prepare_out(out: str | None, name: str, force: bool, runs: str = RUNS_DIR) -> Path:
+    """The folder a run writes into, created and checked writable before anything starts.
+
+    ``out`` None: a new folder ``runs/<name>-<n>`` (the next free n). An existing run's folder
+    is refused unless ``force``, which clears the run's own files from it first
+    (``RUN_ENTRIES``); a folder that holds no run is never cleared. Raises CliError naming
+    ``--out``."""
+    if out is None:
+        return _new_run_dir(Path(runs), name)
+    path = Path(out)
+    flag = f"--out {out}"
+    if path.exists() and not path.is_dir():
+        raise CliError(f"{flag}: is a file, not a folder (give a folder for the run)")
+    if path.is_dir() and is_run_dir(path):
+        if not force:
+            raise CliError(
+                f"{flag}: holds a run already; give a new folder, or add --force to replace it"
+            )
+        _clear_run(path, flag)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / f".formation-probe-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise CliError(f"{flag}: cannot write there: {e.strerror or e}") from None
+    return path
+
+
+def _clear_run(path: Path, flag: str) -> None:
+    import shutil
+
+    try:
+        for entry in RUN_ENTRIES:
+            p = path / entry
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p)
+            elif p.exists() or p.is_symlink():
+                p.unlink()
+    except OSError as e:
+        raise CliError(f"{flag}: cannot clear the old run: {_os_text(e)}") from None
+
+
+def _new_run_dir(runs: Path, name: str) -> Path:
+    """``runs/<name>-<n>`` with n one more than any there; created atomically (two runs started
+    at once get two folders)."""
+    stem = re.sub(r"[^A-Za-z0-9_.-]", "-", name) or "run"
+    pat = re.compile(rf"{re.escape(stem)}-(\d+)")
+    try:
+        runs.mkdir(parents=True, exist_ok=True)
+        taken = [int(m.group(1)) for p in runs.iterdir() if (m := pat.fullmatch(p.name))]
+        n = max(taken, default=0) + 1
+        while True:
+            path = runs / f"{stem}-{n}"
+            try:
+                path.mkdir()
+                return path
+            except FileExistsError:
+                n += 1
+    except OSError as e:
+        raise CliError(
+            f"cannot create a run folder in {runs}: {_os_text(e)} (or give --out)"
+        ) from None
 
 
 def cmd_scenarios(ns: argparse.Namespace) -> int:
-    from world.scenario import builtin_scenarios
+    from world.scenario import ScenarioError, builtin_scenarios, builtin_toml
 
+    if ns.show:
+        try:
+            sys.stdout.write(builtin_toml(ns.show))
+        except ScenarioError as e:
+            raise CliError(f"--show: {e.expected}, got {e.got}") from None
+        return 0
     items = builtin_scenarios()
     width = max(len(n) for n in items)
     for name, desc in sorted(items.items()):
@@ -122,71 +233,208 @@ def cmd_scenarios(ns: argparse.Namespace) -> int:
     return 0
 
 
+def version() -> str:
+    """The installed package's version."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as v
+
+    try:
+        return v("formation-zenoh")
+    except PackageNotFoundError:  # pragma: no cover - run from a source tree without install
+        return "unknown"
+
+
+RUN_EXAMPLES = """examples:
+  formation run                             paper-triangle into a new runs/paper-triangle-<n>
+  formation run narrow-passage --out runs/np the narrow passage into runs/np
+  formation run --out runs/np --force       replace the run in runs/np
+  formation run my.toml --seed 3            your own scenario (`formation scenarios --show`)
+  formation run --kill f1@60-70 --loss 0.2  f1 killed at 60 s, restarted at 70 s; 20 % loss
+"""
+
+SCENARIOS_EXAMPLES = """examples:
+  formation scenarios                                  list the built-ins
+  formation scenarios --show wide-passage > my.toml    a starting point of your own
+  formation run my.toml                                run it
+"""
+
+
+def _process_examples(cmd: str, extra: str) -> str:
+    return (
+        "started by `formation run` (one per process); by hand, e.g. in a container:\n"
+        f"  formation {cmd} paper-triangle --run-id lab1 {extra}--mode client "
+        "--connect tcp/127.0.0.1:7447\n"
+    )
+
+
+def _wrap(text: str) -> str:
+    import textwrap
+
+    return textwrap.fill(text, 88)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from protocol.session import add_zenoh_args
 
-    p = argparse.ArgumentParser(
+    fmt = HelpFormatter
+    p = Parser(
         prog="formation",
-        description="Decentralized formation control of mobile robots over zenoh "
-        "(Chen, Zhuang, Wang scheme): run, record, review.",
+        description=_wrap(
+            "Decentralized formation control of mobile robots over zenoh "
+            "(Chen, Zhuang, Wang scheme): run, record, review."
+        ),
+        epilog="examples:\n  formation run\n  formation review runs/paper-triangle-1\n"
+        "  formation paper --quick\n\n`formation COMMAND --help` tells more of each.",
+        formatter_class=fmt,
     )
+    p.add_argument("-V", "--version", action="version", version=f"formation {version()}")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
-    r = sub.add_parser("run", help="run a scenario: world, recorder and one process per robot")
+    r = sub.add_parser(
+        "run",
+        help="run a scenario: world, recorder and one process per robot",
+        description=_wrap(
+            "Run a scenario as separate processes over zenoh on loopback: the world "
+            "(pymunk, the clock), the MCAP recorder and one process per robot. Shows progress, "
+            "prints a summary, and writes run.mcap, summary.json and logs/ into the run's folder. "
+            "Exit 0 only for a run that completed and was recorded; 1 for a failed run; 2 for bad "
+            "input; 130 on Ctrl-C."
+        ),
+        epilog=RUN_EXAMPLES,
+        formatter_class=fmt,
+    )
     r.add_argument(
         "scenario", nargs="?", help=f"built-in name or TOML file (default {DEFAULT_SCENARIO})"
     )
-    r.add_argument("--out", help="output directory (default runs/<scenario>-<seed>)")
     r.add_argument(
-        "--realtime", type=float, metavar="FACTOR", help="pace to the wall clock x FACTOR"
+        "--out",
+        metavar="DIR",
+        help=f"the run's folder (default: a new {RUNS_DIR}/<scenario>-<n>); a folder that "
+        "holds a run is refused unless --force",
     )
-    r.add_argument("--quiet", action="store_true", help="no progress line")
-    r.add_argument("--deadline", type=float, default=5.0, help="per-tick command deadline [s wall]")
+    r.add_argument(
+        "--force",
+        action="store_true",
+        help="replace the run in --out (its run.mcap, summary.json, logs/ and figures/ only), "
+        "and run even with faults after the run's end (default: refuse)",
+    )
+    r.add_argument(
+        "--realtime",
+        type=positive,
+        metavar="FACTOR",
+        help="pace simulated time to the wall clock x FACTOR (default: as fast as it goes)",
+    )
+    r.add_argument("--quiet", action="store_true", help="no progress line (default: shown)")
+    r.add_argument(
+        "--deadline",
+        type=positive,
+        default=5.0,
+        metavar="S",
+        help="per-tick command deadline [s wall], > 0",
+    )
     add_override_args(r)
     r.set_defaults(func=cmd_run)
 
-    s = sub.add_parser("scenarios", help="list the built-in scenarios")
+    s = sub.add_parser(
+        "scenarios",
+        help="list the built-in scenarios, or print one's TOML",
+        description=_wrap(
+            "List the built-in scenarios, or print one's TOML file (comments "
+            "included) as a starting point for a scenario of your own: `formation run FILE` takes "
+            "it back unchanged. Field reference: docs/scenario-reference.md."
+        ),
+        epilog=SCENARIOS_EXAMPLES,
+        formatter_class=fmt,
+    )
+    s.add_argument(
+        "--show", metavar="NAME", help="print built-in NAME's TOML (default: list them all)"
+    )
     s.set_defaults(func=cmd_scenarios)
 
-    w = sub.add_parser("world", help="the world server process (clock authority)")
-    w.add_argument("scenario")
-    w.add_argument("--run-id", required=True)
-    w.add_argument("--realtime", type=float, metavar="FACTOR")
-    w.add_argument("--deadline", type=float, default=5.0, help="per-tick command deadline [s wall]")
-    w.add_argument("--start-timeout", type=float, default=120.0, help="wait for processes [s wall]")
-    w.add_argument("--no-recorder", action="store_true", help="do not wait for a recorder")
+    run_id_help = "the run's id: every key of the run is under it (launchers make one per run)"
+    w = sub.add_parser(
+        "world",
+        help="the world server process (clock authority)",
+        description=_wrap(
+            "The world server: the pymunk world and the clock of the run, in lockstep "
+            "with the robots' commands."
+        ),
+        epilog=_process_examples("world", "--listen tcp/0.0.0.0:7447 "),
+        formatter_class=fmt,
+    )
+    w.add_argument("scenario", help="built-in name or TOML file")
+    w.add_argument("--run-id", required=True, help=run_id_help)
+    w.add_argument(
+        "--realtime",
+        type=positive,
+        metavar="FACTOR",
+        help="pace to the wall clock x FACTOR (default: as fast as it goes)",
+    )
+    w.add_argument(
+        "--deadline",
+        type=positive,
+        default=5.0,
+        metavar="S",
+        help="per-tick command deadline [s wall], > 0",
+    )
+    w.add_argument(
+        "--start-timeout",
+        type=positive,
+        default=120.0,
+        metavar="S",
+        help="wait this long for the processes [s wall]",
+    )
+    w.add_argument(
+        "--no-recorder", action="store_true", help="do not wait for a recorder (default: wait)"
+    )
     add_override_args(w)
     add_zenoh_args(w)
     w.set_defaults(func=cmd_world)
 
-    a = sub.add_parser("agent", help="one robot's process")
-    a.add_argument("scenario")
-    a.add_argument("--robot", required=True)
-    a.add_argument("--run-id", required=True)
+    a = sub.add_parser(
+        "agent",
+        help="one robot's process",
+        description=_wrap("One robot's process: its control law, over zenoh."),
+        epilog=_process_examples("agent", "--robot f1 "),
+        formatter_class=fmt,
+    )
+    a.add_argument("scenario", help="built-in name or TOML file")
+    a.add_argument("--robot", required=True, help="the robot's id in the scenario")
+    a.add_argument("--run-id", required=True, help=run_id_help)
     add_override_args(a)
     add_zenoh_args(a)
     a.set_defaults(func=cmd_agent)
 
-    c = sub.add_parser("recorder", help="the MCAP recorder process")
-    c.add_argument("scenario")
-    c.add_argument("--run-id", required=True)
-    c.add_argument("--out", required=True, help="MCAP file to write")
+    c = sub.add_parser(
+        "recorder",
+        help="the MCAP recorder process",
+        description=_wrap(
+            "The recorder: every message of the run into one MCAP file (Foxglove opens it)."
+        ),
+        epilog=_process_examples("recorder", "--out run.mcap "),
+        formatter_class=fmt,
+    )
+    c.add_argument("scenario", help="built-in name or TOML file")
+    c.add_argument("--run-id", required=True, help=run_id_help)
+    c.add_argument("--out", required=True, metavar="FILE", help="MCAP file to write")
     add_override_args(c)
     add_zenoh_args(c)
     c.set_defaults(func=cmd_recorder)
 
-    for name, helptext in (
-        ("review", "figures and summary from MCAP logs"),
-        ("paper", "the paper's experiments through the real system"),
-        ("sweep", "robustness sweep over latency x loss"),
-        ("router", "a zenoh router from the Python package"),
-        ("deploy", "router config with auth and ACL for a scenario"),
-        ("health", "healthcheck: is a process's liveliness token seen (containers)"),
-    ):
-        sub.add_parser(name, help=f"{helptext} (see `formation {name} --help`)")
+    for name, helptext in PASSTHROUGH_HELP:
+        sub.add_parser(name, help=f"{helptext} (see `formation {name} --help`)", add_help=False)
     return p
 
+
+PASSTHROUGH_HELP = (
+    ("review", "figures and summary from MCAP logs"),
+    ("paper", "the paper's experiments through the real system"),
+    ("sweep", "robustness sweep over latency x loss"),
+    ("router", "a zenoh router from the Python package"),
+    ("deploy", "router config with auth and ACL for a scenario"),
+    ("health", "healthcheck: is a process's liveliness token seen (containers)"),
+)
 
 PASSTHROUGH = {
     "review": "formation.review",
@@ -197,24 +445,70 @@ PASSTHROUGH = {
 }
 
 
+def _passthrough(argv: list[str]) -> int:
+    """A tool that parses its own arguments (flags included)."""
+    import importlib
+
+    if argv[0] == "health":
+        from formation.deploy import health_main
+
+        return int(health_main(argv[1:]) or 0)
+    return int(importlib.import_module(PASSTHROUGH[argv[0]]).main(argv[1:]) or 0)
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def _failure(cmd: str, e: BaseException, verbose: bool) -> int:
+    """An exception that escaped a command, as one line and an exit code: 2 for bad input (a
+    path, a file that is not what it should be), 1 for anything else (a run that failed, a
+    bug: ``-v`` shows the traceback)."""
+    name = f"formation {cmd}" if cmd else "formation"
+    if isinstance(e, CliError):
+        print(f"{name}: error: {_one_line(e)}", file=sys.stderr)
+        return 2
+    if isinstance(e, RunFailed):
+        print(f"{name}: run failed: {_one_line(e)}", file=sys.stderr)
+        return 1
+    if isinstance(e, UnicodeDecodeError):
+        print(f"{name}: error: not a text file ({e.reason} at byte {e.start})", file=sys.stderr)
+        return 2
+    if isinstance(e, OSError):
+        print(f"{name}: error: {_one_line(_os_text(e))}", file=sys.stderr)
+        return 2
+    if type(e).__module__.split(".")[0] == "mcap":  # the MCAP reader's errors: not an MCAP log
+        print(f"{name}: error: not a readable MCAP log: {_one_line(e)}", file=sys.stderr)
+        return 2
+    if verbose:
+        raise e
+    print(
+        f"{name}: internal error: {type(e).__name__}: {_one_line(e)} "
+        f"(`formation -v {cmd}` shows the traceback)",
+        file=sys.stderr,
+    )
+    return 1
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    if argv and argv[0] in PASSTHROUGH or argv[:1] == ["health"]:
-        # these tools parse their own arguments (flags included)
-        import importlib
-
-        _setup_logging("-v" in argv[1:])
-        if argv[0] == "health":
-            from formation.deploy import health_main
-
-            return int(health_main(argv[1:]) or 0)
-        return int(importlib.import_module(PASSTHROUGH[argv[0]]).main(argv[1:]) or 0)
+    if argv and (argv[0] in PASSTHROUGH or argv[0] == "health"):
+        verbose = "-v" in argv[1:] or "--verbose" in argv[1:]
+        _setup_logging(verbose)
+        try:
+            return _passthrough(argv)
+        except KeyboardInterrupt:
+            print(f"formation {argv[0]}: interrupted", file=sys.stderr)
+            return 130
+        except Exception as e:
+            return _failure(argv[0], e, verbose)
     parser = build_parser()
     ns = parser.parse_args(argv)
     if not getattr(ns, "func", None):
         parser.print_help()
         return 2
-    _setup_logging(getattr(ns, "verbose", False))
+    verbose = getattr(ns, "verbose", False)
+    _setup_logging(verbose)
     try:
         prof_dir = os.environ.get("FORMATION_PROFILE")
         if prof_dir and ns.command in ("world", "agent", "recorder"):
@@ -237,12 +531,11 @@ def main(argv: list[str] | None = None) -> int:
                 ru.ru_utime + ru.ru_stime,
             )
         return rc
-    except CliError as e:
-        print(f"formation: error: {e}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
-        print("formation: interrupted", file=sys.stderr)
+        print(f"formation {ns.command}: interrupted", file=sys.stderr)
         return 130
+    except Exception as e:
+        return _failure(ns.command, e, verbose)
 
 
 if __name__ == "__main__":

@@ -148,7 +148,7 @@ def test_a_process_with_bad_zenoh_flags_fails_with_one_line(flags: list, reason:
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1, r.stderr
-    assert lines[0].startswith("formation: error: zenoh ") and reason in lines[0]
+    assert lines[0].startswith("formation agent: error: zenoh ") and reason in lines[0]
 
 
 @pytest.mark.parametrize(

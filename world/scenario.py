@@ -11,8 +11,9 @@ fields without changes here. Every error names the file, the field path and what
 expected: ``"<file>: <field.path>: expected ..., got ..."``; an unknown key is refused with the
 closest known key suggested.
 
-This module is pure (stdlib, ``agents.core``, ``protocol.faults``, ``protocol.session``): the
-robot processes import it. It never imports pymunk, zenoh, numpy or mcap.
+This module is pure (stdlib, ``agents.core``, ``protocol.faults``, ``protocol.session``,
+``protocol.messages`` for the wire's bounds): the robot processes import it. It never imports
+pymunk, zenoh, numpy or mcap.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ from typing import Any, Literal
 
 from agents.core import Gains, Limits, Pose, Slot, wrap_angle
 from protocol.faults import FaultsConfig, GilbertElliott, LinkFault, Partition, ProcessFault
+from protocol.messages import COUNT_MAX, DIST_MAX, POS_MAX, TICK_MAX, TIME_MAX
 from protocol.session import ZenohSettings
 
 __all__ = [
@@ -50,6 +52,7 @@ __all__ = [
     "ScenarioError",
     "Sensing",
     "builtin_scenarios",
+    "builtin_toml",
     "load_scenario",
     "parse_scenario",
     "reference_markdown",
@@ -638,6 +641,71 @@ def _link_pattern_ok(pattern: str) -> bool:
     return len(parts) == 2 and all(p.strip() for p in parts)
 
 
+# What the wire and the log can carry (protocol.messages): a scenario beyond them is refused at
+# load, not found out mid-run by a receiver that drops every message.
+PERIOD_MIN = 1e-6  # [s] shortest control period: log times are integer ns, ticks >= 1 us apart
+
+
+def _check_bounds(s: Scenario) -> None:
+    """Duration, period and rate within the wire's time, tick and count limits; coordinates
+    within its position limit ``POS_MAX`` [m] and slot offsets within ``DIST_MAX`` [m]."""
+    if s.duration > TIME_MAX:
+        raise _Bad(
+            "duration", f"a time <= {TIME_MAX:g} s (the wire's time limit)", _show(s.duration)
+        )
+    if s.control_period < PERIOD_MIN:
+        raise _Bad(
+            "control_period",
+            f"a period >= {PERIOD_MIN:g} s (log times are integer ns)",
+            _show(s.control_period),
+        )
+    ticks = s.duration / s.control_period
+    if ticks > TICK_MAX:
+        raise _Bad(
+            "control_period",
+            f"at most 2**53 ticks per run (the wire's tick limit): duration / control_period "
+            f"<= {TICK_MAX}",
+            f"{s.duration:g} s / {s.control_period:g} s = {ticks:.3g} ticks",
+        )
+    substeps = s.duration * s.physics_rate
+    if substeps > COUNT_MAX:
+        raise _Bad(
+            "physics_rate",
+            f"at most 2**53 physics substeps per run: duration * physics_rate <= {COUNT_MAX}",
+            f"{s.duration:g} s * {s.physics_rate:g} Hz = {substeps:.3g} substeps",
+        )
+    lim = f"|coordinate| <= {POS_MAX:g} m (the wire's position limit)"
+
+    def point(path: str, xy: Any) -> None:
+        for axis, v in zip("xy", xy, strict=False):
+            if abs(v) > POS_MAX:
+                raise _Bad(f"{path}.{axis}" if path.endswith("start") else path, lim, _show(v))
+
+    for i, r in enumerate(s.robots):
+        point(f"robots[{i}].start", (r.start.x, r.start.y))
+    for i, xy in enumerate(s.path.waypoints):
+        point(f"path.waypoints[{i}]", xy)
+    point("formation.origin", s.formation.origin)
+    for i, ob in enumerate(s.obstacles):
+        if ob.centre is not None:
+            point(f"obstacles[{i}].centre", ob.centre)
+        for j, xy in enumerate(ob.points):
+            point(f"obstacles[{i}].points[{j}]", xy)
+    if s.arena is not None:
+        for name in ("xmin", "ymin", "xmax", "ymax"):
+            point(f"arena.{name}", (getattr(s.arena, name),))
+    slots = [(f"formation.followers.{k}", v) for k, v in s.formation.followers.items()]
+    for i, c in enumerate(s.formation.changes):
+        slots += [(f"formation.changes[{i}].followers.{k}", v) for k, v in c.followers.items()]
+    for path, slot in slots:
+        for name in ("d_q", "l_q"):
+            v = getattr(slot, name)
+            if abs(v) > DIST_MAX:
+                raise _Bad(
+                    f"{path}.{name}", f"|{name}| <= {DIST_MAX:g} m (the wire's limit)", _show(v)
+                )
+
+
 def _validate(s: Scenario) -> Scenario:
     """Ranges and cross-field rules; returns the scenario with derived fields resolved."""
     _check_ranges(s, "")
@@ -681,6 +749,7 @@ def _validate(s: Scenario) -> Scenario:
         raise _Bad(
             "control_period", f"a period <= duration ({s.duration:g} s)", f"{s.control_period:g}"
         )
+    _check_bounds(s)
 
     # Path: exactly one of waypoints and schedule.
     p = s.path
@@ -879,6 +948,20 @@ def builtin_scenarios() -> dict[str, str]:
     return out
 
 
+def builtin_toml(name: str) -> str:
+    """The TOML text of built-in scenario ``name``, comments included: a starting point for a
+    scenario file of one's own (``load_scenario`` of that file gives the built-in's scenario).
+    """
+    names = builtin_scenarios()
+    if name not in names:
+        close = difflib.get_close_matches(name, list(names), n=1, cutoff=0.5)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ScenarioError(
+            name, "<name>", f"a built-in scenario (one of {', '.join(names)}){hint}", repr(name)
+        )
+    return _builtin_dir().joinpath(f"{name}.toml").read_text(encoding="utf-8")
+
+
 def load_scenario(name_or_path: str) -> Scenario:
     """Load a built-in scenario by name, or a scenario file by path (``*.toml``)."""
     path = Path(name_or_path)
@@ -888,6 +971,13 @@ def load_scenario(name_or_path: str) -> Scenario:
         except OSError as exc:
             raise ScenarioError(
                 name_or_path, "<file>", "a readable scenario file", str(exc)
+            ) from None
+        except UnicodeDecodeError as exc:  # a binary file: TOML is UTF-8 text
+            raise ScenarioError(
+                name_or_path,
+                "<file>",
+                "a UTF-8 text (TOML) file",
+                f"{exc.reason} at byte {exc.start}",
             ) from None
         return parse_scenario(text, str(path))
     names = builtin_scenarios()
