@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Set up and run the project on a fresh machine with only Python 3.11+.
 
-    python3 dev.py run [ARGS...]    set up .venv, then `formation run ARGS` (default paper-triangle)
+    python3 dev.py run [ARGS...]    set up .venv, then `formation run ARGS` (default paper-triangle,
+                                    into a new folder runs/paper-triangle-<n>)
     python3 dev.py test [ARGS...]   set up .venv (with the test extras), then `pytest ARGS`
 
 Set-up is idempotent: a second call reuses .venv unless pyproject.toml changed.
@@ -58,7 +59,7 @@ def main(argv: list[str]) -> int:
     setup()
     env = dict(os.environ, PATH=f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}")
     if argv[0] == "run":
-        args = argv[1:] or ["paper-triangle", "--out", "runs/paper-triangle"]
+        args = argv[1:] or ["paper-triangle"]  # into a new runs/paper-triangle-<n>, printed
         return subprocess.call([str(BIN / "formation"), "run", *args], cwd=ROOT, env=env)
     compose_validator()
     return subprocess.call([str(BIN / "python"), "-m", "pytest", *argv[1:]], cwd=ROOT, env=env)

@@ -403,34 +403,112 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+HEALTH_EXAMPLES = """examples (a container's healthcheck; exit 0: alive, 1: not, 2: bad flags):
+  formation health --run-id lab1 --role world --id world --config /etc/zenoh/client.json5
+  formation health --run-id lab1 --role agent --id f1 --connect tcp/router:7447
+"""
+
+
+def zenoh_text(exc: BaseException) -> str:
+    """A zenoh error in one line, without the Rust source paths and the JSON5 wrapper."""
+    import re
+
+    text = str(exc)
+    m = re.search(r'msg: "(.*?)"', text)
+    if m:
+        text = m.group(1)
+    text = re.sub(r"\s*at /\S+\.rs:\d+\.?", "", text)
+    return " ".join(text.split())
+
+
+def _ident(what: str):
+    def check(value: str) -> str:
+        try:
+            return keys.check_id(value, what)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    check.__name__ = "identifier"
+    return check
+
+
+def _timeout(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
+    if not 0.0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a number of seconds > 0, got {text!r}")
+    return value
+
+
 def health_main(argv: Sequence[str] | None = None) -> int:
     """``formation health --run-id ID --role ROLE --id ID [--config FILE] [--timeout S]``.
 
     Exit 0 when the liveliness token ``alive/<role>/<id>`` of the run is seen through the
-    router with the given (the process's own) client config, 1 otherwise.
+    router with the given (the process's own) client config, 1 otherwise, 2 for bad flags (one
+    line naming the flag).
     """
     import zenoh
 
-    parser = argparse.ArgumentParser(prog="formation health")
-    parser.add_argument("--run-id", required=True)
-    parser.add_argument("--role", required=True, help="agent, world or recorder")
-    parser.add_argument("--id", required=True, dest="ident")
-    parser.add_argument("--config", default=os.environ.get("ZENOH_CONFIG"))
-    parser.add_argument("--connect", action="append", default=[])
-    parser.add_argument("--timeout", type=float, default=3.0, help="[s]")
+    from formation.overrides import CliError, HelpFormatter, Parser
+
+    parser = Parser(
+        prog="formation health",
+        description="Healthcheck of one process of a run: whether its liveliness token\n"
+        "alive/<role>/<id> is seen through the router, as a client of it.",
+        epilog=HEALTH_EXAMPLES,
+        formatter_class=HelpFormatter,
+    )
+    parser.add_argument("--run-id", required=True, type=_ident("run id"), help="the run's id")
+    parser.add_argument(
+        "--role",
+        required=True,
+        choices=(AGENT_ROLE, WORLD_ROLE, RECORDER_ROLE),
+        help="the process's role",
+    )
+    parser.add_argument(
+        "--id",
+        required=True,
+        dest="ident",
+        type=_ident("id"),
+        help="the process's id: the robot's id for an agent, else the role (world, recorder)",
+    )
+    parser.add_argument(
+        "--config",
+        default=os.environ.get("ZENOH_CONFIG"),
+        metavar="FILE",
+        help="zenoh client config (JSON5) of the process (default: $ZENOH_CONFIG, else none)",
+    )
+    parser.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="router endpoint, e.g. tcp/127.0.0.1:7447 (repeatable; default: the config's)",
+    )
+    parser.add_argument(
+        "--timeout", type=_timeout, default=3.0, metavar="S", help="wait for a reply [s wall]"
+    )
     args = parser.parse_args(argv)
-    config = zenoh.Config.from_file(args.config) if args.config else zenoh.Config()
+    try:
+        config = zenoh.Config.from_file(args.config) if args.config else zenoh.Config()
+    except zenoh.ZError as exc:
+        raise CliError(f"--config {args.config}: {zenoh_text(exc)}") from None
     config.insert_json5("mode", json.dumps("client"))
     config.insert_json5("scouting/multicast/enabled", "false")
     if args.connect:
-        config.insert_json5("connect/endpoints", json.dumps(args.connect))
+        try:
+            config.insert_json5("connect/endpoints", json.dumps(args.connect))
+        except zenoh.ZError as exc:
+            raise CliError(f"--connect {' '.join(args.connect)}: {zenoh_text(exc)}") from None
     key = keys.alive(args.run_id, args.role, args.ident)
     try:
         with zenoh.open(config) as session:
             replies = session.liveliness().get(key, timeout=args.timeout)
             alive = any(reply.ok is not None for reply in replies)
     except zenoh.ZError as exc:
-        log.error("health: cannot reach the router: %s", exc)
+        log.error("health: cannot reach the router: %s", zenoh_text(exc))
         return 1
     if not alive:
         log.error("health: %s is not alive", key)

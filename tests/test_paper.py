@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import io
 import json
 import math
+import re
 from pathlib import Path
 
 import pytest
 
 from formation import paper
+from formation.paper import report
 from world.scenario import load_scenario
 
 CLAIM_IDS = [
@@ -152,8 +156,34 @@ def test_claims_of_failed_runs_are_not_measured() -> None:
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory) -> tuple[int, Path]:
     out = tmp_path_factory.mktemp("paper")
-    rc = paper.main(["--out", str(out), "--quick", "--baselines", "--jobs", "2"])
+    err = io.StringIO()  # the progress lines (formation.paper.command.Progress)
+    with contextlib.redirect_stderr(err):
+        rc = paper.main(["--out", str(out), "--quick", "--baselines", "--jobs", "2"])
+    (out / "stderr.txt").write_text(err.getvalue())
     return rc, out
+
+
+@pytest.mark.slow
+@pytest.mark.multiprocess
+def test_quick_paper_shows_progress_with_an_eta_through_the_figures(quick_run) -> None:
+    """One [N/M] line per finished run and per figure set, N counting up to M, each with an
+    ETA; the last says the figures are drawn; a second run into the folder is refused."""
+    rc, out = quick_run
+    lines = [x for x in (out / "stderr.txt").read_text().splitlines() if "] " in x]
+    steps = [
+        re.match(r"formation paper: \[(\d+)/(\d+)\] (.*); ETA (~?\d+ (s|min)|-)$", x) for x in lines
+    ]
+    assert all(steps), lines
+    n = [int(m.group(1)) for m in steps]
+    runs = len(paper.experiments(True, True))
+    figs = len(report.figure_sets(True, True))
+    assert {int(m.group(2)) for m in steps} == {runs + figs}
+    # runs as they finish (1..runs), then each figure set as it starts, then the end
+    assert n == [*range(1, runs + 1), *range(runs, runs + figs), runs + figs], lines
+    assert all("run " in m.group(3) for m in steps[:runs])
+    assert all("drawing figures" in m.group(3) for m in steps[runs:-1])
+    assert steps[-1].group(3).startswith("figures drawn in ")
+    assert paper.main(["--out", str(out), "--quick"]) == 2  # holds a comparison: not replaced
 
 
 @pytest.mark.slow

@@ -492,3 +492,76 @@ def test_scenario_module_is_pure() -> None:
     )
     proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, timeout=60)
     assert proc.returncode == 0, proc.stderr.decode()
+
+
+# -- bounds: what the wire and the log can carry (protocol.messages) --------------------------
+@pytest.mark.parametrize(
+    ("change", "path", "fragment"),
+    [
+        (("duration = 10.0", "duration = 2e9"), "duration", "<= 1e+09 s"),
+        (
+            ("duration = 10.0", "duration = 10.0\ncontrol_period = 1e-7\nphysics_rate = 1e7"),
+            "control_period",
+            ">= 1e-06 s",
+        ),
+        (
+            ("duration = 10.0", "duration = 1e9\nphysics_rate = 1e8"),
+            "physics_rate",
+            "duration * physics_rate <= 9007199254740992",
+        ),
+        (("x = -3.0, y = -1.0", "x = -3.0, y = -2e6"), "robots[1].start.y", "<= 1e+06 m"),
+        (
+            ("schedule = [{ length = 10.0, k = 0.0 }]", "waypoints = [[0.0, 0.0], [2e6, 0.0]]"),
+            "path.waypoints[1]",
+            "<= 1e+06 m",
+        ),
+        (
+            ("[formation.followers]", "[formation]\norigin = [0.0, 1.5e6]\n[formation.followers]"),
+            "formation.origin",
+            "<= 1e+06 m",
+        ),
+        (("F = { d_q = 1.0,", "F = { d_q = 2e7,"), "formation.followers.F.d_q", "<= 1e+07 m"),
+    ],
+)
+def test_bounds_of_the_wire_are_refused_at_load(
+    tmp_path: Path, change: tuple[str, str], path: str, fragment: str
+) -> None:
+    assert change[0] in MINIMAL
+    err = error_of(tmp_path, MINIMAL.replace(change[0], change[1], 1))
+    assert err.path == path
+    assert fragment in err.expected, err
+
+
+def test_bounds_hold_at_the_limit(tmp_path: Path) -> None:
+    """On the limits themselves: accepted (|x| = 1e6 m, duration 1e9 s, T = 1 us)."""
+    text = MINIMAL.replace("duration = 10.0", "duration = 1e9").replace(
+        "x = 0.0, y = 0.0", "x = 1e6, y = 0.0"
+    )
+    text = text.replace("x = -3.0, y = -1.0", "x = 999997.0, y = -1.0")
+    s = load_scenario(write(tmp_path, text))
+    assert s.duration == 1e9 and s.robot("L").start.x == 1e6
+    fast = MINIMAL.replace(
+        "duration = 10.0", "duration = 1.0\ncontrol_period = 1e-6\nphysics_rate = 1e6"
+    )
+    assert load_scenario(write(tmp_path, fast)).control_period == 1e-6
+
+
+def test_a_binary_file_is_refused_as_not_text(tmp_path: Path) -> None:
+    path = tmp_path / "binary.toml"
+    path.write_bytes(b"name = \xff\xfe\x00\x81")
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(str(path))
+    assert info.value.path == "<file>" and "UTF-8" in info.value.expected
+
+
+@pytest.mark.parametrize("name", sorted(builtin_scenarios()))
+def test_builtin_toml_loads_back_as_the_builtin(tmp_path: Path, name: str) -> None:
+    """`formation scenarios --show NAME` prints this text: a file of it is the same scenario."""
+    from world.scenario import builtin_toml
+
+    text = builtin_toml(name)
+    mine = load_scenario(write(tmp_path, text))
+    builtin = load_scenario(name)
+    assert dataclasses.replace(mine, source=builtin.source) == builtin
+    with pytest.raises(ScenarioError, match="did you mean"):
+        builtin_toml(name[:-1] + "x")

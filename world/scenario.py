@@ -647,7 +647,8 @@ PERIOD_MIN = 1e-6  # [s] shortest control period: log times are integer ns, tick
 
 
 def _check_bounds(s: Scenario) -> None:
-    """Duration, period and rate within the wire's time, tick and count limits; coordinates
+    """Duration, period and rate within the wire's time, tick and count limits (ticks per run
+    duration / control_period, physics substeps per run duration * physics_rate); coordinates
     within its position limit ``POS_MAX`` [m] and slot offsets within ``DIST_MAX`` [m]."""
     if s.duration > TIME_MAX:
         raise _Bad(
@@ -659,14 +660,9 @@ def _check_bounds(s: Scenario) -> None:
             f"a period >= {PERIOD_MIN:g} s (log times are integer ns)",
             _show(s.control_period),
         )
-    ticks = s.duration / s.control_period
-    if ticks > TICK_MAX:
-        raise _Bad(
-            "control_period",
-            f"at most 2**53 ticks per run (the wire's tick limit): duration / control_period "
-            f"<= {TICK_MAX}",
-            f"{s.duration:g} s / {s.control_period:g} s = {ticks:.3g} ticks",
-        )
+    # The wire's tick index k <= TICK_MAX = 2**53 then holds by construction:
+    # duration / control_period <= TIME_MAX / PERIOD_MIN = 1e15 < 2**53.
+    assert TIME_MAX / PERIOD_MIN < TICK_MAX
     substeps = s.duration * s.physics_rate
     if substeps > COUNT_MAX:
         raise _Bad(
@@ -1200,7 +1196,10 @@ def reference_markdown() -> str:
         "  `[[formation.changes]]` are in time order, within `duration`, and name followers;",
         "- starts lie inside the arena, clear of obstacles and of each other;",
         "- fault robots and partitions name robots that exist; `stale_after <= slow_after <=",
-        "  stop_after`; a partition's `end > start`; a process fault's `until > at`.",
+        "  stop_after`; a partition's `end > start`; a process fault's `until > at`;",
+        "- the wire's limits (`protocol/messages.py`): `duration <= 1e9` s, `control_period >=",
+        "  1e-6` s, `duration * physics_rate <= 2**53` substeps; coordinates (starts, waypoints,",
+        "  origin, obstacles, arena) `|x|, |y| <= 1e6` m; slot offsets `|d_q|, |l_q| <= 1e7` m.",
         "",
     ]
     for title, cls, where in _SECTIONS:

@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -37,6 +38,7 @@ from formation.paper.plan import (
     write_variants,
 )
 from formation.paper.report import (
+    figure_sets,
     format_baselines,
     format_claims,
     make_figures,
@@ -50,48 +52,188 @@ log = logging.getLogger("formation.paper")
 # ---------------------------------------------------------------------------------------------
 
 
+EXAMPLES = """examples:
+  formation paper                          the six runs of Sec. 4 into runs/paper
+  formation paper --baselines --jobs 2     and the Desai and gradient laws, with and without faults
+  formation paper --quick --out runs/pq    shorter runs (a few minutes)
+  formation paper --out runs/paper --force replace an earlier comparison in runs/paper
+"""
+
+
+def _count(lo: int, what: str):
+    def check(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if n < lo:
+            raise argparse.ArgumentTypeError(f"expected {what} >= {lo}, got {text!r}")
+        return n
+
+    check.__name__ = "integer"
+    return check
+
+
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    from formation.overrides import HelpFormatter, Parser, positive
+
+    p = Parser(
         prog="formation paper",
-        description="Run the paper's Sec. 4 experiments through the real system and print each "
-        "claim beside what this system measured.",
+        description="Run the paper's Sec. 4 experiments through the real system (each a real\n"
+        "`formation run`) and print each claim beside what this system measured. Writes\n"
+        "DIR/paper.md, DIR/paper.json, DIR/figures/ and one run folder per experiment in\n"
+        "DIR/runs/. Exit 0 when every run completed (a claim that differs is a finding), 1 when\n"
+        "a run failed, 2 for bad input, 130 on Ctrl-C.",
+        epilog=EXAMPLES,
+        formatter_class=HelpFormatter,
     )
-    p.add_argument("--out", default="runs/paper", help="output directory (default runs/paper)")
+    p.add_argument(
+        "--out",
+        default="runs/paper",
+        metavar="DIR",
+        help="output folder; one that holds a comparison is refused unless --force",
+    )
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="replace the comparison in --out (default: refuse)",
+    )
     p.add_argument(
         "--baselines",
         action="store_true",
-        help="add the Desai l-psi and gradient laws, with and without faults",
+        help="add the Desai l-psi and gradient laws, with and without faults (default: off)",
     )
-    p.add_argument("--jobs", type=int, default=2, help="runs in parallel (default 2)")
+    p.add_argument(
+        "--jobs",
+        type=_count(1, "a number of runs"),
+        default=2,
+        metavar="N",
+        help="runs in parallel, >= 1",
+    )
     p.add_argument(
         "--quick",
         action="store_true",
-        help="shorter runs, baselines on the triangle only (for tests)",
+        help="shorter runs, baselines on the triangle only (default: off)",
     )
     p.add_argument(
-        "--timeout", type=float, default=RUN_TIMEOUT, help="wall-clock limit per run [s]"
+        "--timeout",
+        type=positive,
+        default=RUN_TIMEOUT,
+        metavar="S",
+        help="wall-clock limit per run [s], > 0",
     )
     p.add_argument(
-        "--retries", type=int, default=2, help="run a failed run again up to N times (default 2)"
+        "--retries",
+        type=_count(0, "a number of retries"),
+        default=2,
+        metavar="N",
+        help="run a failed run again up to N times, >= 0",
     )
     return p
+
+
+class Progress:
+    """``formation paper: [N/M] ...; ETA ...`` lines on stderr, one per finished run and per
+    figure set drawn. The ETA is the runs still to go at the pace of the runs so far (with
+    ``--jobs`` in parallel), plus the figure sets at the pace of those drawn (before the first
+    one, FIGURE_GUESS each: an assumption, marked '~')."""
+
+    FIGURE_GUESS = 5.0  # [s wall] per figure set, until one has been measured
+
+    def __init__(self, runs: int, figure_sets: int, stream=None) -> None:
+        import time
+
+        self.clock = time.monotonic
+        self.runs, self.figs = runs, figure_sets
+        self.total = runs + figure_sets
+        self.done_runs = self.done_figs = 0
+        self.t0 = self.clock()
+        self.t_figs: float | None = None  # when drawing began
+        self.stream = stream if stream is not None else sys.stderr
+
+    def _eta(self) -> str:
+        now = self.clock()
+        left_runs = self.runs - self.done_runs
+        if self.done_runs:
+            run_pace = ((self.t_figs or now) - self.t0) / self.done_runs
+        else:
+            run_pace = None
+        guess = self.done_figs == 0
+        fig_pace = self.FIGURE_GUESS if guess else (now - self.t_figs) / self.done_figs
+        if left_runs and run_pace is None:
+            return "ETA -"
+        secs = left_runs * (run_pace or 0.0) + (self.figs - self.done_figs) * fig_pace
+        mark = "~" if guess and self.done_figs < self.figs else ""
+        return f"ETA {mark}{_duration(secs)}"
+
+    def _line(self, n: int, what: str) -> None:
+        print(
+            f"formation paper: [{n}/{self.total}] {what}; {self._eta()}",
+            file=self.stream,
+            flush=True,
+        )
+
+    def run_done(self, res: RunResult) -> None:
+        self.done_runs += 1
+        state = "ok" if res.error is None else "FAILED"
+        self._line(self.done_runs, f"run {res.name} {state} in {res.wall_s:.0f} s")
+
+    def figure(self, tag: str) -> None:
+        now = self.clock()
+        if self.t_figs is None:
+            self.t_figs = now
+        else:
+            self.done_figs += 1
+        n = self.runs + self.done_figs
+        self._line(n, f"drawing figures {tag} ({self.done_figs + 1} of {self.figs})")
+
+    def figures_done(self) -> None:
+        if self.t_figs is None:
+            return
+        self.done_figs = self.figs
+        secs = self.clock() - self.t_figs
+        self._line(self.total, f"figures drawn in {secs:.0f} s")
+
+
+def _duration(secs: float) -> str:
+    secs = max(0.0, secs)
+    if secs < 90:
+        return f"{secs:.0f} s"
+    return f"{secs / 60:.0f} min"
+
+
+def prepare_out(out: Path, force: bool) -> None:
+    """The comparison's folder: created and writable; one holding a comparison (paper.json)
+    only with ``force``. Raises CliError naming ``--out``."""
+    from formation.overrides import CliError
+
+    flag = f"--out {out}"
+    if out.exists() and not out.is_dir():
+        raise CliError(f"{flag}: is a file, not a folder")
+    if (out / "paper.json").exists() and not force:
+        raise CliError(f"{flag}: holds a comparison already; give a new folder, or --force")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / f".formation-probe-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise CliError(f"{flag}: cannot write there: {e.strerror or e}") from None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``formation paper [--out DIR] [--baselines] [--jobs N] [--quick]``; 0 when every run
     completed (a claim that differs is a finding, not a failure)."""
+    from formation.overrides import CliError
+
     args = list(sys.argv[1:] if argv is None else argv)
     if args[:1] == ["--"]:  # `formation paper -- --out DIR`: the separator is not ours
         args = args[1:]
     ns = parser().parse_args(args)
-    if ns.jobs < 1:
-        print("formation paper: error: --jobs must be at least 1", file=sys.stderr)
-        return 2
-    if ns.retries < 0:
-        print("formation paper: error: --retries must be >= 0", file=sys.stderr)
-        return 2
-    if not ns.timeout > 0:
-        print("formation paper: error: --timeout must be positive", file=sys.stderr)
+    try:
+        prepare_out(Path(ns.out), ns.force)
+    except CliError as e:
+        print(f"formation paper: error: {e}", file=sys.stderr)
         return 2
     from world.scenario import ScenarioError, load_scenario
 
@@ -102,6 +244,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ScenarioError, VariantError) as e:
         print(f"formation paper: error: {e}", file=sys.stderr)
         return 2
+    progress = Progress(len(exps), len(figure_sets(ns.baselines, ns.quick)))
     print(f"formation paper: {len(exps)} runs, {ns.jobs} at a time -> {out}", flush=True)
     loaded = {e.name: load_scenario(str(scenarios[e.name])) for e in exps}
 
@@ -111,7 +254,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         except (OSError, ValueError, KeyError) as err:
             return f"cannot read the log: {err}"
 
-    runner = Runner(ns.jobs, ns.timeout, ns.retries, check)
+    runner = Runner(ns.jobs, ns.timeout, ns.retries, check, progress.run_done)
     try:
         results = runner.run_all(exps, scenarios, out / "runs")
     except KeyboardInterrupt:
@@ -132,7 +275,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             ms[e.name] = None
     claims = build_claims(ms)
     base_rows = build_baselines(ms, ns.quick) if ns.baselines else []
-    figures = make_figures(results, exps, out / "figures", ns.baselines, ns.quick)
+    figures = make_figures(
+        results, exps, out / "figures", ns.baselines, ns.quick, progress=progress.figure
+    )
+    progress.figures_done()
     data = to_json(claims, base_rows, results, exps, figures, ms, ns.quick)
     (out / "paper.json").write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
     (out / "paper.md").write_text(to_markdown(claims, base_rows, figures, out, ns.quick), "utf-8")

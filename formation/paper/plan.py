@@ -292,9 +292,11 @@ class RunResult:
 
 
 def run_command(scenario: Path, run_dir: Path, faults: bool) -> list[str]:
-    """The ``formation run`` command line of one experiment."""
+    """The ``formation run`` command line of one experiment. ``--force``: the run directory is
+    the experiment's own, and an attempt after a failed one (or a second ``formation paper
+    --force``) replaces the run in it."""
     args = [sys.executable, "-m", "formation.cli", "run", str(scenario), "--out", str(run_dir)]
-    args.append("--quiet")
+    args += ["--quiet", "--force"]
     if faults:
         args += list(FAULT_FLAGS)
     return args
@@ -310,11 +312,13 @@ class Runner:
         timeout: float = RUN_TIMEOUT,
         retries: int = 1,
         check: Callable[[RunResult], str | None] | None = None,
+        progress: Callable[[RunResult], None] | None = None,
     ) -> None:
         self.jobs = jobs
         self.timeout = timeout
         self.retries = retries
         self.check = check  # a completed run's log -> what is wrong with it, or None
+        self.progress = progress  # called with each run's final result, one call at a time
         self._lock = threading.Lock()
         self._live: set[subprocess.Popen] = set()
         self._stopping = threading.Event()
@@ -327,6 +331,9 @@ class Runner:
             res.attempts = len(failures) + 1
             res.earlier_failures = list(failures)
             if res.error is None or len(failures) >= self.retries or self._stopping.is_set():
+                if self.progress is not None and not self._stopping.is_set():
+                    with self._lock:
+                        self.progress(res)
                 return res
             log.warning("%s: %s; running it again", exp.name, res.error)
             failures.append(res.error)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -122,17 +122,8 @@ FIGURE_SETS: tuple[tuple[str, tuple[str, ...], str], ...] = (
 )
 
 
-def make_figures(
-    results: Mapping[str, RunResult],
-    exps: Sequence[Experiment],
-    out: Path,
-    baselines: bool,
-    quick: bool,
-) -> dict[str, dict[str, str]]:
-    """The review figures of each comparison (``formation.review``), runs overlaid and labelled."""
-    from formation.review import review
-
-    labels = {e.name: e.label for e in exps}
+def figure_sets(baselines: bool, quick: bool) -> list[tuple[str, tuple[str, ...], str]]:
+    """The figure sets of ``formation paper``: (tag, runs overlaid, what it shows)."""
     sets = list(FIGURE_SETS)
     if baselines:
         for base in (TRIANGLE,) if quick else (TRIANGLE, NARROW, WIDE):
@@ -140,8 +131,26 @@ def make_figures(
                 names = tuple(baseline_name(base, law, faults) for law in LAWS)
                 tag = f"baselines-{SHORT[base]}" + ("-faults" if faults else "")
                 sets.append((tag, names, f"paper vs Desai vs gradient on {base}"))
+    return sets
+
+
+def make_figures(
+    results: Mapping[str, RunResult],
+    exps: Sequence[Experiment],
+    out: Path,
+    baselines: bool,
+    quick: bool,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, dict[str, str]]:
+    """The review figures of each comparison (``formation.review``), runs overlaid and labelled;
+    ``progress(tag)`` is called before each set of :func:`figure_sets` is drawn."""
+    from formation.review import review
+
+    labels = {e.name: e.label for e in exps}
     written: dict[str, dict[str, str]] = {}
-    for tag, names, _ in sets:
+    for tag, names, _ in figure_sets(baselines, quick):
+        if progress is not None:
+            progress(tag)
         ok = [n for n in names if n in results and results[n].ok]
         if not ok:
             continue
