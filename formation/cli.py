@@ -260,10 +260,14 @@ SCENARIOS_EXAMPLES = """examples:
 
 
 def _process_examples(cmd: str, extra: str) -> str:
+    zenoh = (
+        "--mode router --listen tcp/0.0.0.0:7447"
+        if cmd == "world"
+        else "--mode client --connect tcp/127.0.0.1:7447"
+    )
     return (
-        "started by `formation run` (one per process); by hand, e.g. in a container:\n"
-        f"  formation {cmd} paper-triangle --run-id lab1 {extra}--mode client "
-        "--connect tcp/127.0.0.1:7447\n"
+        "example (`formation run` starts one per process; by hand, e.g. in a container):\n"
+        f"  formation {cmd} paper-triangle --run-id lab1 {extra}{zenoh}\n"
     )
 
 
@@ -360,7 +364,7 @@ def build_parser() -> argparse.ArgumentParser:
             "The world server: the pymunk world and the clock of the run, in lockstep "
             "with the robots' commands."
         ),
-        epilog=_process_examples("world", "--listen tcp/0.0.0.0:7447 "),
+        epilog=_process_examples("world", ""),
         formatter_class=fmt,
     )
     w.add_argument("scenario", help="built-in name or TOML file")

@@ -109,15 +109,36 @@ def loopback_settings(port: int, listen: bool, mode: Mode = "peer") -> ZenohSett
 def add_zenoh_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add the zenoh examples' flags ``--mode/--connect/--listen/--config`` to ``parser``."""
     g = parser.add_argument_group("zenoh")
-    g.add_argument("-m", "--mode", choices=MODES, default=None, help="session mode (peer)")
     g.add_argument(
-        "-e", "--connect", action="append", default=[], metavar="ENDPOINT", help="connect to"
+        "-m",
+        "--mode",
+        choices=MODES,
+        default=None,
+        help="session mode (default: the config file's, else the scenario's [zenoh], else peer)",
     )
     g.add_argument(
-        "-l", "--listen", action="append", default=[], metavar="ENDPOINT", help="listen on"
+        "-e",
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="connect to ENDPOINT, e.g. tcp/127.0.0.1:7447 (repeatable; default: the "
+        "scenario's [zenoh])",
     )
     g.add_argument(
-        "-c", "--config", default=None, metavar="FILE", help=f"zenoh JSON5 config (${ENV_CONFIG})"
+        "-l",
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="listen on ENDPOINT (repeatable; default: the scenario's [zenoh])",
+    )
+    g.add_argument(
+        "-c",
+        "--config",
+        default=None,
+        metavar="FILE",
+        help=f"zenoh JSON5 config (default: ${ENV_CONFIG}, else the scenario's [zenoh])",
     )
     g.add_argument(
         "--multicast-scouting",

@@ -1,0 +1,300 @@
+"""The ``formation`` command as a user meets it: one-line errors with the right exit code, flags
+checked at parse in their own terms, runs never overwritten, help for every command
+(issue #18). The error cases run real ``formation`` subprocesses."""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from formation import cli
+from world.scenario import builtin_scenarios, load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+CLI = [sys.executable, "-m", "formation.cli"]
+
+
+def formation(*args: str, cwd: Path, timeout: float = 120.0) -> subprocess.CompletedProcess:
+    return subprocess.run([*CLI, *args], cwd=cwd, capture_output=True, text=True, timeout=timeout)
+
+
+def one_line_error(r: subprocess.CompletedProcess, cmd: str, code: int = 2) -> str:
+    """The single stderr line of a refused command (no traceback, nothing else)."""
+    assert r.returncode == code, (r.returncode, r.stdout, r.stderr)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    assert lines[0].startswith(f"formation {cmd}: error: "), lines[0]
+    assert "Traceback" not in r.stderr
+    return lines[0]
+
+
+def digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+# -- bad input: one line, exit 2, nothing written ----------------------------------------------
+def test_run_of_a_binary_file(tmp_path: Path) -> None:
+    (tmp_path / "binary.toml").write_bytes(bytes(range(256)))
+    line = one_line_error(formation("run", "binary.toml", cwd=tmp_path), "run")
+    assert "binary.toml" in line and "UTF-8" in line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["binary.toml"]  # no runs/ made
+
+
+def test_run_out_where_nothing_can_be_written(tmp_path: Path) -> None:
+    line = one_line_error(formation("run", "--out", "/proc/x", cwd=tmp_path), "run")
+    assert line.startswith("formation run: error: --out /proc/x: cannot write there")
+
+
+def test_run_out_a_file(tmp_path: Path) -> None:
+    f = tmp_path / "notes.txt"
+    f.write_text("mine\n")
+    line = one_line_error(formation("run", "--out", "notes.txt", cwd=tmp_path), "run")
+    assert "--out notes.txt: is a file, not a folder" in line
+    assert f.read_text() == "mine\n"
+    line = one_line_error(formation("run", "--out", "notes.txt/sub", cwd=tmp_path), "run")
+    assert "--out notes.txt/sub: cannot write there" in line
+
+
+def test_paper_out_where_nothing_can_be_written(tmp_path: Path) -> None:
+    line = one_line_error(formation("paper", "--out", "/proc/x", cwd=tmp_path), "paper")
+    assert line.startswith("formation paper: error: --out /proc/x: cannot write there")
+
+
+@pytest.mark.parametrize(
+    ("args", "wanted"),
+    [
+        (["--deadline", "-1"], ["argument --deadline:", "> 0", "'-1'"]),
+        (["--seed", "-1"], ["argument --seed:", "[0, 2**63 - 1]", "'-1'"]),
+        (["--burst", "a,b"], ["argument --burst:", "P_GB,P_BG", "[0, 1]", "'a,b'"]),
+        (["--kill", "f1@70-60"], ["argument --kill:", "'f1@70-60'", "restart time T2 = 60 s"]),
+        (["--freeze", "f1@70"], ["argument --freeze:", "ROBOT@T-T2"]),
+        (["--loss", "1.5"], ["argument --loss:", "probability in [0, 1]"]),
+        (["--realtime", "0"], ["argument --realtime:", "> 0"]),
+        (["--partition", "nobody@60-70"], ["--partition 'nobody@60-70'", "no robot 'nobody'"]),
+        (["--kill", "zz@5"], ["--kill 'zz@5'", "no robot 'zz'", "leader, f1, f2"]),
+        (["--kill", "f1@500-600"], ["--kill 'f1@500-600'", "run's end (200 s)", "--force"]),
+        (
+            ["--duration", "50", "--partition", "leader@60-70"],
+            ["--partition 'leader@60-70' starts at 60 s", "run's end (50 s)"],
+        ),
+    ],
+)
+def test_run_flags_are_answered_in_their_own_terms(
+    tmp_path: Path, args: list[str], wanted: list[str]
+) -> None:
+    line = one_line_error(formation("run", *args, cwd=tmp_path), "run")
+    for w in wanted:
+        assert w in line, line
+    for internal in ("faults.", "ProcessFault", "could not convert", "builtin:"):
+        assert internal not in line, line
+    assert not (tmp_path / "runs").exists()  # refused before anything was written
+
+
+def test_health_flags_and_zenoh_errors(tmp_path: Path) -> None:
+    base = ["health", "--run-id", "r1", "--id", "f1"]
+    line = one_line_error(formation(*base, "--role", "bogus", cwd=tmp_path), "health")
+    assert "argument --role: invalid choice: 'bogus'" in line and "'agent'" in line
+    line = one_line_error(
+        formation("health", "--run-id", "a/b", "--role", "agent", "--id", "f1", cwd=tmp_path),
+        "health",
+    )
+    assert "argument --run-id:" in line
+    for flag, value in (("--connect", "nowhere"), ("--config", "/nonexistent/z.json5")):
+        r = formation(*base, "--role", "agent", flag, value, cwd=tmp_path)
+        line = one_line_error(r, "health")
+        assert line.startswith(f"formation health: error: {flag} {value}: "), line
+        assert ".rs:" not in line and "/root/.cargo" not in line and "Json5Err" not in line
+
+
+def test_health_without_a_router_is_unhealthy_not_a_crash(tmp_path: Path) -> None:
+    from formation.run import free_port
+
+    r = formation(
+        "health",
+        *("--run-id", "r1", "--role", "agent", "--id", "f1", "--timeout", "1"),
+        *("--connect", f"tcp/127.0.0.1:{free_port()}"),
+        cwd=tmp_path,
+    )
+    assert r.returncode == 1, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and ".rs:" not in r.stderr
+
+
+def test_a_scenario_that_is_not_known_and_show_of_one(tmp_path: Path) -> None:
+    line = one_line_error(
+        formation("scenarios", "--show", "paper-triangl", cwd=tmp_path), "scenarios"
+    )
+    assert "--show:" in line and "paper-triangle" in line
+
+
+# -- finding one's way -------------------------------------------------------------------------
+def test_version(tmp_path: Path) -> None:
+    from importlib.metadata import version
+
+    r = formation("--version", cwd=tmp_path)
+    assert r.returncode == 0 and r.stdout.strip() == f"formation {version('formation-zenoh')}"
+
+
+def _subparsers(p: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
+    sub = next(a for a in p._actions if isinstance(a, argparse._SubParsersAction))
+    return dict(sub.choices)
+
+
+def _own_parsers() -> dict[str, argparse.ArgumentParser]:
+    from formation import paper
+
+    subs = _subparsers(cli.build_parser())
+    own = {n: subs[n] for n in ("run", "scenarios", "world", "agent", "recorder")}
+    own["paper"] = paper.parser()
+    return own
+
+
+@pytest.mark.parametrize("name", ["run", "scenarios", "world", "agent", "recorder", "paper"])
+def test_every_command_has_a_description_examples_and_flag_help_with_defaults(name: str) -> None:
+    p = _own_parsers()[name]
+    assert p.description and len(p.description) > 40, name
+    assert p.epilog and p.epilog.startswith("example"), name
+    text = p.format_help()
+    for action in p._actions:
+        if isinstance(action, argparse._HelpAction):
+            continue
+        assert action.help, f"{name} {action.option_strings or action.dest}: no help"
+        shown = p.formatter_class(prog=p.prog)._get_help_string(action)
+        required = action.required or not action.option_strings
+        assert required or "default" in shown, f"{name} {action.option_strings}: {shown}"
+    assert p.epilog.splitlines()[0].rstrip(":") in text
+
+
+def test_health_help_has_a_description_and_examples(tmp_path: Path) -> None:
+    r = formation("health", "--help", cwd=tmp_path)
+    assert r.returncode == 0
+    assert "liveliness token" in r.stdout and "examples" in r.stdout
+    assert "--role {agent,world,recorder}" in r.stdout
+
+
+@pytest.mark.parametrize("name", sorted(builtin_scenarios()))
+def test_scenarios_show_prints_a_file_that_loads_as_the_builtin(tmp_path: Path, name: str) -> None:
+    r = formation("scenarios", "--show", name, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    mine = tmp_path / "my.toml"
+    mine.write_text(r.stdout)
+    sc = load_scenario(str(mine))
+    builtin = load_scenario(name)
+    assert sc.source == str(mine)
+    assert sc.text == r.stdout  # the whole file, comments included
+    assert sc == type(sc)(**{**_fields(builtin), "source": sc.source, "text": sc.text})
+
+
+def _fields(sc) -> dict:
+    import dataclasses
+
+    return {f.name: getattr(sc, f.name) for f in dataclasses.fields(sc)}
+
+
+# -- the run's folder: never overwritten ---------------------------------------------------------
+def test_prepare_out_refuses_a_run_and_clears_only_a_runs_own_files(tmp_path: Path) -> None:
+    run = tmp_path / "r"
+    (run / "logs").mkdir(parents=True)
+    (run / "logs" / "f8.log").write_text("old")
+    (run / "summary.json").write_text("{}")
+    (run / "notes.txt").write_text("mine")
+    with pytest.raises(cli.CliError, match="holds a run already"):
+        cli.prepare_out(str(run), "x", force=False)
+    assert (run / "logs" / "f8.log").exists()
+    assert cli.prepare_out(str(run), "x", force=True) == run
+    assert sorted(p.name for p in run.iterdir()) == ["notes.txt"]
+    # a folder that holds no run is used as it is, and never cleared
+    other = tmp_path / "other"
+    (other / "figures").mkdir(parents=True)
+    (other / "figures" / "keep.png").write_bytes(b"x")
+    assert cli.prepare_out(str(other), "x", force=True) == other
+    assert (other / "figures" / "keep.png").exists()
+
+
+def test_new_run_folders_count_up_past_what_is_there(tmp_path: Path) -> None:
+    runs = tmp_path / "runs"
+    (runs / "paper-triangle-7").mkdir(parents=True)
+    (runs / "paper-triangle-x").mkdir()
+    (runs / "wedge-9-12").mkdir()
+    assert cli.prepare_out(None, "paper-triangle", False, str(runs)).name == "paper-triangle-8"
+    assert cli.prepare_out(None, "paper-triangle", False, str(runs)).name == "paper-triangle-9"
+    assert cli.prepare_out(None, "wedge-9", False, str(runs)).name == "wedge-9-13"
+    assert cli.prepare_out(None, "s-curve", False, str(runs)).name == "s-curve-1"
+
+
+def _started_into(r: subprocess.CompletedProcess) -> str:
+    first = r.stdout.splitlines()[0]
+    assert first.startswith("formation run: paper-triangle -> "), r.stdout
+    return first.split(" -> ", 1)[1]
+
+
+@pytest.mark.multiprocess
+@pytest.mark.slow
+def test_runs_are_never_overwritten(tmp_path: Path) -> None:
+    """Two runs without --out go to two new folders, each printed first; --out of a run is
+    refused (its log untouched) unless --force, which replaces the run's own files only."""
+    short = ["--duration", "5", "--quiet"]
+    r1 = formation("run", *short, cwd=tmp_path)
+    assert r1.returncode == 0, r1.stderr
+    assert _started_into(r1) == "runs/paper-triangle-1"
+    first = tmp_path / "runs" / "paper-triangle-1"
+    log1 = digest(first / "run.mcap")
+    r2 = formation("run", *short, "--seed", "4", cwd=tmp_path)
+    assert r2.returncode == 0, r2.stderr
+    assert _started_into(r2) == "runs/paper-triangle-2"
+    assert digest(first / "run.mcap") == log1
+    assert (
+        json.loads((tmp_path / "runs/paper-triangle-2/summary.json").read_text())["failure"] is None
+    )
+
+    line = one_line_error(formation("run", *short, "--out", str(first), cwd=tmp_path), "run")
+    assert "holds a run already" in line and "--force" in line
+    assert digest(first / "run.mcap") == log1
+
+    (first / "logs" / "f8.log").write_text("a robot of an earlier, bigger run\n")
+    (first / "notes.txt").write_text("mine\n")
+    r3 = formation("run", *short, "--seed", "5", "--out", str(first), "--force", cwd=tmp_path)
+    assert r3.returncode == 0, r3.stderr
+    assert digest(first / "run.mcap") != log1
+    assert not (first / "logs" / "f8.log").exists()
+    assert (first / "notes.txt").read_text() == "mine\n"
+    assert json.loads((first / "summary.json").read_text())["failure"] is None
+
+
+@pytest.mark.multiprocess
+@pytest.mark.slow
+def test_force_runs_a_fault_after_the_end_with_a_warning(tmp_path: Path) -> None:
+    r = formation(
+        "run",
+        "--duration",
+        "5",
+        "--kill",
+        "f1@10",
+        "--force",
+        "--quiet",
+        "--out",
+        "r",
+        cwd=tmp_path,
+    )
+    assert r.returncode == 0, r.stderr
+    assert "--kill 'f1@10' starts at 10 s, at or after the run's end (5 s)" in r.stderr
+    assert "will never happen (--force)" in r.stderr
+    assert (tmp_path / "r" / "run.mcap").is_file()
+
+
+@pytest.mark.multiprocess
+@pytest.mark.slow
+def test_a_shown_scenario_runs(tmp_path: Path) -> None:
+    """`formation scenarios --show` -> my.toml -> `formation run my.toml`, unchanged."""
+    shown = formation("scenarios", "--show", "s-curve", cwd=tmp_path)
+    (tmp_path / "my.toml").write_text(shown.stdout)
+    r = formation("run", "my.toml", "--duration", "5", "--quiet", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    name = load_scenario("s-curve").name
+    assert r.stdout.splitlines()[0] == f"formation run: {name} -> runs/{name}-1"
+    assert (tmp_path / "runs" / f"{name}-1" / "run.mcap").is_file()
