@@ -298,3 +298,57 @@ def test_a_shown_scenario_runs(tmp_path: Path) -> None:
     name = load_scenario("s-curve").name
     assert r.stdout.splitlines()[0] == f"formation run: {name} -> runs/{name}-1"
     assert (tmp_path / "runs" / f"{name}-1" / "run.mcap").is_file()
+
+
+# -- the commands that parse their own flags share the one error path ---------------------------
+def test_review_of_a_file_that_is_not_mcap_is_one_line(tmp_path: Path) -> None:
+    (tmp_path / "some.toml").write_text('name = "x"\n')
+    r = formation("review", "some.toml", "--out", "figs", cwd=tmp_path)
+    one_line_error(r, "review")
+
+
+def test_an_unknown_command_is_one_line(tmp_path: Path) -> None:
+    r = formation("rn", cwd=tmp_path)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert r.stderr.startswith("formation: error: argument COMMAND: invalid choice: 'rn'")
+
+
+def test_paper_progress_eta_from_the_pace_so_far() -> None:
+    """4 runs and 2 figure sets: the ETA is the runs left at the pace so far, plus the figure
+    sets (at FIGURE_GUESS each until one is drawn, marked '~')."""
+    import io
+
+    from formation.paper.command import Progress
+    from formation.paper.plan import RunResult
+
+    now = [0.0]
+    out = io.StringIO()
+    p = Progress(4, 2, stream=out)
+    p.clock, p.t0 = (lambda: now[0]), 0.0
+
+    def res(name: str) -> RunResult:
+        return RunResult(name, "s.toml", "d", "d/run.mcap", 0, 20.0)
+
+    now[0] = 20.0
+    p.run_done(res("a"))  # 20 s per run so far: 3 left = 60 s, + 2 x 5 s guessed
+    now[0] = 40.0
+    p.run_done(res("b"))
+    now[0] = 80.0
+    p.run_done(res("c"))
+    p.run_done(res("d"))
+    now[0] = 100.0
+    p.figure("gains")
+    now[0] = 130.0
+    p.figure("ratio")  # the first set took 30 s
+    now[0] = 150.0
+    p.figures_done()
+    lines = out.getvalue().splitlines()
+    assert lines == [
+        "formation paper: [1/6] run a ok in 20 s; ETA ~70 s",
+        "formation paper: [2/6] run b ok in 20 s; ETA ~50 s",
+        "formation paper: [3/6] run c ok in 20 s; ETA ~37 s",
+        "formation paper: [4/6] run d ok in 20 s; ETA ~10 s",
+        "formation paper: [4/6] drawing figures gains (1 of 2); ETA ~10 s",
+        "formation paper: [5/6] drawing figures ratio (2 of 2); ETA 30 s",
+        "formation paper: [6/6] figures drawn in 50 s; ETA 0 s",
+    ]
