@@ -352,3 +352,22 @@ def test_paper_progress_eta_from_the_pace_so_far() -> None:
         "formation paper: [5/6] drawing figures ratio (2 of 2); ETA 30 s",
         "formation paper: [6/6] figures drawn in 50 s; ETA 0 s",
     ]
+
+
+def test_paper_out_refuses_a_comparison_and_force_clears_only_its_own(tmp_path: Path) -> None:
+    from formation.overrides import CliError
+    from formation.paper.command import prepare_out
+
+    out = tmp_path / "pq"
+    (out / "runs" / "triangle-desai").mkdir(parents=True)
+    (out / "runs" / "triangle-desai" / "run.mcap").write_bytes(b"old")
+    (out / "paper.json").write_text("{}")
+    (out / "mine.txt").write_text("mine")
+    with pytest.raises(CliError, match="holds a comparison already"):
+        prepare_out(out, force=False)
+    assert (out / "runs" / "triangle-desai" / "run.mcap").exists()
+    prepare_out(out, force=True)
+    assert sorted(p.name for p in out.iterdir()) == ["mine.txt"]
+    with pytest.raises(CliError, match="is a file, not a folder"):
+        prepare_out(out / "mine.txt", force=True)
+    assert (out / "mine.txt").read_text() == "mine"

@@ -96,7 +96,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--force",
         action="store_true",
-        help="replace the comparison in --out (default: refuse)",
+        help="replace the comparison in --out (its paper.json, paper.md, figures/, runs/ and "
+        "scenarios/ only; default: refuse)",
     )
     p.add_argument(
         "--baselines",
@@ -210,8 +211,10 @@ def prepare_out(out: Path, force: bool) -> None:
     flag = f"--out {out}"
     if out.exists() and not out.is_dir():
         raise CliError(f"{flag}: is a file, not a folder")
-    if (out / "paper.json").exists() and not force:
-        raise CliError(f"{flag}: holds a comparison already; give a new folder, or --force")
+    if (out / "paper.json").exists():
+        if not force:
+            raise CliError(f"{flag}: holds a comparison already; give a new folder, or --force")
+        _clear_comparison(out, flag)
     try:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / f".formation-probe-{os.getpid()}"
@@ -219,6 +222,27 @@ def prepare_out(out: Path, force: bool) -> None:
         probe.unlink()
     except OSError as e:
         raise CliError(f"{flag}: cannot write there: {e.strerror or e}") from None
+
+
+COMPARISON_ENTRIES = ("paper.json", "paper.md", "figures", "runs", "scenarios")
+
+
+def _clear_comparison(out: Path, flag: str) -> None:
+    """Remove what ``formation paper`` wrote into ``out`` (``COMPARISON_ENTRIES``), nothing
+    else: no run of an earlier comparison is left beside the new one."""
+    import shutil
+
+    from formation.overrides import CliError
+
+    try:
+        for entry in COMPARISON_ENTRIES:
+            p = out / entry
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p)
+            elif p.exists() or p.is_symlink():
+                p.unlink()
+    except OSError as e:
+        raise CliError(f"{flag}: cannot clear the earlier comparison: {e}") from None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
