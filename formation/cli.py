@@ -496,8 +496,13 @@ def _failure(cmd: str, e: BaseException, verbose: bool) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    lead_v = argv[:1] in (["-v"], ["--verbose"])
+    if lead_v and argv[1:2] and (argv[1] in PASSTHROUGH or argv[1] == "health"):
+        argv = argv[1:]  # `formation -v review ...`: the tool does not know -v
+    else:
+        lead_v = False
     if argv and (argv[0] in PASSTHROUGH or argv[0] == "health"):
-        verbose = "-v" in argv[1:] or "--verbose" in argv[1:]
+        verbose = lead_v or "-v" in argv[1:] or "--verbose" in argv[1:]
         _setup_logging(verbose)
         try:
             return _passthrough(argv)
