@@ -323,9 +323,23 @@ def load_with_overrides(name: str, ns: argparse.Namespace):
     if changes:
         try:
             sc = with_overrides(sc, **changes)
-        except (ScenarioError, ValueError) as e:
+        except ScenarioError as e:
+            raise CliError(f"{_culprit(e, ns)}: {e}") from None
+        except ValueError as e:
             raise CliError(str(e)) from None
     return sc
+
+
+def _culprit(e, ns: argparse.Namespace) -> str:
+    """The flag(s) behind a scenario error raised once the overrides were applied."""
+    if ns.duration is not None and (e.path == "duration" or "duration" in e.expected):
+        return f"--duration {ns.duration:g}"
+    if ns.seed is not None and e.path == "seed":
+        return f"--seed {ns.seed}"
+    given = [f"--{k}" for k in ("latency", "jitter", "loss", "burst", "corrupt")]
+    given = [f for f in given if getattr(ns, f[2:], None) is not None]
+    given += [f"--{k}" for k in ("partition", "kill", "freeze") if getattr(ns, k, None)]
+    return "with " + ", ".join(given) if given else "with the overrides"
 
 
 def faults_outside(sc, ns: argparse.Namespace) -> list[str]:

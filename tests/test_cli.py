@@ -371,3 +371,18 @@ def test_paper_out_refuses_a_comparison_and_force_clears_only_its_own(tmp_path: 
     with pytest.raises(CliError, match="is a file, not a folder"):
         prepare_out(out / "mine.txt", force=True)
     assert (out / "mine.txt").read_text() == "mine"
+
+
+@pytest.mark.parametrize(
+    ("args", "wanted"),
+    [
+        (["--duration", "2e9"], ["--duration 2e+09: ", "<= 1e+09 s (the wire's time limit)"]),
+        (["narrow-passage", "--duration", "50"], ["--duration 50: ", "formation.changes[0].t"]),
+    ],
+)
+def test_a_duration_the_scenario_cannot_take_names_the_flag_first(
+    tmp_path: Path, args: list[str], wanted: list[str]
+) -> None:
+    line = one_line_error(formation("run", *args, cwd=tmp_path), "run")
+    assert line.startswith(f"formation run: error: {wanted[0]}"), line
+    assert wanted[1] in line, line
