@@ -386,3 +386,11 @@ def test_a_duration_the_scenario_cannot_take_names_the_flag_first(
     line = one_line_error(formation("run", *args, cwd=tmp_path), "run")
     assert line.startswith(f"formation run: error: {wanted[0]}"), line
     assert wanted[1] in line, line
+
+
+def test_recorder_out_where_nothing_can_be_written(tmp_path: Path) -> None:
+    r = formation(
+        "recorder", "paper-triangle", "--run-id", "r1", "--out", "/proc/x/run.mcap", cwd=tmp_path
+    )
+    line = one_line_error(r, "recorder")
+    assert line.startswith("formation recorder: error: --out /proc/x/run.mcap: cannot create")
