@@ -244,6 +244,17 @@ def version() -> str:
         return "unknown"
 
 
+class _Version(argparse.Action):
+    """``--version``, looked up only when asked (every process parses this parser)."""
+
+    def __init__(self, option_strings, dest, **kw) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kw)
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        sys.stdout.write(f"formation {version()}\n")
+        parser.exit(0)
+
+
 RUN_EXAMPLES = """examples:
   formation run                             paper-triangle into a new runs/paper-triangle-<n>
   formation run narrow-passage --out runs/np the narrow passage into runs/np
@@ -291,7 +302,7 @@ def build_parser() -> argparse.ArgumentParser:
         "  formation paper --quick\n\n`formation COMMAND --help` tells more of each.",
         formatter_class=fmt,
     )
-    p.add_argument("-V", "--version", action="version", version=f"formation {version()}")
+    p.add_argument("-V", "--version", action=_Version, help="print the version and exit")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
@@ -494,6 +505,21 @@ def _failure(cmd: str, e: BaseException, verbose: bool) -> int:
     return 1
 
 
+def _exit_process(rc: int) -> None:
+    """End a run's process now, its session closed and its log flushed. Interpreter shutdown
+    can still meet a zenoh thread inside a Python callback; the thread is then unwound through
+    the binding's Rust frames and the process aborts (SIGABRT, "FATAL: exception not rethrown")
+    after a clean exit 0, seen about once in a few hundred process ends. Nothing is left to run
+    at that point, so the process skips the interpreter's shutdown."""
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(rc)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     lead_v = argv[:1] in (["-v"], ["--verbose"])
@@ -539,6 +565,7 @@ def main(argv: list[str] | None = None) -> int:
                 ru.ru_maxrss / 1024.0,
                 ru.ru_utime + ru.ru_stime,
             )
+            _exit_process(rc)
         return rc
     except KeyboardInterrupt:
         print(f"formation {ns.command}: interrupted", file=sys.stderr)
