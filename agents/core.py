@@ -12,8 +12,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 TWO_PI = 2.0 * math.pi
+
+# The follower law forms (agents.laws.LAW_FORMS): eqs 18 and 21 as printed, or the pursuit of
+# their one-period targets (docs/control-extensions.md).
+LawForm = Literal["pursuit", "printed"]
 
 
 def wrap_angle(a: float) -> float:
@@ -107,3 +112,4 @@ class Gains:
     align_tol: float = 0.05  # [rad] initial heading regulation done below this error (Sec. 3.3)
     r_n_max: float = 20.0  # [m] R_n bound of the OTR polar slip on near-straight arcs (eq 18)
     look_ahead: float = 2.0  # [m] aim point beyond the period's target G (Fig. 3, X10)
+    laws: LawForm = "pursuit"  # "printed": (v, omega) of eqs 18 and 21; "pursuit": of their targets

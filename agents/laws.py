@@ -21,7 +21,14 @@ import math
 from dataclasses import dataclass, replace
 
 from agents.core import Gains, LeaderState, Limits, Pose, Slot, Twist, wrap_angle
-from agents.geometry import body_coords, path_coords, path_heading, path_point, sinc
+from agents.geometry import (
+    body_coords,
+    integrate_unicycle,
+    path_coords,
+    path_heading,
+    path_point,
+    sinc,
+)
 
 MODES = ("ALIGN", "OTR", "SDR")
 
@@ -158,6 +165,110 @@ def slot_sigma(k: float, d_q: float, l_d: float) -> float:
     if x < 1e-6:
         return -c * (1.0 + x * x / 6.0)
     return -2.0 * math.asin(x) / abs(k)
+
+
+# --- The printed form: the (v, omega) of eqs 18 and 21, held for one period -----------------
+
+
+def _tanc(x: float) -> float:
+    """tan(x)/x, continuous at 0."""
+    if abs(x) < 1e-4:
+        return 1.0 + x * x / 3.0
+    return math.tan(x) / x
+
+
+def otr_eq18(
+    ego: Pose, leader: LeaderState, slot: Slot, gains: Gains
+) -> tuple[Twist, float, float]:
+    """OTR by eq 18 (with eqs 15-16), in the path frame; unsaturated. Returns (twist, k_1, k_2).
+
+    omega_f = k_1 (d - d_q) + omega_p                                        (eq 18, row 1)
+    v_f = sign(omega_p) [-k_1 k_2 sign(omega_p) e^2 + k_1 e R_n + omega_p R_n
+          - k_2 sign(omega_p) e omega_p],  e = d - d_q, R_n = rho_f              (eq 18, row 2)
+    i.e. the follower drives, at the polar rate omega_f, the arc of signed radius
+    (1 + k d)/k - k_2 e about the centre O_f shifted by h_dot = -k_2 sign(omega_p) e (eqs 15-16).
+    Changes the printed row cannot run without (docs/control-extensions.md, P1-P2):
+    - P1 the factor sign(omega_p): as printed v_f = R_n omega_f < 0 on every clockwise turn
+      (the follower would back along its arc); for omega_p > 0 it is the printed value;
+    - P2 the k -> 0 limit: omega_p R_n sign(omega_p) = v_p (1 + k d) (exact for k != 0, and its
+      limit on a straight), and the polar slip k_1 e R_n sign(omega_p) = k_1 e (1 + k d)/k,
+      unbounded as k -> 0, uses k / max(k^2, 1/R_max^2) for 1/k (R_max = ``gains.r_n_max``):
+      the printed value while rho_p <= R_max, 0 on a straight; the sign(omega_p)^2 factors of
+      the other terms are their limit 1.
+    sign(omega_p) is taken from the leader's curvature k (equal for v_p > 0; defined at rest).
+    """
+    k = leader.curvature
+    _, d = path_coords(leader.pose, k, ego.x, ego.y)
+    e = d - slot.d_q
+    k_1, k_2 = otr_gains(e, gains)
+    omega_f = k_1 * e + leader.omega
+    one_kd = 1.0 + k * d
+    inv_k = k / max(k * k, 1.0 / gains.r_n_max**2)  # P2: 1/k while rho_p <= R_max
+    v_f = (
+        leader.v * one_kd  # omega_p R_n sign(omega_p)
+        + k_1 * e * abs(one_kd) * inv_k  # k_1 e R_n sign(omega_p): the polar slip
+        - k_1 * k_2 * e * e  # -k_1 k_2 sign(omega_p)^2 e^2
+        - k_2 * e * leader.omega  # -k_2 sign(omega_p)^2 e omega_p
+    )
+    return Twist(v_f, omega_f), k_1, k_2
+
+
+def eq17_shorten(ego: Pose, leader: LeaderState, twist: Twist, dt: float) -> Twist:
+    """Constraint 17, (theta_p - theta^_f) sign(omega_p) >= 0: G not ahead of the leader (P3).
+
+    G is where the period's arc ends; theta^_f its polar angle, in the path frame its arc
+    length sigma_G <= 0. If the command's arc would end ahead, it is shortened (v and omega
+    scaled together: the same arc, so the same curvature) to end on the leader's polar ray;
+    a follower already ahead waits.
+    """
+
+    def sigma_end(f: float) -> float:
+        x, y, _ = integrate_unicycle(ego, twist.v * f, twist.omega * f, dt)
+        return path_coords(leader.pose, leader.curvature, x, y)[0]
+
+    if sigma_end(1.0) <= 0.0:
+        return twist
+    if sigma_end(0.0) > 0.0:
+        return Twist(0.0, 0.0)
+    lo, hi = 0.0, 1.0
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        if sigma_end(mid) <= 0.0:
+            lo = mid
+        else:
+            hi = mid
+    return Twist(twist.v * lo, twist.omega * lo)
+
+
+def sdr_eq21(ego: Pose, leader: LeaderState, l_d: float, slot: Slot, dt: float) -> Twist:
+    """SDR by eq 21 (with eqs 19-20), in the path frame; unsaturated.
+
+    omega_f = (theta^_d - lambda_f - pi/2 + eta pi) / T                    (eq 21, row 1)
+    v_f = rho_f (theta^_d - lambda_f - pi/2 + eta pi) tan(theta^_d - theta_f) / T  (row 2)
+    theta^_d = theta_d + omega_p T, theta_d of eq 20 at the spacing l_d [m] of eq 19 and the
+    desired radius rho_d of the slot's offset d_q. In the path frame theta_X = theta_p + k sigma_X,
+    theta^_d - pi/2 + eta pi is the reference direction lambda_p + k sigma^_d, and
+    sigma^_d = slot_sigma(k, d_q, l_d) + v_p T (X4). Changes (docs/control-extensions.md, P4-P6):
+    - P4 the turn is wrapped to [-pi, pi) (as printed a turn of 2 pi - x instead of -x);
+    - P5 rho_f tan(theta^_d - theta_f) = (|1 + k d_f|/|k|) tan(k dsigma), finite as k -> 0: its
+      limit from the side omega_p <= 0, which the paper's eta and mu give k = 0, is -dsigma;
+      the printed law flips the sign of the heading-error part of v_f between k -> 0+ and 0-;
+    - P6 tan's argument, wrapped, is clipped to +-(pi/2 - 1e-3) (undefined at +-pi/2).
+    """
+    k = leader.curvature
+    sigma_f, d_f = path_coords(leader.pose, k, ego.x, ego.y)
+    sigma_hat = slot_sigma(k, slot.d_q, l_d) + leader.v * dt
+    turn = wrap_angle(leader.pose.yaw + k * sigma_hat - ego.yaw)  # P4
+    lim = 0.5 * math.pi - 1e-3
+    dsig = sigma_hat - sigma_f
+    dth = k * dsig  # theta^_d - theta_f
+    if abs(dth) > lim:  # P6 (only where k != 0)
+        dth = wrap_angle(dth)
+        dth = max(-lim, min(lim, dth))
+        dsig = dth / k
+    # P5: rho_f tan(k dsigma) = |1 + k d_f| dsigma tanc(k dsigma) sign(k), sign(0) := -1
+    rho_tan = abs(1.0 + k * d_f) * dsig * _tanc(dth) * (1.0 if k > 0.0 else -1.0)
+    return Twist(rho_tan * turn / dt, turn / dt)
 
 
 @dataclass(frozen=True, slots=True)
@@ -354,6 +465,18 @@ def follower_step(
         memory = replace(memory, aligned=True)
 
     mode = framework_mode(e_f, e_d, e_l, gains)
+    if gains.laws == "printed":
+        if mode == "OTR":
+            twist, _, _ = otr_eq18(ego, leader, slot, gains)
+            twist = eq17_shorten(ego, leader, saturate(twist, limits), dt)  # P7, then eq 17
+            end = integrate_unicycle(ego, twist.v, twist.omega, dt)
+            return out(twist, FollowerMemory(True, None, "OTR"), (end[0], end[1]))
+        l_d = spacing_recursion(
+            spacing if memory.l_d is None else memory.l_d, slot.l_q, gains.r_1, gains.r_2
+        )
+        twist = sdr_eq21(ego, leader, l_d, slot, dt)
+        target = path_point(leader.pose, k, *sdr_target_path(leader, l_d, slot, dt))
+        return out(twist, FollowerMemory(True, l_d, "SDR"), target)
     if mode == "OTR":
         sigma_g, d_g = otr_target_path(ego, leader, slot, gains, dt)
         twist = pursue(ego, leader, sigma_g, d_g, gains.look_ahead, dt)

@@ -236,3 +236,163 @@ def test_pursue_waits_when_ahead_of_target():
     leader = LeaderState(Pose(0.0, 0.0, 0.0), 0.7, 0.0, 0.0, 0.0)
     tw = pursue(Pose(-2.0, -2.0, 0.0), leader, -3.0, 2.0, 2.0, 1.0)
     assert tw.v == 0.0 and tw.omega == pytest.approx(0.0, abs=1e-12)
+
+
+# --- The printed form (Gains.laws = "printed"): eqs 18 and 21 and their changes P1-P6 ---------
+
+_K_CURVED = st.one_of(st.floats(-0.3, -1 / 20), st.floats(1 / 20, 0.3))  # rho_p <= R_max = 20
+
+
+def _state(k, v_p, sigma, d, psi):
+    """Leader at the origin heading east on curvature k; follower at (sigma, d), heading
+    psi off the reference direction at its polar angle."""
+    leader = Pose(0.0, 0.0, 0.0)
+    x, y = path_point(leader, k, sigma, d)
+    return LeaderState(leader, v_p, k * v_p, k, 0.0), Pose(x, y, wrap_angle(k * sigma + psi))
+
+
+@given(
+    _K_CURVED,
+    st.floats(0.05, 1.0),
+    st.floats(-8.0, 0.0),
+    st.floats(-5.0, 5.0),
+    st.floats(-1.0, 1.0),
+    st.floats(-3.0, 3.0),
+    st.floats(0.0, 1.0),
+    st.floats(0.0, 2.0),
+)
+def test_printed_otr_is_eq18(k, v_p, sigma, d, psi, d_q, k_1, k_2):
+    """P1, P2: omega_f is eq 18; v_f is sign(omega_p) times eq 18 with R_n = rho_f, d of eq 14,
+    both from the polar frame of eq 1 (so the printed value itself where omega_p > 0). The
+    leader moves (v_p > 0): at rest sign(omega_p) is taken from k, where eq 18 has sign(0) = 0."""
+    from agents.laws import otr_eq18
+
+    if abs(1.0 + k * d) < 0.05:  # the follower at O: no polar radius
+        return
+    leader, ego = _state(k, v_p, sigma, d, psi)
+    fr = formation_frame(leader.pose, k)
+    rho_f, _ = polar(fr, ego.x, ego.y)
+    d_14 = (rho_f - fr.rho_p) * math.copysign(1.0, k)  # eq 14
+    g = Gains(variable_gains=False, k_1=k_1, k_2=k_2, laws="printed")
+    ours, _, _ = otr_eq18(ego, leader, Slot(d_q, 4.0), g)
+    pr = otr_printed(d_14, d_q, leader.omega, rho_f, k_1, k_2)
+    assert ours.omega == pytest.approx(pr.omega, rel=1e-9, abs=1e-9)
+    assert ours.v == pytest.approx(math.copysign(1.0, k) * pr.v, rel=1e-7, abs=1e-7)
+    if k > 0.0:
+        assert ours.v == pytest.approx(pr.v, rel=1e-7, abs=1e-7)
+
+
+@given(st.floats(-8.0, 0.0), st.floats(-5.0, 5.0), st.floats(-1.0, 1.0), st.floats(-3, 3))
+def test_printed_otr_clockwise_is_the_mirror_of_counter_clockwise(sigma, d, psi, d_q):
+    """P1: on a clockwise turn the printed v_f = R_n omega_f is negative (backwards); with the
+    factor sign(omega_p) the command is the mirror image of the counter-clockwise one."""
+    from agents.laws import otr_eq18
+
+    g = Gains(variable_gains=False, laws="printed")
+    k = 1 / 12
+    if abs(1.0 + k * d) < 0.05:
+        return
+    ccw, ego = _state(k, 0.7, sigma, d, psi)
+    cw, ego_m = _state(-k, 0.7, sigma, -d, -psi)  # mirrored about the leader's heading line
+    a, _, _ = otr_eq18(ego, ccw, Slot(d_q, 4.0), g)
+    b, _, _ = otr_eq18(ego_m, cw, Slot(-d_q, 4.0), g)
+    assert b.v == pytest.approx(a.v, rel=1e-9, abs=1e-9)
+    assert b.omega == pytest.approx(-a.omega, rel=1e-9, abs=1e-9)
+    # an aligned follower at its offset: the printed row drives it backwards on the cw turn
+    fr = formation_frame(cw.pose, -k)
+    rho_f, _ = polar(fr, ego_m.x, ego_m.y)
+    assert otr_printed(d_q, d_q, cw.omega, rho_f, 0.02, 0.6).v < 0.0
+
+
+@pytest.mark.parametrize("e", [-1.0, 0.0, 2.0])
+def test_printed_otr_straight_limit_continuous(e):
+    """P2: through k = 0 the command is continuous (the printed polar slip k_1 e R_n is not)."""
+    from agents.laws import otr_eq18
+
+    g = Gains(variable_gains=False, k_1=0.1, laws="printed")
+    cmds = []
+    for k in (0.0, 1e-7, -1e-7):
+        leader, ego = _state(k, 0.7, -3.0, 2.0 + e, 0.1)
+        cmds.append(otr_eq18(ego, leader, Slot(2.0, 4.0), g)[0])
+    for c in cmds[1:]:
+        assert (c.v, c.omega) == pytest.approx((cmds[0].v, cmds[0].omega), abs=1e-5)
+    assert cmds[0].omega == pytest.approx(0.1 * e)  # the printed row 1 on a straight
+
+
+@given(
+    st.one_of(st.floats(-0.3, -0.01), st.floats(0.01, 0.3)),
+    st.floats(0.05, 1.0),
+    st.floats(-10.0, 2.0),
+    st.floats(-3.0, 3.0),
+    st.floats(-1.5, 1.5),
+    st.floats(-3.0, 3.0),
+    st.floats(2.0, 8.0),
+)
+def test_printed_sdr_is_eq21(k, v_p, sigma, d, psi, d_q, l_d):
+    """P4-P6: where eq 20's arccos is defined, the printed turn lies in [-pi, pi) and
+    |theta^_d - theta_f| < pi/2, the command is eq 21 evaluated in the polar frame of eq 1."""
+    from agents.laws import sdr_eq21
+
+    T = 1.0
+    leader, ego = _state(k, v_p, sigma, d, psi)
+    fr = formation_frame(leader.pose, k)
+    rho_f, theta_f = polar(fr, ego.x, ego.y)
+    rho_d = abs(1.0 + k * d_q) / abs(k)
+    arg = (fr.rho_p**2 + rho_d**2 - l_d**2) / (2.0 * fr.rho_p * rho_d)
+    if abs(arg) >= 1.0 or abs(1.0 + k * d_q) < 0.05 or abs(1.0 + k * d) < 0.05:
+        return
+    if l_d * abs(k) > 1.0:  # more than the half circle behind (X4 clips there)
+        return
+    th_hat = theta_d_printed(fr.theta_p, fr.rho_p, rho_d, l_d, leader.omega) + leader.omega * T
+    pr = sdr_printed(th_hat, ego.yaw, theta_f, rho_f, leader.omega, T)
+    ours = sdr_eq21(ego, leader, l_d, Slot(d_q, l_d), T)
+    turn_pr = pr.omega * T
+    assert ours.omega * T == pytest.approx(wrap_angle(turn_pr), abs=1e-7)
+    dth = wrap_angle(th_hat - theta_f)
+    if -math.pi <= turn_pr < math.pi and abs(dth) < 0.5 * math.pi - 0.01:
+        assert ours.omega == pytest.approx(pr.omega, abs=1e-7)
+        assert ours.v == pytest.approx(pr.v, rel=1e-6, abs=1e-6)
+
+
+def test_printed_sdr_straight_limit_is_the_side_of_omega_p_le_0():
+    """P5: on a straight the speed row is the k -> 0- limit -turn dsigma / T (eta, mu of the
+    paper put omega_p = 0 on that side); an aligned follower gets v = 0 (the printed SDR stops
+    it on a straight: the measured failure of the printed form)."""
+    from agents.laws import sdr_eq21
+
+    slot = Slot(2.0, 4.0)
+    at = {}
+    for k in (0.0, -1e-7, 1e-7):
+        leader, ego = _state(k, 0.8, -5.0, 2.2, 0.05)
+        at[k] = sdr_eq21(ego, leader, 4.0, slot, 1.0)
+    assert (at[0.0].v, at[0.0].omega) == pytest.approx((at[-1e-7].v, at[-1e-7].omega), abs=1e-5)
+    assert at[1e-7].v == pytest.approx(-at[0.0].v, abs=1e-5)  # the printed law's jump at k = 0
+    leader, ego = _state(0.0, 0.8, -5.0, 2.0, 0.0)
+    assert sdr_eq21(ego, leader, 4.0, slot, 1.0).v == pytest.approx(0.0, abs=1e-12)
+
+
+@given(
+    st.floats(-0.2, 0.2),
+    st.floats(-6.0, 1.0),
+    st.floats(-4.0, 4.0),
+    st.floats(-1.0, 1.0),
+    st.floats(0.0, 3.0),
+    st.floats(-0.5, 0.5),
+)
+def test_eq17_shortening_keeps_the_arc_and_g_behind(k, sigma, d, psi, v, w):
+    """P3: the period's arc ends at or behind the leader's polar ray; the curvature is kept;
+    a command that already satisfies eq 17 is unchanged."""
+    from agents.laws import eq17_shorten
+
+    leader, ego = _state(k, 0.7, sigma, d, psi)
+    tw = Twist(v, w)
+    out = eq17_shorten(ego, leader, tw, 1.0)
+    x, y, _ = integrate_unicycle(ego, out.v, out.omega, 1.0)
+    end = path_coords(leader.pose, k, x, y)[0]
+    x0, y0, _ = integrate_unicycle(ego, v, w, 1.0)
+    if path_coords(leader.pose, k, x0, y0)[0] <= 0.0:
+        assert out == tw
+    else:
+        assert end <= 1e-6 or (out.v, out.omega) == (0.0, 0.0)
+        assert out.v * w == pytest.approx(out.omega * v, abs=1e-9)
+        assert 0.0 <= out.v <= v + 1e-12
