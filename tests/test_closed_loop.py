@@ -159,3 +159,39 @@ def test_s_curve_and_wedges_converge(shape, n, segments):
     assert run.min_distance.min() > 1.0
     assert settle_time(run.t, run.e_F < 2.0 * g.e_2 * n / 2) < run.t[-1]
     assert run.e_F[-1] < g.e_2 * n / 2
+
+
+def _heading_off(run, f, i):
+    # heading of follower f off the reference direction at its polar angle, tick i
+    from agents.core import wrap_angle
+    from agents.geometry import path_heading
+
+    lead = Pose(*run.poses[run.ids[0]][i])
+    v, w = run.twists[run.ids[0]][i]
+    k = 0.0 if v < 1e-9 else w / v
+    x, y, yaw = run.poses[f][i]
+    sigma, _ = path_coords(lead, k, x, y)
+    return wrap_angle(yaw - path_heading(lead, k, sigma))
+
+
+def test_printed_form_on_paper_triangle_oscillates_in_otr_and_stops_in_sdr_on_straights():
+    """laws = "printed" on the Sec. 4 triangle (a result, docs/control-extensions.md): eq 18's
+    heading loop is undamped, so f2's offset swings from -10 m through its d_q = -2 m to > +3 m
+    on the first arc; eq 21's speed row is rho_f (turn) tan(dtheta)/T, 0 for an aligned
+    follower on a straight (P5), so the followers stand while the leader drives on and the
+    formation falls apart (measured: final e(F) 77 m, kinematic)."""
+    run = _paper_run(Gains(laws="printed"))
+    arc = _first_arc(run)
+    assert run.d["f2"][arc].min() < -9.0 and run.d["f2"][arc].max() > 3.0  # overshoot
+    straight = (run.leader_s > 45.0) & (run.leader_s < 68.0)
+    standing = 0
+    for i in np.flatnonzero(straight):
+        for f in SLOTS:
+            if run.modes[f][i] == "SDR" and abs(_heading_off(run, f, i)) < 0.01:
+                assert abs(run.twists[f][i][0]) < 0.01  # stands
+                assert run.twists["leader"][i][0] > 0.7  # while the leader drives on
+                standing += 1
+    assert standing >= 20
+    assert run.e_F[-1] > 10.0 and settle_time(run.t, run.e_F < Gains().e_2) == math.inf
+    # the same start, gains and path converge with the default form (test_paper_triangle_...)
+    assert _paper_run(Gains()).e_F[-1] < Gains().e_2
