@@ -276,6 +276,8 @@ class Knowledge:
 
     leader: LeaderState | None = None
     peers: dict[str, PeerView] = field(default_factory=dict)
+    status: dict[str, messages.AgentStatus] = field(default_factory=dict)  # leader: followers'
+    group: messages.GroupStateMsg | None = None  # follower: the leader's group state
     slots: dict[str, Slot] = field(default_factory=dict)
     spec_t: float = -math.inf
 
@@ -311,6 +313,14 @@ class Agent:
             self.plan = plan_from_path(trajectory, sc.path, self.spec.start)
             self.leader_params = trajectory.LeaderParams(v_p_max=sc.path.v_max)
             self.memory = trajectory.LeaderMemory.initial()
+            self.group_params = trajectory.GroupParams(
+                stale_after=self.faults.stale_after,
+                # a follower unheard for slow_after is slowing down by its own degradation
+                stop_after=self.faults.slow_after,
+                e_2=sc.control.e_2,
+            )
+            self._e_F_prev: float | None = None
+            self._group_msg: messages.GroupStateMsg | None = None
         else:
             self.memory = laws.FollowerMemory.initial()
             self.law = getattr(self.spec, "law", "paper")
@@ -337,7 +347,8 @@ class Agent:
         the traffic grows with N, not N^2.
         """
         if self.is_leader:
-            return ()
+            # the leader hears its followers (their state and status): it slows for them
+            return tuple(sorted(self.sc.followers))
         from agents.geometry import slot_body_position
 
         slots = self.sc.formation.followers
@@ -357,7 +368,10 @@ class Agent:
         if src not in self.listen:
             self.counters.dropped += 1
             return
-        wanted = _FROM_LEADER if src == self.sc.leader else _FROM_PEER
+        if src == self.sc.leader:
+            wanted = _FROM_LEADER
+        else:
+            wanted = _FROM_FOLLOWER if self.is_leader else _FROM_PEER
         for raw in frames:
             kind = bundle.kind_of(raw)
             if kind is None:
@@ -457,6 +471,13 @@ class Agent:
                 self.know.peers[src] = PeerView(
                     msg.t, Pose(msg.x, msg.y, msg.yaw), msg.v, msg.omega
                 )
+        elif kind == "status":
+            held = self.know.status.get(src)
+            if held is None or msg.t >= held.t:
+                self.know.status[src] = msg
+        elif kind == "group":
+            if self.know.group is None or msg.t >= self.know.group.t:
+                self.know.group = msg
         elif kind == "spec" and msg.t >= self.know.spec_t:
             self.know.spec_t = msg.t
             self.know.slots = {
@@ -485,23 +506,81 @@ class Agent:
         return self._decide_follower(t, ego)
 
     def _decide_leader(self, t: float, ego: Pose) -> tuple[Twist, dict]:
+        """The leader's period (Sec. 3.1, eqs 4-5), slowing for what its followers report."""
+        tr = self._trajectory
         outer = max((abs(s.d_q) for s in self.know.slots.values()), default=0.0)
-        out = self._trajectory.leader_step(
-            self.plan, ego, self.memory, self.limits, self.T, outer, self.leader_params
+        members, e_F = self._members(t, ego)
+        e_prev, self._e_F_prev = self._e_F_prev, e_F
+
+        def group(k_p: float, v_hat: float):
+            return tr.group_speed(k_p, v_hat, self.limits, members, e_F, e_prev, self.group_params)
+
+        out = tr.leader_step(
+            self.plan, ego, self.memory, self.limits, self.T, outer, self.leader_params, group
         )
         self.memory = out.memory
         self._curvature = out.curvature
+        g = out.group
+        heard = sum(1 for m in members.values() if m.age <= self.group_params.stale_after)
+        self._group_msg = messages.GroupStateMsg(
+            src=self.id,
+            k=int(round(t / self.T)),
+            t=t,
+            e_F=e_F,
+            v_cap=0.0 if g is None else g.v_cap,
+            v_slow=0.0 if g is None else g.v_slow,
+            reason="stopped" if g is None else g.reason,  # None: the end of the plan
+            factor=0.0 if g is None else g.factor,
+            heard=heard,
+        )
+        if g is not None and g.reason != getattr(self, "_reason", "free"):
+            log.info("%s: t=%.1f group speed %s (x%.2f)", self.id, t, g.reason, g.factor)
+        self._reason = "stopped" if g is None else g.reason
         status = {
             "mode": "LEAD",
             "d": 0.0,
             "l": 0.0,
             "e_d": 0.0,
             "e_l": 0.0,
-            "e_F": 0.0,
+            "e_F": e_F,
             "leader_age": 0.0,
             "degraded": "ok",
         }
         return out.twist, status
+
+    def _members(self, t: float, ego: Pose):
+        """What the leader holds of each follower (agents.trajectory.MemberView) and e(F) of
+        eq 3 from their reported poses predicted to t (None unless every follower is fresh)."""
+        from agents.geometry import formation_error
+
+        tr = self._trajectory
+        members = {}
+        poses = {self.id: ego}
+        fresh = True
+        for fid, slot in self.know.slots.items():
+            st = self.know.status.get(fid)
+            pv = self.know.peers.get(fid)
+            # never heard: as old as the run (a follower may take a tick to start)
+            age = t if st is None else t - st.t
+            lag = 0.0 if st is None or st.l is None else st.l - slot.l_q
+            members[fid] = tr.MemberView(
+                slot=slot,
+                limits=self.sc.robot(fid).limits,
+                age=age,
+                degraded="ok" if st is None else st.degraded,
+                mode="WAIT" if st is None else st.mode,
+                lag=lag,
+                v=0.0 if pv is None else pv.v,
+            )
+            if pv is None or t - pv.t > self.faults.stale_after:
+                fresh = False
+            else:
+                poses[fid] = Pose(*integrate_unicycle(pv.pose, pv.v, pv.omega, t - pv.t))
+        e_F = None
+        if fresh and self.know.slots:
+            prev = Twist(self.memory.v, self.memory.v * getattr(self, "_curvature", 0.0))
+            e_F = formation_error(poses, self.id, prev, self.know.slots, matrices=False).e_F
+        return members, e_F
 
     def _decide_follower(self, t: float, ego: Pose) -> tuple[Twist, dict]:
         lead = self.know.leader
@@ -520,9 +599,10 @@ class Agent:
             return Twist(0.0, 0.0), status
         age = t - lead.t
         est = self._predict(lead, t) if self.faults.compensation else lead
+        e_F = self._formation_error(t)
         if self.law == "paper":
             out = self._laws.follower_step(
-                ego, est, slot, self.sc.control, self.limits, self.memory, self.T
+                ego, est, slot, self.sc.control, self.limits, self.memory, self.T, e_F
             )
             self.memory = out.memory
             twist, mode = out.twist, out.mode
@@ -547,6 +627,19 @@ class Agent:
             "degraded": level,
         }
         return twist, status
+
+    def _formation_error(self, t: float) -> float | None:
+        """Fig. 2's e(F): the formation's, as the leader aggregates and publishes it, while
+        fresh; None (the follower's own pair) otherwise, which the log says on each change."""
+        g = self.know.group
+        e_F = None
+        if g is not None and g.e_F is not None and t - g.t <= self.faults.stale_after:
+            e_F = g.e_F
+        source = "pair" if e_F is None else "formation"
+        if source != getattr(self, "_e_F_source", None):
+            log.info("%s: t=%.1f Fig. 2 switches on the %s e(F)", self.id, t, source)
+            self._e_F_source = source
+        return e_F
 
     def _predict(self, lead: LeaderState, t: float) -> LeaderState:
         from agents.geometry import predict_leader
@@ -594,8 +687,13 @@ def plan_from_path(trajectory, path, start: Pose):
     return trajectory.LeaderPlan.from_waypoints(start, path.waypoints, path.k_max)
 
 
-_FROM_LEADER = {"leader": messages.LeaderStateMsg, "spec": messages.FormationSpecMsg}
+_FROM_LEADER = {
+    "leader": messages.LeaderStateMsg,
+    "spec": messages.FormationSpecMsg,
+    "group": messages.GroupStateMsg,
+}
 _FROM_PEER = {"peer": messages.PeerState}
+_FROM_FOLLOWER = {"peer": messages.PeerState, "status": messages.AgentStatus}  # to the leader
 
 
 def outputs(agent: Agent, pubs: dict, tick: messages.Tick, ego: Pose) -> list:
@@ -628,6 +726,8 @@ def outputs(agent: Agent, pubs: dict, tick: messages.Tick, ego: Pose) -> list:
     if agent.is_leader:
         leader = messages.LeaderStateMsg(**moving, curvature=agent._curvature)
         frames.append(leader.encode(check=False))
+        if agent._group_msg is not None:
+            frames.append(agent._group_msg.encode())
     frames.append(messages.PeerState(**moving).encode(check=False))
     cmd = messages.Command(src=me, k=k, t=t, v=twist.v, omega=twist.omega)
     frames.append(cmd.encode(check=False))

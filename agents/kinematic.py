@@ -18,7 +18,15 @@ import numpy as np
 from agents.core import Gains, LeaderState, Limits, Pose, Slot, Twist
 from agents.geometry import formation_error, integrate_unicycle, predict_leader
 from agents.laws import FollowerMemory, follower_step
-from agents.trajectory import LeaderMemory, LeaderParams, LeaderPlan, leader_step
+from agents.trajectory import (
+    GroupParams,
+    LeaderMemory,
+    LeaderParams,
+    LeaderPlan,
+    MemberView,
+    group_speed,
+    leader_step,
+)
 
 
 @dataclass(frozen=True, slots=True)
@@ -36,6 +44,7 @@ class KinematicRun:
     min_distance: np.ndarray  # (K,) [m] smallest distance between two robots
     leader_s: np.ndarray  # (K,) [m] leader's progress on its plan
     done: bool  # the leader reached the end of its plan
+    slow: np.ndarray | None = None  # (K,) str: why the leader bounds its speed (group_speed)
 
 
 def simulate(
@@ -43,7 +52,7 @@ def simulate(
     follower_starts: Mapping[str, Pose],
     slots: Mapping[str, Slot],
     gains: Gains | Mapping[str, Gains],
-    limits: Limits,
+    limits: Limits | Mapping[str, Limits],
     T: float,
     duration: float,
     *,
@@ -53,6 +62,7 @@ def simulate(
     outer_offset: float | None = None,
     stop_when_done: bool = False,
     shared_error: bool = True,
+    group: GroupParams | None = None,
 ) -> KinematicRun:
     """Run the formation for ``duration`` [s] with control period T [s].
 
@@ -60,10 +70,15 @@ def simulate(
     leader's speed cap defaults to the largest |d_q|. e(F) for the Fig. 2 switch is the
     formation error of the true poses (what peers share) when ``shared_error``; otherwise each
     follower uses its own pair's share 0.5 sqrt(e(d)^2 + e(l)^2), as a follower that knows
-    only its leader does.
+    only its leader does. limits: one Limits for all robots or one per robot id. group: the
+    leader slows for its formation (:func:`agents.trajectory.group_speed`, from the followers'
+    true spacings and last commands, every report fresh); None: the fixed speed cap.
     """
     followers = tuple(sorted(follower_starts))
     ids = (leader_id, *followers)
+    lims = (
+        {r: limits[r] for r in ids} if isinstance(limits, Mapping) else dict.fromkeys(ids, limits)
+    )
     gmap = (
         {f: gains[f] for f in followers}
         if isinstance(gains, Mapping)
@@ -90,9 +105,37 @@ def simulate(
     s_arr = np.zeros(n)
     done = False
     last = n
+    slow = np.empty(n, dtype=object)
+    e_prev: float | None = None
+    e_now: float | None = None
     for i in range(n):
         t = i * T
-        lout = leader_step(leader_plan, pose[leader_id], lmem, limits, T, outer, leader_params)
+        group_fn = None
+        if group is not None:
+            fe0 = formation_error(
+                pose, leader_id, Twist(*W[leader_id][i - 1]) if i else Twist(0, 0), slots
+            )
+            e_prev, e_now = e_now, fe0.e_F
+            members = {
+                f: MemberView(
+                    slots[f],
+                    lims[f],
+                    0.0,
+                    "ok",
+                    fmem[f].mode,
+                    fe0.followers[f].l - slots[f].l_q,
+                    float(W[f][i - 1][0]) if i else 0.0,
+                )
+                for f in followers
+            }
+
+            def group_fn(k_p, v_hat, members=members, e_now=e_now, e_prev=e_prev):
+                return group_speed(k_p, v_hat, lims[leader_id], members, e_now, e_prev, group)
+
+        lout = leader_step(
+            leader_plan, pose[leader_id], lmem, lims[leader_id], T, outer, leader_params, group_fn
+        )
+        slow[i] = None if lout.group is None else lout.group.reason
         lmem, done = lout.memory, lout.done
         state = LeaderState(pose[leader_id], lout.twist.v, lout.twist.omega, lout.curvature, t)
         fe = formation_error(pose, leader_id, lout.twist, slots)
@@ -107,7 +150,7 @@ def simulate(
                 modes[f][i] = fmem[f].mode
             else:
                 e_sw = fe.e_F if shared_error else None
-                fo = follower_step(pose[f], seen, slots[f], gmap[f], limits, fmem[f], T, e_sw)
+                fo = follower_step(pose[f], seen, slots[f], gmap[f], lims[f], fmem[f], T, e_sw)
                 fmem[f] = fo.memory
                 cmds[f] = fo.twist
                 modes[f][i] = fo.mode
@@ -141,6 +184,7 @@ def simulate(
         min_distance=dmin[cut],
         leader_s=s_arr[cut],
         done=done,
+        slow=slow[cut],
     )
 
 

@@ -10,10 +10,10 @@ with a margin left to close errors ("the speed of the group may be immolated", S
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
-from agents.core import Limits, Pose, Twist, wrap_angle
+from agents.core import Limits, Pose, Slot, Twist, wrap_angle
 from agents.geometry import integrate_unicycle, path_coords, path_heading, path_point
 from agents.laws import saturate
 
@@ -49,6 +49,112 @@ def speed_cap(k_p: float, outer_offset: float, limits: Limits, margin: float) ->
     """
     k = abs(k_p)
     return margin * limits.v_wheel_max / (1.0 + k * abs(outer_offset) + 0.5 * k * limits.wheel_base)
+
+
+def member_speed_bound(k_p: float, d_q: float, limits: Limits, margin: float) -> float:
+    """Leader speed [m/s] at which a member at offset d_q [m] keeps its slot on curvature k_p.
+
+    On the parallel curve at offset d_q (> 0 right) of an arc of curvature k_p [1/m] the member
+    drives v_p |1 + k_p d_q| with curvature k_p/(1 + k_p d_q); its outer wheel runs at
+    v_p (|1 + k_p d_q| + |k_p| b/2). Bounded by margin * its own v_wheel_max [m/s]. The
+    leader itself is the member at d_q = 0. With one set of limits and the outer offset this
+    is :func:`speed_cap`; per member it is the group's speed "its slowest member can hold on
+    its own radius" (heterogeneous limits, Sec. 2: "the speed of group may be immolated").
+    """
+    k = abs(k_p)
+    return margin * limits.v_wheel_max / (abs(1.0 + k_p * d_q) + 0.5 * k * limits.wheel_base)
+
+
+@dataclass(frozen=True, slots=True)
+class MemberView:
+    """What the leader holds of one follower in a period: its slot and limits (scenario) and
+    what it last reported (its status and state)."""
+
+    slot: Slot
+    limits: Limits
+    age: float  # [s] age of its newest report (inf: none yet)
+    degraded: str = "ok"  # its reported degradation level: "ok" | "stale" | "slow" | "stop"
+    mode: str = "WAIT"  # its reported mode
+    lag: float = 0.0  # [m] its reported spacing minus l_q (> 0: behind its slot)
+    v: float = 0.0  # [m/s] its reported speed
+
+
+@dataclass(frozen=True, slots=True)
+class GroupParams:
+    """When and how much the leader slows for its formation (Sec. 2)."""
+
+    margin: float = 0.8  # share of each member's wheel speed range its slot may use
+    stale_after: float = 2.0  # [s] a report older than this: slow down (FaultsConfig's)
+    stop_after: float = 8.0  # [s] a report older than this: stop (FaultsConfig's)
+    stale_share: float = 0.5  # share of the speed while a follower is stale
+    lag_band: float = 0.5  # [m] spacing error above which a follower at its limit lags
+    at_limit: float = 0.9  # share of its speed bound at which a follower is "at its limit"
+    catch_up: float = 0.2  # share by which the group goes slower than a lagging follower
+    e_2: float = 0.5  # [m] permitted band of e(F) (Gains.e_2)
+    error_floor: float = 0.3  # least share of the speed while e(F) grows out of its band
+
+
+@dataclass(frozen=True, slots=True)
+class GroupSpeed:
+    """The leader's speed bounds for its formation in one period, and why."""
+
+    v_cap: float  # [m/s] hard bound: every member can hold its slot within its wheels
+    v_slow: float  # [m/s] soft bound from the followers' reports (reached through eq 5)
+    reason: str  # "free" | "limits" | "lagging" | "error" | "stale" | "stopped"
+    factor: float  # v bound / eq 4's speed, in [0, 1]
+
+
+REASONS = ("free", "limits", "lagging", "error", "stale", "stopped")
+
+
+def group_speed(
+    k_p: float,
+    v_hat: float,
+    leader_limits: Limits,
+    members: Mapping[str, MemberView],
+    e_F: float | None,
+    e_F_prev: float | None,
+    params: GroupParams = GroupParams(),  # noqa: B008 - frozen, immutable default
+) -> GroupSpeed:
+    """The group's speed on an arc of curvature k_p [1/m] (Sec. 2: the leader considers "the
+    movement characters of the whole formation"); v_hat [m/s] is eq 4's speed.
+
+    - limits: :func:`member_speed_bound` of every member (the leader at d_q = 0, margin 1);
+    - stopped: a follower not heard for ``stop_after``, or reporting "slow"/"stop" or STOP:
+      0; stale: not heard for ``stale_after`` or reporting "stale": ``stale_share`` of it;
+    - lagging: a follower behind its slot by more than ``lag_band`` and at ``at_limit`` of its
+      speed bound: the group goes (1 - catch_up) times the leader speed that follower's speed
+      stands for on its radius, v_i / |1 + k_p d_q|;
+    - error: e(F) [m] out of its band and growing: the speed scaled by e_2/e(F), not below
+      ``error_floor``.
+    The slowest bound gives the reason; factor = bound / v_hat.
+    """
+    cap = member_speed_bound(k_p, 0.0, leader_limits, 1.0)
+    for m in members.values():
+        cap = min(cap, member_speed_bound(k_p, m.slot.d_q, m.limits, params.margin))
+    reason = "limits" if cap < v_hat - 1e-9 else "free"
+    v = min(v_hat, cap)
+    slow, why = v, reason
+    for m in members.values():
+        if m.age > params.stop_after or m.degraded in ("slow", "stop") or m.mode == "STOP":
+            bound, r = 0.0, "stopped"
+        elif m.age > params.stale_after or m.degraded == "stale":
+            bound, r = params.stale_share * v, "stale"
+        else:
+            ratio = abs(1.0 + k_p * m.slot.d_q)
+            own = member_speed_bound(k_p, m.slot.d_q, m.limits, 1.0) * ratio  # its own speed
+            if m.lag > params.lag_band and m.v >= params.at_limit * own:
+                bound, r = (1.0 - params.catch_up) * m.v / max(ratio, 1e-6), "lagging"
+            else:
+                continue
+        if bound < slow - 1e-9:
+            slow, why = bound, r
+    if e_F is not None and e_F_prev is not None and e_F > params.e_2 and e_F > e_F_prev + 1e-6:
+        bound = v * max(params.error_floor, params.e_2 / e_F)
+        if bound < slow - 1e-9:
+            slow, why = bound, "error"
+    factor = 0.0 if v_hat <= 0.0 else min(1.0, slow / v_hat)
+    return GroupSpeed(cap, slow, why, factor)
 
 
 @dataclass(frozen=True, slots=True)
@@ -299,6 +405,7 @@ class LeaderOutput:
     curvature: float  # [1/m] omega/v of the command (the planned k_p near the path)
     s: float  # [m] arc length reached on the plan
     done: bool  # the end of the plan is reached
+    group: GroupSpeed | None = None  # the formation's bounds of this period, if asked for
 
 
 def leader_step(
@@ -309,6 +416,7 @@ def leader_step(
     dt: float,
     outer_offset: float,
     params: LeaderParams = LeaderParams(),  # noqa: B008 - frozen, immutable default
+    group: Callable[[float, float], GroupSpeed] | None = None,
 ) -> LeaderOutput:
     """The leader's command for the next period dt [s] (Sec. 3.1, eqs 4-5).
 
@@ -339,8 +447,15 @@ def leader_step(
         return LeaderOutput(Twist(0.0, 0.0), mem, k_plan, s, True)
     e_psi = wrap_angle(pose.yaw - path_heading(seg_pose, k_plan, sigma))
     v_p_max = limits.v_max if params.v_p_max is None else params.v_p_max
-    cap = speed_cap(k_plan, outer_offset, limits, params.margin)
-    v_target = min(desired_speed(k_plan, v_p_max), cap)
+    if group is None:
+        cap = speed_cap(k_plan, outer_offset, limits, params.margin)
+        v_target = min(desired_speed(k_plan, v_p_max), cap)
+        gs = None
+    else:  # the formation's bounds (group_speed): hard by the limits, soft by the reports
+        v_hat = desired_speed(k_plan, v_p_max)
+        gs = group(k_plan, v_hat)
+        cap = gs.v_cap
+        v_target = min(v_hat, cap, gs.v_slow)
     if abs(v_target - memory.v_hat) > 1e-9:
         v_o, m_i = memory.v, 1  # a new transition (eq 5) from the current speed
     else:
@@ -356,4 +471,4 @@ def leader_step(
     k_cmd = k_plan + params.k_y * e_y - params.k_psi * e_psi
     twist = saturate(Twist(v, k_cmd * v), limits)
     mem = LeaderMemory(s=s, v=twist.v, v_o=v_o, v_hat=v_target, m_i=m_i)
-    return LeaderOutput(twist, mem, k_cmd, s, False)
+    return LeaderOutput(twist, mem, k_cmd, s, False, gs)

@@ -192,6 +192,15 @@ def launch(sc, ns) -> int:
                 break
             rec = children["recorder"]
             if not rec.alive():
+                if rec.proc.returncode == 0:
+                    # a recorder exits 0 by itself 0.3 s after the world's end: the world's
+                    # own teardown may take longer (measured > 0.35 s with the leader
+                    # listening to its followers), so give it its grace before blaming
+                    try:
+                        w.proc.wait(timeout=STOP_GRACE)
+                        break
+                    except subprocess.TimeoutExpired:
+                        pass
                 with prog.lock:
                     stalled, t_last = time.monotonic() - prog.advanced, prog.t
                 reason = _recorder_gone(rec, w, stalled, t_last)

@@ -652,6 +652,43 @@ class LeaderStateMsg(Message):
 
 _opt_dist = _optional(_dist)
 _mode = _choice(MODES)
+# why a leader bounds its speed (agents.trajectory.group_speed)
+GROUP_REASONS = ("free", "limits", "lagging", "error", "stale", "stopped")
+
+
+@_register
+@dataclass(frozen=True, slots=True)
+class GroupStateMsg(Message):
+    """Leader -> followers and log: the formation as the leader hears it, and its speed for it.
+
+    ``e_F`` is the formation error of eq 3 from the followers' reported poses (None until it
+    has heard them all); the followers switch Fig. 2 on it. ``v_cap`` is the speed at which
+    every member holds its slot within its wheels, ``v_slow`` the bound from the followers'
+    reports, ``reason`` the binding one and ``factor`` the speed bound over eq 4's speed.
+    """
+
+    KIND: ClassVar[str] = "group"
+    src: str
+    k: int
+    t: float  # [s]
+    e_F: float | None  # [m]
+    v_cap: float  # [m/s]
+    v_slow: float  # [m/s]
+    reason: str
+    factor: float  # [-] in [0, 1]
+    heard: int  # followers whose newest report is fresh
+    _CHECKS: ClassVar[dict[str, Check]] = {
+        "src": _ident,
+        "k": _tick,
+        "t": _time,
+        "e_F": _optional(_real(0.0, DIST_MAX)),
+        "v_cap": _speed,
+        "v_slow": _speed,
+        "reason": _choice(GROUP_REASONS),
+        "factor": _real(0.0, 1.0),
+        "heard": _count,
+    }
+
 
 
 @_register

@@ -195,3 +195,31 @@ def test_printed_form_on_paper_triangle_oscillates_in_otr_and_stops_in_sdr_on_st
     assert run.e_F[-1] > 10.0 and settle_time(run.t, run.e_F < Gains().e_2) == math.inf
     # the same start, gains and path converge with the default form (test_paper_triangle_...)
     assert _paper_run(Gains()).e_F[-1] < Gains().e_2
+
+
+def test_a_slower_follower_converges_on_the_arcs_because_the_group_slows():
+    """f2 with v_wheel_max = 0.8 m/s outside the first (clockwise) turn: with the fixed cap of
+    the leader's own limits it never catches up (measured: e(F) up to 1.93 m on the first arc
+    after 30 s); with the leader slowing for its formation (group_speed) the group drives
+    what f2 can hold on its radius and e(F) stays below 0.1 m there."""
+    from agents.trajectory import GroupParams
+
+    st = paper_triangle_starts()
+    plan = LeaderPlan.from_schedule(st["leader"], SEGMENTS)
+    fs = {"f1": st["f1"], "f2": st["f2"]}
+    lims = {"leader": Limits(), "f1": Limits(), "f2": Limits(v_wheel_max=0.8)}
+    runs = {
+        grp: simulate(plan, fs, SLOTS, Gains(), lims, 1.0, 200.0, delayed=True, group=grp)
+        for grp in (None, GroupParams())
+    }
+    fixed, slows = runs[None], runs[GroupParams()]
+    arc_f = (fixed.t > 30.0) & (fixed.leader_s < SEGMENTS[0].length)
+    arc_s = (slows.t > 30.0) & (slows.leader_s < SEGMENTS[0].length)
+    assert fixed.e_F[arc_f].max() > 1.5
+    assert slows.e_F[arc_s].max() < 0.1
+    v_arc = slows.twists["leader"][arc_s, 0]
+    # the group's speed on the arc: 0.8 x 0.8 m/s on f2's radius 14 (wheel base 0.4 m)
+    k = abs(SEGMENTS[0].k)
+    assert v_arc.max() == pytest.approx(0.8 * 0.8 / (1 + 2 * k + 0.2 * k), rel=1e-6)
+    assert set(slows.slow[arc_s]) <= {"limits"}
+    assert slows.e_F[-1] < Gains().e_2

@@ -130,3 +130,106 @@ def test_leader_stops_gradually_at_the_end():
     cruise = max(speeds)
     drops = [a - b for a, b in zip(speeds, speeds[1:], strict=False)]
     assert max(drops) <= 0.4 and speeds[-1] < 0.01 < cruise
+
+
+# --- The leader slows for its formation (Sec. 2): agents.trajectory.group_speed --------------
+
+
+def _members(**kw):
+    from agents.core import Slot
+    from agents.trajectory import MemberView
+
+    base = {
+        "f1": MemberView(Slot(2.0, 4.0), Limits(), 0.0, "ok", "SDR", 0.0, 0.6),
+        "f2": MemberView(Slot(-2.0, 4.0), Limits(), 0.0, "ok", "SDR", 0.0, 0.7),
+    }
+    for f, m in kw.items():
+        base[f] = m
+    return base
+
+
+@pytest.mark.parametrize("k", [-1 / 12, 0.0, 1 / 15, 0.3])
+@pytest.mark.parametrize("v_slow", [0.6, 0.8, 1.0])
+def test_group_speed_is_what_the_slowest_member_holds_on_its_own_radius(k, v_slow):
+    """Heterogeneous limits: at the group's v_cap every member's outer wheel on the parallel
+    curve of its own slot runs at <= margin x its own v_wheel_max, and one of them at it."""
+    from dataclasses import replace
+
+    from agents.trajectory import GroupParams, group_speed
+
+    ms = _members()
+    ms["f2"] = replace(ms["f2"], limits=Limits(v_wheel_max=v_slow))
+    p = GroupParams()
+    g = group_speed(k, 1.0, Limits(), ms, 0.0, 0.0, p)
+    use = []
+    for m in ms.values():
+        v_f = g.v_cap * abs(1.0 + k * m.slot.d_q)
+        wheel = v_f + 0.5 * abs(k) * g.v_cap * m.limits.wheel_base
+        assert wheel <= p.margin * m.limits.v_wheel_max + 1e-9
+        use.append(wheel / (p.margin * m.limits.v_wheel_max))
+    assert max(use) == pytest.approx(1.0) or g.v_cap == pytest.approx(1.0 / (1 + abs(k) * 0.2))
+    assert g.reason == ("limits" if g.v_cap < 1.0 else "free")
+
+
+def test_group_speed_slows_for_stale_stopped_lagging_and_growing_error():
+    from dataclasses import replace
+
+    from agents.trajectory import GroupParams, group_speed
+
+    p = GroupParams()
+    k = -1 / 12
+    free = group_speed(k, 0.95, Limits(), _members(), 0.1, 0.2, p)
+    assert free.reason == "limits" and free.v_slow == pytest.approx(free.v_cap)
+    m = _members()["f1"]
+    stale = group_speed(k, 0.95, Limits(), _members(f1=replace(m, age=3.0)), None, None, p)
+    assert stale.reason == "stale" and stale.v_slow == pytest.approx(0.5 * free.v_cap)
+    for bad in (replace(m, age=9.0), replace(m, degraded="stop"), replace(m, mode="STOP")):
+        st = group_speed(k, 0.95, Limits(), _members(f1=bad), None, None, p)
+        assert (st.reason, st.v_slow, st.factor) == ("stopped", 0.0, 0.0)
+    # f2 (outside the clockwise turn, d_q = -2) behind by 1 m at 0.95 of its own bound: lagging
+    m2 = _members()["f2"]
+    ratio = abs(1 + k * -2.0)
+    own = 1.0 / (ratio + 0.5 * abs(k) * 0.4) * ratio
+    lag = replace(m2, lag=1.0, v=0.95 * own)
+    g = group_speed(k, 0.95, Limits(), _members(f2=lag), None, None, p)
+    assert g.reason == "lagging" and g.v_slow < free.v_cap
+    assert g.v_slow == pytest.approx(0.8 * lag.v / ratio)
+    within = replace(lag, lag=0.3)  # inside its band: not lagging
+    assert group_speed(k, 0.95, Limits(), _members(f2=within), None, None, p).reason == "limits"
+    # f1 inside the turn at its limit could still catch up at the group's speed: no slowing
+    inner = replace(m, lag=1.0, v=0.95)
+    assert group_speed(k, 0.95, Limits(), _members(f1=inner), None, None, p).reason == "limits"
+    # e(F) out of its band: slowed only while it grows, by e_2 / e(F), not below the floor
+    g = group_speed(k, 0.95, Limits(), _members(), 1.0, 0.9, p)
+    assert g.reason == "error" and g.v_slow == pytest.approx(0.5 * free.v_cap)
+    assert group_speed(k, 0.95, Limits(), _members(), 1.0, 1.1, p).reason == "limits"
+    assert group_speed(k, 0.95, Limits(), _members(), 9.0, 1.0, p).v_slow == pytest.approx(
+        0.3 * free.v_cap
+    )
+
+
+def test_leader_step_with_group_reaches_the_slow_bound_through_eq5():
+    """The soft bound is eq 4's target (a transition of m periods), the hard one binds at once."""
+    from agents.trajectory import GroupSpeed
+
+    plan = LeaderPlan.from_schedule(Pose(0.0, 0.0, 0.0), [ArcSegment(200.0, 0.0)])
+    mem = LeaderMemory.initial(0.8)
+    pose = Pose(0.0, 0.0, 0.0)
+    vs = []
+    for _ in range(7):
+        out = leader_step(
+            plan,
+            pose,
+            mem,
+            Limits(),
+            1.0,
+            2.0,
+            group=lambda k, v: GroupSpeed(0.8, 0.4, "lagging", 0.4),
+        )
+        mem = out.memory
+        vs.append(out.twist.v)
+        pose = Pose(*integrate_unicycle(pose, out.twist.v, out.twist.omega, 1.0))
+        assert out.group is not None and out.group.reason == "lagging"
+    assert vs[0] > 0.7 and vs[-1] == pytest.approx(0.4)
+    # eq 5's profile as printed overshoots by 5.3 % of the step (X7): here below the target
+    assert min(vs) >= 0.4 - 0.054 * (0.8 - 0.4)
