@@ -690,7 +690,6 @@ class GroupStateMsg(Message):
     }
 
 
-
 @_register
 @dataclass(frozen=True, slots=True)
 class AgentStatus(Message):
