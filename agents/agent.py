@@ -521,7 +521,11 @@ class Agent:
         self.memory = out.memory
         self._curvature = out.curvature
         g = out.group
-        heard = sum(1 for m in members.values() if m.age <= self.group_params.stale_after)
+        heard = sum(
+            1
+            for fid, m in members.items()
+            if fid in self.know.status and m.age <= self.group_params.stale_after
+        )
         self._group_msg = messages.GroupStateMsg(
             src=self.id,
             k=int(round(t / self.T)),

@@ -226,3 +226,57 @@ def test_the_world_is_woken_once_the_last_expected_command_is_in(n: int) -> None
     box.on_sample(cmd_sample("leader", 0))
     box.on_sample(cmd_sample("f1", 0))
     assert notified[0] == n
+
+
+def status_msg(sc, src: str, k: int, degraded: str = "ok", mode: str = "SDR") -> bytes:
+    return messages.AgentStatus(
+        src, k, k * sc.control_period, mode, 2.0, 4.0, 0.0, 0.0, 0.0, 0.1, degraded
+    ).encode()
+
+
+def follower_out(sc, src: str, k: int, degraded: str = "ok") -> Sample:
+    return sample(bundle.pack([peer_msg(sc, src, k), status_msg(sc, src, k, degraded)]))
+
+
+def groups(sent: list) -> list[messages.GroupStateMsg]:
+    return [messages.GroupStateMsg.decode(f) for f in frames(sent, "group")]
+
+
+def test_the_leader_hears_its_followers_and_says_why_it_slows() -> None:
+    """The leader waits for its followers' tick-(k-1) outputs, takes their states and
+    statuses, publishes the formation's e(F) and its speed bounds; a follower that reports
+    itself stopped stops the group."""
+    sc, a, runner, sent = make("leader")
+    assert a.listen == ("f1", "f2")
+    runner.on_tick(sample(tick(sc, 0)))
+    g0 = groups(sent)[-1]
+    assert g0.e_F is None and g0.heard == 0  # nothing heard yet
+    for k in range(1, 4):
+        runner.on_tick(sample(tick(sc, k)))
+        assert len(commands(sent)) == k  # waits for its followers' tick-(k-1) outputs
+        runner.on_output(follower_out(sc, "f1", k - 1), "f1")
+        runner.on_output(follower_out(sc, "f2", k - 1), "f2")
+        assert len(commands(sent)) == k + 1
+    g = groups(sent)[-1]
+    assert g.heard == 2 and g.e_F is not None and g.e_F > 0.0
+    assert g.reason in ("limits", "error", "free") and g.v_cap > 0.0
+    runner.on_tick(sample(tick(sc, 4)))
+    runner.on_output(follower_out(sc, "f1", 3, degraded="stop"), "f1")
+    runner.on_output(follower_out(sc, "f2", 3), "f2")
+    g = groups(sent)[-1]
+    assert (g.reason, g.v_slow, g.factor) == ("stopped", 0.0, 0.0)
+    # a status that claims another sender than its key is not taken
+    assert a.know.status["f1"].degraded == "stop"
+    runner.on_tick(sample(tick(sc, 5)))
+    forged = sample(bundle.pack([peer_msg(sc, "f1", 4), status_msg(sc, "f2", 4, "stop")]))
+    runner.on_output(forged, "f1")
+    runner.on_output(follower_out(sc, "f2", 4), "f2")
+    assert a.know.status["f2"].degraded == "ok"
+    assert runner.failed is None
+
+
+def test_a_follower_switches_fig2_on_the_leaders_e_f_while_fresh() -> None:
+    sc, a, runner, sent = make("f1")
+    a.know.group = messages.GroupStateMsg("leader", 3, 3.0, 0.05, 0.7, 0.7, "limits", 0.7, 2)
+    assert a._formation_error(3.5) == 0.05
+    assert a._formation_error(3.0 + sc.faults.stale_after + 0.5) is None  # falls back to its pair

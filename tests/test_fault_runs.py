@@ -128,3 +128,20 @@ def test_delay_compensation_lowers_the_steady_error_at_half_a_second_of_latency(
     assert on.time_to_converge is not None
     assert on.final_e_F < off.final_e_F
     assert off.time_to_converge is None or on.time_to_converge < off.time_to_converge
+
+
+@pytest.mark.slow
+def test_after_a_15_s_cut_of_the_leaders_links_the_formation_is_back_within_30_s(
+    tmp_path: Path,
+) -> None:
+    """The leader, hearing no follower, stops with them; once the links are back the formation
+    is in its band within 30 s (measured: max e(F) 0.53 m during the cut, in the band for good
+    from 79 s, 4 s after the cut; before the leader heard its followers: 8.2 m and 114 s)."""
+    log, s = run(tmp_path / "cut", "--partition", "leader@60-75", "--duration", "120")
+    e_F = [(t, m["e_F"]) for t, m in log.channels["/formation/error"]]
+    after = [e for t, e in e_F if t >= 75.0 + 30.0]
+    assert after and max(after) < BAND
+    assert max(e for t, e in e_F if 60.0 <= t < 75.0) < 2 * BAND
+    groups = [m for _, m in log.channels["/wire/robot/leader/other"] if m["kind"] == "group"]
+    reasons = {g["reason"] for g in groups if 64 <= g["t"] < 75}
+    assert reasons == {"stopped"}
