@@ -323,6 +323,8 @@ class Agent:
             self._group_msg: messages.GroupStateMsg | None = None
         else:
             self.memory = laws.FollowerMemory.initial()
+            self._k_held: float | None = None  # curvature of the leader state used last
+            self.carried = (0, 0.0)  # (switches carried by eqs 9-13, largest |d - d(poses)|)
             self.law = getattr(self.spec, "law", "paper")
             if self.law != "paper":
                 from agents import baselines
@@ -605,10 +607,14 @@ class Agent:
         est = self._predict(lead, t) if self.faults.compensation else lead
         e_F = self._formation_error(t)
         if self.law == "paper":
+            k_before = self._k_held
             out = self._laws.follower_step(
-                ego, est, slot, self.sc.control, self.limits, self.memory, self.T, e_F
+                ego, est, slot, self.sc.control, self.limits, self.memory, self.T, e_F, k_before
             )
             self.memory = out.memory
+            self._k_held = est.curvature
+            if out.carried is not None:
+                self._check_carried(out.carried.d, ego, est)
             twist, mode = out.twist, out.mode
             d, l, e_d, e_l = out.d, out.l, out.e_d, out.e_l
         else:
@@ -631,6 +637,15 @@ class Agent:
             "degraded": level,
         }
         return twist, status
+
+    def _check_carried(self, d_carried: float, ego: Pose, est: LeaderState) -> None:
+        """Eqs 9-13 in the loop: the offset carried across the switch against the poses."""
+        from agents.geometry import offset
+
+        err = abs(d_carried - offset(est.pose, est.curvature, (ego.x, ego.y)))
+        self.carried = (self.carried[0] + 1, max(self.carried[1], err))
+        if err > 1e-6:
+            log.warning("%s: eqs 9-13 carried d off the poses by %.3g m", self.id, err)
 
     def _formation_error(self, t: float) -> float | None:
         """Fig. 2's e(F): the formation's, as the leader aggregates and publishes it, while
@@ -872,4 +887,12 @@ def main(cfg: AgentConfig, session) -> int:
         log.error("%s: stopped by %r", me, runner.failed)
         return 1
     log.info("agent %s done at tick %d", me, runner.last_k)
+    if not agent.is_leader:
+        n, worst = agent.carried
+        log.info(
+            "%s: eqs 9-13 carried the state across %d switches, max |d - d(poses)| %.3g m",
+            me,
+            n,
+            worst,
+        )
     return rc

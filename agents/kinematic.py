@@ -45,6 +45,10 @@ class KinematicRun:
     leader_s: np.ndarray  # (K,) [m] leader's progress on its plan
     done: bool  # the leader reached the end of its plan
     slow: np.ndarray | None = None  # (K,) str: why the leader bounds its speed (group_speed)
+    # (K,) [m] largest difference, over the followers, between the state carried across the
+    # leader's curvature switch by eqs 9-13 and the one recomputed from the poses: offset d,
+    # rho_f, rho_f * theta_f, rho_d and rho_d * theta_d; NaN on ticks without a carried state
+    carry_err: np.ndarray | None = None
 
 
 def simulate(
@@ -106,6 +110,8 @@ def simulate(
     done = False
     last = n
     slow = np.empty(n, dtype=object)
+    carry_err = np.full(n, np.nan)
+    k_seen: float | None = None
     e_prev: float | None = None
     e_now: float | None = None
     for i in range(n):
@@ -150,7 +156,13 @@ def simulate(
                 modes[f][i] = fmem[f].mode
             else:
                 e_sw = fe.e_F if shared_error else None
-                fo = follower_step(pose[f], seen, slots[f], gmap[f], lims[f], fmem[f], T, e_sw)
+                l_c = slots[f].l_q if fmem[f].l_d is None else fmem[f].l_d
+                fo = follower_step(
+                    pose[f], seen, slots[f], gmap[f], lims[f], fmem[f], T, e_sw, k_seen
+                )
+                if fo.carried is not None:
+                    err = _carry_error(fo.carried, pose[f], seen, k_seen, slots[f], l_c)
+                    carry_err[i] = err if np.isnan(carry_err[i]) else max(carry_err[i], err)
                 fmem[f] = fo.memory
                 cmds[f] = fo.twist
                 modes[f][i] = fo.mode
@@ -168,6 +180,8 @@ def simulate(
             x, y, yaw = integrate_unicycle(p, cmds[r].v, cmds[r].omega, T)
             pose[r] = Pose(x, y, yaw)
         prev = state
+        if seen is not None:
+            k_seen = seen.curvature
         if stop_when_done and done:
             last = i + 1
             break
@@ -185,6 +199,30 @@ def simulate(
         leader_s=s_arr[cut],
         done=done,
         slow=slow[cut],
+        carry_err=carry_err[cut],
+    )
+
+
+def _carry_error(c, ego: Pose, leader: LeaderState, k_old: float, slot: Slot, l_d: float) -> float:
+    """[m] the state carried by eqs 9-13 against the new frame's polar coordinates recomputed
+    from the poses: the follower (d, rho_f, theta_f), the leader (rho_p, theta_p) and the
+    desired position of the old frame (rho_d; theta_d is eq 20 on it, as eq 12 says)."""
+    from agents.core import wrap_angle
+    from agents.geometry import formation_frame, path_coords, path_point, polar
+    from agents.laws import slot_sigma
+
+    fr = formation_frame(leader.pose, leader.curvature)
+    rho_f, theta_f = polar(fr, ego.x, ego.y)
+    dx, dy = path_point(leader.pose, k_old, slot_sigma(k_old, slot.d_q, l_d), slot.d_q)
+    rho_d, _ = polar(fr, dx, dy)
+    d = path_coords(leader.pose, leader.curvature, ego.x, ego.y)[1]
+    return max(
+        abs(c.d - d),
+        abs(c.rho_f - rho_f),
+        rho_f * abs(wrap_angle(c.theta_f - theta_f)),
+        abs(c.rho_p - fr.rho_p),
+        fr.rho_p * abs(wrap_angle(c.theta_p - fr.theta_p)),
+        abs(c.rho_d - rho_d),
     )
 
 

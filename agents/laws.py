@@ -23,10 +23,12 @@ from dataclasses import dataclass, replace
 from agents.core import Gains, LeaderState, Limits, Pose, Slot, Twist, wrap_angle
 from agents.geometry import (
     body_coords,
+    formation_frame,
     integrate_unicycle,
     path_coords,
     path_heading,
     path_point,
+    polar,
     sinc,
 )
 
@@ -271,6 +273,54 @@ def sdr_eq21(ego: Pose, leader: LeaderState, l_d: float, slot: Slot, dt: float) 
     return Twist(rho_tan * turn / dt, turn / dt)
 
 
+# --- Eqs 9-13 in the loop: the formation state carried across a curvature switch -----------
+
+
+@dataclass(frozen=True, slots=True)
+class CarriedState:
+    """A follower's formation state s = (rho_p, rho_d, rho_f, theta_p, theta_d, theta_f) in the
+    new frame O, carried from the old frame O~ by eqs 11-13 (Sec. 3.2), and its offset."""
+
+    rho_p: float  # [m]
+    rho_d: float  # [m]
+    rho_f: float  # [m]
+    theta_p: float  # [rad]
+    theta_d: float  # [rad]
+    theta_f: float  # [rad]
+    d: float  # [m] offset by eq 14 from the carried rho_f, rho_p
+
+
+def carry_state(
+    ego: Pose, leader: Pose, k_old: float, k_new: float, slot: Slot, l_d: float
+) -> CarriedState | None:
+    """Eqs 9-13: the state in the old frame (leader pose, k_old) -> the new frame (k_new).
+
+    The old frame's polar coordinates of the follower and of its desired position (eq 20 at
+    spacing l_d [m], offset d_q) are mapped by eq 11 (leader), eq 13 (follower; X2's atan2 form
+    of its angle) and eq 12 (desired position, printed). None where the eqs are undefined: a
+    straight (k = 0, O at infinity) on either side, or no switch.
+    """
+    from agents.geometry import (
+        update_desired_polar_printed,
+        update_follower_polar,
+        update_leader_polar,
+    )
+
+    if abs(k_old) < 1e-6 or abs(k_new) < 1e-6 or abs(k_new - k_old) < 1e-12:
+        return None
+    old = formation_frame(leader, k_old)
+    rho_f0, theta_f0 = polar(old, ego.x, ego.y)
+    dx, dy = path_point(leader, k_old, slot_sigma(k_old, slot.d_q, l_d), slot.d_q)
+    rho_d0, theta_d0 = polar(old, dx, dy)
+    rho_p, theta_p = update_leader_polar(old.theta_p, k_old, k_new)  # eq 11
+    rho_f, theta_f = update_follower_polar(rho_f0, theta_f0, old.theta_p, k_old, k_new)  # eq 13
+    rho_d, theta_d = update_desired_polar_printed(  # eq 12
+        rho_d0, theta_d0, old.theta_p, k_old, k_new, l_d
+    )
+    d = (rho_f - rho_p) * (1.0 if k_new > 0.0 else -1.0)  # eq 14
+    return CarriedState(rho_p, rho_d, rho_f, theta_p, theta_d, theta_f, d)
+
+
 @dataclass(frozen=True, slots=True)
 class FollowerMemory:
     """What a follower carries from one period to the next."""
@@ -297,6 +347,7 @@ class FollowerOutput:
     e_d: float  # [m] |d - d_q| (eq 2)
     e_l: float  # [m] |l - l_q| (eq 2)
     target: tuple[float, float] | None = None  # [m] world position aimed at (G of Fig. 3)
+    carried: CarriedState | None = None  # eqs 9-13 across this period's curvature switch
 
 
 def otr_target(
@@ -438,23 +489,35 @@ def follower_step(
     memory: FollowerMemory,
     dt: float,
     e_F: float | None = None,
+    k_before: float | None = None,
 ) -> FollowerOutput:
     """One period of the follower's law (Sec. 3.3, Fig. 2), saturated.
 
     ego: the follower's pose; leader: the leader's state at the same time (predicted if older,
     see agents.geometry.predict_leader); slot: its desired (d_q, l_q); dt = T [s]; e_F [m]: the
     formation error known from peers for the Fig. 2 switch (None: the follower's own
-    contribution 0.5 sqrt(e(d)^2 + e(l)^2)).
+    contribution 0.5 sqrt(e(d)^2 + e(l)^2)). k_before [1/m]: the curvature of the leader
+    state held before this one; when it differs (a switch; both arcs curved) the offset d of
+    the period is the formation state carried across the switch by eqs 9-13 (Sec. 3.2,
+    :func:`carry_state`), which the output returns for the check against the poses.
     """
     k = leader.curvature
     sigma_f, d = path_coords(leader.pose, k, ego.x, ego.y)
+    carried = None
+    if k_before is not None:
+        l_c = slot.l_q if memory.l_d is None else memory.l_d
+        carried = carry_state(ego, leader.pose, k_before, k, slot, l_c)
+        if carried is not None:
+            d = carried.d  # eqs 9-14: the state carried into the new frame
     spacing = math.hypot(ego.x - leader.pose.x, ego.y - leader.pose.y)
     e_d = abs(d - slot.d_q)
     e_l = abs(spacing - slot.l_q)
     e_f = 0.5 * math.hypot(e_d, e_l) if e_F is None else e_F
 
     def out(twist: Twist, mem: FollowerMemory, target=None) -> FollowerOutput:
-        return FollowerOutput(saturate(twist, limits), mem, mem.mode, d, spacing, e_d, e_l, target)
+        return FollowerOutput(
+            saturate(twist, limits), mem, mem.mode, d, spacing, e_d, e_l, target, carried
+        )
 
     if not memory.aligned:
         # Sec. 3.3: turn to the desired formation orientation (the reference direction at the

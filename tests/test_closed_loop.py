@@ -223,3 +223,32 @@ def test_a_slower_follower_converges_on_the_arcs_because_the_group_slows():
     assert v_arc.max() == pytest.approx(0.8 * 0.8 / (1 + 2 * k + 0.2 * k), rel=1e-6)
     assert set(slows.slow[arc_s]) <= {"limits"}
     assert slows.e_F[-1] < Gains().e_2
+
+
+@pytest.mark.parametrize("delayed", [False, True])
+def test_eqs_9_13_carry_the_state_across_every_switch_in_closed_loop(delayed):
+    """Sec. 3.2 in the loop: on every tick whose leader curvature differs from the one held
+    before (arc to arc, both signs), the follower's offset for the law is the state carried by
+    eqs 11-13; it agrees with the state recomputed from the poses in the new frame (follower,
+    leader and the old desired position). Exact geometry: it holds to rounding."""
+    st = paper_triangle_starts()
+    segs = [ArcSegment(40, -1 / 12), ArcSegment(30, 1 / 15), ArcSegment(40, -1 / 10)]
+    plan = LeaderPlan.from_schedule(st["leader"], segs)
+    run = simulate(
+        plan,
+        {"f1": st["f1"], "f2": st["f2"]},
+        SLOTS,
+        Gains(),
+        Limits(),
+        1.0,
+        160.0,
+        delayed=delayed,
+    )
+    carried = ~np.isnan(run.carry_err)
+    assert carried.sum() >= 80  # the leader's corrected curvature changes on most ticks
+    assert np.nanmax(run.carry_err) < 1e-8
+    # the two sign switches of the plan are among them (kappa = -1 in eqs 9-13)
+    k = run.twists["leader"][:, 1] / np.maximum(run.twists["leader"][:, 0], 1e-9)
+    flips = np.flatnonzero(np.sign(k[1:]) * np.sign(k[:-1]) < 0) + 1 + int(delayed)
+    assert len(flips) >= 2 and carried[flips].all()
+    assert run.e_F[-1] < Gains().e_2
