@@ -233,3 +233,25 @@ def test_leader_step_with_group_reaches_the_slow_bound_through_eq5():
     assert vs[0] > 0.7 and vs[-1] == pytest.approx(0.4)
     # eq 5's profile as printed overshoots by 5.3 % of the step (X7): here below the target
     assert min(vs) >= 0.4 - 0.054 * (0.8 - 0.4)
+
+
+def test_the_waypoints_builtin_is_fitted_by_arcs_within_k_max():
+    """Eqs 6-8 in use: the built-in ``waypoints`` gives the leader's path as waypoints; the
+    plan the leader drives is its arc fit (|k| <= k_max, starting at the leader, ending on the
+    last waypoint, every waypoint within 2 m: measured 1.97 m at the hairpin, mean 0.72 m)."""
+    from agents import trajectory
+    from agents.agent import plan_from_path
+    from world.scenario import load_scenario
+
+    sc = load_scenario("waypoints")
+    assert sc.path.waypoints and not sc.path.schedule
+    start = sc.robot(sc.leader).start
+    plan = plan_from_path(trajectory, sc.path, start)
+    assert len(plan.segments) >= 10
+    assert all(abs(s.k) <= sc.path.k_max + 1e-12 for s in plan.segments)
+    assert max(abs(s.k) for s in plan.segments) > 0.1  # the hairpin is a real turn
+    end = plan.pose_at(plan.length)
+    assert math.dist((end.x, end.y), sc.path.waypoints[-1]) < 1e-6
+    pts = [plan.pose_at(0.25 * i) for i in range(int(4 * plan.length) + 1)]
+    dev = [min(math.dist(w, (p.x, p.y)) for p in pts) for w in sc.path.waypoints]
+    assert max(dev) < 2.0
