@@ -18,7 +18,15 @@ import numpy as np
 from agents.core import Gains, LeaderState, Limits, Pose, Slot, Twist
 from agents.geometry import formation_error, integrate_unicycle, predict_leader
 from agents.laws import FollowerMemory, follower_step
-from agents.trajectory import LeaderMemory, LeaderParams, LeaderPlan, leader_step
+from agents.trajectory import (
+    GroupParams,
+    LeaderMemory,
+    LeaderParams,
+    LeaderPlan,
+    MemberView,
+    group_speed,
+    leader_step,
+)
 
 
 @dataclass(frozen=True, slots=True)
@@ -36,6 +44,11 @@ class KinematicRun:
     min_distance: np.ndarray  # (K,) [m] smallest distance between two robots
     leader_s: np.ndarray  # (K,) [m] leader's progress on its plan
     done: bool  # the leader reached the end of its plan
+    slow: np.ndarray | None = None  # (K,) str: why the leader bounds its speed (group_speed)
+    # (K,) [m] largest difference, over the followers, between the state carried across the
+    # leader's curvature switch by eqs 9-13 and the one recomputed from the poses: offset d,
+    # rho_f, rho_f * theta_f, rho_d and rho_d * theta_d; NaN on ticks without a carried state
+    carry_err: np.ndarray | None = None
 
 
 def simulate(
@@ -43,7 +56,7 @@ def simulate(
     follower_starts: Mapping[str, Pose],
     slots: Mapping[str, Slot],
     gains: Gains | Mapping[str, Gains],
-    limits: Limits,
+    limits: Limits | Mapping[str, Limits],
     T: float,
     duration: float,
     *,
@@ -53,6 +66,7 @@ def simulate(
     outer_offset: float | None = None,
     stop_when_done: bool = False,
     shared_error: bool = True,
+    group: GroupParams | None = None,
 ) -> KinematicRun:
     """Run the formation for ``duration`` [s] with control period T [s].
 
@@ -60,10 +74,15 @@ def simulate(
     leader's speed cap defaults to the largest |d_q|. e(F) for the Fig. 2 switch is the
     formation error of the true poses (what peers share) when ``shared_error``; otherwise each
     follower uses its own pair's share 0.5 sqrt(e(d)^2 + e(l)^2), as a follower that knows
-    only its leader does.
+    only its leader does. limits: one Limits for all robots or one per robot id. group: the
+    leader slows for its formation (:func:`agents.trajectory.group_speed`, from the followers'
+    true spacings and last commands, every report fresh); None: the fixed speed cap.
     """
     followers = tuple(sorted(follower_starts))
     ids = (leader_id, *followers)
+    lims = (
+        {r: limits[r] for r in ids} if isinstance(limits, Mapping) else dict.fromkeys(ids, limits)
+    )
     gmap = (
         {f: gains[f] for f in followers}
         if isinstance(gains, Mapping)
@@ -90,9 +109,39 @@ def simulate(
     s_arr = np.zeros(n)
     done = False
     last = n
+    slow = np.empty(n, dtype=object)
+    carry_err = np.full(n, np.nan)
+    k_seen: float | None = None
+    e_prev: float | None = None
+    e_now: float | None = None
     for i in range(n):
         t = i * T
-        lout = leader_step(leader_plan, pose[leader_id], lmem, limits, T, outer, leader_params)
+        group_fn = None
+        if group is not None:
+            fe0 = formation_error(
+                pose, leader_id, Twist(*W[leader_id][i - 1]) if i else Twist(0, 0), slots
+            )
+            e_prev, e_now = e_now, fe0.e_F
+            members = {
+                f: MemberView(
+                    slots[f],
+                    lims[f],
+                    0.0,
+                    "ok",
+                    fmem[f].mode,
+                    fe0.followers[f].l - slots[f].l_q,
+                    float(W[f][i - 1][0]) if i else 0.0,
+                )
+                for f in followers
+            }
+
+            def group_fn(k_p, v_hat, members=members, e_now=e_now, e_prev=e_prev):
+                return group_speed(k_p, v_hat, lims[leader_id], members, e_now, e_prev, group)
+
+        lout = leader_step(
+            leader_plan, pose[leader_id], lmem, lims[leader_id], T, outer, leader_params, group_fn
+        )
+        slow[i] = None if lout.group is None else lout.group.reason
         lmem, done = lout.memory, lout.done
         state = LeaderState(pose[leader_id], lout.twist.v, lout.twist.omega, lout.curvature, t)
         fe = formation_error(pose, leader_id, lout.twist, slots)
@@ -107,7 +156,13 @@ def simulate(
                 modes[f][i] = fmem[f].mode
             else:
                 e_sw = fe.e_F if shared_error else None
-                fo = follower_step(pose[f], seen, slots[f], gmap[f], limits, fmem[f], T, e_sw)
+                l_c = slots[f].l_q if fmem[f].l_d is None else fmem[f].l_d
+                fo = follower_step(
+                    pose[f], seen, slots[f], gmap[f], lims[f], fmem[f], T, e_sw, k_seen
+                )
+                if fo.carried is not None:
+                    err = _carry_error(fo.carried, pose[f], seen, k_seen, slots[f], l_c)
+                    carry_err[i] = err if np.isnan(carry_err[i]) else max(carry_err[i], err)
                 fmem[f] = fo.memory
                 cmds[f] = fo.twist
                 modes[f][i] = fo.mode
@@ -125,6 +180,8 @@ def simulate(
             x, y, yaw = integrate_unicycle(p, cmds[r].v, cmds[r].omega, T)
             pose[r] = Pose(x, y, yaw)
         prev = state
+        if seen is not None:
+            k_seen = seen.curvature
         if stop_when_done and done:
             last = i + 1
             break
@@ -141,6 +198,31 @@ def simulate(
         min_distance=dmin[cut],
         leader_s=s_arr[cut],
         done=done,
+        slow=slow[cut],
+        carry_err=carry_err[cut],
+    )
+
+
+def _carry_error(c, ego: Pose, leader: LeaderState, k_old: float, slot: Slot, l_d: float) -> float:
+    """[m] the state carried by eqs 9-13 against the new frame's polar coordinates recomputed
+    from the poses: the follower (d, rho_f, theta_f), the leader (rho_p, theta_p) and the
+    desired position of the old frame (rho_d; theta_d is eq 20 on it, as eq 12 says)."""
+    from agents.core import wrap_angle
+    from agents.geometry import formation_frame, path_coords, path_point, polar
+    from agents.laws import slot_sigma
+
+    fr = formation_frame(leader.pose, leader.curvature)
+    rho_f, theta_f = polar(fr, ego.x, ego.y)
+    dx, dy = path_point(leader.pose, k_old, slot_sigma(k_old, slot.d_q, l_d), slot.d_q)
+    rho_d, _ = polar(fr, dx, dy)
+    d = path_coords(leader.pose, leader.curvature, ego.x, ego.y)[1]
+    return max(
+        abs(c.d - d),
+        abs(c.rho_f - rho_f),
+        rho_f * abs(wrap_angle(c.theta_f - theta_f)),
+        abs(c.rho_p - fr.rho_p),
+        fr.rho_p * abs(wrap_angle(c.theta_p - fr.theta_p)),
+        abs(c.rho_d - rho_d),
     )
 
 

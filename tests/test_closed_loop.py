@@ -159,3 +159,96 @@ def test_s_curve_and_wedges_converge(shape, n, segments):
     assert run.min_distance.min() > 1.0
     assert settle_time(run.t, run.e_F < 2.0 * g.e_2 * n / 2) < run.t[-1]
     assert run.e_F[-1] < g.e_2 * n / 2
+
+
+def _heading_off(run, f, i):
+    # heading of follower f off the reference direction at its polar angle, tick i
+    from agents.core import wrap_angle
+    from agents.geometry import path_heading
+
+    lead = Pose(*run.poses[run.ids[0]][i])
+    v, w = run.twists[run.ids[0]][i]
+    k = 0.0 if v < 1e-9 else w / v
+    x, y, yaw = run.poses[f][i]
+    sigma, _ = path_coords(lead, k, x, y)
+    return wrap_angle(yaw - path_heading(lead, k, sigma))
+
+
+def test_printed_form_on_paper_triangle_oscillates_in_otr_and_stops_in_sdr_on_straights():
+    """laws = "printed" on the Sec. 4 triangle (a result, docs/control-extensions.md): eq 18's
+    heading loop is undamped, so f2's offset swings from -10 m through its d_q = -2 m to > +3 m
+    on the first arc; eq 21's speed row is rho_f (turn) tan(dtheta)/T, 0 for an aligned
+    follower on a straight (P5), so the followers stand while the leader drives on and the
+    formation falls apart (measured: final e(F) 77 m, kinematic)."""
+    run = _paper_run(Gains(laws="printed"))
+    arc = _first_arc(run)
+    assert run.d["f2"][arc].min() < -9.0 and run.d["f2"][arc].max() > 3.0  # overshoot
+    straight = (run.leader_s > 45.0) & (run.leader_s < 68.0)
+    standing = 0
+    for i in np.flatnonzero(straight):
+        for f in SLOTS:
+            if run.modes[f][i] == "SDR" and abs(_heading_off(run, f, i)) < 0.01:
+                assert abs(run.twists[f][i][0]) < 0.01  # stands
+                assert run.twists["leader"][i][0] > 0.7  # while the leader drives on
+                standing += 1
+    assert standing >= 20
+    assert run.e_F[-1] > 10.0 and settle_time(run.t, run.e_F < Gains().e_2) == math.inf
+    # the same start, gains and path converge with the default form (test_paper_triangle_...)
+    assert _paper_run(Gains()).e_F[-1] < Gains().e_2
+
+
+def test_a_slower_follower_converges_on_the_arcs_because_the_group_slows():
+    """f2 with v_wheel_max = 0.8 m/s outside the first (clockwise) turn: with the fixed cap of
+    the leader's own limits it never catches up (measured: e(F) up to 1.93 m on the first arc
+    after 30 s); with the leader slowing for its formation (group_speed) the group drives
+    what f2 can hold on its radius and e(F) stays below 0.1 m there."""
+    from agents.trajectory import GroupParams
+
+    st = paper_triangle_starts()
+    plan = LeaderPlan.from_schedule(st["leader"], SEGMENTS)
+    fs = {"f1": st["f1"], "f2": st["f2"]}
+    lims = {"leader": Limits(), "f1": Limits(), "f2": Limits(v_wheel_max=0.8)}
+    runs = {
+        grp: simulate(plan, fs, SLOTS, Gains(), lims, 1.0, 200.0, delayed=True, group=grp)
+        for grp in (None, GroupParams())
+    }
+    fixed, slows = runs[None], runs[GroupParams()]
+    arc_f = (fixed.t > 30.0) & (fixed.leader_s < SEGMENTS[0].length)
+    arc_s = (slows.t > 30.0) & (slows.leader_s < SEGMENTS[0].length)
+    assert fixed.e_F[arc_f].max() > 1.5
+    assert slows.e_F[arc_s].max() < 0.1
+    v_arc = slows.twists["leader"][arc_s, 0]
+    # the group's speed on the arc: 0.8 x 0.8 m/s on f2's radius 14 (wheel base 0.4 m)
+    k = abs(SEGMENTS[0].k)
+    assert v_arc.max() == pytest.approx(0.8 * 0.8 / (1 + 2 * k + 0.2 * k), rel=1e-6)
+    assert set(slows.slow[arc_s]) <= {"limits"}
+    assert slows.e_F[-1] < Gains().e_2
+
+
+@pytest.mark.parametrize("delayed", [False, True])
+def test_eqs_9_13_carry_the_state_across_every_switch_in_closed_loop(delayed):
+    """Sec. 3.2 in the loop: on every tick whose leader curvature differs from the one held
+    before (arc to arc, both signs), the follower's offset for the law is the state carried by
+    eqs 11-13; it agrees with the state recomputed from the poses in the new frame (follower,
+    leader and the old desired position). Exact geometry: it holds to rounding."""
+    st = paper_triangle_starts()
+    segs = [ArcSegment(40, -1 / 12), ArcSegment(30, 1 / 15), ArcSegment(40, -1 / 10)]
+    plan = LeaderPlan.from_schedule(st["leader"], segs)
+    run = simulate(
+        plan,
+        {"f1": st["f1"], "f2": st["f2"]},
+        SLOTS,
+        Gains(),
+        Limits(),
+        1.0,
+        160.0,
+        delayed=delayed,
+    )
+    carried = ~np.isnan(run.carry_err)
+    assert carried.sum() >= 80  # the leader's corrected curvature changes on most ticks
+    assert np.nanmax(run.carry_err) < 1e-8
+    # the two sign switches of the plan are among them (kappa = -1 in eqs 9-13)
+    k = run.twists["leader"][:, 1] / np.maximum(run.twists["leader"][:, 0], 1e-9)
+    flips = np.flatnonzero(np.sign(k[1:]) * np.sign(k[:-1]) < 0) + 1 + int(delayed)
+    assert len(flips) >= 2 and carried[flips].all()
+    assert run.e_F[-1] < Gains().e_2
