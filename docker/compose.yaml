@@ -5,8 +5,9 @@
 #   cd docker && cp .env.example .env        # optional: faults, run id, speed
 #   docker compose up --build                # paper-triangle in real time; MCAP in the
 #                                            # "recordings" volume (/data/<run id>.mcap)
-#   docker compose run --rm sweep            # a latency x loss sweep (profile "sweep")
-#   docker compose run --rm sweep sweep --latency 0 0.5 --loss 0 0.2 --seeds 1
+#   docker compose --profile sweep up sweep  # a sweep on a Dask scheduler and workers
+#   docker compose --profile sweep run --rm sweep sweep --latency 0 0.5 --loss 0 0.2 \
+#     --seeds 1 --executor dask --address tcp://sweep-scheduler:8786 --shared-out --out /data/s
 #
 # Validate without a Docker engine: docker-compose -f docker/compose.yaml config
 
@@ -193,13 +194,82 @@ services:
       <<: *health
       test: [CMD, formation, health, --run-id, "${FORMATION_RUN_ID:-paper}", --role, agent, --id, f2]
 
-  # A robustness sweep in one container (its processes talk on the container's loopback in
-  # peer mode, lockstep: as fast as the machine allows). Not started by `up`.
+  # A study on containers (profile "sweep", not started by `up`): a Dask scheduler, workers
+  # built from this image, and the sweep as the scheduler's client. A worker takes cells up to
+  # its `processes` resource (a paper-triangle cell is 6 processes: launcher, world, recorder,
+  # 3 robots); each cell's processes talk on that worker's loopback. Runs write to the shared
+  # "recordings" volume (/data/sweep), so the sweep passes --shared-out.
+  #   docker compose --profile sweep up --scale sweep-worker=3 sweep   # it and what it needs
+  # Another study:
+  #   docker compose --profile sweep run --rm sweep sweep s-curve --set control.k_l=1,2 \
+  #     --executor dask --address tcp://sweep-scheduler:8786 --shared-out --out /data/s
+  sweep-scheduler:
+    <<: *image
+    profiles: [sweep]
+    restart: "no"
+    entrypoint: [dask, scheduler]
+    command: [--host, 0.0.0.0, --port, "8786", --no-dashboard]
+    healthcheck:
+      test:
+        - CMD
+        - python
+        - -c
+        - "import socket; socket.create_connection(('127.0.0.1', 8786), 2).close()"
+      interval: 2s
+      timeout: 3s
+      retries: 10
+      start_period: 5s
+
+  sweep-worker:
+    <<: *image
+    profiles: [sweep]
+    restart: "no"
+    entrypoint: [dask, worker]
+    command:
+      - tcp://sweep-scheduler:8786
+      - --nthreads
+      - "${FORMATION_SWEEP_CELLS:-2}"
+      - --resources
+      - processes=${FORMATION_SWEEP_PROCESSES:-12}
+      - --no-dashboard
+      - --local-directory
+      - /tmp/dask
+    environment:
+      DASK_DISTRIBUTED__WORKER__DAEMON: "False"  # cells spawn processes (dask/distributed#2142)
+    depends_on:
+      sweep-scheduler:
+        condition: service_healthy
+    volumes:
+      - recordings:/data
+    healthcheck:
+      # healthy when the scheduler lists a worker on this container's address
+      test:
+        - CMD
+        - python
+        - -c
+        - "import socket; from distributed import Client; h = socket.gethostbyname(socket.gethostname()); c = Client('tcp://sweep-scheduler:8786', timeout=5); assert any(w['host'] == h for w in c.scheduler_info()['workers'].values())"
+      interval: 5s
+      timeout: 10s
+      retries: 5
+      start_period: 10s
+
   sweep:
     <<: *image
     profiles: [sweep]
     restart: "no"
-    command: [sweep, "${FORMATION_SCENARIO:-paper-triangle}", --out, /data/sweep]
+    command:
+      - sweep
+      - ${FORMATION_SCENARIO:-paper-triangle}
+      - --executor
+      - dask
+      - --address
+      - tcp://sweep-scheduler:8786
+      - --shared-out
+      - --out
+      - /data/sweep
+    depends_on:
+      sweep-worker:
+        condition: service_healthy
     volumes:
       - recordings:/data
     healthcheck:
