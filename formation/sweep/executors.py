@@ -199,11 +199,12 @@ class RayExecutor:
                 num_cpus=jobs,
                 include_dashboard=False,
                 log_to_driver=False,
+                logging_level=logging.WARNING,
                 resources={RESOURCE: jobs * procs},
             )
         else:
             try:
-                ray.init(address=address, log_to_driver=False)
+                ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
             except (ConnectionError, RuntimeError, ValueError) as e:
                 raise CliError(f"--address {address}: no Ray cluster answers ({e})") from None
         self.address = address

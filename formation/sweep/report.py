@@ -226,7 +226,11 @@ def figure(
     panels = list(itertools.product(*(a.texts for a in rest))) or [()]
     if kind == "heatmap":
         fig, grid = plt.subplots(
-            len(panels), len(qs), figsize=(5.2 * len(qs), 4.0 * len(panels)), squeeze=False
+            len(panels),
+            len(qs),
+            figsize=(5.2 * len(qs), 4.0 * len(panels)),
+            squeeze=False,
+            layout="constrained",
         )
         for j, q in enumerate(qs):
             vmin, vmax = ranges[q.key]
@@ -237,14 +241,19 @@ def figure(
                 grid[i][j].set_title(f"{q.label}" + (f"\n{sub}" if sub else ""), fontsize=10)
             fig.colorbar(im, ax=[grid[i][j] for i in range(len(panels))], label=q.label, shrink=0.9)
     else:
-        fig, grid = plt.subplots(1, len(qs), figsize=(5.2 * len(qs), 4.0), squeeze=False)
+        fig, grid = plt.subplots(
+            1, len(qs), figsize=(5.2 * len(qs), 4.0), squeeze=False, layout="constrained"
+        )
         for j, q in enumerate(qs):
             _lines(grid[0][j], q, xa, rest, panels, lookup, ranges[q.key], duration)
     fixed_text = ", ".join(f"{k} {v}" for k, v in fixed.items())
+    key = (
+        "hatched: 'never' converged / 'no run'"
+        if kind == "heatmap"
+        else "x: never converged (drawn at the duration)"
+    )
     fig.suptitle(
-        f"{title}: mean over seeds"
-        + (f" ({fixed_text})" if fixed_text else "")
-        + "; hatched: 'never' converged / 'no run'",
+        f"{title}: mean over seeds" + (f" ({fixed_text})" if fixed_text else "") + f"; {key}",
         fontsize=11,
     )
     fig.savefig(path, dpi=100, bbox_inches="tight")
@@ -334,14 +343,6 @@ def _lines(ax, q: Quantity, xa: Axis | None, rest, panels, lookup, rng, duration
             never_drawn = True
     if never_drawn:
         ax.axhline(duration, color="0.5", ls=":", lw=1)
-        ax.text(
-            0.01,
-            0.97,
-            "x: never converged (plotted at the duration)",
-            transform=ax.transAxes,
-            va="top",
-            fontsize=8,
-        )
     ax.set_ylim(rng[0], rng[1] * 1.08)
     if xs is None:
         ax.set_xticks(pos, list(texts))
