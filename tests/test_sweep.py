@@ -89,6 +89,7 @@ def test_set_reaches_nested_fields_of_the_scenario_model():
         ("robots.f7.mass=1", ["robots.f7", "ids leader, f1, f2"]),
         ("duration=-1", ["duration"]),
         ("control.k_l", ["expected FIELD=V1,V2"]),
+        ("seed=1,2", ["--seeds"]),
     ],
 )
 def test_a_bad_axis_is_refused_by_the_scenario_model(spec, words):
@@ -114,7 +115,7 @@ def test_product_and_zip_of_axes():
     assert last.control.k_l == 3.0 and last.duration == 20.0
     assert [lf.latency for lf in last.faults.links] == [1.0]
     with pytest.raises(CliError, match="--zip"):
-        plan.points("paper-triangle", [*axes, plan.parse_set("seed=1,2")], True, None)
+        plan.points("paper-triangle", [*axes, plan.parse_set("duration=10,20")], True, None)
     assert len({c.name() for c in plan.cells(prod, [1, 2])}) == 18  # one directory per run
 
 
@@ -335,20 +336,25 @@ def test_ray_gives_the_same_csvs(local_grid: Path, tmp_path: Path):
 
 @pytest.mark.multiprocess
 @pytest.mark.slow
-@pytest.mark.parametrize("executor", ["local", "dask"])
+@pytest.mark.parametrize("executor", ["local", "dask", "ray"])
 def test_ctrl_c_keeps_what_finished_and_resume_runs_the_rest(
     local_grid: Path, tmp_path: Path, executor: str
 ):
+    if executor == "ray":
+        pytest.importorskip("ray", reason="Ray is not installed (the `cluster` extra)")
     out = tmp_path / "int"
+    # its own process group, which gets the SIGINT, as a terminal's Ctrl-C reaches every
+    # process of the foreground job (an embedded cluster's processes too)
     proc = subprocess.Popen(
         [*FORMATION, "sweep", *GRID, "--out", str(out), "--jobs", "1", "--executor", executor],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
+        start_new_session=True,
     )  # fmt: skip
     rows = out / "rows.jsonl"
     try:
         wait_for(lambda: rows.exists() and rows.read_text().count("\n") >= 1, 120.0,
                  "the first run to finish")  # fmt: skip
-        proc.send_signal(signal.SIGINT)
+        os.killpg(proc.pid, signal.SIGINT)
         stdout, stderr = proc.communicate(timeout=90)
     finally:
         if proc.poll() is None:

@@ -139,8 +139,8 @@ def parser() -> argparse.ArgumentParser:
     g.add_argument(
         "--compensation",
         choices=("both", "on", "off"),
-        help="delay compensation of the followers (default: both without any axis, "
-        "else the scenario's)",
+        help="delay compensation of the followers (default: both when only fault shorthands "
+        "or no axes are swept, else the scenario's)",
     )
     g.add_argument(
         "--zip",
@@ -204,7 +204,9 @@ def _axes(ns: argparse.Namespace) -> list[Axis]:
         if a.name in seen:
             raise CliError(f"--set {a.name}: the field is swept twice")
         seen.add(a.name)
-    comp = ns.compensation or ("both" if default else None)
+    # a robustness study (no axis, or only fault shorthands) compares with and without
+    faults_only = all(a.name in plan.SHORTHANDS for a in axes)
+    comp = ns.compensation or ("both" if faults_only else None)
     if comp is not None:
         if "faults.compensation" in seen:
             raise CliError("--compensation: faults.compensation is swept by --set already")

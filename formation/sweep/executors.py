@@ -211,6 +211,7 @@ class RayExecutor:
         self._sized = RESOURCE in ray.cluster_resources()
         self._remote = ray.remote(max_retries=0)(_ray_task)
         self._refs: dict = {}
+        self._stopping = False
 
     def describe(self) -> str:
         cpus = int(self.ray.cluster_resources().get("CPU", 0))
@@ -237,12 +238,14 @@ class RayExecutor:
                     continue
                 except ray.exceptions.RayError as e:
                     spec = self._refs[ref]
-                    if isinstance(e, ray.exceptions.RayTaskError) and "KeyboardInterrupt" in str(e):
+                    # a task stopped by cancel(), or whose worker the same Ctrl-C ended
+                    if self._stopping or "KeyboardInterrupt" in str(e):
                         yield {"name": spec.name, "seed": spec.seed, "exit": INTERRUPTED}
                     else:
                         yield _failed(spec, e)
 
     def stop(self) -> None:
+        self._stopping = True
         for ref in self._refs:
             self.ray.cancel(ref, force=False)  # a running task gets KeyboardInterrupt
 

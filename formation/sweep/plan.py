@@ -103,6 +103,8 @@ def parse_set(spec: str) -> Axis:
     texts = split_values(values)
     if any(not t for t in texts):
         raise CliError(f"--set {spec!r}: an empty value")
+    if path == "seed":  # every run's seed comes from --seeds
+        raise CliError("--set seed: the seeds are an axis of their own (--seeds N)")
     alias = path.removeprefix("faults.")
     if alias in SHORTHANDS and path in (alias, f"faults.{alias}"):
         return shorthand_axis(alias, texts)
