@@ -16,7 +16,7 @@ COPY formation ./formation
 # The wheel pins eclipse-zenoh==1.10.2 (pyproject); the router image, if used instead of
 # `formation router`, must be eclipse/zenoh:1.10.2 to match.
 # the `dask` extra: the sweep's Dask executor, scheduler and workers (compose profile "sweep")
-RUN pip install ".[dask]" && rm -rf /src
+RUN pip install .[dask] && rm -rf /src
 
 COPY docker/entrypoint.sh /usr/local/bin/formation-entrypoint
 RUN chmod 0755 /usr/local/bin/formation-entrypoint \

@@ -221,6 +221,8 @@ def test_every_formation_command_the_compose_file_uses_exists(resolved: dict) ->
     known = set(sub.choices)
     used = set()
     for service in resolved["services"].values():
+        if service.get("entrypoint"):  # not `formation` (the sweep profile's Dask processes)
+            continue
         used.add(service["command"][0])
         test = service["healthcheck"]["test"]
         if "formation" in test:

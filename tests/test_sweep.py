@@ -274,6 +274,7 @@ def dask_cluster(tmp_path: Path):
     addr = f"tcp://127.0.0.1:{port}"
     logs = tmp_path / "cluster"
     logs.mkdir()
+    (tmp_path / "worker-tmp").mkdir()
     swap = {"0.0.0.0": "127.0.0.1", "8786": str(port), "tcp://sweep-scheduler:8786": addr,
             "/tmp/dask": str(logs / "work")}  # fmt: skip
     bindir = Path(sys.executable).parent
@@ -283,6 +284,7 @@ def dask_cluster(tmp_path: Path):
         argv = [str(bindir / s["entrypoint"][0]), *s["entrypoint"][1:], *s["command"]]
         argv = [swap.get(a, a) for a in argv]
         env = {**os.environ, **{k: str(v) for k, v in (s.get("environment") or {}).items()}}
+        env["TMPDIR"] = str(tmp_path / "worker-tmp")  # where the worker's runs go
         with open(logs / f"{name}.log", "wb") as fh:
             procs.append(subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, env=env))
     try:
@@ -319,7 +321,9 @@ def test_a_dask_scheduler_and_worker_processes_run_the_sweep(
     for name in runs:
         assert (out / "runs" / name / "run.mcap").stat().st_size > 0
         assert (out / "runs" / name / "summary.json").exists()
-    assert processes_mentioning("formation.cli run") == []
+    assert processes_mentioning(str(tmp_path / "worker-tmp")) == []  # the worker's runs
+    left = [n for n in os.listdir(tmp_path / "worker-tmp") if n.startswith("formation-sweep-")]
+    assert left == []  # their temporary directories are gone
 
 
 @pytest.mark.multiprocess
