@@ -179,7 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
     for name, helptext in (
         ("review", "figures and summary from MCAP logs"),
         ("paper", "the paper's experiments through the real system"),
-        ("sweep", "robustness sweep over latency x loss"),
+        ("sweep", "a study over scenario fields and faults, locally or on Dask/Ray"),
         ("router", "a zenoh router from the Python package"),
         ("deploy", "router config with auth and ACL for a scenario"),
         ("health", "healthcheck: is a process's liveliness token seen (containers)"),
