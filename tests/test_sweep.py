@@ -173,6 +173,7 @@ def test_one_field_gives_line_plots_and_two_give_heat_maps(tmp_path):
         (["--loss", "0", "1.5"], ["--loss", "probability"]),
         (["--seeds", "0"], ["--seeds", ">= 1"]),
         (["--executor", "local", "--address", "tcp://127.0.0.1:1"], ["--address"]),
+        (["--executor", "dask", "--address", "tcp://127.0.0.1:9"], ["no Dask scheduler"]),
     ],
 )
 def test_a_typo_costs_one_line_and_nothing_on_disk(tmp_path, args, words):

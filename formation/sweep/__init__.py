@@ -303,14 +303,10 @@ def _main(p: argparse.ArgumentParser, ns: argparse.Namespace, argv: list[str]) -
     names = [a.name for a in axes]
 
     out = Path(ns.out)
-    out.mkdir(parents=True, exist_ok=True)
     rows_path = out / ROWS_FILE
     done: dict[str, dict] = {}
     if ns.resume:
         done = {k: r for k, r in _read_rows(rows_path).items() if r.get("exit") == 0}
-    else:
-        rows_path.write_text("")
-    (out / PLAN_FILE).write_text(json.dumps({"argv": argv, "cells": len(cells)}, indent=2) + "\n")
     wanted = {c.name() for c in cells}
     done = {k: r for k, r in done.items() if k in wanted}
     shared = ns.shared_out or ns.address is None
@@ -330,13 +326,26 @@ def _main(p: argparse.ArgumentParser, ns: argparse.Namespace, argv: list[str]) -
     interrupted = False
     old_term = signal.signal(signal.SIGTERM, signal.default_int_handler)
     t0 = time.monotonic()
-    try:
+    try:  # the cluster first: a wrong --address must leave DIR as it was
         ex = executors.make(
             ns.executor, ns.address, ns.jobs, max(s.procs for s in specs) if specs else 1
         )
     except KeyboardInterrupt:
         signal.signal(signal.SIGTERM, old_term)
         return INTERRUPTED
+    except CliError:
+        signal.signal(signal.SIGTERM, old_term)
+        raise
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        if not ns.resume:
+            rows_path.write_text("")
+        plan_text = json.dumps({"argv": argv, "cells": len(cells)}, indent=2) + "\n"
+        (out / PLAN_FILE).write_text(plan_text)
+    except OSError as e:
+        ex.close()
+        signal.signal(signal.SIGTERM, old_term)
+        raise CliError(f"--out {out}: {e}") from None
     failed = 0
     try:
         print(
