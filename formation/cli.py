@@ -73,6 +73,7 @@ def cmd_world(ns: argparse.Namespace) -> int:
         start_timeout=ns.start_timeout,
         expect_recorder=not ns.no_recorder,
     )
+    cfg = _with_ros2(cfg, ns, sc)
     with _session(ns, sc) as session:
         return main(cfg, session)
 
@@ -86,6 +87,10 @@ def cmd_agent(ns: argparse.Namespace) -> int:
         raise CliError(
             f"--robot: {ns.robot!r} is not in scenario {sc.name} (robots: {', '.join(ids)})"
         )
+    if ns.ros2:  # hardware mode: a ROS 2 robot, on the wall clock (docs/ros2.md)
+        from formation.ros2cli import cmd_agent_hardware
+
+        return cmd_agent_hardware(ns, sc, _session)
     cfg = AgentConfig(scenario=sc, robot=ns.robot, run_id=ns.run_id)
     with _session(ns, sc) as session:
         return main(cfg, session)
@@ -97,7 +102,11 @@ def cmd_recorder(ns: argparse.Namespace) -> int:
     sc = load_with_overrides(ns.scenario, ns)
     os.makedirs(os.path.dirname(os.path.abspath(ns.out)), exist_ok=True)
     cfg = RecorderConfig(
-        scenario=sc, run_id=ns.run_id, out=ns.out, metadata={"command": " ".join(sys.argv)}
+        scenario=sc,
+        run_id=ns.run_id,
+        out=ns.out,
+        metadata={"command": " ".join(sys.argv)},
+        external=tuple(ns.external),  # ROS 2 (issue 19)
     )
     with _session(ns, sc) as session:
         return main(cfg, session)
@@ -109,7 +118,32 @@ def cmd_run(ns: argparse.Namespace) -> int:
     sc = load_with_overrides(ns.scenario or DEFAULT_SCENARIO, ns)
     if ns.realtime is not None and not ns.realtime > 0:
         raise CliError(f"--realtime: expected a positive speed factor, got {ns.realtime}")
+    from formation.ros2cli import check_run
+
+    check_run(ns, sc)
     return launch(sc, ns)
+
+
+# -- ROS 2 (issue 19; formation/ros2cli.py) --------------------------------------------------
+def _with_ros2(cfg, ns: argparse.Namespace, sc):
+    """The world's config with its ROS 2 server part, when ``--ros2`` is given."""
+    from dataclasses import replace
+
+    from formation.ros2cli import server_config
+
+    ros2 = server_config(ns, sc)
+    return cfg if ros2 is None else replace(cfg, ros2=ros2)
+
+
+def _add_ros2_args(run, world, agent, recorder) -> None:
+    from formation import ros2cli
+
+    ros2cli.add_run_args(run)
+    ros2cli.add_run_args(world)
+    ros2cli.add_agent_args(agent)
+    recorder.add_argument(
+        "--external", action="append", default=[], metavar="ID", help="a robot driven via ROS 2"
+    )
 
 
 def cmd_scenarios(ns: argparse.Namespace) -> int:
@@ -176,6 +210,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_zenoh_args(c)
     c.set_defaults(func=cmd_recorder)
 
+    _add_ros2_args(r, w, a, c)  # ROS 2 (issue 19)
+
     for name, helptext in (
         ("review", "figures and summary from MCAP logs"),
         ("paper", "the paper's experiments through the real system"),
@@ -183,6 +219,7 @@ def build_parser() -> argparse.ArgumentParser:
         ("router", "a zenoh router from the Python package"),
         ("deploy", "router config with auth and ACL for a scenario"),
         ("health", "healthcheck: is a process's liveliness token seen (containers)"),
+        ("export", "a run's log as a ROS 2 bag (MCAP, ros2msg/CDR)"),
     ):
         sub.add_parser(name, help=f"{helptext} (see `formation {name} --help`)")
     return p
@@ -194,6 +231,7 @@ PASSTHROUGH = {
     "deploy": "formation.deploy",
     "paper": "formation.paper",
     "sweep": "formation.sweep",
+    "export": "formation.export",
 }
 
 

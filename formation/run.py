@@ -126,18 +126,25 @@ def launch(sc, ns) -> int:
     env.setdefault("PYTHONUNBUFFERED", "1")
     env.pop("ZENOH_CONFIG", None)  # the launcher's loopback settings are explicit
 
+    from formation import ros2cli  # ROS 2 (issue 19): the world's flags, robots left outside
+
     world_argv = [*base, "world", *common, "--deadline", str(ns.deadline), *listen]
+    world_argv += ros2cli.world_argv(ns)
+    external = ros2cli.external(ns)
     if ns.realtime:
         world_argv += ["--realtime", str(ns.realtime)]
     children: dict[str, Child] = {
         "world": Child("world", world_argv, out / "logs" / "world.log"),
         "recorder": Child(
             "recorder",
-            [*base, "recorder", *common, "--out", str(mcap_path), *connect],
+            [*base, "recorder", *common, "--out", str(mcap_path), *connect]
+            + [f"--external={rid}" for rid in sorted(external)],
             out / "logs" / "recorder.log",
         ),
     }
     for r in sc.robots:
+        if r.id in external:
+            continue
         children[r.id] = Child(
             r.id, [*base, "agent", *common, "--robot", r.id, *connect], out / "logs" / f"{r.id}.log"
         )
@@ -201,7 +208,9 @@ def launch(sc, ns) -> int:
             for kind, rid in todo:
                 _process_fault(children, kind, rid, env)
             for r in sc.robots:
-                c = children[r.id]
+                c = children.get(r.id)
+                if c is None:  # an external robot: no process of the run
+                    continue
                 # an agent leaves with exit 0 only at the world's end (or on SIGINT)
                 if (
                     not c.alive()

@@ -36,4 +36,13 @@ def test_no_package_imports_a_layer_above_it(package: str) -> None:
 
 def test_the_world_holds_only_the_world_and_its_log() -> None:
     modules = {p.stem for p in (ROOT / "world").glob("*.py")}
-    assert modules == {"__init__", "physics", "scenario", "server", "recorder", "mcaplog"}
+    # ros2server: the world server's ROS 2 part (issue 19: the world serves ROS 2 robots)
+    assert modules == {
+        "__init__",
+        "physics",
+        "scenario",
+        "server",
+        "recorder",
+        "mcaplog",
+        "ros2server",
+    }

@@ -44,6 +44,7 @@ class RecorderConfig:
     out: str  # path of the MCAP file
     metadata: dict  # extra metadata (command line, ...)
     idle_timeout: float = 120.0  # [s wall] give up if the run never starts or stalls
+    external: tuple[str, ...] = ()  # robots driven from outside the run (ROS 2): no hello
 
 
 def package_versions() -> dict[str, str]:
@@ -339,7 +340,7 @@ def main(cfg: RecorderConfig, session) -> int:
             return len(batch)
 
         # ready once every robot has answered its hello request: no tick-0 message is lost
-        robots = {r.id for r in sc.robots}
+        robots = {r.id for r in sc.robots} - set(cfg.external)
         heard: set[str] = set()
         early: list = []  # what came before the handshake ended, recorded in order
         pub_hello = session.declare_publisher(keys.hello(run, "recorder"))

@@ -47,6 +47,7 @@ class ServerConfig:
     deadline: float = 5.0  # [s wall] per tick, for a robot's command
     start_timeout: float = 30.0  # [s wall] for every process to be alive before tick 0
     expect_recorder: bool = True
+    ros2: object | None = None  # world.ros2server.Ros2ServerConfig: serve the robots over ROS 2
 
 
 RECORDER = ("recorder", "recorder")  # the recorder's (role, id) in liveliness
@@ -196,6 +197,7 @@ def main(cfg: ServerConfig, session) -> int:
     run = cfg.run_id
     T = sc.control_period
     robots = [r.id for r in sc.robots]
+    external = set(cfg.ros2.external) if cfg.ros2 is not None else set()  # driven via ROS 2
     stop = threading.Event()
 
     def on_signal(signum, frame) -> None:
@@ -204,7 +206,7 @@ def main(cfg: ServerConfig, session) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
 
-    box = Commands(run, robots)
+    box = Commands(run, [r for r in robots if r not in external])
     alive = Liveliness(box.wake)
     alive.bind(zenoh.SampleKind.DELETE)
     sub_cmd = session.declare_subscriber(keys.outputs_all(run), direct(box.on_sample))
@@ -217,11 +219,16 @@ def main(cfg: ServerConfig, session) -> int:
     pub_event = session.declare_publisher(keys.world_event(run), **lossless())
     pub_fault = session.declare_publisher(keys.fault_event(run), **lossless())
     token = session.liveliness().declare_token(keys.alive(run, "world", "world"))
+    ros2 = None
+    if cfg.ros2 is not None:
+        from world.ros2server import Ros2Server
+
+        ros2 = Ros2Server(session, cfg.ros2, robots)
 
     def event(t: float, kind: str, **detail) -> None:
         pub_event.put(messages.WorldEvent(t=t, kind=kind, detail=json.dumps(detail)).encode())
 
-    needed = {("agent", r) for r in robots}
+    needed = {("agent", r) for r in robots if r not in external}
     if cfg.expect_recorder:
         needed.add(RECORDER)
     log.info("world: waiting for %d processes of run %s", len(needed), run)
@@ -295,6 +302,8 @@ def main(cfg: ServerConfig, session) -> int:
             r: messages.PoseRecord(p.x, p.y, p.yaw, vel[r].v, vel[r].omega)
             for r, p in truth.items()
         }
+        if ros2 is not None:
+            ros2.publish(t, truth, vel)
         if noisy:
             measured = {
                 r: messages.PoseRecord(p.x, p.y, p.yaw, vel[r].v, vel[r].omega)
@@ -315,7 +324,9 @@ def main(cfg: ServerConfig, session) -> int:
                 box.changed = False
                 live = {i for role, i in alive.snapshot() if role == "agent"}
                 expected = frozenset(
-                    r for r in robots if r in live and r not in down and r not in unresponsive
+                    r
+                    for r in robots
+                    if r in live and r not in down and r not in unresponsive and r not in external
                 )
                 box.expected = expected
                 if expected <= box.got.keys():
@@ -346,6 +357,10 @@ def main(cfg: ServerConfig, session) -> int:
         for rid, cmd in got.items():
             last_cmd[rid] = Twist(cmd.v, cmd.omega)
             last_cmd_t[rid] = t
+        if ros2 is not None:  # the external robots' newest cmd_vel since the last tick
+            for rid, tw in ros2.take_commands().items():
+                answered.add(rid)
+                last_cmd[rid], last_cmd_t[rid] = tw, t
         applied = {}
         for rid in robots:
             if t - last_cmd_t[rid] > faults.command_timeout + 1e-9:
@@ -362,6 +377,8 @@ def main(cfg: ServerConfig, session) -> int:
     log.info(
         "world: %s at t=%.1f s after %.2f s wall", "done" if complete else "stopped", k * T, wall
     )
+    if ros2 is not None:
+        ros2.close()
     token.undeclare()
     sub_cmd.undeclare()
     sub_alive.undeclare()

@@ -1,0 +1,616 @@
+"""ROS 2 over zenoh without ROS installed (issue 19; docs/ros2.md).
+
+- every message byte for byte against rosbags' CDR serializer, every type hash against rosbags'
+  RIHS01, the attachment against zenoh's own serializer;
+- an independent rmw_zenoh peer (ROBOTIS' zenoh-ros2-sdk, tests/ros2_peer.py, as a process)
+  publishes odometry to a hardware-mode agent and receives its cmd_vel, and sees its topics as
+  ``ros2 topic list/info`` would;
+- the closed loop: a leader and two followers in hardware mode drive three simulated ROS 2
+  robots (the world behind rmw_zenoh keys, ``--external``) into formation in real time;
+- ``formation export --ros2`` read back with rosbags and mcap_ros2.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agents.core import Pose
+from agents.hardware import compose, inverse, odom_to_shared
+from protocol import ros2
+
+HERE = Path(__file__).parent
+SCENARIO = HERE / "data" / "ros2-short.toml"
+MSGS = HERE / "data" / "ros2_msgs"
+ROOT = HERE.parent
+
+rosbags_typesys = pytest.importorskip("rosbags.typesys")
+TS = rosbags_typesys.get_typestore(rosbags_typesys.Stores.ROS2_JAZZY)
+T = TS.types
+
+
+# -- rosbags' side of each message -------------------------------------------------------------
+def _time(ns: int):
+    sec, nanosec = divmod(ns, 1_000_000_000)
+    return T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec)
+
+
+def _header(ns: int, frame: str):
+    return T["std_msgs/msg/Header"](stamp=_time(ns), frame_id=frame)
+
+
+def _v3(v):
+    return T["geometry_msgs/msg/Vector3"](x=float(v[0]), y=float(v[1]), z=float(v[2]))
+
+
+def _q(q):
+    return T["geometry_msgs/msg/Quaternion"](
+        x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])
+    )
+
+
+def _pose(p, q):
+    P = T["geometry_msgs/msg/Point"](x=float(p[0]), y=float(p[1]), z=float(p[2]))
+    return T["geometry_msgs/msg/Pose"](position=P, orientation=_q(q))
+
+
+def _twist(tw: ros2.Twist):
+    return T["geometry_msgs/msg/Twist"](linear=_v3(tw.linear), angular=_v3(tw.angular))
+
+
+def rosbags_of(msg):
+    """The rosbags message equal to one of protocol.ros2's."""
+    if isinstance(msg, ros2.Twist):
+        return _twist(msg)
+    if isinstance(msg, ros2.TwistStamped):
+        return T["geometry_msgs/msg/TwistStamped"](
+            header=_header(msg.stamp_ns, msg.frame_id), twist=_twist(msg.twist)
+        )
+    if isinstance(msg, ros2.PoseStamped):
+        return T["geometry_msgs/msg/PoseStamped"](
+            header=_header(msg.stamp_ns, msg.frame_id), pose=_pose(msg.position, msg.orientation)
+        )
+    if isinstance(msg, ros2.Odometry):
+        return T["nav_msgs/msg/Odometry"](
+            header=_header(msg.stamp_ns, msg.frame_id),
+            child_frame_id=msg.child_frame_id,
+            pose=T["geometry_msgs/msg/PoseWithCovariance"](
+                pose=_pose(msg.position, msg.orientation),
+                covariance=np.array(msg.pose_covariance, dtype=np.float64),
+            ),
+            twist=T["geometry_msgs/msg/TwistWithCovariance"](
+                twist=_twist(ros2.Twist(msg.linear, msg.angular)),
+                covariance=np.array(msg.twist_covariance, dtype=np.float64),
+            ),
+        )
+    if isinstance(msg, ros2.Clock):
+        return T["rosgraph_msgs/msg/Clock"](clock=_time(msg.stamp_ns))
+    if isinstance(msg, ros2.TFMessage):
+        return T["tf2_msgs/msg/TFMessage"](
+            transforms=[
+                T["geometry_msgs/msg/TransformStamped"](
+                    header=_header(tf.stamp_ns, tf.frame_id),
+                    child_frame_id=tf.child_frame_id,
+                    transform=T["geometry_msgs/msg/Transform"](
+                        translation=_v3(tf.translation), rotation=_q(tf.rotation)
+                    ),
+                )
+                for tf in msg.transforms
+            ]
+        )
+    raise TypeError(type(msg))
+
+
+def draws(seed: int):
+    """Messages of every kind with random fields (frame ids of every length mod 8)."""
+    rng = random.Random(seed)
+
+    def f():
+        return rng.uniform(-1e3, 1e3)
+
+    def v3():
+        return (f(), f(), f())
+
+    def quat():
+        return ros2.quaternion_from_yaw(rng.uniform(-math.pi, math.pi))
+
+    def frame():
+        return "".join(rng.choice("abc_/0") for _ in range(rng.randrange(0, 13)))
+
+    def stamp():
+        return rng.randrange(-(2**31) * 10**9, 2**31 * 10**9)  # int32 seconds
+
+    tw = ros2.Twist(v3(), v3())
+    tfs = tuple(
+        ros2.TransformStamped(stamp(), frame(), frame(), v3(), quat())
+        for _ in range(rng.randrange(0, 4))
+    )
+    return [
+        tw,
+        ros2.Twist.planar(f(), f()),
+        ros2.TwistStamped(stamp(), frame(), tw),
+        ros2.PoseStamped(stamp(), frame(), v3(), quat()),
+        ros2.Odometry(
+            stamp(),
+            frame(),
+            frame(),
+            v3(),
+            quat(),
+            tuple(f() for _ in range(36)),
+            v3(),
+            v3(),
+            tuple(f() for _ in range(36)),
+        ),
+        ros2.Clock(stamp()),
+        ros2.TFMessage(tfs),
+    ]
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_messages_match_rosbags_byte_for_byte(seed):
+    for msg in draws(seed):
+        name = msg.TYPE.name
+        ours = msg.encode()
+        theirs = bytes(TS.serialize_cdr(rosbags_of(msg), name))
+        assert ours == theirs, name
+        assert type(msg).decode(theirs) == msg, name
+        # and rosbags reads ours back to the same values
+        back = TS.deserialize_cdr(ours, name)
+        assert bytes(TS.serialize_cdr(back, name)) == ours, name
+
+
+def test_known_sizes():
+    # DESIGN.md: Twist 52 B; an Odometry is 724 B with "odom"/"base_link" frames
+    assert len(ros2.Twist().encode()) == 52
+    od = ros2.Odometry(frame_id="odom", child_frame_id="base_link")
+    assert len(od.encode()) == 724
+
+
+def test_type_hashes_match_rosbags():
+    for typ in ros2.TYPES:
+        assert typ.rihs01 == TS.hash_rihs01(typ.name), typ.name
+
+
+@pytest.mark.parametrize("cls", [ros2.Twist, ros2.TwistStamped, ros2.Odometry, ros2.TFMessage])
+def test_bad_bytes_raise_the_typed_error(cls):
+    msg = next(m for m in draws(3) if isinstance(m, cls))
+    raw = msg.encode()
+    with pytest.raises(ros2.Ros2DecodeError):
+        cls.decode(raw[:-9])  # truncated
+    with pytest.raises(ros2.Ros2DecodeError):
+        cls.decode(b"\x07\x07\x00\x00" + raw[4:])  # not a CDR encapsulation
+    with pytest.raises(ros2.Ros2DecodeError):
+        cls.decode(raw + b"\x00" * 8)  # trailing bytes
+    with pytest.raises(ros2.Ros2DecodeError):
+        cls.decode(b"")
+    rng = random.Random(7)
+    for _ in range(200):  # random corruption: decoded or refused, never another exception
+        bad = bytearray(raw)
+        bad[rng.randrange(4, len(bad))] = rng.randrange(256)
+        try:
+            cls.decode(bytes(bad))
+        except ros2.Ros2DecodeError:
+            pass
+
+
+def test_stamp_out_of_range_is_refused():
+    with pytest.raises(ros2.Ros2Error):
+        ros2.Clock(2**31 * 10**9).encode()
+
+
+def test_string_length_is_bounded():
+    raw = bytearray(ros2.TwistStamped(0, "base_link").encode())
+    raw[12:16] = (2**31).to_bytes(4, "little")  # the frame id's length
+    with pytest.raises(ros2.Ros2DecodeError):
+        ros2.TwistStamped.decode(bytes(raw))
+
+
+def test_attachment_is_zenoh_serializer_layout():
+    import zenoh.ext as ze
+
+    gid = bytes(range(16))
+    ours = ros2.Attachment(41, 1_765_000_000_123_456_789, gid).encode()
+    theirs = ze.z_serialize((ze.Int64(41), ze.Int64(1_765_000_000_123_456_789), gid)).to_bytes()
+    assert ours == theirs
+    assert len(ours) == ros2.ATTACHMENT_SIZE == 33
+    import zenoh
+
+    seq, ts, g = ze.z_deserialize(tuple[ze.Int64, ze.Int64, bytes], zenoh.ZBytes(ours))
+    assert (int(seq), int(ts), g) == (41, 1_765_000_000_123_456_789, gid)
+    assert ros2.Attachment.decode(ours) == ros2.Attachment(41, 1_765_000_000_123_456_789, gid)
+    with pytest.raises(ros2.Ros2DecodeError):
+        ros2.Attachment.decode(ours[:-1])
+    with pytest.raises(ros2.Ros2DecodeError):
+        ros2.Attachment.decode(ours[:16] + b"\x0f" + ours[17:])
+
+
+def test_keys_and_tokens():
+    topic = ros2.topic_name("tb3_0", "cmd_vel")
+    assert topic == "/tb3_0/cmd_vel"
+    assert ros2.rmw_zenoh_key(0, topic, ros2.TWIST) == (
+        "0/tb3_0/cmd_vel/geometry_msgs::msg::dds_::Twist_/" + ros2.TWIST.rihs01
+    )
+    assert ros2.rmw_zenoh_key(7, "/clock", ros2.CLOCK, "TypeHashNotSupported") == (
+        "7/clock/rosgraph_msgs::msg::dds_::Clock_/TypeHashNotSupported"
+    )
+    assert ros2.bridge_key(topic) == "tb3_0/cmd_vel"
+    assert ros2.bridge_key("/cmd_vel", "/bot2") == "bot2/cmd_vel"
+    node = ros2.NodeInfo(3, "abcdef", 4, "/tb3_0", "formation_f1")
+    assert ros2.node_token(node) == "@ros2_lv/3/abcdef/4/4/NN/%/%tb3_0/formation_f1"
+    key = ros2.endpoint_token(node, 5, ros2.PUBLISHER, topic, ros2.TWIST)
+    assert key == (
+        "@ros2_lv/3/abcdef/4/5/MP/%/%tb3_0/formation_f1/%tb3_0%cmd_vel/"
+        f"geometry_msgs::msg::dds_::Twist_/{ros2.TWIST.rihs01}/::,:,:,:,,"
+    )
+    tok = ros2.parse_token(key)
+    assert (tok.domain, tok.kind, tok.ns, tok.node, tok.topic) == (
+        3,
+        "MP",
+        "/tb3_0",
+        "formation_f1",
+        "/tb3_0/cmd_vel",
+    )
+    assert ros2.parse_token(ros2.node_token(node)).kind == "NN"
+    for bad in ("tb3 0", "0tb3", "a//b", "a__b", "*", "a/$b", "tb3_"):
+        with pytest.raises(ros2.Ros2Error):
+            ros2.namespace(bad)
+    with pytest.raises(ros2.Ros2Error):
+        ros2.topic_name("/", "cmd vel")
+    with pytest.raises(ros2.Ros2Error):
+        ros2.domain_id(233)
+    with pytest.raises(ros2.Ros2DecodeError):
+        ros2.parse_token("@ros2_lv/x/y")
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_odometry_into_the_shared_frame(seed):
+    rng = random.Random(seed)
+
+    def pose():
+        return Pose(rng.uniform(-50, 50), rng.uniform(-50, 50), rng.uniform(-math.pi, math.pi))
+
+    start, odom0, motion = pose(), pose(), pose()
+    # at the first reading the robot is at its start pose, whatever odom's origin
+    p = odom_to_shared(start, odom0, odom0)
+    assert math.isclose(p.x, start.x, abs_tol=1e-9) and math.isclose(p.y, start.y, abs_tol=1e-9)
+    assert math.isclose(math.cos(p.yaw - start.yaw), 1.0, abs_tol=1e-12)
+    # a motion in the robot's own frame is the same motion from its start in the shared frame
+    q = odom_to_shared(start, odom0, compose(odom0, motion))
+    r = compose(start, motion)
+    assert math.isclose(q.x, r.x, abs_tol=1e-9) and math.isclose(q.y, r.y, abs_tol=1e-9)
+    assert math.isclose(math.cos(q.yaw - r.yaw), 1.0, abs_tol=1e-12)
+    z = compose(inverse(motion), motion)
+    assert abs(z.x) < 1e-9 and abs(z.y) < 1e-9 and abs(z.yaw) < 1e-12
+
+
+def test_yaw_quaternion_round_trip():
+    for yaw in np.linspace(-math.pi + 1e-9, math.pi - 1e-9, 41):
+        assert math.isclose(ros2.yaw_from_quaternion(ros2.quaternion_from_yaw(yaw)), yaw)
+
+
+# -- processes ---------------------------------------------------------------------------------
+def free_port() -> int:
+    from formation.run import free_port as fp
+
+    return fp()
+
+
+def formation(*args: str, log: Path) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    env.pop("ZENOH_CONFIG", None)
+    env.pop("ROS_DOMAIN_ID", None)
+    fh = open(log, "wb")
+    try:
+        return subprocess.Popen(
+            [sys.executable, "-m", "formation.cli", *args],
+            stdout=fh,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            env=env,
+            cwd=ROOT,
+        )
+    finally:
+        fh.close()
+
+
+def stop(p: subprocess.Popen, timeout: float = 10.0) -> int:
+    if p.poll() is None:
+        p.send_signal(signal.SIGINT)
+    try:
+        return p.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        p.wait()
+        raise
+
+
+def wait_until(pred, timeout: float, what: str, poll: float = 0.02):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        v = pred()
+        if v:
+            return v
+        time.sleep(poll)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+class Router:
+    """A zenoh router in the test process on a free loopback port, with a raw subscriber."""
+
+    def __init__(self, key: str) -> None:
+        from protocol.session import ZenohSettings, open_session, tcp
+
+        self.port = free_port()
+        self.session = open_session(ZenohSettings(mode="router", listen=(tcp(self.port),)))
+        self.lock = threading.Lock()
+        self.samples: list[tuple[float, str, bytes, bytes | None]] = []
+        self.sub = self.session.declare_subscriber(key, self._on)
+
+    def _on(self, s) -> None:
+        att = s.attachment.to_bytes() if s.attachment is not None else None
+        with self.lock:
+            self.samples.append((time.monotonic(), str(s.key_expr), s.payload.to_bytes(), att))
+
+    def got(self):
+        with self.lock:
+            return list(self.samples)
+
+    def tokens(self, pattern: str = "@ros2_lv/**") -> list[str]:
+        return [str(r.ok.key_expr) for r in self.session.liveliness().get(pattern) if r.ok]
+
+    def close(self) -> None:
+        self.sub.undeclare()
+        self.session.close()
+
+
+@pytest.mark.multiprocess
+@pytest.mark.timeout(120)
+def test_independent_peer_drives_and_sees_a_hardware_agent(tmp_path):
+    """zenoh-ros2-sdk plays the leader's robot: its odometry moves the agent, which answers on
+    cmd_vel with rmw_zenoh's key, attachment and tokens; stale odometry stops the robot."""
+    router = Router("0/leader/cmd_vel/**")
+    from protocol import bundle, keys, messages
+
+    states = []
+    out_sub = router.session.declare_subscriber(
+        keys.output("t-peer", "leader"), lambda s: states.append(s.payload.to_bytes())
+    )
+    agent = formation(
+        "agent",
+        str(SCENARIO),
+        "--robot",
+        "leader",
+        "--run-id",
+        "t-peer",
+        "--ros2",
+        "rmw_zenoh",
+        "--odom-timeout",
+        "0.5",
+        "-m",
+        "client",
+        "-e",
+        f"tcp/127.0.0.1:{router.port}",
+        log=tmp_path / "agent.log",
+    )
+    try:
+        wait_until(
+            lambda: any("/MP/" in k for k in router.tokens()), 30, "the agent's cmd_vel token"
+        )
+        env = dict(os.environ)
+        env.pop("ZENOH_CONFIG", None)
+        # the SDK's own session (a peer) listens on loopback only, as rmw_zenoh's default does
+        env["ZENOH_CONFIG_OVERRIDE"] = 'listen/endpoints=["tcp/127.0.0.1:0"]'
+        peer = subprocess.run(
+            [
+                sys.executable,
+                str(HERE / "ros2_peer.py"),
+                "--port",
+                str(router.port),
+                "--robot",
+                "leader",
+                "--msgs",
+                str(MSGS),
+                "--out",
+                str(tmp_path / "peer.json"),
+                "--odom-for",
+                "3",
+                "--listen-for",
+                "2",
+            ],
+            capture_output=True,
+            timeout=60,
+            env=env,
+        )
+        assert peer.returncode == 0, peer.stderr.decode()[-3000:]
+        seen = json.loads((tmp_path / "peer.json").read_text())
+        tokens = router.tokens()
+    finally:
+        rc = stop(agent)
+        out_sub.undeclare()
+    samples = router.got()
+    router.close()
+    log = (tmp_path / "agent.log").read_text()
+    assert rc == 0, log[-3000:]
+
+    # what `ros2 topic list` / `ros2 topic info -v` show through the peer
+    topics = dict((name, types) for name, types in seen["graph"]["topics"])
+    assert topics["/leader/cmd_vel"] == ["geometry_msgs/msg/Twist"]
+    info = seen["graph"]["/leader/cmd_vel"]
+    assert info["publishers"] == [["formation_leader", "/leader", ros2.TWIST.rihs01]]
+    odom = seen["graph"]["/leader/odom"]
+    assert ["formation_leader", "/leader", ros2.ODOMETRY.rihs01] in odom["subscribers"]
+    parsed = [ros2.parse_token(k) for k in tokens]
+    mine = [p for p in parsed if p.node == "formation_leader"]
+    assert {p.kind for p in mine} == {"NN", "MP", "MS"}
+
+    # the peer received the agent's commands; they moved the robot while odometry came
+    cmds = seen["cmd_vel"]
+    moving = [c for c in cmds if c["t"] < seen["odom_stopped"] and c["v"] > 0.0]
+    assert len(moving) >= 5, cmds
+    # stale odometry stops the robot: nothing but zero after odom_timeout + a poll period
+    late = [c for c in cmds if c["t"] > seen["odom_stopped"] + 0.5 + 0.2]
+    assert late and all(c["v"] == 0.0 and c["omega"] == 0.0 for c in late), late
+
+    # every put: the exact rmw_zenoh key, a 33-byte attachment, increasing sequence numbers
+    assert samples
+    for _, key, payload, att in samples:
+        assert key == ros2.rmw_zenoh_key(0, "/leader/cmd_vel", ros2.TWIST)
+        ros2.Twist.decode(payload)
+        assert att is not None and len(att) == 33
+    atts = [ros2.Attachment.decode(a) for *_, a in samples]
+    seqs = [a.sequence_number for a in atts]
+    assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
+    assert len({a.source_gid for a in atts}) == 1
+
+    # the agent placed the odometry in the shared frame: start (0, 0, 0) ⊕ the motion
+    poses = []
+    for raw in states:
+        for frame in bundle.unpack(raw):
+            if bundle.kind_of(frame) == "peer":
+                m = messages.PeerState.decode(frame)
+                poses.append((m.x, m.y, m.yaw))
+    mx, my, myaw = seen["motion"]
+    assert any(
+        math.isclose(x, mx, abs_tol=1e-6)
+        and math.isclose(y, my, abs_tol=1e-6)
+        and math.isclose(yaw, myaw, abs_tol=1e-6)
+        for x, y, yaw in poses
+    ), poses[-5:]
+
+
+@pytest.mark.multiprocess
+@pytest.mark.timeout(60)
+def test_agent_exit_stops_the_robot(tmp_path):
+    """SIGINT while the robot moves: the last cmd_vel the robot gets is a zero Twist."""
+    import itertools
+
+    from protocol.ros2node import Ros2Node
+
+    router = Router("0/leader/cmd_vel/**")
+    node = Ros2Node(router.session, ros2.RMW_ZENOH, 0, "/", "robot", itertools.count())
+    odom = node.publisher("/leader/odom", ros2.ODOMETRY)
+    agent = formation(
+        "agent",
+        str(SCENARIO),
+        "--robot",
+        "leader",
+        "--run-id",
+        "t-exit",
+        "--ros2",
+        "rmw_zenoh",
+        "-m",
+        "client",
+        "-e",
+        f"tcp/127.0.0.1:{router.port}",
+        log=tmp_path / "agent.log",
+    )
+    try:
+
+        def moving():
+            odom.put(ros2.Odometry(stamp_ns=time.time_ns()))
+            got = router.got()
+            return got and ros2.Twist.decode(got[-1][2]).linear[0] > 0.0
+
+        wait_until(moving, 30, "a moving command", poll=0.05)
+        odom.put(ros2.Odometry(stamp_ns=time.time_ns()))
+        rc = stop(agent)
+        n = len(router.got())
+        wait_until(lambda: len(router.got()) > 0, 1, "samples")
+    finally:
+        if agent.poll() is None:
+            agent.kill()
+        node.close()
+    got = router.got()
+    router.close()
+    assert rc == 0, (tmp_path / "agent.log").read_text()[-2000:]
+    assert n == len(got)
+    last = ros2.Twist.decode(got[-1][2])
+    assert last == ros2.Twist.planar(0.0, 0.0)
+
+
+@pytest.mark.multiprocess
+@pytest.mark.slow
+@pytest.mark.timeout(150)
+def test_closed_loop_through_rmw_zenoh_converges(tmp_path):
+    """Three hardware-mode agents drive the world's three ROS 2 robots (all --external) in real
+    time through rmw_zenoh keys; the recorded run ends in formation."""
+    out = tmp_path / "run"
+    run = formation(
+        "run",
+        str(SCENARIO),
+        "--ros2",
+        "rmw_zenoh",
+        "--external",
+        "leader",
+        "--external",
+        "f1",
+        "--external",
+        "f2",
+        "--realtime",
+        "1",
+        "--quiet",
+        "--out",
+        str(out),
+        log=tmp_path / "run.log",
+    )
+    agents = []
+    t0 = time.monotonic()
+    try:
+
+        def router_line():
+            m = re.search(
+                r"run (\S+): router listening on tcp/127\.0\.0\.1:(\d+)",
+                (tmp_path / "run.log").read_text(),
+            )
+            return m and (m.group(1), m.group(2))
+
+        run_id, port = wait_until(router_line, 30, "the run's router")
+        epoch = time.time()
+        for rid in ("leader", "f1", "f2"):
+            agents.append(
+                formation(
+                    "agent",
+                    str(SCENARIO),
+                    "--robot",
+                    rid,
+                    "--run-id",
+                    run_id,
+                    "--ros2",
+                    "rmw_zenoh",
+                    "--epoch",
+                    str(epoch),
+                    "-m",
+                    "client",
+                    "-e",
+                    f"tcp/127.0.0.1:{port}",
+                    log=tmp_path / f"{rid}.log",
+                )
+            )
+        rc = run.wait(timeout=100)
+    finally:
+        for a in agents:
+            stop(a)
+        if run.poll() is None:
+            stop(run)
+    wall = time.monotonic() - t0
+    text = (tmp_path / "run.log").read_text()
+    assert rc == 0, text[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["final_e_F"] < 0.5, summary
+    assert summary["time_to_converge"] is not None, summary
+    assert wall < 90.0
+    for rid in ("leader", "f1", "f2"):
+        log = (tmp_path / f"{rid}.log").read_text()
+        assert "poses received" in log and " 0 poses received" not in log, log[-2000:]
