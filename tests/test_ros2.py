@@ -614,3 +614,155 @@ def test_closed_loop_through_rmw_zenoh_converges(tmp_path):
     for rid in ("leader", "f1", "f2"):
         log = (tmp_path / f"{rid}.log").read_text()
         assert "poses received" in log and " 0 poses received" not in log, log[-2000:]
+
+
+# -- formation export --ros2 ---------------------------------------------------------------------
+def _schema_types(name: str, text: str) -> dict:
+    """rosbags' types parsed from a ros2msg schema (root, then 'MSG: pkg/Name' sections)."""
+    from rosbags.typesys import get_types_from_msg
+
+    sections = re.split(r"^=+\n", text, flags=re.MULTILINE)
+    types = dict(get_types_from_msg(sections[0], name))
+    for sec in sections[1:]:
+        head, _, body = sec.partition("\n")
+        pkg, msg = head.removeprefix("MSG: ").strip().split("/")
+        types.update(get_types_from_msg(body, f"{pkg}/msg/{msg}"))
+    return types
+
+
+def ros2_messages(path):
+    """(topic, log time [ns], message) of a ROS 2 MCAP file, decoded by mcap_ros2."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _, channel, message, msg in reader.iter_decoded_messages():
+            yield channel.topic, message.log_time, msg
+
+
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory):
+    """A short lockstep run of the ROS 2 scenario (its log is what export reads)."""
+    d = tmp_path_factory.mktemp("export")
+    p = formation(
+        "run", str(SCENARIO), "--duration", "4", "--quiet", "--out", str(d / "run"), log=d / "log"
+    )
+    assert p.wait(timeout=120) == 0, (d / "log").read_text()[-2000:]
+    return d / "run" / "run.mcap"
+
+
+@pytest.mark.multiprocess
+def test_export_reads_back_as_a_ros2_bag(short_run, tmp_path):
+    from mcap.reader import make_reader
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    from world.mcaplog import read_log
+
+    out = tmp_path / "bag.mcap"
+    p = formation("export", "--ros2", str(short_run), str(out), log=tmp_path / "log")
+    assert p.wait(timeout=60) == 0, (tmp_path / "log").read_text()
+    runlog = read_log(str(short_run))
+    truth = {round(t * 1e9): m["robots"] for t, m in runlog.channels["/world/poses"]}
+    robots = sorted(next(iter(truth.values())))
+    cmds = {
+        rid: {
+            round(t * 1e9): (m["v"], m["omega"])
+            for t, m in runlog.channels[f"/wire/robot/{rid}/cmd"]
+        }
+        for rid in robots
+    }
+
+    # the profile and the schemas: ros2msg definitions whose RIHS01 (by rosbags) is the type's
+    with open(out, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert {s.encoding for s in summary.schemas.values()} == {"ros2msg"}
+    assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
+    for s in summary.schemas.values():
+        store = get_typestore(Stores.EMPTY)
+        store.register(_schema_types(s.name, s.data.decode()))
+        assert store.hash_rihs01(s.name) == next(t.rihs01 for t in ros2.TYPES if t.name == s.name)
+
+    # mcap_ros2 (Foxglove's decoder): every tick of every robot, the ground truth to the bit
+    seen = {}
+    for topic, t, msg in ros2_messages(out):
+        seen[topic] = seen.get(topic, 0) + 1
+        if topic.endswith("/odom"):
+            rid = topic.split("/")[1]
+            r = truth[t][rid]
+            p_, q = msg.pose.pose.position, msg.pose.pose.orientation
+            assert (p_.x, p_.y) == (r["x"], r["y"])
+            yaw = ros2.yaw_from_quaternion((q.x, q.y, q.z, q.w))
+            assert math.isclose(yaw, r["yaw"], abs_tol=1e-12)
+            assert (msg.twist.twist.linear.x, msg.twist.twist.angular.z) == (r["v"], r["omega"])
+            assert msg.header.frame_id == "map" and msg.child_frame_id == f"{rid}/base_footprint"
+            assert msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == t
+        elif topic.endswith("/cmd_vel"):
+            rid = topic.split("/")[1]
+            assert (msg.linear.x, msg.angular.z) == cmds[rid][t]
+        else:
+            assert topic == "/tf"
+            assert [tf.child_frame_id for tf in msg.transforms] == [
+                f"{rid}/base_footprint" for rid in robots
+            ]
+    ticks = len(truth)
+    assert seen == {
+        **{f"/{rid}/odom": ticks for rid in robots},
+        **{f"/{rid}/cmd_vel": len(cmds[rid]) for rid in robots},
+        "/tf": ticks,
+    }
+
+    # rosbags (the rosbag2 reader of the ROS-less world) opens the same file as a bag
+    with AnyReader([out]) as reader:
+        types = {c.topic: c.msgtype for c in reader.connections}
+        n = sum(1 for c, _, raw in reader.messages() if reader.deserialize(raw, c.msgtype))
+    assert types["/tf"] == "tf2_msgs/msg/TFMessage"
+    assert types[f"/{robots[0]}/odom"] == "nav_msgs/msg/Odometry"
+    assert types[f"/{robots[0]}/cmd_vel"] == "geometry_msgs/msg/Twist"
+    assert n == sum(seen.values())
+
+
+@pytest.mark.multiprocess
+def test_export_bad_input_exits_2_and_overwrites_nothing(short_run, tmp_path):
+    out = tmp_path / "bag.mcap"
+    out.write_bytes(b"keep me")
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not an mcap file")
+    cases = [
+        (["--ros2", str(short_run), str(out)], "OUT.mcap"),  # exists, no --force
+        ([str(short_run), str(tmp_path / "b.mcap")], "--ros2"),
+        (["--ros2", str(tmp_path / "none.mcap"), str(tmp_path / "b.mcap")], "RUN.mcap"),
+        (["--ros2", str(junk), str(tmp_path / "b.mcap")], "RUN"),
+        (["--ros2", str(short_run), str(tmp_path / "no" / "b.mcap")], "OUT.mcap"),
+    ]
+    for args, flag in cases:
+        p = subprocess.run(
+            [sys.executable, "-m", "formation.cli", "export", *args],
+            capture_output=True,
+            cwd=ROOT,
+            timeout=60,
+        )
+        err = p.stderr.decode().strip().splitlines()
+        assert p.returncode == 2, (args, p.stderr)
+        assert len(err) == 1 and flag in err[0] and "Traceback" not in err[0], err
+    assert out.read_bytes() == b"keep me"
+    assert not (tmp_path / "b.mcap").exists()
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".export-")] == []
+
+
+@pytest.mark.multiprocess
+def test_export_of_a_truncated_log_exits_1(short_run, tmp_path):
+    cut = tmp_path / "cut.mcap"
+    raw = short_run.read_bytes()
+    cut.write_bytes(raw[: len(raw) // 2])
+    out = tmp_path / "bag.mcap"
+    p = subprocess.run(
+        [sys.executable, "-m", "formation.cli", "export", "--ros2", str(cut), str(out)],
+        capture_output=True,
+        cwd=ROOT,
+        timeout=60,
+    )
+    assert p.returncode == 1, p.stderr
+    assert "truncated" in p.stderr.decode()
+    assert sum(1 for _ in ros2_messages(out)) > 0
