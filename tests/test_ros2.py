@@ -577,6 +577,16 @@ def test_closed_loop_through_rmw_zenoh_converges(tmp_path):
             return m and (m.group(1), m.group(2))
 
         run_id, port = wait_until(router_line, 30, "the run's router")
+        from protocol.session import ZenohSettings, open_session, tcp
+
+        # a ROS 2 tool's view of the world: /clock and each robot's odometry on rmw_zenoh keys
+        watcher = open_session(ZenohSettings(mode="client", connect=(tcp(int(port)),)))
+        seen: dict[str, list[bytes]] = {}
+
+        def on(s) -> None:
+            seen.setdefault(str(s.key_expr), []).append(s.payload.to_bytes())
+
+        subs = [watcher.declare_subscriber(k, on) for k in ("0/clock/**", "0/*/odom/**")]
         epoch = time.time()
         for rid in ("leader", "f1", "f2"):
             agents.append(
@@ -591,6 +601,8 @@ def test_closed_loop_through_rmw_zenoh_converges(tmp_path):
                     "rmw_zenoh",
                     "--epoch",
                     str(epoch),
+                    "--duration",  # they outlive the world's 25 s and are stopped after it
+                    "60",
                     "-m",
                     "client",
                     "-e",
@@ -599,12 +611,15 @@ def test_closed_loop_through_rmw_zenoh_converges(tmp_path):
                 )
             )
         rc = run.wait(timeout=100)
+        for sub in subs:
+            sub.undeclare()
+        watcher.close()
     finally:
-        for a in agents:
-            stop(a)
+        agent_rcs = [stop(a) for a in agents]
         if run.poll() is None:
             stop(run)
     wall = time.monotonic() - t0
+    assert agent_rcs == [0, 0, 0]
     text = (tmp_path / "run.log").read_text()
     assert rc == 0, text[-3000:]
     summary = json.loads((out / "summary.json").read_text())
@@ -614,6 +629,16 @@ def test_closed_loop_through_rmw_zenoh_converges(tmp_path):
     for rid in ("leader", "f1", "f2"):
         log = (tmp_path / f"{rid}.log").read_text()
         assert "poses received" in log and " 0 poses received" not in log, log[-2000:]
+    clock = seen[ros2.rmw_zenoh_key(0, "/clock", ros2.CLOCK)]
+    stamps = [ros2.Clock.decode(raw).stamp_ns for raw in clock]
+    assert len(stamps) > 50 and stamps == sorted(stamps) and stamps[-1] <= 25 * 10**9
+    for rid in ("leader", "f1", "f2"):
+        odom = [
+            ros2.Odometry.decode(r)
+            for r in seen[ros2.rmw_zenoh_key(0, f"/{rid}/odom", ros2.ODOMETRY)]
+        ]
+        assert odom[0].position == (0.0, 0.0, 0.0)  # odometry starts where the robot is
+        assert odom[-1].frame_id == f"{rid}/odom"
 
 
 # -- formation export --ros2 ---------------------------------------------------------------------
@@ -766,3 +791,118 @@ def test_export_of_a_truncated_log_exits_1(short_run, tmp_path):
     assert p.returncode == 1, p.stderr
     assert "truncated" in p.stderr.decode()
     assert sum(1 for _ in ros2_messages(out)) > 0
+
+
+# -- the other conventions, and bad flags --------------------------------------------------------
+@pytest.mark.multiprocess
+@pytest.mark.timeout(60)
+def test_bridge_convention_with_pose_stamped_and_twist_stamped(tmp_path):
+    """zenoh-bridge-ros2dds' keys (no domain, type, attachment or token); a PoseStamped in the
+    shared frame is the agent's pose as it is; cmd_vel goes out as TwistStamped."""
+    import itertools
+
+    from protocol import bundle, keys, messages
+    from protocol.ros2node import Ros2Node
+
+    router = Router("tb3_0/cmd_vel")
+    states = []
+    out_sub = router.session.declare_subscriber(
+        keys.output("t-bridge", "leader"), lambda s: states.append(s.payload.to_bytes())
+    )
+    node = Ros2Node(router.session, ros2.BRIDGE, 0, "/", "mocap", itertools.count())
+    pose_pub = node.publisher("/tb3_0/mocap_pose", ros2.POSE_STAMPED)
+    here = ros2.PoseStamped(0, "map", (3.0, -2.0, 0.0), ros2.quaternion_from_yaw(0.7))
+    agent = formation(
+        "agent",
+        str(SCENARIO),
+        "--robot",
+        "leader",
+        "--run-id",
+        "t-bridge",
+        "--ros2",
+        "bridge",
+        "--ros-namespace",
+        "tb3_0",
+        "--pose",
+        "pose",
+        "--pose-topic",
+        "mocap_pose",
+        "--cmd-vel",
+        "twist-stamped",
+        "-m",
+        "client",
+        "-e",
+        f"tcp/127.0.0.1:{router.port}",
+        log=tmp_path / "agent.log",
+    )
+    try:
+
+        def moving():
+            pose_pub.put(here)
+            got = router.got()
+            return got and ros2.TwistStamped.decode(got[-1][2]).twist.linear[0] > 0.0
+
+        wait_until(moving, 30, "a moving TwistStamped", poll=0.05)
+        tokens = router.tokens()
+    finally:
+        rc = stop(agent)
+        out_sub.undeclare()
+        node.close()
+    got = router.got()
+    router.close()
+    assert rc == 0, (tmp_path / "agent.log").read_text()[-2000:]
+    assert tokens == []  # the bridge's convention has none
+    assert {key for _, key, _, _ in got} == {"tb3_0/cmd_vel"}
+    assert all(att is None for *_, att in got)
+    assert ros2.TwistStamped.decode(got[-1][2]).twist == ros2.Twist.planar(0.0, 0.0)
+    poses = [
+        messages.PeerState.decode(f)
+        for raw in states
+        for f in bundle.unpack(raw)
+        if bundle.kind_of(f) == "peer"
+    ]
+    assert poses and all(
+        math.isclose(p.x, 3.0) and math.isclose(p.y, -2.0) and math.isclose(p.yaw, 0.7)
+        for p in poses
+    )
+
+
+@pytest.mark.parametrize(
+    "args, flag",
+    [
+        (["run", str(SCENARIO), "--ros2", "rmw_zenoh", "--external", "f1"], "--external"),
+        (["run", str(SCENARIO), "--external", "f1", "--realtime", "1"], "--external"),
+        (["run", str(SCENARIO), "--ros2", "bridge", "--external", "f9", "--realtime", "1"], "f9"),
+        (["run", str(SCENARIO), "--ros2", "rmw_zenoh", "--ros-domain", "300"], "--ros-domain"),
+        (["run", str(SCENARIO), "--ros2", "rmw_zenoh", "--ros-domain", "x"], "--ros-domain"),
+        (
+            ["agent", str(SCENARIO), "--robot", "f1", "--run-id", "r", "--ros2", "rmw_zenoh"]
+            + ["--ros-namespace", "tb3 0"],
+            "--ros-namespace",
+        ),
+        (
+            ["agent", str(SCENARIO), "--robot", "f1", "--run-id", "r", "--ros2", "bridge"]
+            + ["--pose-topic", "a//b"],
+            "--pose-topic",
+        ),
+        (
+            ["agent", str(SCENARIO), "--robot", "f1", "--run-id", "r", "--ros2", "bridge"]
+            + ["--odom-timeout", "0"],
+            "--odom-timeout",
+        ),
+    ],
+)
+def test_bad_ros2_flags_exit_2_with_one_line(args, flag, tmp_path):
+    p = subprocess.run(
+        [sys.executable, "-m", "formation.cli", *args, "--out", str(tmp_path / "o")]
+        if args[0] == "run"
+        else [sys.executable, "-m", "formation.cli", *args],
+        capture_output=True,
+        cwd=ROOT,
+        timeout=60,
+        env={k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"},
+    )
+    err = p.stderr.decode().strip().splitlines()
+    assert p.returncode == 2, p.stderr
+    assert len(err) == 1 and flag in err[0] and "Traceback" not in p.stderr.decode(), err
+    assert not (tmp_path / "o").exists()
