@@ -17,9 +17,9 @@ from formation.overrides import CliError
 ENV_DOMAIN = "ROS_DOMAIN_ID"
 
 
-def _domain_default() -> int | None:
+def _domain_default() -> str | None:
     raw = os.environ.get(ENV_DOMAIN)
-    return None if raw in (None, "") else raw  # validated with the flag's value
+    return None if raw in (None, "") else raw  # validated as the flag's value is
 
 
 def _common(g) -> None:
@@ -153,6 +153,15 @@ def cmd_agent_hardware(ns: argparse.Namespace, sc, open_session) -> int:
     if ns.odom_timeout is not None and not ns.odom_timeout > 0:
         raise CliError(f"--odom-timeout: expected a positive time [s], got {ns.odom_timeout}")
     try:
+        ros2.namespace(ns.ros_namespace if ns.ros_namespace is not None else ns.robot)
+    except ros2.Ros2Error as e:
+        raise CliError(f"--ros-namespace: {e}") from None
+    if ns.pose_topic is not None:
+        try:
+            ros2.topic_name("/", ns.pose_topic.lstrip("/"))
+        except ros2.Ros2Error as e:
+            raise CliError(f"--pose-topic: {e}") from None
+    try:
         cfg = HardwareConfig(
             scenario=sc,
             robot=ns.robot,
@@ -166,12 +175,6 @@ def cmd_agent_hardware(ns: argparse.Namespace, sc, open_session) -> int:
             epoch=ns.epoch,
             odom_timeout=ns.odom_timeout,
         )
-        cfg.ns  # noqa: B018 - validates the namespace before any session opens
-        if cfg.pose_topic is not None:
-            ros2.topic_name("/", cfg.pose_topic.lstrip("/"))
-    except ros2.Ros2Error as e:
-        flag = "--pose-topic" if "topic" in str(e) else "--ros-namespace"
-        raise CliError(f"{flag}: {e}") from None
     except ValueError as e:
         raise CliError(str(e)) from None
     with open_session(ns, sc) as session:

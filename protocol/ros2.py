@@ -592,7 +592,3 @@ class TFMessage:
             out.append(TransformStamped(stamp, frame, child, vs[:3], vs[3:]))
         r.end()
         return cls(tuple(out))
-
-
-MESSAGES = {cls.TYPE.name: cls for cls in (Twist, TwistStamped, PoseStamped, Odometry, Clock)}
-MESSAGES[TF_MESSAGE.name] = TFMessage
