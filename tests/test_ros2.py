@@ -906,3 +906,63 @@ def test_bad_ros2_flags_exit_2_with_one_line(args, flag, tmp_path):
     assert p.returncode == 2, p.stderr
     assert len(err) == 1 and flag in err[0] and "Traceback" not in p.stderr.decode(), err
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.multiprocess
+@pytest.mark.timeout(90)
+def test_lockstep_run_serves_odometry_and_clock_on_bridge_keys(tmp_path):
+    """``formation run --ros2 bridge`` without external robots: the run is as usual (exit 0)
+    and every tick's /clock and odometry are on zenoh-bridge-ros2dds' keys."""
+    from protocol.session import ZenohSettings, open_session, tcp
+
+    run = formation(
+        "run",
+        str(SCENARIO),
+        "--ros2",
+        "bridge",
+        "--duration",
+        "6",
+        "--quiet",
+        "--out",
+        str(tmp_path / "run"),
+        log=tmp_path / "run.log",
+    )
+    seen: dict[str, list[bytes]] = {}
+    try:
+
+        def port():
+            m = re.search(
+                r"router listening on tcp/127\.0\.0\.1:(\d+)", (tmp_path / "run.log").read_text()
+            )
+            return m and int(m.group(1))
+
+        watcher = open_session(
+            ZenohSettings(mode="client", connect=(tcp(wait_until(port, 30, "the router")),))
+        )
+
+        def on(s) -> None:
+            seen.setdefault(str(s.key_expr), []).append(s.payload.to_bytes())
+
+        subs = [watcher.declare_subscriber(k, on) for k in ("clock", "*/odom")]
+
+        def last_tick():
+            clock = list(seen.get("clock", ()))
+            return clock and ros2.Clock.decode(clock[-1]).stamp_ns == 6 * 10**9
+
+        wait_until(last_tick, 60, "the last tick's clock")
+        # leave the world's router before the world ends: once, with this client still linked,
+        # the world's process outlived the recorder's and the launcher took the recorder's
+        # clean exit for a death (exit 1, "the recorder died (exit 0)")
+        for s in subs:
+            s.undeclare()
+        watcher.close()
+        rc = run.wait(timeout=60)
+    finally:
+        if run.poll() is None:
+            stop(run)
+    assert rc == 0, (tmp_path / "run.log").read_text()[-2000:]
+    stamps = [ros2.Clock.decode(r).stamp_ns for r in seen["clock"]]
+    assert stamps and stamps == sorted(stamps) and stamps[-1] == 6 * 10**9
+    assert set(seen) == {"clock", "leader/odom", "f1/odom", "f2/odom"}
+    last = ros2.Odometry.decode(seen["leader/odom"][-1])
+    assert last.position[0] > 1.0 and last.linear[0] > 0.0  # the leader drove forward
