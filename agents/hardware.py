@@ -160,7 +160,9 @@ class PoseState:
 def main(cfg: HardwareConfig, session) -> int:
     """Drive the robot until the scenario's duration since the epoch, or SIGINT/SIGTERM.
 
-    0 when the duration is reached or on a signal; 3 if no pose came for ``idle_timeout``;
+    0 when the duration is reached, the world of the run ends it (a run whose robots are
+    served over ROS 2, ``formation run --external``) or on a signal; 3 if no pose came for
+    ``idle_timeout``;
     1 if the decision failed. The robot gets a zero Twist on every way out.
     """
     sc = cfg.scenario
@@ -196,6 +198,18 @@ def main(cfg: HardwareConfig, session) -> int:
         )
         for src in agent.listen
     ]
+
+    def on_event(sample) -> None:
+        # a world that serves this robot over ROS 2 (formation run --external) ends the run
+        try:
+            ev = messages.decode(sample.payload.to_bytes())
+        except messages.ProtocolError:
+            return
+        if isinstance(ev, messages.WorldEvent) and ev.kind == "end":
+            log.info("%s: the world ended the run", me)
+            ended.set()
+
+    subs.append(session.declare_subscriber(keys.world_event(run), direct(on_event)))
     state = PoseState(agent.spec.start, cfg.pose)
     node = Ros2Node(session, cfg.convention, cfg.domain, cfg.ns, f"formation_{me}")
     cmd_pub = node.publisher("cmd_vel", CMD_VEL[cfg.cmd_vel])

@@ -601,7 +601,7 @@ def test_closed_loop_through_rmw_zenoh_converges(tmp_path):
                     "rmw_zenoh",
                     "--epoch",
                     str(epoch),
-                    "--duration",  # they outlive the world's 25 s and are stopped after it
+                    "--duration",  # longer than the world's 25 s: the world's end stops them
                     "60",
                     "-m",
                     "client",
@@ -610,12 +610,20 @@ def test_closed_loop_through_rmw_zenoh_converges(tmp_path):
                     log=tmp_path / f"{rid}.log",
                 )
             )
-        rc = run.wait(timeout=100)
-        for sub in subs:
+
+        def last_tick():
+            clock = list(seen.get(ros2.rmw_zenoh_key(0, "/clock", ros2.CLOCK), ()))
+            return clock and ros2.Clock.decode(clock[-1]).stamp_ns == 25 * 10**9
+
+        wait_until(last_tick, 100, "the last tick's clock", poll=0.1)
+        for sub in subs:  # leave before the world ends (test_lockstep_run_serves_...)
             sub.undeclare()
         watcher.close()
+        rc = run.wait(timeout=60)
+        agent_rcs = [a.wait(timeout=20) for a in agents]  # the world's end stops them
     finally:
-        agent_rcs = [stop(a) for a in agents]
+        for a in agents:
+            stop(a)
         if run.poll() is None:
             stop(run)
     wall = time.monotonic() - t0
