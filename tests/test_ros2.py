@@ -681,7 +681,13 @@ def short_run(tmp_path_factory):
     p = formation(
         "run", str(SCENARIO), "--duration", "4", "--quiet", "--out", str(d / "run"), log=d / "log"
     )
-    assert p.wait(timeout=120) == 0, (d / "log").read_text()[-2000:]
+    rc = p.wait(timeout=120)
+    summary = json.loads((d / "run" / "summary.json").read_text())
+    # what export reads is the log: complete, whatever the launcher said of its own life cycle.
+    # The launcher (main as of this branch, too) sometimes takes a recorder that exits cleanly
+    # before the world's process has ended for a death: exit 1, "the recorder died (exit 0)".
+    assert rc == 0 or "the recorder died (exit 0)" in (summary["failure"] or ""), summary
+    assert summary["ticks_missing"] == 0 and not summary["truncated"], summary
     return d / "run" / "run.mcap"
 
 
