@@ -988,3 +988,67 @@ def test_lockstep_run_serves_odometry_and_clock_on_bridge_keys(tmp_path):
     assert set(seen) == {"clock", "leader/odom", "f1/odom", "f2/odom"}
     last = ros2.Odometry.decode(seen["leader/odom"][-1])
     assert last.position[0] > 1.0 and last.linear[0] > 0.0  # the leader drove forward
+
+
+NPM_PACKAGES = (  # Foxglove's TypeScript readers, pinned
+    "@mcap/core@2.2.2",
+    "@foxglove/rosmsg@5.0.5",
+    "@foxglove/rosmsg2-serialization@3.1.0",
+    "fzstd@0.1.1",
+)
+
+
+@pytest.fixture(scope="module")
+def foxglove_js(tmp_path_factory):
+    """A directory with Foxglove's readers installed by npm and tests/js/read_ros2_bag.mjs."""
+    import shutil
+
+    if shutil.which("node") is None or shutil.which("npm") is None:
+        pytest.skip("Node.js and npm are not installed")
+    d = tmp_path_factory.mktemp("js")
+    p = subprocess.run(
+        ["npm", "install", "--no-audit", "--no-fund", "--silent", "--prefix", str(d)]
+        + list(NPM_PACKAGES),
+        capture_output=True,
+        timeout=300,
+    )
+    if p.returncode != 0:
+        pytest.skip(f"npm install failed (registry unreachable?): {p.stderr.decode()[-300:]}")
+    shutil.copy(HERE / "js" / "read_ros2_bag.mjs", d / "read_ros2_bag.mjs")
+    return d
+
+
+@pytest.mark.multiprocess
+def test_export_reads_back_with_foxglove_typescript_readers(short_run, tmp_path, foxglove_js):
+    """@mcap/core (CRCs validated), @foxglove/rosmsg and rosmsg2-serialization: what Foxglove
+    itself uses to open a ROS 2 bag decodes every message to the log's values."""
+    from world.mcaplog import read_log
+
+    out = tmp_path / "bag.mcap"
+    p = formation("export", "--ros2", str(short_run), str(out), log=tmp_path / "log")
+    assert p.wait(timeout=60) == 0, (tmp_path / "log").read_text()
+    js = subprocess.run(
+        ["node", "read_ros2_bag.mjs", str(out)], capture_output=True, cwd=foxglove_js, timeout=60
+    )
+    assert js.returncode == 0, js.stderr.decode()[-2000:]
+    rows = [json.loads(line) for line in js.stdout.decode().splitlines()]
+    truth = {
+        round(t * 1e9): m["robots"] for t, m in read_log(str(short_run)).channels["/world/poses"]
+    }
+    counts: dict[str, int] = {}
+    for row in rows:
+        counts[row["topic"]] = counts.get(row["topic"], 0) + 1
+        if row["schema"] == "nav_msgs/msg/Odometry":
+            rid = row["topic"].split("/")[1]
+            r = truth[int(row["log_time"])][rid]
+            pos = row["msg"]["pose"]["pose"]["position"]
+            assert (pos["x"], pos["y"]) == (r["x"], r["y"])
+            assert row["msg"]["child_frame_id"] == f"{rid}/base_footprint"
+        elif row["schema"] == "tf2_msgs/msg/TFMessage":
+            assert len(row["msg"]["transforms"]) == len(truth[int(row["log_time"])])
+        else:
+            assert row["schema"] == "geometry_msgs/msg/Twist"
+    ticks = len(truth)
+    assert counts["/tf"] == ticks and all(
+        counts[f"/{rid}/odom"] == ticks for rid in next(iter(truth.values()))
+    )
