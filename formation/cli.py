@@ -90,6 +90,7 @@ def cmd_world(ns: argparse.Namespace) -> int:
         start_timeout=ns.start_timeout,
         expect_recorder=not ns.no_recorder,
     )
+    cfg = _with_ros2(cfg, ns, sc)
     with _session(ns, sc) as session:
         return main(cfg, session)
 
@@ -103,6 +104,10 @@ def cmd_agent(ns: argparse.Namespace) -> int:
         raise CliError(
             f"--robot: {ns.robot!r} is not in scenario {sc.name} (robots: {', '.join(ids)})"
         )
+    if ns.ros2:  # hardware mode: a ROS 2 robot, on the wall clock (docs/ros2.md)
+        from formation.ros2cli import cmd_agent_hardware
+
+        return cmd_agent_hardware(ns, sc, _session)
     cfg = AgentConfig(scenario=sc, robot=ns.robot, run_id=ns.run_id)
     with _session(ns, sc) as session:
         return main(cfg, session)
@@ -117,7 +122,11 @@ def cmd_recorder(ns: argparse.Namespace) -> int:
     except OSError as e:
         raise CliError(f"--out {ns.out}: cannot create its folder: {_os_text(e)}") from None
     cfg = RecorderConfig(
-        scenario=sc, run_id=ns.run_id, out=ns.out, metadata={"command": " ".join(sys.argv)}
+        scenario=sc,
+        run_id=ns.run_id,
+        out=ns.out,
+        metadata={"command": " ".join(sys.argv)},
+        external=tuple(ns.external),  # ROS 2 (issue 19)
     )
     with _session(ns, sc) as session:
         return main(cfg, session)
@@ -131,6 +140,9 @@ def cmd_run(ns: argparse.Namespace) -> int:
         if not ns.force:
             raise CliError(f"{what}: it would never happen (--force runs anyway)")
         log.warning("%s: it will never happen (--force)", what)
+    from formation.ros2cli import check_run
+
+    check_run(ns, sc)  # ROS 2 (issue 19)
     ns.out = str(prepare_out(ns.out, sc.name, ns.force))
     print(f"formation run: {sc.name} -> {ns.out}", flush=True)
     from formation.run import launch
@@ -215,6 +227,28 @@ def _new_run_dir(runs: Path, name: str) -> Path:
         raise CliError(
             f"cannot create a run folder in {runs}: {_os_text(e)} (or give --out)"
         ) from None
+
+
+# -- ROS 2 (issue 19; formation/ros2cli.py) --------------------------------------------------
+def _with_ros2(cfg, ns: argparse.Namespace, sc):
+    """The world's config with its ROS 2 server part, when ``--ros2`` is given."""
+    from dataclasses import replace
+
+    from formation.ros2cli import server_config
+
+    ros2 = server_config(ns, sc)
+    return cfg if ros2 is None else replace(cfg, ros2=ros2)
+
+
+def _add_ros2_args(run, world, agent, recorder) -> None:
+    from formation import ros2cli
+
+    ros2cli.add_run_args(run)
+    ros2cli.add_run_args(world)
+    ros2cli.add_agent_args(agent)
+    recorder.add_argument(
+        "--external", action="append", default=[], metavar="ID", help="a robot driven via ROS 2"
+    )
 
 
 def cmd_scenarios(ns: argparse.Namespace) -> int:
@@ -437,6 +471,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_zenoh_args(c)
     c.set_defaults(func=cmd_recorder)
 
+    _add_ros2_args(r, w, a, c)  # ROS 2 (issue 19)
+
     for name, helptext in PASSTHROUGH_HELP:
         sub.add_parser(name, help=f"{helptext} (see `formation {name} --help`)", add_help=False)
     return p
@@ -449,6 +485,7 @@ PASSTHROUGH_HELP = (
     ("router", "a zenoh router from the Python package"),
     ("deploy", "router config with auth and ACL for a scenario"),
     ("health", "healthcheck: is a process's liveliness token seen (containers)"),
+    ("export", "a run's log as a ROS 2 bag (MCAP, ros2msg/CDR)"),
 )
 
 PASSTHROUGH = {
@@ -457,6 +494,7 @@ PASSTHROUGH = {
     "deploy": "formation.deploy",
     "paper": "formation.paper",
     "sweep": "formation.sweep",
+    "export": "formation.export",
 }
 
 
