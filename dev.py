@@ -51,6 +51,29 @@ def compose_validator() -> None:
         print("dev.py: docker-compose could not be installed; its test will say so", flush=True)
 
 
+def node_clients() -> None:
+    """Foxglove's own TypeScript clients (tests/js, from npm) that the tests check the project
+    against; skipped with a note where Node.js is missing (their tests then say so)."""
+    js = ROOT / "tests" / "js"
+    npm = shutil.which("npm")
+    if npm is None or not (js / "package-lock.json").exists():
+        print(
+            "dev.py: npm not found; the tests against Foxglove's own clients will skip", flush=True
+        )
+        return
+    stamp = js / "node_modules" / ".installed"
+    want = hashlib.sha256((js / "package-lock.json").read_bytes()).hexdigest()
+    if stamp.exists() and stamp.read_text() == want:
+        return
+    try:
+        sh(npm, "ci", "--no-audit", "--no-fund", "--loglevel=error", cwd=js)
+        stamp.write_text(want)
+    except subprocess.CalledProcessError:
+        print(
+            "dev.py: npm ci failed; the tests against Foxglove's own clients will fail", flush=True
+        )
+
+
 def main(argv: list[str]) -> int:
     if not argv or argv[0] not in ("run", "test"):
         print(__doc__)
@@ -61,6 +84,7 @@ def main(argv: list[str]) -> int:
         args = argv[1:] or ["paper-triangle", "--out", "runs/paper-triangle"]
         return subprocess.call([str(BIN / "formation"), "run", *args], cwd=ROOT, env=env)
     compose_validator()
+    node_clients()
     return subprocess.call([str(BIN / "python"), "-m", "pytest", *argv[1:]], cwd=ROOT, env=env)
 
 

@@ -96,16 +96,50 @@ def cmd_recorder(ns: argparse.Namespace) -> int:
 
     sc = load_with_overrides(ns.scenario, ns)
     os.makedirs(os.path.dirname(os.path.abspath(ns.out)), exist_ok=True)
+    live = _live_view(ns.live, f"formation {sc.name} ({ns.run_id})") if ns.live else None
     cfg = RecorderConfig(
-        scenario=sc, run_id=ns.run_id, out=ns.out, metadata={"command": " ".join(sys.argv)}
+        scenario=sc,
+        run_id=ns.run_id,
+        out=ns.out,
+        metadata={"command": " ".join(sys.argv)},
+        live=live,
     )
-    with _session(ns, sc) as session:
-        return main(cfg, session)
+    try:
+        with _session(ns, sc) as session:
+            return main(cfg, session)
+    finally:
+        if live is not None:
+            live.close()
+
+
+def _live_view(address: str, name: str):
+    """The run's live Foxglove server on ``[HOST:]PORT`` (``--live``)."""
+    from formation.live import LiveAddressError, LiveView, is_loopback, parse_address
+
+    try:
+        host, port = parse_address(address)
+    except LiveAddressError as e:
+        raise CliError(f"--live: {e}") from None
+    if not is_loopback(host):
+        log.warning("--live %s: the run is served beyond this machine, unauthenticated", host)
+    try:
+        view = LiveView(host, port, name)
+    except (OSError, RuntimeError) as e:  # the port is taken, or the host is not ours
+        raise CliError(f"--live {address}: cannot serve: {e}") from None
+    log.info("live view on %s", view.url)
+    return view
 
 
 def cmd_run(ns: argparse.Namespace) -> int:
     from formation.run import launch
 
+    if ns.live is not None:
+        from formation.live import LiveAddressError, parse_address
+
+        try:
+            parse_address(ns.live)
+        except LiveAddressError as e:
+            raise CliError(f"--live: {e}") from None
     sc = load_with_overrides(ns.scenario or DEFAULT_SCENARIO, ns)
     if ns.realtime is not None and not ns.realtime > 0:
         raise CliError(f"--realtime: expected a positive speed factor, got {ns.realtime}")
@@ -142,6 +176,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--realtime", type=float, metavar="FACTOR", help="pace to the wall clock x FACTOR"
     )
     r.add_argument("--quiet", action="store_true", help="no progress line")
+    r.add_argument(
+        "--live",
+        nargs="?",
+        const="127.0.0.1:8765",
+        metavar="[HOST:]PORT",
+        help="watch the run live in Foxglove (Open connection, ws://HOST:PORT); without a value "
+        "127.0.0.1:8765; a host other than loopback only when given, with a warning",
+    )
     r.add_argument("--deadline", type=float, default=5.0, help="per-tick command deadline [s wall]")
     add_override_args(r)
     r.set_defaults(func=cmd_run)
@@ -172,6 +214,11 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("scenario")
     c.add_argument("--run-id", required=True)
     c.add_argument("--out", required=True, help="MCAP file to write")
+    c.add_argument(
+        "--live",
+        metavar="[HOST:]PORT",
+        help="also serve the run over the Foxglove WebSocket protocol (loopback unless a host)",
+    )
     add_override_args(c)
     add_zenoh_args(c)
     c.set_defaults(func=cmd_recorder)

@@ -129,11 +129,19 @@ def launch(sc, ns) -> int:
     world_argv = [*base, "world", *common, "--deadline", str(ns.deadline), *listen]
     if ns.realtime:
         world_argv += ["--realtime", str(ns.realtime)]
+    live = ["--live", ns.live] if getattr(ns, "live", None) else []
+    if live:
+        from formation.live import FOXGLOVE_APP, parse_address, ws_url
+
+        url = ws_url(*parse_address(ns.live))
+        log.info(
+            "live: open %s in Foxglove (Open connection), or %s", url, FOXGLOVE_APP.format(url=url)
+        )
     children: dict[str, Child] = {
         "world": Child("world", world_argv, out / "logs" / "world.log"),
         "recorder": Child(
             "recorder",
-            [*base, "recorder", *common, "--out", str(mcap_path), *connect],
+            [*base, "recorder", *common, "--out", str(mcap_path), *live, *connect],
             out / "logs" / "recorder.log",
         ),
     }

@@ -23,10 +23,10 @@ import logging
 import math
 import os
 import struct
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
-from typing import Any
+from typing import Any, Protocol
 
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
@@ -406,13 +406,26 @@ class _UnbufferedFile:
             self._fd = -1
 
 
+class LogTee(Protocol):
+    """A second destination for everything a LogWriter writes (a live view, for example): the
+    same channels, schemas and payloads, with simulated time in ns."""
+
+    def channel(self, topic: str, schema_name: str, schema: bytes) -> Callable[[bytes, int], None]:
+        """Register a JSON channel; returns the function that logs (payload, log time [ns])."""
+        ...
+
+    def time(self, t_ns: int) -> None:
+        """The run's simulated time advanced to ``t_ns``."""
+        ...
+
+
 class LogWriter:
     """Writes one run to an MCAP file (context manager).
 
     path : str  output file;  metadata : the run's metadata record (``run``), str -> str;
     chunk_size : int  [bytes] a chunk is closed once it holds more than this;
     max_chunk_span : float  [s] of simulated time, a chunk is also closed once it spans this;
-    compression : "lz4", "zstd" or "none".
+    compression : "lz4", "zstd" or "none";  tee : a LogTee that gets every message too.
     """
 
     def __init__(
@@ -422,8 +435,12 @@ class LogWriter:
         chunk_size: int = 4096,
         max_chunk_span: float = 1.0,
         compression: str = "lz4",
+        tee: LogTee | None = None,
     ) -> None:
         self.path = str(path)
+        self._tee = tee
+        self._tee_log: dict[int, Callable[[bytes, int], None]] = {}
+        self._tee_t = -1  # [ns] the newest time told to the tee
         self._file = _UnbufferedFile(self.path)
         comp = {"lz4": CompressionType.LZ4, "zstd": CompressionType.ZSTD}.get(
             compression, CompressionType.NONE
@@ -446,17 +463,25 @@ class LogWriter:
 
     def _register(self, channel: str) -> int:
         name, schema = channel_schema(channel)
+        data = _JSON(schema).encode()
         schema_id = self._schemas.get(name)
         if schema_id is None:
-            schema_id = self._writer.register_schema(
-                name=name, encoding="jsonschema", data=_JSON(schema).encode()
-            )
+            schema_id = self._writer.register_schema(name=name, encoding="jsonschema", data=data)
             self._schemas[name] = schema_id
         channel_id = self._writer.register_channel(
             topic=channel, message_encoding="json", schema_id=schema_id
         )
         self._channels[channel] = channel_id
+        if self._tee is not None:
+            self._tee_log[channel_id] = self._tee.channel(channel, name, data)
         return channel_id
+
+    def declare(self, channels: Iterable[str]) -> None:
+        """Register ``channels`` now rather than at their first message: a live client then
+        subscribes to them before a rare message (the world's end event) goes out."""
+        for channel in channels:
+            if channel not in self._channels:
+                self._register(channel)
 
     def write(self, channel: str, t: float, obj: Mapping[str, Any] | bytes) -> None:
         """Write one message; ``t`` [s] simulated time is its log and publish time.
@@ -470,6 +495,11 @@ class LogWriter:
         t_ns = round(t * NS_PER_S)
         self._writer.add_message(channel_id, t_ns, data, t_ns)
         self.messages_written += 1
+        if self._tee is not None:
+            self._tee_log[channel_id](bytes(data), t_ns)
+            if t_ns > self._tee_t:
+                self._tee_t = t_ns
+                self._tee.time(t_ns)
         t0 = self._chunk_t0
         if t0 is None:
             self._chunk_t0 = t_ns

@@ -34,6 +34,16 @@ CHANNEL_CAPACITY = 1 << 16  # samples zenoh may hold for the recorder between tw
 PROGRESS_PERIOD = 0.25  # [s wall] between two progress summaries for the launcher
 QUIET = 0.3  # [s wall] after the world's end, stop once nothing came for this long
 TRAIL = 200  # points kept per robot path in /scene (100 s at TRAIL_STEP)
+LIVE_CHANNELS = (  # declared at the start of a live run (the rest appear with their messages)
+    "/world/poses",
+    "/formation/spec",
+    "/formation/error",
+    "/scene",
+    "/log",
+    "/world/events",
+    "/world/contacts",
+    "/faults/events",
+)
 _T_FIELD = re.compile(rb'"t":(-?[0-9][0-9.eE+-]*)')
 
 
@@ -44,6 +54,7 @@ class RecorderConfig:
     out: str  # path of the MCAP file
     metadata: dict  # extra metadata (command line, ...)
     idle_timeout: float = 120.0  # [s wall] give up if the run never starts or stalls
+    live: object | None = None  # a world.mcaplog.LogTee that gets every message too (--live)
 
 
 def package_versions() -> dict[str, str]:
@@ -315,8 +326,10 @@ def main(cfg: RecorderConfig, session) -> int:
         **{k: str(v) for k, v in cfg.metadata.items()},
     }
     written = 0
-    with LogWriter(cfg.out, meta) as writer:
+    with LogWriter(cfg.out, meta, tee=cfg.live) as writer:  # type: ignore[arg-type]
         derive = Derive(writer, sc)
+        if cfg.live is not None:
+            writer.declare(LIVE_CHANNELS + tuple(f"/agents/{r.id}/status" for r in sc.robots))
         run = cfg.run_id
         # Zenoh queues the samples in its own channel, without the GIL; this loop takes them
         # in batches every DRAIN_PERIOD, not one thread hand-off per message.
