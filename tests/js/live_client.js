@@ -19,10 +19,13 @@ const report = { serverInfo: null, channels: {}, counts: {}, first: {}, last: {}
 const bySub = new Map();
 const decoder = new TextDecoder();
 
+let finished = false;
 function finish(reason) {
+  if (finished) return;
+  finished = true;
   report.reason = reason;
-  process.stdout.write(JSON.stringify(report, (k, v) => (typeof v === "bigint" ? Number(v) : v)) + "\n");
-  process.exit(0);
+  const text = JSON.stringify(report, (k, v) => (typeof v === "bigint" ? Number(v) : v)) + "\n";
+  process.stdout.write(text, () => process.exit(0)); // exit once a pipe has taken it all
 }
 
 client.on("serverInfo", (info) => {
