@@ -133,11 +133,19 @@ def launch(sc, ns) -> int:
     external = ros2cli.external(ns)
     if ns.realtime:
         world_argv += ["--realtime", str(ns.realtime)]
+    live = ["--live", ns.live] if getattr(ns, "live", None) else []
+    if live:
+        from formation.live import FOXGLOVE_APP, parse_address, ws_url
+
+        url = ws_url(*parse_address(ns.live))
+        log.info(
+            "live: open %s in Foxglove (Open connection), or %s", url, FOXGLOVE_APP.format(url=url)
+        )
     children: dict[str, Child] = {
         "world": Child("world", world_argv, out / "logs" / "world.log"),
         "recorder": Child(
             "recorder",
-            [*base, "recorder", *common, "--out", str(mcap_path), *connect]
+            [*base, "recorder", *common, "--out", str(mcap_path), *live, *connect]
             + [f"--external={rid}" for rid in sorted(external)],
             out / "logs" / "recorder.log",
         ),
