@@ -28,6 +28,10 @@ STATUS_PREFIX = "/agents/"
 STATUS_SUFFIX = "/status"
 COUNTERS = ("sent", "received", "dropped", "invalid", "safety_acts", "late")
 FOLLOWER_MODES = ("OTR", "SDR")
+# Process faults of /faults/events (world.server): the event that starts an outage, the one
+# that ends it, and the mode a robot is shown in meanwhile.
+OUTAGE_EVENTS = {"kill": ("restart", "DEAD"), "freeze": ("resume", "FROZEN")}
+OUTAGE_MODES = ("DEAD", "FROZEN")
 
 Segment = tuple[float, float, str]  # (t_start [s], t_end [s], mode)
 
@@ -65,6 +69,10 @@ class RunSummary:
     ticks_missing: int = 0  # control ticks absent from /world/poses between its first and last
     log_gaps: list[tuple[float, float]] = field(default_factory=list)  # [s] missing tick spans
     metadata: dict[str, str] = field(default_factory=dict)
+    # process outages (robot, t_start [s], t_end [s], "DEAD" | "FROZEN"); the counters of each
+    # incarnation of a robot's process (its status counters restart with the process)
+    outages: list[tuple[str, float, float, str]] = field(default_factory=list)
+    incarnations: dict[str, list[dict[str, int]]] = field(default_factory=dict)
 
     def to_json(self) -> str:
         """The summary as JSON (NaN written as null)."""
@@ -120,6 +128,8 @@ def format_tables(summaries: list[RunSummary]) -> str:
     followers = sorted({f for s in summaries for f in s.followers})
     for f in followers:
         rows.append((f"OTR->SDR {f} [s]", [_fmt(s.handover.get(f), digits=1) for s in summaries]))
+    if any(s.outages for s in summaries):
+        rows.append(("outages", [outages_text(s) for s in summaries]))
     rows.append(("log gaps", [gaps_text(s) for s in summaries]))
     if any(s.truncated for s in summaries):
         rows.append(("truncated", [_loss(s) for s in summaries]))
@@ -152,6 +162,13 @@ def gaps_text(s: RunSummary) -> str:
     (a, _), (_, b) = s.log_gaps[0], s.log_gaps[-1]
     where = f"t={a:.1f}-{b:.1f} s" if len(s.log_gaps) == 1 else f"{len(s.log_gaps)} gaps"
     return f"{s.ticks_missing} ticks ({where})"
+
+
+def outages_text(s: RunSummary) -> str:
+    """A run's process outages in words: ``none`` or ``f1 dead 60.0-70.0 s, ...``."""
+    if not s.outages:
+        return "none"
+    return ", ".join(f"{r} {m.lower()} {a:.1f}-{b:.1f} s" for r, a, b, m in s.outages)
 
 
 def _loss(s: RunSummary) -> str:
@@ -289,8 +306,18 @@ def status_ids(log: RunLog) -> list[str]:
     return out
 
 
-def mode_segments(log: RunLog, robot: str, t_end: float | None = None) -> list[Segment]:
-    """Consecutive runs of one mode in a robot's statuses: (t_start, t_end, mode)."""
+def mode_segments(
+    log: RunLog,
+    robot: str,
+    t_end: float | None = None,
+    outages: list[tuple[str, float, float, str]] | None = None,
+) -> list[Segment]:
+    """Consecutive runs of one mode in a robot's statuses: (t_start, t_end, mode).
+
+    A mode lasts until the next status of another mode; a process outage of ``robot`` (see
+    :func:`outages`, the default) cuts it and is a segment of its own ("DEAD" or "FROZEN"),
+    so a killed robot is never shown in the mode it had before it died.
+    """
     times, modes = log.series(f"{STATUS_PREFIX}{robot}{STATUS_SUFFIX}", "mode")
     segs: list[Segment] = []
     for i, (t, mode) in enumerate(zip(times, modes, strict=True)):
@@ -304,7 +331,51 @@ def mode_segments(log: RunLog, robot: str, t_end: float | None = None) -> list[S
     if segs:
         end = times[-1] if t_end is None else max(t_end, times[-1])
         segs[-1] = (segs[-1][0], end, segs[-1][2])
-    return segs
+    if outages is None:
+        outages = outages_of(log)
+    cuts = [(a, b, m) for r, a, b, m in outages if r == robot]
+    return _cut(segs, cuts) if cuts else segs
+
+
+def _cut(segs: list[Segment], cuts: list[tuple[float, float, str]]) -> list[Segment]:
+    """``segs`` with the spans ``cuts`` (t_start, t_end, mode) laid over them, in time order."""
+    out: list[Segment] = []
+    for a, b, m in segs:
+        pieces = [(a, b)]
+        for c0, c1, _ in cuts:
+            nxt = []
+            for p0, p1 in pieces:
+                if c1 <= p0 or c0 >= p1:
+                    nxt.append((p0, p1))
+                    continue
+                if p0 < c0:
+                    nxt.append((p0, c0))
+                if c1 < p1:
+                    nxt.append((c1, p1))
+            pieces = nxt
+        out.extend((p0, p1, m) for p0, p1 in pieces if p1 > p0)
+    out.extend(cuts)
+    return sorted(out, key=lambda g: (g[0], g[1]))
+
+
+def outages_of(log: RunLog) -> list[tuple[str, float, float, str]]:
+    """Process outages from ``/faults/events``: (robot, t_start [s], t_end [s], mode), the
+    mode "DEAD" from a ``kill`` to its ``restart`` and "FROZEN" from a ``freeze`` to its
+    ``resume`` (the world server's events); an outage never ended lasts to the log's end."""
+    out: list[tuple[str, float, float, str]] = []
+    open_: dict[tuple[str, str], float] = {}
+    ends = {end: start for start, (end, _) in OUTAGE_EVENTS.items()}
+    for t, m in zip(*log.series(FAULTS), strict=True):
+        kind, robot = str(m.get("kind")), str(m.get("src"))
+        if kind in OUTAGE_EVENTS:
+            open_.setdefault((robot, kind), t)
+        elif kind in ends and (robot, ends[kind]) in open_:
+            start = ends[kind]
+            out.append((robot, open_.pop((robot, start)), t, OUTAGE_EVENTS[start][1]))
+    t_end = log.t_end
+    for (robot, kind), t0 in open_.items():
+        out.append((robot, t0, max(t0, t_end if t_end is not None else t0), OUTAGE_EVENTS[kind][1]))
+    return sorted(out, key=lambda o: (o[1], o[0]))
 
 
 def handover_time(segs: list[Segment]) -> float | None:
@@ -334,19 +405,56 @@ def min_spacing(log: RunLog) -> tuple[float | None, tuple[str, str] | None, floa
     return float(dist[k, p]), (ids[iu[p]], ids[ju[p]]), float(times[k])
 
 
-def message_counters(log: RunLog) -> dict[str, int]:
-    """The counters of every agent's last status, summed over agents."""
-    total: dict[str, int] = {}
+def counters_by_incarnation(log: RunLog) -> dict[str, list[dict[str, int]]]:
+    """Per robot, the last counters reported by each incarnation of its process.
+
+    An agent's status counters restart with its process (a kill and restart), so a robot's
+    statuses are split where any counter goes down or where a ``restart`` event of it lies
+    between two statuses; the last status before each split holds that incarnation's totals.
+    """
+    restarts: dict[str, list[float]] = {}
+    for t, m in zip(*log.series(FAULTS), strict=True):
+        if m.get("kind") == "restart":
+            restarts.setdefault(str(m.get("src")), []).append(t)
+    out: dict[str, list[dict[str, int]]] = {}
     for rid in status_ids(log):
-        items = log.channels[f"{STATUS_PREFIX}{rid}{STATUS_SUFFIX}"]
-        if not items:
-            continue
-        last = max(items, key=lambda tm: tm[0])[1]
-        counters = last.get("counters", last)
-        for key in COUNTERS:
-            v = counters.get(key)
-            if isinstance(v, int | float):
-                total[key] = total.get(key, 0) + int(v)
+        items = sorted(log.channels[f"{STATUS_PREFIX}{rid}{STATUS_SUFFIX}"], key=lambda tm: tm[0])
+        runs: list[dict[str, int]] = []
+        prev: dict[str, int] | None = None
+        t_prev = -math.inf
+        for t, m in items:
+            c = _counters(m.get("counters", m))
+            if not c:
+                continue
+            restarted = prev is not None and (
+                any(c.get(k, 0) < v for k, v in prev.items())
+                or any(t_prev < tr <= t for tr in restarts.get(rid, ()))
+            )
+            if prev is None or restarted:
+                runs.append(c)
+            else:
+                runs[-1] = c
+            prev, t_prev = c, t
+        if runs:
+            out[rid] = runs
+    return out
+
+
+def _counters(m: Mapping[str, Any]) -> dict[str, int]:
+    return {k: int(m[k]) for k in COUNTERS if isinstance(m.get(k), int | float)}
+
+
+def message_counters(
+    log: RunLog, incarnations: dict[str, list[dict[str, int]]] | None = None
+) -> dict[str, int]:
+    """The counters of every incarnation of every agent (its last status), summed."""
+    if incarnations is None:
+        incarnations = counters_by_incarnation(log)
+    total: dict[str, int] = {}
+    for runs in incarnations.values():
+        for c in runs:
+            for key, v in c.items():
+                total[key] = total.get(key, 0) + v
     return total
 
 
@@ -377,7 +485,9 @@ def summarize(log: RunLog, band: float | None = None, label: str | None = None) 
     n_ro = sum(1 for c in contacts if c.get("kind") == "robot-obstacle")
     dmin, pair, t_min = min_spacing(log)
     gaps = log_gaps(times, control_period(log, times))
-    modes = {f: mode_segments(log, f, t_end) for f in followers}
+    outs = outages_of(log)
+    modes = {f: mode_segments(log, f, t_end, outs) for f in followers}
+    incarnations = counters_by_incarnation(log)
     faults = [m for _, m in log.channels.get(FAULTS, ())]
     by_kind: dict[str, int] = {}
     for f in faults:
@@ -399,7 +509,7 @@ def summarize(log: RunLog, band: float | None = None, label: str | None = None) 
         min_spacing=dmin,
         min_spacing_pair=pair,
         min_spacing_t=t_min,
-        messages=message_counters(log),
+        messages=message_counters(log, incarnations),
         modes=modes,
         handover={f: handover_time(s) for f, s in modes.items()},
         faults=len(faults),
@@ -412,6 +522,8 @@ def summarize(log: RunLog, band: float | None = None, label: str | None = None) 
         ticks_missing=sum(n for _, _, n in gaps),
         log_gaps=[(a, b) for a, b, _ in gaps],
         metadata={k: v for k, v in md.items() if k != "scenario_toml"},
+        outages=outs,
+        incarnations=incarnations,
     )
 
 

@@ -1,17 +1,26 @@
 """Review of recorded runs: a summary table and the figures a paper would print.
 
-``formation review RUN.mcap [RUN2.mcap ...] [--out DIR] [--label ...]`` reads each run's MCAP
-file (also a truncated one: what is complete is used, and the loss is reported), prints a
-summary per run and writes PNG figures with every run overlaid:
+``formation review RUN [RUN2 ...] [--out DIR] [--label ...] [--format png|pdf|svg]
+[--animate]`` takes each run's folder (holding ``run.mcap``) or its MCAP file (also a
+truncated one: what is complete is used, and the loss is reported), prints a summary per run
+and writes the figures with every run overlaid, by default into ``RUN/figures`` next to the
+first run's log:
 
-- ``offsets.png``: offsets d_i vs time with their desired values d_q (paper Figs 4-5);
-- ``spacings.png``: spacings l_i vs time with their desired values l_q (Figs 6-7);
-- ``error.png``: e(F) (eq 3) vs time with its permitted band e_2;
-- ``modes.png``: each follower's OTR/SDR mode timeline (Fig. 10);
-- ``paths.png``: paths with synchronized formation snapshots joined, obstacles (Fig. 8).
+- ``offsets``: offsets d_i vs time with their desired values d_q (paper Figs 4-5);
+- ``spacings``: spacings l_i vs time with their desired values l_q (Figs 6-7);
+- ``error``: e(F) (eq 3) vs time with its permitted band e_2, and the messages the network
+  faults dropped per second;
+- ``modes``: each follower's OTR/SDR mode timeline, a dead or frozen process as an outage
+  (Fig. 10);
+- ``paths``: paths with synchronized formation snapshots joined, obstacles, and a zoomed
+  panel on the narrowest passage (Fig. 8; Fig. 9 for the passages).
 
-Injected faults (``/faults/events``) are shaded on the time axes and collisions
-(``/world/contacts``) marked. matplotlib (Agg, no pyplot state) is imported only here.
+Fault windows (process outages, partitions, burst-loss states) are shaded on the time axes,
+one colour per kind, and each dropped message is a tick of a rug at the bottom; collisions
+(``/world/contacts``) are marked. Overlaid runs of one scenario are labelled by what differs
+between them (``loss 0.2``, ``kill f1@60-70``), read from each run's recorded scenario.
+``--animate`` adds the run's animation (:mod:`formation.animate`). matplotlib (Agg, no pyplot
+state) is imported only here and there.
 """
 
 from __future__ import annotations
@@ -20,17 +29,21 @@ import argparse
 import logging
 import math
 import os
+import re
 import sys
+import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 from formation import metrics
-from world.mcaplog import SCENE_CHANNEL, RunLog, read_log
+from world.mcaplog import MCAP_MAGIC, SCENE_CHANNEL, RunLog, read_log
 
 log = logging.getLogger(__name__)
 
 FIGURES = ("offsets", "spacings", "error", "modes", "paths")
+FORMATS = ("png", "pdf", "svg")
+RUN_FILE = "run.mcap"  # the launcher's log in a run's folder
 MODE_COLORS = {
     "OTR": "#e6862e",
     "SDR": "#3a9e4f",
@@ -38,12 +51,33 @@ MODE_COLORS = {
     "STOP": "#c0392b",
     "WAIT": "#d9c84a",
     "LEAD": "#6a51a3",
+    "DEAD": "#262626",
+    "FROZEN": "#5dade2",
 }
-FAULT_COLOR = "#9b59b6"
+MODE_HATCH = {"DEAD": "xx", "FROZEN": ".."}
+# fault windows on the time axes: one colour per kind
+FAULT_COLORS = {
+    "kill": "#262626",
+    "freeze": "#2e86c1",
+    "partition": "#8e44ad",
+    "burst": "#f0b27a",
+}
+FAULT_NAMES = {
+    "kill": "process killed",
+    "freeze": "process frozen",
+    "partition": "partition",
+    "burst": "burst loss (bad state)",
+}
+OTHER_FAULT_COLOR = "#bcbd22"
+# messages the network faults dropped (or corrupted): a rug, one colour per cause
+DROP_COLORS = {"loss": "#8c564b", "burst": "#d35400", "partition": "#8e44ad", "corrupt": "#ff7f0e"}
 GAP_COLOR = "#7f7f7f"
 COLLISION_COLOR = "#d62728"
-_RUN_STYLES = ("-", "--", "-.", ":")
 _EXCLUDE = ("/wire/",)  # raw wire copies: not needed for review
+
+
+class ReviewError(ValueError):
+    """Bad input to the review: a path that is not a run, a bad flag value."""
 
 
 @dataclass(slots=True)
@@ -66,10 +100,12 @@ class RunData:
     e_F: list[float]
     followers: dict[str, FollowerSeries]
     spec: list[tuple[float, str, dict[str, Any]]]
-    faults: list[tuple[float, float | None, str]]
+    faults: list[tuple[float, float | None, str]]  # windows (t0, t1 or None, kind)
     contacts: list[dict[str, Any]]
     obstacles: dict[str, Any] | None  # the last "obstacles" scene entity
     arena: dict[str, Any] | None
+    drops: list[tuple[float, str]] = field(default_factory=list)  # (t [s], cause) per message
+    scenario: dict[str, Any] = field(default_factory=dict)  # the recorded scenario TOML
 
 
 @dataclass(slots=True)
@@ -77,11 +113,44 @@ class ReviewResult:
     """What :func:`review` produced: one summary per run and the figure files."""
 
     summaries: list[metrics.RunSummary]
-    figures: dict[str, str]  # name -> PNG path
+    figures: dict[str, str]  # name -> file path
     runs: list[RunData] = field(default_factory=list, repr=False)
 
     def format_table(self) -> str:
         return metrics.format_tables(self.summaries)
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading runs
+
+
+def resolve_run(path: str) -> str:
+    """The MCAP file of a run given as its folder or as the file itself; a path that is not a
+    run's MCAP log raises :class:`ReviewError` with one line saying why."""
+    if os.path.isdir(path):
+        mcap = os.path.join(path, RUN_FILE)
+        if not os.path.isfile(mcap):
+            raise ReviewError(f"{path}: a folder without {RUN_FILE} (not a run's folder)")
+        path = mcap
+    elif not os.path.exists(path):
+        raise ReviewError(f"{path}: no such file or folder")
+    elif not os.path.isfile(path):
+        raise ReviewError(f"{path}: not a regular file")
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(MCAP_MAGIC))
+    except OSError as e:
+        raise ReviewError(f"{path}: cannot read: {e.strerror or e}") from None
+    if not head:
+        raise ReviewError(f"{path}: empty file, not an MCAP log")
+    if head != MCAP_MAGIC:
+        hint = " (give the run's folder or its run.mcap)" if _near_run(path) else ""
+        raise ReviewError(f"{path}: not an MCAP file{hint}")
+    return path
+
+
+def _near_run(path: str) -> bool:
+    return os.path.isfile(os.path.join(os.path.dirname(os.path.abspath(path)), RUN_FILE))
 
 
 def load_run(path: str, label: str | None = None, band: float | None = None) -> RunData:
@@ -113,6 +182,7 @@ def load_run(path: str, label: str | None = None, band: float | None = None) -> 
                 s.d.append(float(f.d))
                 s.l.append(float(f.l))
     obstacles, arena = _scene_static(rl)
+    scenario = _recorded_scenario(rl)
     return RunData(
         label=summary.label,
         log=rl,
@@ -121,11 +191,33 @@ def load_run(path: str, label: str | None = None, band: float | None = None) -> 
         e_F=e_F,
         followers=followers,
         spec=metrics.spec_timeline(rl),
-        faults=metrics.fault_windows(rl),
+        faults=fault_spans(rl, scenario),
         contacts=[m for _, m in rl.channels.get(metrics.CONTACTS, ())],
         obstacles=obstacles,
         arena=arena,
+        drops=message_drops(rl),
+        scenario=scenario,
     )
+
+
+def _recorded_scenario(rl: RunLog) -> dict[str, Any]:
+    """The scenario the run recorded in its metadata, parsed and validated like ``formation
+    run`` does (so a built-in's file and its overridden dump compare equal), as a dict; the
+    raw TOML where it no longer parses, ``{}`` without one."""
+    import dataclasses
+
+    from world.scenario import ScenarioError, parse_scenario
+
+    text = rl.metadata.get("run", {}).get("scenario_toml", "")
+    if not text:
+        return {}
+    try:
+        return dataclasses.asdict(parse_scenario(text, source=rl.path))
+    except ScenarioError:
+        try:
+            return tomllib.loads(text)
+        except tomllib.TOMLDecodeError:
+            return {}
 
 
 def _scene_static(rl: RunLog) -> tuple[dict[str, Any] | None, dict[str, Any] | None]:
@@ -137,6 +229,208 @@ def _scene_static(rl: RunLog) -> tuple[dict[str, Any] | None, dict[str, Any] | N
             elif e.get("id") == "arena":
                 arena = e
     return obstacles, arena
+
+
+def fault_spans(
+    rl: RunLog, scenario: dict[str, Any] | None = None
+) -> list[tuple[float, float | None, str]]:
+    """The fault windows a time axis shades, (t0 [s], t1 [s] or None for an instant, kind):
+    process outages ("kill", "freeze": :func:`formation.metrics.outages_of`), partitions
+    (the recorded scenario's windows, else the span of the messages they dropped), burst-loss
+    bad states (``good->bad`` to ``bad->good`` events), and what else
+    :func:`formation.metrics.fault_windows` finds; per-message events are drops, not windows
+    (:func:`message_drops`)."""
+    out: list[tuple[float, float | None, str]] = []
+    for _, t0, t1, mode in metrics.outages_of(rl):
+        out.append((t0, t1, "kill" if mode == "DEAD" else "freeze"))
+    generic = metrics.fault_windows(rl)
+    parts = ((scenario or {}).get("faults") or {}).get("partitions") or []
+    windows = [(float(p["start"]), float(p["end"])) for p in parts if "start" in p and "end" in p]
+    if not windows:  # no recorded scenario: windows from the events themselves
+        windows = [(a, b) for a, b, k in generic if k == "partition" and b is not None and b > a]
+    if not windows:
+        times, kinds = rl.series(metrics.FAULTS, "kind")
+        T = metrics.control_period(rl, rl.series(metrics.POSES)[0]) or 1.0
+        cuts = [t for t, k in zip(times, kinds, strict=True) if k == "partition"]
+        windows = [(a, b + T) for a, b in _cluster(cuts, 1.5 * T)]
+    out.extend((a, b, "partition") for a, b in windows)
+    out.extend((a, b, "burst") for a, b in _burst_states(rl))
+    # per-message events are drops (a rug), and process events are the outages above
+    skip = {"partition", "drop", "corrupt", "duplicate", "reorder", "burst", "restart", "resume"}
+    skip |= set(metrics.OUTAGE_EVENTS)
+    out.extend(w for w in generic if w[2] not in skip)
+    return sorted(out, key=lambda w: (w[0], w[2]))
+
+
+def _cluster(times: list[float], gap: float = 1.5) -> list[tuple[float, float]]:
+    out: list[tuple[float, float]] = []
+    for t in sorted(times):
+        if out and t - out[-1][1] <= gap:
+            out[-1] = (out[-1][0], t)
+        else:
+            out.append((t, t))
+    return out
+
+
+def _burst_states(rl: RunLog) -> list[tuple[float, float]]:
+    """Time spans in which any link was in the bad state of its burst-loss chain, merged."""
+    bad: dict[tuple[str, str], float] = {}
+    spans: list[tuple[float, float]] = []
+    for t, m in zip(*rl.series(metrics.FAULTS), strict=True):
+        if m.get("kind") != "burst":
+            continue
+        link = (str(m.get("src")), str(m.get("dst")))
+        if m.get("detail") == "good->bad":
+            bad.setdefault(link, t)
+        elif m.get("detail") == "bad->good" and link in bad:
+            spans.append((bad.pop(link), t))
+    t_end = rl.t_end
+    spans.extend((t0, t_end if t_end is not None else t0) for t0 in bad.values())
+    merged: list[tuple[float, float]] = []
+    for a, b in sorted(spans):
+        if merged and a <= merged[-1][1]:
+            merged[-1] = (merged[-1][0], max(b, merged[-1][1]))
+        else:
+            merged.append((a, b))
+    return merged
+
+
+def message_drops(rl: RunLog) -> list[tuple[float, str]]:
+    """Every message the fault layer dropped or corrupted: (t [s] sent, cause), the cause
+    ``loss``, ``burst``, ``partition`` or ``corrupt`` (protocol.faults' events)."""
+    out: list[tuple[float, str]] = []
+    for t, m in zip(*rl.series(metrics.FAULTS), strict=True):
+        kind = m.get("kind")
+        if kind == "partition" or kind == "corrupt":
+            out.append((t, str(kind)))
+        elif kind == "drop":
+            detail = str(m.get("detail", ""))
+            out.append((t, "burst" if detail.endswith("burst") else "loss"))
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Labels of overlaid runs: what differs between them
+
+
+_LINK_FIELDS = (  # (key, label, unit) of a link rule, in this order
+    ("latency", "latency", " s"),
+    ("jitter", "jitter", " s"),
+    ("loss", "loss", ""),
+    ("corrupt", "corrupt", ""),
+    ("reorder", "reorder", ""),
+    ("duplicate", "duplicate", ""),
+)
+
+
+def describe_faults(scenario: dict[str, Any]) -> list[str]:
+    """The faults of a recorded scenario as short words: ``loss 0.2``, ``latency 0.3 s``,
+    ``burst 0.05,0.3``, ``partition leader@60-70``, ``kill f1@60-70``, ``no compensation``."""
+    f = scenario.get("faults") or {}
+    words: list[str] = []
+    for rule in f.get("links") or ():
+        links = list(rule.get("links") or ["*"])
+        where = "" if links == ["*"] else f" ({','.join(map(str, links))})"
+        for key, name, unit in _LINK_FIELDS:
+            v = rule.get(key)
+            if isinstance(v, int | float) and v:
+                words.append(f"{name} {v:g}{unit}{where}")
+        b = rule.get("burst")
+        if isinstance(b, dict) and b.get("p_gb"):
+            words.append(f"burst {b.get('p_gb', 0):g},{b.get('p_bg', 0):g}{where}")
+    for p in f.get("partitions") or ():
+        who = ",".join(map(str, p.get("isolate") or ())) or ",".join(
+            "-".join(map(str, ln)) if isinstance(ln, list) else str(ln)
+            for ln in p.get("links") or ()
+        )
+        words.append(f"partition {who}@{_num(p.get('start'))}-{_num(p.get('end'))}")
+    for p in f.get("processes") or ():
+        until = p.get("until")
+        span = f"{_num(p.get('at'))}" + (f"-{_num(until)}" if until is not None else "")
+        words.append(f"{p.get('kind', 'kill')} {p.get('robot')}@{span}")
+    if f.get("compensation") is False:
+        words.append("no compensation")
+    return words
+
+
+def _num(v: Any) -> str:
+    return f"{v:g}" if isinstance(v, int | float) else str(v)
+
+
+def _flat(d: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(d, dict):
+        out: dict[str, Any] = {}
+        for k, v in d.items():
+            out.update(_flat(v, f"{prefix}.{k}" if prefix else str(k)))
+        return out
+    return {prefix: repr(d)}
+
+
+def difference_labels(scenarios: Sequence[dict[str, Any]]) -> list[str]:
+    """A label per run from what differs between the recorded scenarios of runs of one
+    scenario: their faults' words that not all share, then any other differing field
+    (``seed 2``, ``duration 100``); ``no faults`` for a run without the others' faults, ``""``
+    where nothing differs."""
+    words = [describe_faults(s) for s in scenarios]
+    common = set.intersection(*(set(w) for w in words)) if words else set()
+    skip = ("faults", "description", "name", "source", "text", "zenoh")
+    flats = [_flat({k: v for k, v in s.items() if k not in skip}) for s in scenarios]
+    keys = sorted({k for f in flats for k in f})
+    differ = [k for k in keys if len({f.get(k) for f in flats}) > 1]
+    out = []
+    for w, f in zip(words, flats, strict=True):
+        parts = [x for x in w if x not in common]
+        for k in differ:
+            v = f.get(k)
+            parts.append(f"{k.rsplit('.', 1)[-1]} {v.strip(chr(39)) if v else '-'}")
+        if not parts and any(len(x) > len(common) for x in words):
+            parts = ["no faults"]
+        out.append(", ".join(parts))
+    return out
+
+
+def _unique_labels(runs: list[RunData]) -> None:
+    """Runs sharing a label are relabelled by what differs between them; ``#n`` only for runs
+    whose recorded scenarios are identical."""
+    groups: dict[str, list[RunData]] = {}
+    for r in runs:
+        groups.setdefault(r.label, []).append(r)
+    for label, group in groups.items():
+        if len(group) < 2:
+            continue
+        diffs = difference_labels([r.scenario for r in group])
+        alone = len(group) == len(runs)  # every run of one scenario: the differences say it all
+        for r, d in zip(group, diffs, strict=True):
+            r.label = (d if alone else f"{label}: {d}") if d else label
+    seen: dict[str, int] = {}
+    for r in runs:
+        n = seen.get(r.label, 0)
+        seen[r.label] = n + 1
+        if n:
+            r.label = f"{r.label} #{n + 1}"
+    for r in runs:
+        r.summary.label = r.label
+
+
+def paper_figure(runs: Sequence[RunData], what: str) -> str:
+    """The paper's figure a review figure is compared with (``" (cf. paper Fig. 9 left)"``),
+    from the scenario's description, or ``""`` when it cites none. ``what`` is one of
+    :data:`FIGURES`."""
+    refs = set()
+    for r in runs:
+        desc = str(r.scenario.get("description", ""))
+        m = re.search(r"Fig\. ?(\d+)( left| right)?", desc)
+        fig = int(m.group(1)) if m else None
+        if fig == 8 or "Table 1" in desc:  # the paper's triangle: Figs 4-8
+            refs.add({"offsets": "Figs 4-5", "spacings": "Figs 6-7", "paths": "Fig. 8"}.get(what))
+        elif fig == 9:  # the passages: Fig. 9 (paths), Fig. 10 (modes)
+            side = (m.group(2) or "").strip()
+            upper = {"left": " upper", "right": " lower"}.get(side, "")
+            refs.add({"paths": f"Fig. 9 {side}".rstrip(), "modes": f"Fig. 10{upper}"}.get(what))
+        else:
+            refs.add(None)
+    refs.discard(None)
+    return f" (cf. paper {', '.join(sorted(refs))})" if refs else ""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -167,32 +461,80 @@ def _all_followers(runs: Sequence[RunData]) -> list[str]:
     return ids
 
 
-def _mark_events(ax, runs: Sequence[RunData], legend: set[str]) -> None:
-    """Faults shaded, collisions as vertical lines, ticks missing from the log hatched, on a
-    time axis."""
+def _mark_events(ax, runs: Sequence[RunData], rug: bool = True) -> None:
+    """On a time axis: fault windows shaded (one colour per kind, one legend entry per kind),
+    ticks missing from the log hatched, collisions as vertical lines, and a rug of the
+    messages dropped along the bottom edge."""
+    from matplotlib.transforms import blended_transform_factory
 
-    def once(label: str) -> str | None:  # one legend entry per label
-        if label in legend:
-            return None
-        legend.add(label)
+    seen: set[str] = set()
+
+    def once(label: str) -> str:  # one legend entry per label; "_" hides it from the legend
+        if label in seen:
+            return "_" + label
+        seen.add(label)
         return label
 
     for r in runs:
-        who = f"{r.label}: " if len(runs) > 1 else ""
         for t0, t1 in r.summary.log_gaps:  # a line drawn across one joins what was logged
-            lab = once(f"{who}not recorded")
             ax.axvspan(
-                t0, max(t1, t0 + 1e-9), color=GAP_COLOR, alpha=0.25, lw=0, hatch="//", label=lab
+                t0,
+                max(t1, t0 + 1e-9),
+                color=GAP_COLOR,
+                alpha=0.25,
+                lw=0,
+                hatch="//",
+                label=once("not recorded"),
             )
         for t0, t1, kind in r.faults:
-            lab = once(f"{who}fault: {kind}")
+            color = FAULT_COLORS.get(kind, OTHER_FAULT_COLOR)
+            lab = once(FAULT_NAMES.get(kind, f"fault: {kind}"))
             if t1 is not None and t1 > t0:
-                ax.axvspan(t0, t1, color=FAULT_COLOR, alpha=0.12, lw=0, label=lab)
+                alpha = 0.12 if kind == "burst" else 0.18
+                ax.axvspan(t0, t1, color=color, alpha=alpha, lw=0, label=lab)
             else:
-                ax.axvline(t0, color=FAULT_COLOR, lw=1.0, ls="--", alpha=0.8, label=lab)
+                ax.axvline(t0, color=color, lw=1.0, ls="--", alpha=0.8, label=lab)
         for c in r.contacts:
-            lab = once(f"{who}collision")
-            ax.axvline(float(c["t"]), color=COLLISION_COLOR, lw=0.8, ls=":", label=lab)
+            t = float(c["t"])
+            ax.axvline(t, color=COLLISION_COLOR, lw=0.8, ls=":", label=once("collision"))
+    if not rug:
+        return
+    trans = blended_transform_factory(ax.transData, ax.transAxes)
+    for cause in DROP_COLORS:
+        ts = [t for r in runs for t, c in r.drops if c == cause]
+        if ts:
+            ax.plot(
+                ts,
+                [0.0] * len(ts),
+                "|",
+                ms=7,
+                mew=0.8,
+                color=DROP_COLORS[cause],
+                transform=trans,
+                clip_on=False,
+                label=once(f"message {'corrupted' if cause == 'corrupt' else 'dropped'}: {cause}"),
+            )
+
+
+def _fig_legend(fig, axes, extra: Sequence[Any] = (), ncols: int = 4, skip=None) -> None:
+    """One legend below the figure's axes, each label once, so that it covers no data;
+    ``skip(label)`` leaves an axes' label out."""
+    handles: dict[str, Any] = {}
+    for h in extra:
+        handles.setdefault(h.get_label(), h)
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            if not lab.startswith("_") and not (skip and skip(lab)):
+                handles.setdefault(lab, h)
+    if handles:
+        fig.legend(
+            list(handles.values()),
+            list(handles),
+            loc="outside lower center",
+            fontsize=8,
+            ncols=min(ncols, len(handles)),
+            frameon=False,
+        )
 
 
 def _desired_steps(r: RunData, fid: str, key: str) -> tuple[list[float], list[float]]:
@@ -214,17 +556,23 @@ def _desired_steps(r: RunData, fid: str, key: str) -> tuple[list[float], list[fl
     return ts, vs
 
 
+def _run_label(runs: Sequence[RunData], j: int, single: str) -> str:
+    return single if len(runs) == 1 else runs[j].label
+
+
 def _per_follower(runs: Sequence[RunData], what: str):
+    from matplotlib.lines import Line2D
+
     key, sym, desired, title = {
-        "d": ("d", "d", "d_q", "Offsets $d_i$ to the leader's trajectory (cf. paper Figs 4-5)"),
-        "l": ("l", "l", "l_q", "Spacings $l_i$ to the leader (cf. paper Figs 6-7)"),
+        "d": ("d", "d", "d_q", "Offsets $d_i$ to the leader's trajectory"),
+        "l": ("l", "l", "l_q", "Spacings $l_i$ to the leader"),
     }[what]
     fids = _all_followers(runs)
-    fig, axes = _figure(max(1, len(fids)), 1, sharex=True)
+    n = max(1, len(fids))
+    fig, axes = _figure(n, 1, height=3.0 if n <= 3 else 2.0, sharex=True)
     colors = _colors(len(runs))
     for i, fid in enumerate(fids or ["-"]):
         ax = axes[i][0]
-        legend: set[str] = set()
         for j, r in enumerate(runs):
             s = r.followers.get(fid)
             name = f"${sym}_{{{i + 1}}}$ ({fid})"
@@ -233,7 +581,6 @@ def _per_follower(runs: Sequence[RunData], what: str):
                 ax.plot(s.t, getattr(s, key), color=colors[j], lw=1.6, label=label)
             ts, vs = _desired_steps(r, fid, desired)
             if ts:
-                dl = "desired" if len(runs) == 1 else f"{r.label}: desired"
                 ax.plot(
                     ts,
                     vs,
@@ -242,15 +589,22 @@ def _per_follower(runs: Sequence[RunData], what: str):
                     ls="--",
                     drawstyle="steps-post",
                     alpha=0.8,
-                    label=f"{dl} ${desired.replace('_', '_{')}}}$",
+                    label="_desired",
                 )
-        _mark_events(ax, runs, legend)
+        _mark_events(ax, runs)
         ax.set_ylabel(f"${sym}_{{{i + 1}}}$ [m]")
-        ax.set_title(f"follower {fid}", fontsize=10, loc="left")
+        ax.set_title(f"follower {fid}", fontsize=9, loc="left")
         ax.grid(True, alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
     axes[-1][0].set_xlabel("time t [s]")
-    fig.suptitle(title)
+    sym_q = desired.replace("_", "_{") + "}"
+    want = Line2D([], [], color="black", lw=1.1, ls="--", label=f"desired ${sym_q}$")
+    runs_h = [
+        Line2D([], [], color=colors[j], lw=1.6, label=_run_label(runs, j, "measured"))
+        for j in range(len(runs))
+    ]
+    # the measured lines keep their names ("$d_1$ (f1)"), but the legend shows each run once
+    _fig_legend(fig, [a[0] for a in axes], extra=[*runs_h, want], skip=lambda lab: "$" in lab)
+    fig.suptitle(title + paper_figure(runs, "offsets" if what == "d" else "spacings"))
     return fig
 
 
@@ -265,44 +619,72 @@ def plot_spacings(runs: Sequence[RunData]):
 
 
 def plot_error(runs: Sequence[RunData]):
-    """e(F) [m] (eq 3) vs time [s] with the band e_2 and the time to converge."""
-    fig, axes = _figure(1, 1, height=3.6)
+    """e(F) [m] (eq 3) vs time [s] with the band e_2 and the time to converge, and below it
+    the messages dropped per second of simulated time."""
+    import numpy as np
+
+    has_drops = any(r.drops for r in runs)
+    fig, axes = _figure(
+        2 if has_drops else 1,
+        1,
+        height=1.0,
+        sharex=True,
+        gridspec_kw={"height_ratios": [4, 1] if has_drops else [1]},
+    )
+    fig.set_size_inches(9.0, 4.6 if has_drops else 3.8)
     ax = axes[0][0]
     colors = _colors(len(runs))
-    legend: set[str] = set()
     bands = sorted({r.summary.band for r in runs})
     for b in bands:
         ax.axhspan(0.0, b, color="#2ca02c", alpha=0.10, lw=0)
         ax.axhline(b, color="#2ca02c", lw=1.0, ls="--", label=f"band $e_2$ = {b:g} m")
     for j, r in enumerate(runs):
-        ax.plot(r.t_err, r.e_F, color=colors[j], lw=1.6, label=f"{r.label}: e(F)")
         tc = r.summary.time_to_converge
+        conv = f"converged {tc:.1f} s" if tc is not None else "not converged"
+        ax.plot(r.t_err, r.e_F, color=colors[j], lw=1.6, label=f"{r.label}: e(F), {conv}")
         if tc is not None:
             ax.axvline(tc, color=colors[j], lw=1.0, ls="-.", alpha=0.8)
-            ax.annotate(
-                f"converged {tc:.1f} s",
-                xy=(tc, bands[-1]),
-                xytext=(4, 12 + 12 * j),
-                textcoords="offset points",
-                fontsize=8,
-                color=colors[j],
-            )
-    _mark_events(ax, runs, legend)
-    ax.set_xlabel("time t [s]")
+    _mark_events(ax, runs, rug=False)
     ax.set_ylabel("formation error e(F) [m]")
     ax.set_ylim(bottom=0.0)
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper right", fontsize=8)
-    ax.set_title("Formation error e(F) (eq. 3) and its permitted band")
+    ax.set_title("Formation error e(F) (eq. 3) and its permitted band", fontsize=10)
+    if has_drops:
+        sx = axes[1][0]
+        t_hi = max((r.summary.t_end or 0.0) for r in runs)
+        edges = np.arange(0.0, math.floor(t_hi) + 2.0, 1.0)
+        if len(runs) == 1:
+            r = runs[0]
+            causes = [c for c in DROP_COLORS if any(cc == c for _, cc in r.drops)]
+            sx.hist(
+                [[t for t, cc in r.drops if cc == c] for c in causes],
+                bins=edges,
+                stacked=True,
+                color=[DROP_COLORS[c] for c in causes],
+                label=[f"dropped/s: {c}" for c in causes],
+            )
+        else:
+            for j, r in enumerate(runs):
+                if r.drops:
+                    counts, _ = np.histogram([t for t, _ in r.drops], bins=edges)
+                    sx.stairs(counts, edges, color=colors[j], lw=1.2, label="_")
+        sx.set_ylabel("dropped\n[1/s]", fontsize=8)
+        sx.grid(True, alpha=0.3)
+        sx.set_xlabel("time t [s]")
+    else:
+        ax.set_xlabel("time t [s]")
+    _fig_legend(fig, [a[0] for a in axes], ncols=3)
     return fig
 
 
 def plot_modes(runs: Sequence[RunData]):
-    """Each follower's control regulation (OTR/SDR, ...) over time [s] (paper Fig. 10)."""
+    """Each follower's control regulation (OTR/SDR, ...) over time [s] (paper Fig. 10); a
+    dead or frozen process is an outage bar of its own."""
+    from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
     rows = [(r, f) for r in runs for f in r.summary.followers]
-    fig, axes = _figure(1, 1, height=max(1.8, 0.55 * len(rows) + 1.2))
+    fig, axes = _figure(1, 1, height=max(1.8, 0.5 * len(rows) + 1.4), width=10.0)
     ax = axes[0][0]
     seen: set[str] = set()
     for y, (r, fid) in enumerate(rows):
@@ -310,25 +692,80 @@ def plot_modes(runs: Sequence[RunData]):
             ax.broken_barh(
                 [(t0, max(t1 - t0, 1e-6))],
                 (y - 0.35, 0.7),
-                color=MODE_COLORS.get(mode, "#cccccc"),
+                facecolor=MODE_COLORS.get(mode, "#cccccc"),
+                edgecolor="white" if mode in MODE_HATCH else "none",
+                hatch=MODE_HATCH.get(mode),
+                lw=0,
             )
             seen.add(mode)
         h = r.summary.handover.get(fid)
         if h is not None:
-            ax.plot([h], [y], marker="v", color="black", ms=6)
-    legend: set[str] = set()
-    _mark_events(ax, runs, legend)
+            ax.plot([h], [y], marker="v", color="black", ms=6, ls="none", label="_handover")
+    if len(runs) == 1:
+        others = [w for w in runs[0].faults if w[2] not in ("kill", "freeze")]
+        _mark_events(ax, [dataclass_replace_faults(runs[0], others)])  # outages are bars here
+    else:  # each run's faults over its own rows only
+        seen_kinds: set[str] = set()
+        y = 0
+        for r in runs:
+            n_rows = len(r.summary.followers)
+            if n_rows:
+                _mark_rows(ax, r, y - 0.45, y + n_rows - 0.55, seen_kinds)
+            y += n_rows
     ax.set_yticks(range(len(rows)))
     ax.set_yticklabels([fid if len(runs) == 1 else f"{r.label}: {fid}" for r, fid in rows])
     ax.set_ylim(-0.7, len(rows) - 0.3)
     ax.invert_yaxis()
     ax.set_xlabel("time t [s]")
-    ax.set_title("Control regulation per follower (cf. paper Fig. 10); ▼ first OTR→SDR")
-    handles = [Patch(color=MODE_COLORS.get(m, "#cccccc"), label=m) for m in sorted(seen)]
-    h_ev, l_ev = ax.get_legend_handles_labels()
-    fig.legend(handles=handles + h_ev, loc="outside lower center", fontsize=8, ncols=6)
+    ax.set_title("Control regulation per follower" + paper_figure(runs, "modes"), fontsize=10)
+    order = [m for m in MODE_COLORS if m in seen] + sorted(seen - set(MODE_COLORS))
+    handles: list[Any] = [
+        Patch(
+            facecolor=MODE_COLORS.get(m, "#cccccc"),
+            edgecolor="white" if m in MODE_HATCH else "none",
+            hatch=MODE_HATCH.get(m),
+            label={"DEAD": "DEAD (process killed)", "FROZEN": "FROZEN (process stopped)"}.get(m, m),
+        )
+        for m in order
+    ]
+    if any(r.summary.handover.get(f) is not None for r, f in rows):
+        handles.append(Line2D([], [], marker="v", color="black", ls="none", label="first OTR→SDR"))
+    _fig_legend(fig, [ax], extra=handles, ncols=6)
     ax.grid(True, axis="x", alpha=0.3)
     return fig
+
+
+def _mark_rows(ax, r: RunData, y0: float, y1: float, seen: set[str]) -> None:
+    """One run's fault windows (not its outages: bars of their own) and collisions over the
+    rows ``y0``..``y1`` of a mode timeline."""
+    from matplotlib.patches import Rectangle
+
+    for t0, t1, kind in r.faults:
+        if kind in ("kill", "freeze"):
+            continue
+        name = FAULT_NAMES.get(kind, f"fault: {kind}")
+        label = name if name not in seen else "_" + name
+        seen.add(name)
+        color = FAULT_COLORS.get(kind, OTHER_FAULT_COLOR)
+        if t1 is not None and t1 > t0:
+            ax.add_patch(
+                Rectangle((t0, y0), t1 - t0, y1 - y0, color=color, alpha=0.18, lw=0, label=label)
+            )
+        else:
+            ax.vlines(t0, y0, y1, color=color, lw=1.0, ls="--", label=label)
+    for c in r.contacts:
+        label = "collision" if "collision" not in seen else "_collision"
+        seen.add("collision")
+        ax.vlines(float(c["t"]), y0, y1, color=COLLISION_COLOR, lw=0.8, ls=":", label=label)
+
+
+def dataclass_replace_faults(r: RunData, faults: list[tuple[float, float | None, str]]):
+    """A shallow copy of ``r`` with other fault windows (for drawing only)."""
+    import copy
+
+    c = copy.copy(r)
+    c.faults = faults
+    return c
 
 
 def _draw_obstacles(ax, entity: dict[str, Any] | None, arena: dict[str, Any] | None) -> bool:
@@ -354,7 +791,7 @@ def _draw_obstacles(ax, entity: dict[str, Any] | None, arena: dict[str, Any] | N
             pts = [(pt["x"], pt["y"]) for pt in ln["points"]]
             if ln.get("type") == 0:  # LINE_STRIP: a wall segment
                 xs, ys = zip(*pts, strict=True)
-                ax.plot(xs, ys, color="#424242", lw=3.0, solid_capstyle="butt")
+                ax.plot(xs, ys, color="#424242", lw=3.0, solid_capstyle="butt", label="_wall")
             else:
                 ax.add_patch(Polygon(pts, closed=True, **style))
             drawn = True
@@ -363,6 +800,56 @@ def _draw_obstacles(ax, entity: dict[str, Any] | None, arena: dict[str, Any] | N
             pts = [(pt["x"], pt["y"]) for pt in ln["points"]]
             ax.add_patch(Polygon(pts, closed=True, fill=False, edgecolor="black", lw=1.2))
     return drawn
+
+
+def obstacle_boxes(entity: dict[str, Any] | None) -> list[tuple[float, float, float, float]]:
+    """Axis-aligned bounds (xmin, ymin, xmax, ymax) [m] of each obstacle of a scene entity."""
+    out: list[tuple[float, float, float, float]] = []
+    if entity is None:
+        return out
+    for c in entity.get("cylinders", ()):
+        p, r = c["pose"]["position"], 0.5 * c["size"]["x"]
+        out.append((p["x"] - r, p["y"] - r, p["x"] + r, p["y"] + r))
+    for c in entity.get("cubes", ()):
+        p, h = c["pose"]["position"], 0.5 * math.hypot(c["size"]["x"], c["size"]["y"])
+        out.append((p["x"] - h, p["y"] - h, p["x"] + h, p["y"] + h))
+    for ln in entity.get("lines", ()):
+        xs = [pt["x"] for pt in ln["points"]]
+        ys = [pt["y"] for pt in ln["points"]]
+        out.append((min(xs), min(ys), max(xs), max(ys)))
+    return out
+
+
+def passage_window(
+    boxes: list[tuple[float, float, float, float]],
+    paths: list[tuple[list[float], list[float]]],
+    margin: float = 12.0,
+) -> tuple[float, float, float, float] | None:
+    """The region a zoomed panel shows: the narrowest gap between two obstacles that overlap
+    in x and that a path passes between, widened by ``margin`` [m] along x and fitted to the
+    paths in y; None without such a pair."""
+    best = None
+    for i, a in enumerate(boxes):
+        for b in boxes[i + 1 :]:
+            lo, hi = (a, b) if a[1] < b[1] else (b, a)
+            x0, x1 = max(a[0], b[0]), min(a[2], b[2])
+            gap = hi[1] - lo[3]
+            if x1 <= x0 or gap <= 0.0:
+                continue
+            between = any(
+                x0 <= x <= x1 and lo[3] <= y <= hi[1]
+                for xs, ys in paths
+                for x, y in zip(xs, ys, strict=True)
+            )
+            if between and (best is None or gap < best[0]):
+                best = (gap, x0, x1, lo[3], hi[1])
+    if best is None:
+        return None
+    _, x0, x1, y0, y1 = best
+    wx0, wx1 = x0 - margin, x1 + margin
+    ys = [y for xs, yy in paths for x, y in zip(xs, yy, strict=True) if wx0 <= x <= wx1]
+    pad = 1.0
+    return wx0, min([y0, *ys]) - pad, wx1, max([y1, *ys]) + pad
 
 
 def _snapshot_times(times: list[float], n: int = 8) -> list[int]:
@@ -374,70 +861,184 @@ def _snapshot_times(times: list[float], n: int = 8) -> list[int]:
     return sorted({round(i * step) for i in range(n)})
 
 
+def _draw_paths(ax, r: RunData, snapshots: int, window=None, times_labels: bool = True):
+    times, msgs = r.log.series(metrics.POSES)
+    ids = sorted({rid for m in msgs for rid in m["robots"]})
+    leader = r.summary.leader
+    if leader in ids:
+        ids.remove(leader)
+        ids.insert(0, leader)
+    colors = dict(zip(ids, _colors(len(ids)), strict=True))
+    xy: list[tuple[list[float], list[float]]] = []
+    for rid in ids:
+        xs = [m["robots"][rid]["x"] for m in msgs if rid in m["robots"]]
+        ys = [m["robots"][rid]["y"] for m in msgs if rid in m["robots"]]
+        if not xs:
+            continue
+        xy.append((xs, ys))
+        role = "leader" if rid == leader else "follower"
+        name = rid if rid == role else f"{rid} ({role})"
+        ax.plot(xs, ys, color=colors[rid], lw=1.4, label=name)
+        ax.plot(xs[0], ys[0], "o", mfc="white", mec=colors[rid], ms=7, label="_start")
+        ax.plot(xs[-1], ys[-1], "o", color=colors[rid], ms=7, label="_end")
+    ks = _snapshot_times(times, snapshots)
+    if window is not None:  # the snapshots inside the zoomed region, every few seconds
+        inside = [
+            k
+            for k, m in enumerate(msgs)
+            if leader in m["robots"] and window[0] <= m["robots"][leader]["x"] <= window[2]
+        ]
+        ks = inside[:: max(1, len(inside) // snapshots)] if inside else []
+    first = True
+    for k in ks:
+        rb = msgs[k]["robots"]
+        ring = [rid for rid in ids if rid in rb]
+        if len(ring) < 2:
+            continue
+        xs = [rb[rid]["x"] for rid in ring] + [rb[ring[0]]["x"]]
+        ys = [rb[rid]["y"] for rid in ring] + [rb[ring[0]]["y"]]
+        ax.plot(
+            xs,
+            ys,
+            color="#555555",
+            lw=0.8,
+            marker=".",
+            ms=4,
+            alpha=0.8,
+            label="formation snapshots" if first else "_snapshot",
+        )
+        if times_labels:
+            top = max(range(len(ring)), key=lambda i: ys[i])
+            ax.annotate(
+                f"{times[k]:.0f} s",
+                (xs[top], ys[top]),
+                xytext=(0, 6),
+                textcoords="offset points",
+                ha="center",
+                va="bottom",
+                fontsize=7,
+                color="#333333",
+                bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.75},
+            )
+        first = False
+    if _draw_obstacles(ax, r.obstacles, r.arena):
+        ax.plot([], [], "s", color="#9e9e9e", label="obstacles")
+    cx, cy = [], []
+    for c in r.contacts:
+        p = _pose_at(times, msgs, float(c["t"]), str(c.get("a", "")))
+        if p is not None:
+            cx.append(p[0])
+            cy.append(p[1])
+    if cx:
+        ax.plot(cx, cy, "x", color=COLLISION_COLOR, ms=9, mew=2, label="collision")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.grid(True, alpha=0.3)
+    return xy
+
+
+def _bounds(xy, boxes, margin: float = 3.0):
+    xs = [x for px, _ in xy for x in px]
+    ys = [y for _, py in xy for y in py]
+    if not xs:
+        return None
+    x0, x1, y0, y1 = min(xs), max(xs), min(ys), max(ys)
+    for b in boxes:  # obstacles near the paths only, not the arena's far walls
+        if b[2] >= x0 - margin and b[0] <= x1 + margin and b[3] >= y0 - 10 and b[1] <= y1 + 10:
+            x0, y0, x1, y1 = min(x0, b[0]), min(y0, b[1]), max(x1, b[2]), max(y1, b[3])
+    return x0 - margin, y0 - margin, x1 + margin, y1 + margin
+
+
 def plot_paths(runs: Sequence[RunData], snapshots: int = 8):
-    """Paths in the plane with synchronized formation snapshots joined (paper Fig. 8),
-    obstacles drawn, collisions marked; one panel per run, equal axes [m]."""
+    """Paths in the plane with synchronized formation snapshots joined (paper Fig. 8; Fig. 9
+    for the passages), obstacles drawn, collisions marked; one row per run, equal axes [m],
+    fitted to the paths; where the paths pass between two obstacles, a second panel zooms on
+    that passage."""
     n = len(runs)
-    ncols = 1 if n == 1 else 2
-    nrows = math.ceil(n / ncols)
-    fig, axes = _figure(nrows, ncols, height=5.0, width=8.0 if n == 1 else 12.0)
-    for j, r in enumerate(runs):
-        ax = axes[j // ncols][j % ncols]
+    windows = []
+    for r in runs:
         times, msgs = r.log.series(metrics.POSES)
         ids = sorted({rid for m in msgs for rid in m["robots"]})
-        leader = r.summary.leader
-        if leader in ids:
-            ids.remove(leader)
-            ids.insert(0, leader)
-        colors = dict(zip(ids, _colors(len(ids)), strict=True))
-        for rid in ids:
-            xs = [m["robots"][rid]["x"] for m in msgs if rid in m["robots"]]
-            ys = [m["robots"][rid]["y"] for m in msgs if rid in m["robots"]]
-            if not xs:
-                continue
-            role = "leader" if rid == leader else "follower"
-            ax.plot(xs, ys, color=colors[rid], lw=1.4, label=f"{rid} ({role})")
-            ax.plot(xs[0], ys[0], "o", mfc="white", mec=colors[rid], ms=7)
-            ax.plot(xs[-1], ys[-1], "o", color=colors[rid], ms=7)
-        first = True
-        for k in _snapshot_times(times, snapshots):
-            rb = msgs[k]["robots"]
-            ring = [rid for rid in ids if rid in rb]
-            if len(ring) < 2:
-                continue
-            xs = [rb[rid]["x"] for rid in ring] + [rb[ring[0]]["x"]]
-            ys = [rb[rid]["y"] for rid in ring] + [rb[ring[0]]["y"]]
-            ax.plot(
-                xs,
-                ys,
-                color="#555555",
-                lw=0.8,
-                marker=".",
-                ms=4,
-                alpha=0.8,
-                label="formation snapshots" if first else None,
+        xy = [
+            (
+                [m["robots"][i]["x"] for m in msgs if i in m["robots"]],
+                [m["robots"][i]["y"] for m in msgs if i in m["robots"]],
             )
-            ax.annotate(f"{times[k]:.0f} s", (xs[0], ys[0]), fontsize=7, color="#555555")
-            first = False
-        if _draw_obstacles(ax, r.obstacles, r.arena):
-            ax.plot([], [], "s", color="#9e9e9e", label="obstacles")
-        cx, cy = [], []
-        for c in r.contacts:
-            p = _pose_at(times, msgs, float(c["t"]), str(c.get("a", "")))
-            if p is not None:
-                cx.append(p[0])
-                cy.append(p[1])
-        if cx:
-            ax.plot(cx, cy, "x", color=COLLISION_COLOR, ms=9, mew=2, label="collision")
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.set_xlabel("x [m]")
-        ax.set_ylabel("y [m]")
-        ax.grid(True, alpha=0.3)
-        ax.set_title(r.label, fontsize=10)
-        ax.legend(loc="best", fontsize=8)
-    for j in range(n, nrows * ncols):
-        axes[j // ncols][j % ncols].set_visible(False)
-    fig.suptitle("Paths and synchronized formation snapshots (cf. paper Fig. 8); ○ start, ● end")
+            for i in ids
+        ]
+        boxes = obstacle_boxes(r.obstacles)
+        windows.append((_bounds(xy, boxes), passage_window(boxes, xy)))
+    zoom = any(w[1] is not None for w in windows)
+    aspect = max(
+        ((b[3] - b[1]) / max(b[2] - b[0], 1e-9) for b, _ in windows if b is not None), default=1.0
+    )
+    ncols = 1 if n == 1 else 2
+    panel = 11.0 if n == 1 else 7.0  # [in] width of one run's panel
+    if aspect <= 0.55:  # wide: the panel's full width, as tall as the paths need
+        width = panel
+        main_h = max(2.6, (width - 1.5) * aspect + 1.0)
+    else:  # tall: as wide as the paths need
+        main_h = 6.5 if n == 1 else 5.0
+        width = min(panel, max(5.5, (main_h - 1.0) / aspect + 1.5))
+    row_h = [main_h] + ([3.0] if zoom else [])
+    from matplotlib.figure import Figure
+
+    nrun_rows = math.ceil(n / ncols)
+    fig = Figure(figsize=(width * ncols, sum(row_h) * nrun_rows + 1.4), layout="constrained")
+    grid = fig.subplots(
+        nrun_rows * len(row_h), ncols, squeeze=False, height_ratios=row_h * nrun_rows
+    )
+    axes = [ax for row in grid for ax in row]
+
+    def cell(j: int, sub: int):
+        return grid[(j // ncols) * len(row_h) + sub][j % ncols]
+
+    for j in range(n, nrun_rows * ncols):
+        for sub in range(len(row_h)):
+            cell(j, sub).set_visible(False)
+    for j, r in enumerate(runs):
+        ax = cell(j, 0)
+        _draw_paths(ax, r, snapshots)
+        bounds, win = windows[j]
+        if bounds is not None:
+            ax.set_xlim(bounds[0], bounds[2])
+            ax.set_ylim(bounds[1], bounds[3])
+        ax.set_aspect("equal", adjustable="box" if bounds is not None else "datalim")
+        ax.set_title(r.label if n > 1 else "", fontsize=10)
+        if zoom:
+            zx = cell(j, 1)
+            if win is None:
+                zx.set_visible(False)
+                continue
+            _draw_paths(zx, r, snapshots, window=win)
+            zx.set_xlim(win[0], win[2])
+            zx.set_ylim(win[1], win[3])
+            zx.set_title(
+                f"zoom on the passage (x {win[0]:.0f}-{win[2]:.0f} m), y stretched",
+                fontsize=9,
+                loc="left",
+            )
+            from matplotlib.patches import Rectangle
+
+            ax.add_patch(
+                Rectangle(
+                    (win[0], win[1]),
+                    win[2] - win[0],
+                    win[3] - win[1],
+                    fill=False,
+                    ec="#1f1f1f",
+                    lw=0.8,
+                    ls="--",
+                    label="_zoom",
+                )
+            )
+    _fig_legend(fig, [a for a in axes if a.get_visible()], ncols=6)
+    fig.suptitle(
+        "Paths and synchronized formation snapshots"
+        + paper_figure(runs, "paths")
+        + "; ○ start, ● end",
+        fontsize=11,
+    )
     return fig
 
 
@@ -466,56 +1067,191 @@ def review(
     labels: Sequence[str] | None = None,
     band: float | None = None,
     dpi: int = 130,
+    fmt: str = "png",
+    figures: bool = True,
 ) -> ReviewResult:
-    """Summaries of the runs in ``paths`` and every figure (PNG) in ``out_dir``, runs
-    overlaid and labelled (from ``labels``, else the runs' metadata)."""
+    """Summaries of the runs in ``paths`` (folders or MCAP files) and every figure (in
+    ``fmt``: png, pdf or svg) in ``out_dir``, runs overlaid and labelled (from ``labels``,
+    else the runs' metadata and what differs between them)."""
     if labels is not None and len(labels) != len(paths):
-        raise ValueError(f"{len(labels)} labels for {len(paths)} runs")
+        raise ReviewError(f"--label: {len(labels)} labels for {len(paths)} runs")
+    if fmt not in FORMATS:
+        raise ReviewError(f"--format: {fmt!r} is not one of {', '.join(FORMATS)}")
+    mcaps = [resolve_run(p) for p in paths]
     runs = [
-        load_run(p, labels[i] if labels is not None else None, band) for i, p in enumerate(paths)
+        load_run(p, labels[i] if labels is not None else None, band) for i, p in enumerate(mcaps)
     ]
-    _unique_labels(runs)
-    os.makedirs(out_dir, exist_ok=True)
-    figures: dict[str, str] = {}
-    for name, plot in PLOTTERS.items():
-        fig = plot(runs)
-        out = os.path.join(out_dir, f"{name}.png")
-        fig.savefig(out, dpi=dpi)
-        figures[name] = out
-    return ReviewResult([r.summary for r in runs], figures, runs)
+    for p, r in zip(mcaps, runs, strict=True):
+        if not r.log.messages_read:
+            raise ReviewError(f"{p}: no messages in this MCAP file (not a run's log)")
+    if labels is None:
+        _unique_labels(runs)
+    written: dict[str, str] = {}
+    if figures:
+        os.makedirs(out_dir, exist_ok=True)
+        for name, plot in PLOTTERS.items():
+            fig = plot(runs)
+            out = os.path.join(out_dir, f"{name}.{fmt}")
+            fig.savefig(out, dpi=dpi)
+            written[name] = out
+    return ReviewResult([r.summary for r in runs], written, runs)
 
 
-def _unique_labels(runs: list[RunData]) -> None:
-    seen: dict[str, int] = {}
-    for r in runs:
-        n = seen.get(r.label, 0)
-        seen[r.label] = n + 1
-        if n:
-            r.label = f"{r.label} #{n + 1}"
-            r.summary.label = r.label
+# ---------------------------------------------------------------------------------------------
+# The command
+
+
+def default_out(paths: Sequence[str]) -> str:
+    """``RUN/figures`` next to the first run's log (``RUN/figures-overlay`` for several)."""
+    first = paths[0]
+    folder = first if os.path.isdir(first) else os.path.dirname(os.path.abspath(first))
+    return os.path.join(folder, "figures" if len(paths) == 1 else "figures-overlay")
+
+
+def check_out_dir(out: str) -> None:
+    """Refuse an output that is a file, or a folder that cannot be made or written."""
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise ReviewError(f"--out: {out} is a file, not a folder")
+    try:
+        os.makedirs(out, exist_ok=True)
+    except OSError as e:
+        raise ReviewError(f"--out: cannot make folder {out}: {e.strerror or e}") from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise ReviewError(f"--out: folder {out} is not writable")
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number [m] > 0, got {text!r}") from None
+    if not (math.isfinite(v) and v > 0.0):
+        raise argparse.ArgumentTypeError(f"expected a number [m] > 0, got {text}")
+    return v
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number > 0, got {text!r}") from None
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"expected a whole number > 0, got {text}")
+    return v
+
+
+def _speed(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a factor > 0, got {text!r}") from None
+    if not (math.isfinite(v) and v > 0.0):
+        raise argparse.ArgumentTypeError(f"expected a factor > 0, got {text}")
+    return v
+
+
+def _time(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a time [s] >= 0, got {text!r}") from None
+    if not (math.isfinite(v) and v >= 0.0):
+        raise argparse.ArgumentTypeError(f"expected a time [s] >= 0, got {text}")
+    return v
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, exit 2 (argparse prints the usage too)
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = _Parser(
+        prog="formation review",
+        description="Summaries and figures of recorded runs (runs overlaid), and an animation.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="examples:\n"
+        "  formation review runs/paper-triangle-1\n"
+        "  formation review runs/a runs/b --format pdf --out figs\n"
+        "  formation review runs/narrow-passage-1 --animate --still 120",
+    )
+    ap.add_argument(
+        "runs", nargs="+", metavar="RUN", help="a run's folder (with run.mcap) or its MCAP file"
+    )
+    ap.add_argument(
+        "--out",
+        metavar="DIR",
+        help="folder for the figures (default: RUN/figures next to the first run's log; "
+        "RUN/figures-overlay for several runs)",
+    )
+    ap.add_argument(
+        "--label", action="append", help="a label per run, in order (default: from metadata)"
+    )
+    ap.add_argument(
+        "--band", type=_positive, help="permitted band e_2 of e(F) [m] > 0 (default: the run's)"
+    )
+    ap.add_argument("--format", choices=FORMATS, default="png", help="figure format (default png)")
+    ap.add_argument(
+        "--dpi", type=_positive_int, default=130, help="raster resolution (default 130)"
+    )
+    ap.add_argument("--json", action="store_true", help="print the summaries as JSON")
+    ap.add_argument(
+        "--animate",
+        action="store_true",
+        help="also write the first run's animation: animation.gif (and .mp4 where ffmpeg exists)",
+    )
+    ap.add_argument(
+        "--speed",
+        type=_speed,
+        default=10.0,
+        help="animation: simulated seconds per second of video (default 10)",
+    )
+    ap.add_argument(
+        "--still",
+        type=_time,
+        action="append",
+        metavar="T",
+        help="also write the animation's frame at simulated time T [s] as animation-tT.png "
+        "(repeatable)",
+    )
+    ap.add_argument("--no-figures", action="store_true", help="no static figures")
+    return ap
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``formation review RUN.mcap [RUN2.mcap ...] [--out DIR] [--label L ...]``."""
-    ap = argparse.ArgumentParser(
-        prog="formation review", description="Summaries and figures of recorded runs."
-    )
-    ap.add_argument("runs", nargs="+", help="MCAP files of runs (overlaid on the figures)")
-    ap.add_argument("--out", default="review", help="directory for the PNG figures")
-    ap.add_argument(
-        "--label", action="append", help="a label per run, in order (default: metadata)"
-    )
-    ap.add_argument("--band", type=float, help="permitted band e_2 of e(F) [m]")
-    ap.add_argument("--json", action="store_true", help="print the summaries as JSON")
-    args = ap.parse_args(argv)
-    for p in args.runs:
-        if not os.path.isfile(p):
-            print(f"formation review: no such file: {p}", file=sys.stderr)
-            return 2
+    """``formation review RUN [RUN2 ...] [--out DIR] [--label L ...] [--format F] [--animate]``."""
+    args = build_parser().parse_args(argv)
     try:
-        result = review(args.runs, args.out, args.label, args.band)
-    except ValueError as e:
-        print(f"formation review: {e}", file=sys.stderr)
+        for p in args.runs:
+            resolve_run(p)
+        if args.label is not None and len(args.label) != len(args.runs):
+            raise ReviewError(f"--label: {len(args.label)} labels for {len(args.runs)} runs")
+        out = args.out if args.out is not None else default_out(args.runs)
+        check_out_dir(out)
+        result = review(
+            args.runs,
+            out,
+            args.label,
+            args.band,
+            dpi=args.dpi,
+            fmt=args.format,
+            figures=not args.no_figures,
+        )
+        movies: list[str] = []
+        if args.animate or args.still:
+            from formation import animate
+
+            run = result.runs[0]
+            for t in args.still or ():
+                movies.append(animate.still(run, t, os.path.join(out, f"animation-t{t:g}.png")))
+            if args.animate:
+                movies.extend(animate.animate(run, out, speed=args.speed))
+    except ReviewError as e:
+        print(f"formation review: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        name = e.filename or ""
+        print(f"formation review: error: {name}: {e.strerror or e}", file=sys.stderr)
         return 2
     if args.json:
         print("[" + ",\n".join(s.to_json() for s in result.summaries) + "]")
@@ -529,6 +1265,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             )
     for name, path in result.figures.items():
         print(f"{name:9s} {path}")
+    for path in movies:
+        print(f"{'animation':9s} {path}")
+    where = out if result.figures or movies else "(nothing written)"
+    print(f"review: figures in {where}")
     return 0
 
 
