@@ -8,6 +8,7 @@ import shutil
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 import pytest
 
 matplotlib.use("Agg")  # no display; review builds Figure objects (no pyplot state to close)
@@ -349,3 +350,302 @@ def test_every_figure_in_each_format(runs, tmp_path, fmt, magic):
     assert set(res.figures) == set(review.FIGURES)
     for path in res.figures.values():
         assert path.endswith(f".{fmt}") and Path(path).read_bytes()[: len(magic)] == magic
+
+
+# ---------------------------------------------------------------------------------------------
+# Outages and counters across restarts
+
+
+def _killed_run(path: Path, events: bool = True) -> Path:
+    """f1 killed at 60 s and restarted at 70 s (the world server's events), f2 alive; each
+    robot's status counters count 2 per tick and restart with f1's process."""
+    from world.mcaplog import LogWriter
+
+    with LogWriter(str(path), {"scenario": "killed", "control_period": "1.0"}) as w:
+        w.write(
+            "/formation/spec",
+            0.0,
+            {
+                "t": 0.0,
+                "leader": "L",
+                "followers": {"f1": {"d_q": 2.0, "l_q": 4.0}, "f2": {"d_q": -2.0, "l_q": 4.0}},
+            },
+        )
+        for k in range(101):
+            t = float(k)
+            robots = {
+                r: {"x": t, "y": y, "yaw": 0.0, "v": 1.0, "omega": 0.0}
+                for r, y in (("L", 0.0), ("f1", -2.0), ("f2", 2.0))
+            }
+            w.write("/world/poses", t, {"t": t, "robots": robots})
+            if events and k in (60, 70):
+                kind = "kill" if k == 60 else "restart"
+                w.write(
+                    "/faults/events",
+                    t,
+                    {"t": t, "kind": kind, "src": "f1", "dst": "world", "detail": "process"},
+                )
+            for f in ("f1", "f2"):
+                if f == "f1" and 60 <= k < 70:
+                    continue  # a dead process reports nothing
+                n = k - 70 if f == "f1" and k >= 70 else k  # counters restart with the process
+                mode = "WAIT" if f == "f1" and k == 70 else ("OTR" if k < 10 else "SDR")
+                w.write(
+                    f"/agents/{f}/status",
+                    t,
+                    {
+                        "src": f,
+                        "t": t,
+                        "mode": mode,
+                        "received": 2 * n,
+                        "sent": 3 * n,
+                        "dropped": 0,
+                        "invalid": 0,
+                    },
+                )
+    return path
+
+
+def test_a_killed_robot_is_an_outage_in_modes_never_its_last_mode(tmp_path):
+    rl = read_log(str(_killed_run(tmp_path / "k.mcap")))
+    s = metrics.summarize(rl)
+    assert s.outages == [("f1", 60.0, 70.0, "DEAD")]
+    segs = s.modes["f1"]
+    assert ("f1", 60.0, 70.0, "DEAD")[1:] in segs
+    for t0, t1, mode in segs:  # nothing but the outage covers 60-70 s
+        if mode != "DEAD":
+            assert t1 <= 60.0 or t0 >= 70.0, (t0, t1, mode)
+    assert s.modes["f2"] == [(0.0, 10.0, "OTR"), (10.0, 100.0, "SDR")]
+    assert "f1 dead 60.0-70.0 s" in s.format_table()
+
+
+def test_counters_are_summed_over_incarnations(tmp_path):
+    rl = read_log(str(_killed_run(tmp_path / "k.mcap")))
+    inc = metrics.counters_by_incarnation(rl)
+    assert [c["received"] for c in inc["f1"]] == [2 * 59, 2 * 30]
+    assert [c["received"] for c in inc["f2"]] == [200]
+    s = metrics.summarize(rl)
+    assert s.messages["received"] == 2 * 59 + 2 * 30 + 200
+    assert s.messages["sent"] == 3 * 59 + 3 * 30 + 300
+    assert s.incarnations == inc
+
+
+def test_a_restart_is_found_by_the_counter_going_down_without_events(tmp_path):
+    rl = read_log(str(_killed_run(tmp_path / "k.mcap", events=False)))
+    inc = metrics.counters_by_incarnation(rl)
+    assert len(inc["f1"]) == 2 and metrics.summarize(rl).messages["received"] == 378
+    assert metrics.summarize(rl).outages == []  # no event: no outage claimed
+
+
+def test_modes_figure_draws_the_outage_as_its_own_bar(tmp_path):
+    res = review.review([str(_killed_run(tmp_path / "k.mcap"))], str(tmp_path / "figs"))
+    fig = review.plot_modes(res.runs)
+    ax = fig.axes[0]
+    dead = [c for c in ax.collections if c.get_hatch() == review.MODE_HATCH["DEAD"]]
+    assert len(dead) == 1
+    ((x0, w),) = [(p.vertices[:, 0].min(), np.ptp(p.vertices[:, 0])) for p in dead[0].get_paths()]
+    assert (x0, w) == (pytest.approx(60.0), pytest.approx(10.0))
+    legend = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert "DEAD (process killed)" in legend
+    # the time figures shade it once, in the kill's colour
+    fig = review.plot_error(res.runs)
+    spans = [p for p in fig.axes[0].patches if p.get_label() == "process killed"]
+    assert len(spans) == 1
+    assert matplotlib.colors.to_hex(spans[0].get_facecolor()) == review.FAULT_COLORS["kill"]
+
+
+# ---------------------------------------------------------------------------------------------
+# Figures a reviewer accepts: spans per kind, drops, labels, references, no clipped text
+
+
+def _faulty_run(path: Path) -> Path:
+    """A run with a partition window (recorded scenario), burst states, per-message drops of
+    three causes and a kill."""
+    from world.mcaplog import LogWriter
+
+    toml = (
+        'name = "faulty"\ndescription = "Paper Fig. 9 left: test"\n'
+        '[faults]\npartitions = [{ start = 20.0, end = 30.0, isolate = ["L"] }]\n'
+    )
+    with LogWriter(str(path), {"scenario": "faulty", "scenario_toml": toml}) as w:
+        for k in range(61):
+            t = float(k)
+            robots = {r: {"x": t, "y": y, "yaw": 0.0} for r, y in (("L", 0.0), ("f1", -2.0))}
+            w.write("/world/poses", t, {"t": t, "robots": robots})
+            w.write("/agents/f1/status", t, {"t": t, "mode": "SDR", "received": k})
+        ev = [(20.0 + i, "partition", "L #x") for i in range(10)]
+        ev += [
+            (5.0, "burst", "good->bad"),
+            (6.0, "drop", "L #6 burst"),
+            (7.0, "drop", "L #7 burst"),
+            (8.0, "burst", "bad->good"),
+            (40.0, "drop", "L #40 loss"),
+            (41.0, "corrupt", "L"),
+        ]
+        ev += [(50.0, "kill", "process"), (55.0, "restart", "process")]
+        for t, kind, detail in sorted(ev):
+            src = "f1" if kind in ("kill", "restart") else "L"
+            w.write(
+                "/faults/events",
+                t,
+                {"t": t, "kind": kind, "src": src, "dst": "f1", "detail": detail},
+            )
+    return path
+
+
+def test_fault_windows_one_colour_and_one_legend_entry_per_kind(tmp_path):
+    res = review.review([str(_faulty_run(tmp_path / "f.mcap"))], str(tmp_path / "figs"))
+    r = res.runs[0]
+    kinds = sorted((k, a, b) for a, b, k in r.faults)
+    assert kinds == [("burst", 5.0, 8.0), ("kill", 50.0, 55.0), ("partition", 20.0, 30.0)]
+    assert (
+        sorted(c for _, c in r.drops) == ["burst", "burst", "corrupt", "loss"] + ["partition"] * 10
+    )
+    fig = review.plot_offsets(res.runs) if r.followers else review.plot_error(res.runs)
+    fig = review.plot_error(res.runs)
+    ax = fig.axes[0]
+    spans = {}
+    for p in ax.patches:
+        name = p.get_label().lstrip("_")
+        spans.setdefault(name, set()).add(matplotlib.colors.to_hex(p.get_facecolor()))
+    assert {k: len(v) for k, v in spans.items() if k in review.FAULT_NAMES.values()} == {
+        "partition": 1,
+        "burst loss (bad state)": 1,
+        "process killed": 1,
+    }
+    colours = [
+        next(iter(spans[n])) for n in ("partition", "burst loss (bad state)", "process killed")
+    ]
+    assert len(set(colours)) == 3
+    legend = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert len(legend) == len(set(legend))
+    # not one line per dropped message: a per-second histogram strip below e(F)
+    strip = fig.axes[1]
+    heights = sorted(p.get_height() for p in strip.patches if p.get_height() > 0)
+    assert sum(heights) == 14 and max(heights) == 1
+    # and a rug on the other time axes, one tick per message
+    fig = review.plot_modes(res.runs)
+    rug = [ln for ln in fig.axes[0].get_lines() if ln.get_marker() == "|"]
+    assert sum(len(ln.get_xdata()) for ln in rug) == 14
+
+
+def test_labels_say_what_differs_between_runs_of_one_scenario():
+    base = {"name": "tri", "seed": 1, "faults": {"links": [], "partitions": [], "processes": []}}
+    loss = {**base, "faults": {"links": [{"links": ["*"], "loss": 0.2}]}}
+    lat = {**base, "faults": {"links": [{"links": ["*"], "latency": 0.3}]}}
+    kill = {
+        **base,
+        "faults": {"processes": [{"robot": "f1", "kind": "kill", "at": 60.0, "until": 70.0}]},
+    }
+    seed = {**base, "seed": 2}
+    assert review.difference_labels([base, loss, lat, kill]) == [
+        "no faults",
+        "loss 0.2",
+        "latency 0.3 s",
+        "kill f1@60-70",
+    ]
+    assert review.difference_labels([base, seed]) == ["seed 1", "seed 2"]
+    assert review.difference_labels([base, base]) == ["", ""]
+
+
+def test_paper_figure_references_follow_the_scenario():
+    def run(desc):
+        return type("R", (), {"scenario": {"description": desc}})()
+
+    left = [run("Paper Fig. 9 left: line formation narrows")]
+    assert review.paper_figure(left, "paths") == " (cf. paper Fig. 9 left)"
+    assert review.paper_figure(left, "modes") == " (cf. paper Fig. 10 upper)"
+    assert review.paper_figure(left, "offsets") == ""
+    tri = [run("Paper Sec. 4 / Table 1: leader and two followers (Fig. 8)")]
+    assert review.paper_figure(tri, "paths") == " (cf. paper Fig. 8)"
+    assert review.paper_figure(tri, "offsets") == " (cf. paper Figs 4-5)"
+    assert review.paper_figure([run("A wedge of 9")], "paths") == ""
+
+
+def test_passage_window_zooms_where_a_path_passes_between_two_obstacles():
+    boxes = [(95.0, 1.25, 105.0, 8.0), (95.0, -12.0, 105.0, -2.25), (39.4, -5.5, 45.4, 0.5)]
+    xs = [float(x) for x in range(0, 150)]
+    through = [(xs, [0.0] * len(xs)), (xs, [-1.0] * len(xs))]
+    win = review.passage_window(boxes, through)
+    assert win is not None
+    x0, y0, x1, y1 = win
+    assert x0 < 95.0 and x1 > 105.0 and y0 <= -2.25 and y1 >= 1.25 and y1 - y0 < 8.0
+    assert review.passage_window(boxes, [(xs, [20.0] * len(xs))]) is None
+
+
+def _text_outside(fig) -> list[str]:
+    """What is drawn (axes with their tick labels and titles, annotations, legends, the
+    title) beyond the figure's edges."""
+    renderer = fig.canvas.get_renderer()
+    fig.draw(renderer)
+    box = fig.bbox
+
+    def out(bb) -> bool:
+        return bb.x0 < box.x0 - 1 or bb.x1 > box.x1 + 1 or bb.y0 < box.y0 - 1 or bb.y1 > box.y1 + 1
+
+    bad = []
+    for ax in fig.axes:
+        if not ax.get_visible():
+            continue
+        if out(ax.get_tightbbox(renderer)):
+            bad.append(f"axes {ax.get_title() or ax.get_ylabel()}")
+        bad += [t.get_text() for t in ax.texts if out(t.get_window_extent(renderer))]
+    bad += [
+        f"legend {i}" for i, lg in enumerate(fig.legends) if out(lg.get_window_extent(renderer))
+    ]
+    if fig._suptitle is not None and out(fig._suptitle.get_window_extent(renderer)):
+        bad.append("suptitle")
+    return bad
+
+
+def test_no_text_is_clipped_at_the_figure_edge(runs, tmp_path):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    res = review.review([r.path for r in runs], str(tmp_path), labels=["k const", "k var"])
+    for name, plot in review.PLOTTERS.items():
+        for rs in (res.runs[:1], res.runs):
+            fig = plot(rs)
+            FigureCanvasAgg(fig)
+            assert _text_outside(fig) == [], name
+
+
+# ---------------------------------------------------------------------------------------------
+# The animation
+
+
+def test_animation_gif_has_a_frame_per_step_and_a_still(tmp_path):
+    from formation import animate
+
+    res = review.review([str(_killed_run(tmp_path / "k.mcap"))], str(tmp_path), figures=False)
+    r = res.runs[0]
+    times = animate.frame_times(r, speed=20.0, fps=5)
+    assert times[0] == 0.0 and times[-1] == pytest.approx(100.0) and len(times) == 26
+    out = animate.animate(r, str(tmp_path), speed=20.0, fps=5, dpi=40)
+    gif = tmp_path / "animation.gif"
+    assert str(gif) in out and gif.read_bytes()[:6] in (b"GIF89a", b"GIF87a")
+    assert animate.frames_of(str(gif)) == len(times)
+    png = animate.still(r, 65.0, str(tmp_path / "still.png"), dpi=40)
+    assert Path(png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_animation_frame_shows_time_error_modes_and_the_dead_robot(tmp_path):
+    from formation import animate
+
+    res = review.review([str(_killed_run(tmp_path / "k.mcap"))], str(tmp_path), figures=False)
+    scene = animate._Scene(res.runs[0], dpi=40)
+    scene.draw(65.0)
+    assert "t    =   65.0 s" in scene.clock.get_text() and "e(F)" in scene.clock.get_text()
+    assert "f1: DEAD" in scene.modes.get_text() and "f2: SDR" in scene.modes.get_text()
+    assert scene.names["f1"].get_text() == "f1 (dead)"
+    assert len(scene.bodies) == 3 and set(scene.links) == {"f1", "f2"}
+    scene.draw(80.0)
+    assert scene.names["f1"].get_text() == "f1" and "f1: SDR" in scene.modes.get_text()
+
+
+def test_cli_animate_writes_the_gif_and_stills(run_dir, capsys):
+    rc = review.main([str(run_dir), "--animate", "--speed", "40", "--still", "30", "--no-figures"])
+    assert rc == 0
+    out = capsys.readouterr().out
+    figs = run_dir / "figures"
+    assert sorted(p.name for p in figs.iterdir()) == ["animation-t30.png", "animation.gif"]
+    assert f"animation {figs / 'animation.gif'}" in out
