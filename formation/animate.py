@@ -26,7 +26,7 @@ log = logging.getLogger(__name__)
 
 TRAIL = 20.0  # [s] simulated time of trail behind each robot
 FPS = 10  # frames per second of video
-MIN_BODY = 1 / 70  # a body is drawn at least this fraction of the view's width long
+MIN_BODY = 1 / 45  # a body is drawn at least this fraction of the view's width long
 DEFAULT_RADIUS = 0.3  # [m] a robot's footprint radius when the recorded scenario has none
 
 
@@ -128,7 +128,16 @@ class _Scene:
             for rid in self.track.ids
         }
         self.names = {
-            rid: ax.text(0, 0, rid, fontsize=8, ha="left", va="bottom", color="black")
+            rid: ax.text(
+                0,
+                0,
+                rid,
+                fontsize=8,
+                ha="left",
+                va="bottom",
+                color="black",
+                bbox={"boxstyle": "round,pad=0.1", "fc": "white", "ec": "none", "alpha": 0.7},
+            )
             for rid in self.track.ids
         }
         ax.set_aspect("equal", adjustable="box")
@@ -147,17 +156,21 @@ class _Scene:
             family="monospace",
             bbox=box,
         )
-        self.modes = ax.text(
-            0.99,
-            0.99,
-            "",
-            transform=ax.transAxes,
-            ha="right",
-            va="top",
-            fontsize=9,
-            family="monospace",
-            bbox=box,
-        )
+        self.mode_rows = {  # every follower's mode, one line each, in its mode's colour
+            fid: ax.text(
+                0.99,
+                0.985 - 0.05 * i,
+                "",
+                transform=ax.transAxes,
+                ha="right",
+                va="top",
+                fontsize=8,
+                family="monospace",
+                color="white",
+                bbox={"boxstyle": "round,pad=0.2", "fc": "#999999", "ec": "none"},
+            )
+            for i, fid in enumerate(r.summary.followers)
+        }
         ax.set_title(r.label, fontsize=10)
 
     def draw(self, t: float) -> None:
@@ -201,15 +214,15 @@ class _Scene:
         self.clock.set_text(
             f"t    = {tr.times[k]:6.1f} s\ne(F) = {'-' if e is None else f'{e:6.2f}'} m"
         )
-        rows = []
-        for fid in self.r.summary.followers:
-            rows.append(f"{fid}: {_mode_at(self.r, fid, tr.times[k]):<6s}")
-        self.modes.set_text("\n".join(rows))
-        # the mode box takes the colour of the first follower's mode, others stay readable
-        first = self.r.summary.followers[0] if self.r.summary.followers else None
-        if first is not None:
-            m = _mode_at(self.r, first, tr.times[k])
-            self.modes.get_bbox_patch().set_edgecolor(MODE_COLORS.get(m, "#999999"))
+        for fid, row in self.mode_rows.items():
+            mode = _mode_at(self.r, fid, tr.times[k])
+            row.set_text(f"{fid}: {mode:<6s}")
+            row.get_bbox_patch().set_facecolor(MODE_COLORS.get(mode, "#999999"))
+
+    @property
+    def modes_text(self) -> str:
+        """The mode box's lines, joined (what a viewer reads)."""
+        return "\n".join(t.get_text() for t in self.mode_rows.values())
 
 
 def frame_times(r: RunData, speed: float, fps: int = FPS) -> list[float]:

@@ -895,8 +895,14 @@ def _draw_paths(ax, r: RunData, snapshots: int, window=None, times_labels: bool 
         ring = [rid for rid in ids if rid in rb]
         if len(ring) < 2:
             continue
-        xs = [rb[rid]["x"] for rid in ring] + [rb[ring[0]]["x"]]
-        ys = [rb[rid]["y"] for rid in ring] + [rb[ring[0]]["y"]]
+        if len(ring) <= 3:  # a triangle, closed (the paper's Fig. 8)
+            ring = [*ring, ring[0]]
+        else:  # a larger shape: its robots from left to right by desired offset, open
+            spec = metrics.spec_at(r.spec, times[k])
+            slots = spec[2] if spec else {}
+            ring.sort(key=lambda rid: slots[rid].d_q if rid in slots else 0.0)
+        xs = [rb[rid]["x"] for rid in ring]
+        ys = [rb[rid]["y"] for rid in ring]
         ax.plot(
             xs,
             ys,
@@ -907,7 +913,12 @@ def _draw_paths(ax, r: RunData, snapshots: int, window=None, times_labels: bool 
             alpha=0.8,
             label="formation snapshots" if first else "_snapshot",
         )
-        if times_labels:
+        near_edge = window is not None and not (
+            window[0] + 0.03 * (window[2] - window[0])
+            <= xs[0]
+            <= window[2] - 0.03 * (window[2] - window[0])
+        )
+        if times_labels and not near_edge:
             top = max(range(len(ring)), key=lambda i: ys[i])
             ax.annotate(
                 f"{times[k]:.0f} s",
@@ -967,7 +978,10 @@ def plot_paths(runs: Sequence[RunData], snapshots: int = 8):
             for i in ids
         ]
         boxes = obstacle_boxes(r.obstacles)
-        windows.append((_bounds(xy, boxes), passage_window(boxes, xy)))
+        win = passage_window(boxes, xy)
+        if win is not None:  # widen to where the desired shape changes near the passage
+            win = _with_changes(win, r, times, msgs, xy)
+        windows.append((_bounds(xy, boxes), win))
     zoom = any(w[1] is not None for w in windows)
     aspect = max(
         ((b[3] - b[1]) / max(b[2] - b[0], 1e-9) for b, _ in windows if b is not None), default=1.0
@@ -1014,7 +1028,8 @@ def plot_paths(runs: Sequence[RunData], snapshots: int = 8):
             zx.set_xlim(win[0], win[2])
             zx.set_ylim(win[1], win[3])
             zx.set_title(
-                f"zoom on the passage (x {win[0]:.0f}-{win[2]:.0f} m), y stretched",
+                f"zoom on the passage (x {win[0]:.0f}-{win[2]:.0f} m)"
+                + _stretch_text(win, width - 1.2, row_h[1] - 0.9),
                 fontsize=9,
                 loc="left",
             )
@@ -1040,6 +1055,25 @@ def plot_paths(runs: Sequence[RunData], snapshots: int = 8):
         fontsize=11,
     )
     return fig
+
+
+def _with_changes(win, r: RunData, times, msgs, xy, reach: float = 40.0):
+    """``win`` widened along x to the leader's positions at the desired shape's changes
+    within ``reach`` [m] of it (where a formation narrows for the passage), refitted in y."""
+    leader = r.summary.leader
+    x0, _, x1, _ = win
+    for t, _, _ in r.spec[1:]:
+        p = _pose_at(times, msgs, t, str(leader))
+        if p is not None and x0 - reach <= p[0] <= x1 + reach:
+            x0, x1 = min(x0, p[0] - 5.0), max(x1, p[0] + 5.0)
+    ys = [y for xs, yy in xy for x, y in zip(xs, yy, strict=True) if x0 <= x <= x1]
+    return x0, min([win[1], *ys]) - 0.5, x1, max([win[3], *ys]) + 0.5
+
+
+def _stretch_text(win, w_in: float, h_in: float) -> str:
+    """``", y stretched ×k"`` for a panel of ``w_in`` x ``h_in`` inches showing ``win``."""
+    k = (h_in / max(win[3] - win[1], 1e-9)) / (w_in / max(win[2] - win[0], 1e-9))
+    return f", y stretched ×{k:.1f}" if k > 1.2 else ""
 
 
 def _pose_at(times: list[float], msgs: list[Any], t: float, rid: str):

@@ -635,11 +635,11 @@ def test_animation_frame_shows_time_error_modes_and_the_dead_robot(tmp_path):
     scene = animate._Scene(res.runs[0], dpi=40)
     scene.draw(65.0)
     assert "t    =   65.0 s" in scene.clock.get_text() and "e(F)" in scene.clock.get_text()
-    assert "f1: DEAD" in scene.modes.get_text() and "f2: SDR" in scene.modes.get_text()
+    assert "f1: DEAD" in scene.modes_text and "f2: SDR" in scene.modes_text
     assert scene.names["f1"].get_text() == "f1 (dead)"
     assert len(scene.bodies) == 3 and set(scene.links) == {"f1", "f2"}
     scene.draw(80.0)
-    assert scene.names["f1"].get_text() == "f1" and "f1: SDR" in scene.modes.get_text()
+    assert scene.names["f1"].get_text() == "f1" and "f1: SDR" in scene.modes_text
 
 
 def test_cli_animate_writes_the_gif_and_stills(run_dir, capsys):
