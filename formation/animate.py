@@ -208,6 +208,7 @@ class _Scene:
             if rid in self.links:
                 if lead is not None:
                     self.links[rid].set_data([lead[0], p[0]], [lead[1], p[1]])
+                    self.links[rid].set_alpha(0.25 if rid in dead else 1.0)  # link broken
                 else:
                     self.links[rid].set_data([], [])
         e = _error_at(self.r, t)
@@ -218,6 +219,7 @@ class _Scene:
             mode = _mode_at(self.r, fid, tr.times[k])
             row.set_text(f"{fid}: {mode:<6s}")
             row.get_bbox_patch().set_facecolor(MODE_COLORS.get(mode, "#999999"))
+            row.set_color("black" if mode in ("WAIT", "FROZEN") else "white")
 
     @property
     def modes_text(self) -> str:

@@ -649,3 +649,69 @@ def test_cli_animate_writes_the_gif_and_stills(run_dir, capsys):
     figs = run_dir / "figures"
     assert sorted(p.name for p in figs.iterdir()) == ["animation-t30.png", "animation.gif"]
     assert f"animation {figs / 'animation.gif'}" in out
+
+
+# ---------------------------------------------------------------------------------------------
+# Through the real system: a run with a killed and a frozen robot, then `formation review`
+
+
+@pytest.mark.multiprocess
+@pytest.mark.slow
+def test_real_run_with_a_killed_and_a_frozen_robot(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    cli = [sys.executable, "-m", "formation.cli"]
+    run_dir = tmp_path / "run"
+    r = subprocess.run(
+        [
+            *cli,
+            "run",
+            "paper-triangle",
+            "--duration",
+            "100",
+            "--kill",
+            "f1@60-70",
+            "--freeze",
+            "f2@30-40",
+            "--out",
+            str(run_dir),
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=240,
+        stdin=subprocess.DEVNULL,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    summary = json.loads((run_dir / "summary.json").read_text())
+    modes = {f: [tuple(s) for s in segs] for f, segs in summary["modes"].items()}
+    assert (60.0, 70.0, "DEAD") in modes["f1"] and (30.0, 40.0, "FROZEN") in modes["f2"]
+    assert not [s for s in modes["f1"] if s[2] != "DEAD" and s[0] < 70.0 and s[1] > 60.0]
+    # the received counter of f1's two incarnations, from its raw statuses: the last status
+    # before the kill and the last one of the run
+    log = read_log(str(run_dir / "run.mcap"), exclude=("/wire/",))
+    f1 = sorted(log.channels["/agents/f1/status"], key=lambda tm: tm[0])
+    before = [m["received"] for t, m in f1 if t < 60.0][-1]
+    after = f1[-1][1]["received"]
+    assert 0 < after < before + after
+    others = sum(
+        sorted(log.channels[f"/agents/{rid}/status"], key=lambda tm: tm[0])[-1][1]["received"]
+        for rid in ("leader", "f2")
+    )
+    assert summary["messages"]["received"] == before + after + others
+    assert len(summary["incarnations"]["f1"]) == 2 and len(summary["incarnations"]["f2"]) == 1
+    r = subprocess.run(
+        [*cli, "review", str(run_dir)],
+        capture_output=True,
+        text=True,
+        timeout=240,
+        stdin=subprocess.DEVNULL,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "f2 frozen 30.0-40.0 s, f1 dead 60.0-70.0 s" in r.stdout
+    assert f"review: figures in {run_dir / 'figures'}" in r.stdout
+    assert sorted(p.name for p in (run_dir / "figures").iterdir()) == sorted(
+        f"{n}.png" for n in review.FIGURES
+    )
