@@ -104,8 +104,9 @@ class RunData:
     contacts: list[dict[str, Any]]
     obstacles: dict[str, Any] | None  # the last "obstacles" scene entity
     arena: dict[str, Any] | None
-    drops: list[tuple[float, str]] = field(default_factory=list)  # (t [s], cause) per message
+    drops: list[tuple[float, str, str]] = field(default_factory=list)  # (t [s], cause, to)
     scenario: dict[str, Any] = field(default_factory=dict)  # the recorded scenario TOML
+    bursts: dict[str, list[tuple[float, float]]] = field(default_factory=dict)  # per receiver
 
 
 @dataclass(slots=True)
@@ -197,6 +198,7 @@ def load_run(path: str, label: str | None = None, band: float | None = None) -> 
         arena=arena,
         drops=message_drops(rl),
         scenario=scenario,
+        bursts=_bursts_by_receiver(rl),
     )
 
 
@@ -272,12 +274,22 @@ def _cluster(times: list[float], gap: float = 1.5) -> list[tuple[float, float]]:
     return out
 
 
-def _burst_states(rl: RunLog) -> list[tuple[float, float]]:
-    """Time spans in which any link was in the bad state of its burst-loss chain, merged."""
+def _bursts_by_receiver(rl: RunLog) -> dict[str, list[tuple[float, float]]]:
+    dsts = {
+        str(m.get("dst"))
+        for _, m in rl.channels.get(metrics.FAULTS, ())
+        if m.get("kind") == "burst"
+    }
+    return {d: _burst_states(rl, d) for d in sorted(dsts)}
+
+
+def _burst_states(rl: RunLog, dst: str | None = None) -> list[tuple[float, float]]:
+    """Time spans in which any link (to ``dst`` only, if given) was in the bad state of its
+    burst-loss chain, merged."""
     bad: dict[tuple[str, str], float] = {}
     spans: list[tuple[float, float]] = []
     for t, m in zip(*rl.series(metrics.FAULTS), strict=True):
-        if m.get("kind") != "burst":
+        if m.get("kind") != "burst" or dst is not None and str(m.get("dst")) != dst:
             continue
         link = (str(m.get("src")), str(m.get("dst")))
         if m.get("detail") == "good->bad":
@@ -295,17 +307,17 @@ def _burst_states(rl: RunLog) -> list[tuple[float, float]]:
     return merged
 
 
-def message_drops(rl: RunLog) -> list[tuple[float, str]]:
-    """Every message the fault layer dropped or corrupted: (t [s] sent, cause), the cause
-    ``loss``, ``burst``, ``partition`` or ``corrupt`` (protocol.faults' events)."""
-    out: list[tuple[float, str]] = []
+def message_drops(rl: RunLog) -> list[tuple[float, str, str]]:
+    """Every message the fault layer dropped or corrupted: (t [s] sent, cause, receiver), the
+    cause ``loss``, ``burst``, ``partition`` or ``corrupt`` (protocol.faults' events)."""
+    out: list[tuple[float, str, str]] = []
     for t, m in zip(*rl.series(metrics.FAULTS), strict=True):
-        kind = m.get("kind")
+        kind, dst = m.get("kind"), str(m.get("dst", ""))
         if kind == "partition" or kind == "corrupt":
-            out.append((t, str(kind)))
+            out.append((t, str(kind), dst))
         elif kind == "drop":
             detail = str(m.get("detail", ""))
-            out.append((t, "burst" if detail.endswith("burst") else "loss"))
+            out.append((t, "burst" if detail.endswith("burst") else "loss", dst))
     return out
 
 
@@ -461,10 +473,10 @@ def _all_followers(runs: Sequence[RunData]) -> list[str]:
     return ids
 
 
-def _mark_events(ax, runs: Sequence[RunData], rug: bool = True) -> None:
+def _mark_events(ax, runs: Sequence[RunData], rug: bool = True, to: str | None = None) -> None:
     """On a time axis: fault windows shaded (one colour per kind, one legend entry per kind),
     ticks missing from the log hatched, collisions as vertical lines, and a rug of the
-    messages dropped along the bottom edge."""
+    messages dropped (those to robot ``to`` only, if given) along the bottom edge."""
     from matplotlib.transforms import blended_transform_factory
 
     seen: set[str] = set()
@@ -486,11 +498,15 @@ def _mark_events(ax, runs: Sequence[RunData], rug: bool = True) -> None:
                 hatch="//",
                 label=once("not recorded"),
             )
-        for t0, t1, kind in r.faults:
+        windows = r.faults
+        if to is not None:  # a follower's panel: the bad states of the links to it
+            windows = [w for w in windows if w[2] != "burst"]
+            windows += [(a, b, "burst") for a, b in r.bursts.get(to, ())]
+        for t0, t1, kind in windows:
             color = FAULT_COLORS.get(kind, OTHER_FAULT_COLOR)
             lab = once(FAULT_NAMES.get(kind, f"fault: {kind}"))
             if t1 is not None and t1 > t0:
-                alpha = 0.12 if kind == "burst" else 0.18
+                alpha = 0.25 if kind == "burst" else 0.18
                 ax.axvspan(t0, t1, color=color, alpha=alpha, lw=0, label=lab)
             else:
                 ax.axvline(t0, color=color, lw=1.0, ls="--", alpha=0.8, label=lab)
@@ -501,7 +517,7 @@ def _mark_events(ax, runs: Sequence[RunData], rug: bool = True) -> None:
         return
     trans = blended_transform_factory(ax.transData, ax.transAxes)
     for cause in DROP_COLORS:
-        ts = [t for r in runs for t, c in r.drops if c == cause]
+        ts = [t for r in runs for t, c, d in r.drops if c == cause and to in (None, d)]
         if ts:
             ax.plot(
                 ts,
@@ -591,7 +607,7 @@ def _per_follower(runs: Sequence[RunData], what: str):
                     alpha=0.8,
                     label="_desired",
                 )
-        _mark_events(ax, runs)
+        _mark_events(ax, runs, to=fid)  # the rug: messages dropped on their way to fid
         ax.set_ylabel(f"${sym}_{{{i + 1}}}$ [m]")
         ax.set_title(f"follower {fid}", fontsize=9, loc="left")
         ax.grid(True, alpha=0.3)
@@ -655,9 +671,9 @@ def plot_error(runs: Sequence[RunData]):
         edges = np.arange(0.0, math.floor(t_hi) + 2.0, 1.0)
         if len(runs) == 1:
             r = runs[0]
-            causes = [c for c in DROP_COLORS if any(cc == c for _, cc in r.drops)]
+            causes = [c for c in DROP_COLORS if any(cc == c for _, cc, _ in r.drops)]
             sx.hist(
-                [[t for t, cc in r.drops if cc == c] for c in causes],
+                [[t for t, cc, _ in r.drops if cc == c] for c in causes],
                 bins=edges,
                 stacked=True,
                 color=[DROP_COLORS[c] for c in causes],
@@ -666,7 +682,7 @@ def plot_error(runs: Sequence[RunData]):
         else:
             for j, r in enumerate(runs):
                 if r.drops:
-                    counts, _ = np.histogram([t for t, _ in r.drops], bins=edges)
+                    counts, _ = np.histogram([t for t, _, _ in r.drops], bins=edges)
                     sx.stairs(counts, edges, color=colors[j], lw=1.2, label="_")
         sx.set_ylabel("dropped\n[1/s]", fontsize=8)
         sx.grid(True, alpha=0.3)

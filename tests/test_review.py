@@ -470,9 +470,11 @@ def _faulty_run(path: Path) -> Path:
     with LogWriter(str(path), {"scenario": "faulty", "scenario_toml": toml}) as w:
         for k in range(61):
             t = float(k)
-            robots = {r: {"x": t, "y": y, "yaw": 0.0} for r, y in (("L", 0.0), ("f1", -2.0))}
+            ys = (("L", 0.0), ("f1", -2.0), ("f2", 2.0))
+            robots = {r: {"x": t, "y": y, "yaw": 0.0} for r, y in ys}
             w.write("/world/poses", t, {"t": t, "robots": robots})
-            w.write("/agents/f1/status", t, {"t": t, "mode": "SDR", "received": k})
+            for f in ("f1", "f2"):
+                w.write(f"/agents/{f}/status", t, {"t": t, "mode": "SDR", "received": k})
         ev = [(20.0 + i, "partition", "L #x") for i in range(10)]
         ev += [
             (5.0, "burst", "good->bad"),
@@ -483,12 +485,15 @@ def _faulty_run(path: Path) -> Path:
             (41.0, "corrupt", "L"),
         ]
         ev += [(50.0, "kill", "process"), (55.0, "restart", "process")]
-        for t, kind, detail in sorted(ev):
+        ev = [(t, k, d, "f1") for t, k, d in ev]
+        ev += [(10.0, "burst", "good->bad", "f2"), (11.0, "drop", "L #11 burst", "f2")]
+        ev += [(12.0, "burst", "bad->good", "f2"), (45.0, "drop", "L #45 loss", "f2")]
+        for t, kind, detail, dst in sorted(ev):
             src = "f1" if kind in ("kill", "restart") else "L"
             w.write(
                 "/faults/events",
                 t,
-                {"t": t, "kind": kind, "src": src, "dst": "f1", "detail": detail},
+                {"t": t, "kind": kind, "src": src, "dst": dst, "detail": detail},
             )
     return path
 
@@ -497,11 +502,14 @@ def test_fault_windows_one_colour_and_one_legend_entry_per_kind(tmp_path):
     res = review.review([str(_faulty_run(tmp_path / "f.mcap"))], str(tmp_path / "figs"))
     r = res.runs[0]
     kinds = sorted((k, a, b) for a, b, k in r.faults)
-    assert kinds == [("burst", 5.0, 8.0), ("kill", 50.0, 55.0), ("partition", 20.0, 30.0)]
-    assert (
-        sorted(c for _, c in r.drops) == ["burst", "burst", "corrupt", "loss"] + ["partition"] * 10
-    )
-    fig = review.plot_offsets(res.runs) if r.followers else review.plot_error(res.runs)
+    assert kinds == [
+        ("burst", 5.0, 8.0),
+        ("burst", 10.0, 12.0),
+        ("kill", 50.0, 55.0),
+        ("partition", 20.0, 30.0),
+    ]
+    causes = sorted(c for _, c, _ in r.drops)
+    assert causes == ["burst"] * 3 + ["corrupt"] + ["loss"] * 2 + ["partition"] * 10
     fig = review.plot_error(res.runs)
     ax = fig.axes[0]
     spans = {}
@@ -522,11 +530,22 @@ def test_fault_windows_one_colour_and_one_legend_entry_per_kind(tmp_path):
     # not one line per dropped message: a per-second histogram strip below e(F)
     strip = fig.axes[1]
     heights = sorted(p.get_height() for p in strip.patches if p.get_height() > 0)
-    assert sum(heights) == 14 and max(heights) == 1
+    assert sum(heights) == 16 and max(heights) == 1
     # and a rug on the other time axes, one tick per message
     fig = review.plot_modes(res.runs)
     rug = [ln for ln in fig.axes[0].get_lines() if ln.get_marker() == "|"]
-    assert sum(len(ln.get_xdata()) for ln in rug) == 14
+    assert sum(len(ln.get_xdata()) for ln in rug) == 16
+    # a follower's panel: the drops and burst states of the links to it only
+    fig = review.plot_offsets(res.runs)
+    for ax, fid, n, burst in (
+        (fig.axes[0], "f1", 14, (5.0, 8.0)),
+        (fig.axes[1], "f2", 2, (10.0, 12.0)),
+    ):
+        assert ax.get_title(loc="left") == f"follower {fid}"
+        rug = [ln for ln in ax.get_lines() if ln.get_marker() == "|"]
+        assert sum(len(ln.get_xdata()) for ln in rug) == n
+        spans = [p for p in ax.patches if p.get_label().lstrip("_") == "burst loss (bad state)"]
+        assert [(p.get_x(), p.get_x() + p.get_width()) for p in spans] == [burst]
 
 
 def test_labels_say_what_differs_between_runs_of_one_scenario():
