@@ -719,7 +719,7 @@ def plot_modes(runs: Sequence[RunData]):
             ax.plot([h], [y], marker="v", color="black", ms=6, ls="none", label="_handover")
     if len(runs) == 1:
         others = [w for w in runs[0].faults if w[2] not in ("kill", "freeze")]
-        _mark_events(ax, [dataclass_replace_faults(runs[0], others)])  # outages are bars here
+        _mark_events(ax, [_with_faults(runs[0], others)])  # outages are bars here
     else:  # each run's faults over its own rows only
         seen_kinds: set[str] = set()
         y = 0
@@ -775,7 +775,7 @@ def _mark_rows(ax, r: RunData, y0: float, y1: float, seen: set[str]) -> None:
         ax.vlines(float(c["t"]), y0, y1, color=COLLISION_COLOR, lw=0.8, ls=":", label=label)
 
 
-def dataclass_replace_faults(r: RunData, faults: list[tuple[float, float | None, str]]):
+def _with_faults(r: RunData, faults: list[tuple[float, float | None, str]]):
     """A shallow copy of ``r`` with other fault windows (for drawing only)."""
     import copy
 
@@ -1138,7 +1138,7 @@ def review(
         _unique_labels(runs)
     written: dict[str, str] = {}
     if figures:
-        os.makedirs(out_dir, exist_ok=True)
+        check_out_dir(out_dir)  # the inputs are good: now the folder may be made
         for name, plot in PLOTTERS.items():
             fig = plot(runs)
             out = os.path.join(out_dir, f"{name}.{fmt}")
@@ -1158,10 +1158,18 @@ def default_out(paths: Sequence[str]) -> str:
     return os.path.join(folder, "figures" if len(paths) == 1 else "figures-overlay")
 
 
-def check_out_dir(out: str) -> None:
-    """Refuse an output that is a file, or a folder that cannot be made or written."""
+def check_out_dir(out: str, create: bool = True) -> None:
+    """Refuse an output that is a file, or a folder that cannot be made or written; make it
+    when ``create`` (else only check what can be checked without touching the disk)."""
     if os.path.exists(out) and not os.path.isdir(out):
         raise ReviewError(f"--out: {out} is a file, not a folder")
+    if not create:
+        up = os.path.abspath(out)
+        while not os.path.exists(up):
+            up = os.path.dirname(up)
+        if not os.path.isdir(up):
+            raise ReviewError(f"--out: cannot make folder {out}: {up} is a file")
+        return
     try:
         os.makedirs(out, exist_ok=True)
     except OSError as e:
@@ -1277,7 +1285,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.label is not None and len(args.label) != len(args.runs):
             raise ReviewError(f"--label: {len(args.label)} labels for {len(args.runs)} runs")
         out = args.out if args.out is not None else default_out(args.runs)
-        check_out_dir(out)
+        check_out_dir(out, create=False)  # made once the runs are read
         result = review(
             args.runs,
             out,
@@ -1292,6 +1300,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             from formation import animate
 
             run = result.runs[0]
+            check_out_dir(out)
             for t in args.still or ():
                 movies.append(animate.still(run, t, os.path.join(out, f"animation-t{t:g}.png")))
             if args.animate:

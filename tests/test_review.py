@@ -734,3 +734,13 @@ def test_real_run_with_a_killed_and_a_frozen_robot(tmp_path):
     assert sorted(p.name for p in (run_dir / "figures").iterdir()) == sorted(
         f"{n}.png" for n in review.FIGURES
     )
+
+
+def test_an_mcap_without_messages_is_refused_and_nothing_is_made(tmp_path, capsys):
+    from world.mcaplog import MCAP_MAGIC
+
+    bare = tmp_path / "run.mcap"
+    bare.write_bytes(MCAP_MAGIC)
+    assert review.main([str(tmp_path)]) == 2
+    assert "no messages" in _one_line_error(capsys)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.mcap"]
