@@ -542,15 +542,25 @@ def _fig_legend(fig, axes, extra: Sequence[Any] = (), ncols: int = 4, skip=None)
         for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
             if not lab.startswith("_") and not (skip and skip(lab)):
                 handles.setdefault(lab, h)
-    if handles:
-        fig.legend(
+    if not handles:
+        return
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    if not hasattr(fig.canvas, "get_renderer"):
+        FigureCanvasAgg(fig)
+    renderer = fig.canvas.get_renderer()
+    for n in range(min(ncols, len(handles)), 0, -1):  # as many columns as fit the width
+        lg = fig.legend(
             list(handles.values()),
             list(handles),
             loc="outside lower center",
             fontsize=8,
-            ncols=min(ncols, len(handles)),
+            ncols=n,
             frameon=False,
         )
+        if n == 1 or lg.get_window_extent(renderer).width <= 0.98 * fig.bbox.width:
+            return
+        lg.remove()
 
 
 def _desired_steps(r: RunData, fid: str, key: str) -> tuple[list[float], list[float]]:
@@ -948,6 +958,21 @@ def _draw_paths(ax, r: RunData, snapshots: int, window=None, times_labels: bool 
                 bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.75},
             )
         first = False
+    for kind, marker in (("DEAD", "X"), ("FROZEN", "P")):  # where each outage happened
+        at = [_pose_at(times, msgs, a, rid) for rid, a, _, m in r.summary.outages if m == kind]
+        at = [q for q in at if q is not None]
+        if at:
+            what = "killed" if kind == "DEAD" else "frozen"
+            ax.plot(
+                [q[0] for q in at],
+                [q[1] for q in at],
+                marker,
+                color=MODE_COLORS[kind],
+                mec="white",
+                ms=10,
+                ls="none",
+                label=f"process {what} (outage)",
+            )
     if _draw_obstacles(ax, r.obstacles, r.arena):
         ax.plot([], [], "s", color="#9e9e9e", label="obstacles")
     cx, cy = [], []

@@ -621,8 +621,12 @@ def test_no_text_is_clipped_at_the_figure_edge(runs, tmp_path):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     res = review.review([r.path for r in runs], str(tmp_path), labels=["k const", "k var"])
+    more = [
+        review.review([str(make(tmp_path / f"{i}.mcap"))], str(tmp_path / f"f{i}")).runs
+        for i, make in enumerate((_killed_run, _faulty_run))
+    ]
     for name, plot in review.PLOTTERS.items():
-        for rs in (res.runs[:1], res.runs):
+        for rs in (res.runs[:1], res.runs, *more):
             fig = plot(rs)
             FigureCanvasAgg(fig)
             assert _text_outside(fig) == [], name
@@ -744,3 +748,10 @@ def test_an_mcap_without_messages_is_refused_and_nothing_is_made(tmp_path, capsy
     assert review.main([str(tmp_path)]) == 2
     assert "no messages" in _one_line_error(capsys)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run.mcap"]
+
+
+def test_paths_mark_where_a_robot_was_killed(tmp_path):
+    res = review.review([str(_killed_run(tmp_path / "k.mcap"))], str(tmp_path / "figs"))
+    ax = review.plot_paths(res.runs).axes[0]
+    (mark,) = [ln for ln in ax.get_lines() if ln.get_label() == "process killed (outage)"]
+    assert (list(mark.get_xdata()), list(mark.get_ydata())) == ([60.0], [-2.0])  # f1 at 60 s
