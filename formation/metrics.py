@@ -31,7 +31,6 @@ FOLLOWER_MODES = ("OTR", "SDR")
 # Process faults of /faults/events (world.server): the event that starts an outage, the one
 # that ends it, and the mode a robot is shown in meanwhile.
 OUTAGE_EVENTS = {"kill": ("restart", "DEAD"), "freeze": ("resume", "FROZEN")}
-OUTAGE_MODES = ("DEAD", "FROZEN")
 
 Segment = tuple[float, float, str]  # (t_start [s], t_end [s], mode)
 
@@ -315,7 +314,7 @@ def mode_segments(
     """Consecutive runs of one mode in a robot's statuses: (t_start, t_end, mode).
 
     A mode lasts until the next status of another mode; a process outage of ``robot`` (see
-    :func:`outages`, the default) cuts it and is a segment of its own ("DEAD" or "FROZEN"),
+    :func:`outages_of`, the default) cuts it and is a segment of its own ("DEAD" or "FROZEN"),
     so a killed robot is never shown in the mode it had before it died.
     """
     times, modes = log.series(f"{STATUS_PREFIX}{robot}{STATUS_SUFFIX}", "mode")
