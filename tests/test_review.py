@@ -755,3 +755,16 @@ def test_paths_mark_where_a_robot_was_killed(tmp_path):
     ax = review.plot_paths(res.runs).axes[0]
     (mark,) = [ln for ln in ax.get_lines() if ln.get_label() == "process killed (outage)"]
     assert (list(mark.get_xdata()), list(mark.get_ydata())) == ([60.0], [-2.0])  # f1 at 60 s
+
+
+def test_animation_mp4_where_ffmpeg_exists(tmp_path):
+    from matplotlib.animation import writers
+
+    from formation import animate
+
+    if not writers.is_available("ffmpeg"):
+        pytest.skip("no ffmpeg on this machine: GIF only")
+    res = review.review([str(_killed_run(tmp_path / "k.mcap"))], str(tmp_path), figures=False)
+    out = animate.animate(res.runs[0], str(tmp_path), speed=50.0, fps=5, dpi=40)
+    mp4 = tmp_path / "animation.mp4"
+    assert str(mp4) in out and mp4.read_bytes()[4:8] == b"ftyp"
