@@ -1,10 +1,17 @@
-"""Review: every figure written from a run, a truncated run, two runs compared, the CLI."""
+"""Review: every figure written from a run, a truncated run, two runs compared, the CLI, its
+one-line refusals, outages and counters across restarts, labels from differences, fault
+spans per kind, drops as a rug, legends and text inside the figure, and the animation."""
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
+import matplotlib
+import numpy as np
 import pytest
+
+matplotlib.use("Agg")  # no display; review builds Figure objects (no pyplot state to close)
 
 from formation import metrics, review
 from tests.test_mcaplog import HANDOVER, SLOTS, Synthetic, write_synthetic_run
@@ -51,26 +58,29 @@ def test_offsets_and_spacings_have_measured_and_desired_lines(single, runs):
             measured = lines[f"${key}_{{{i + 1}}}$ ({fid})"]
             want = [fm for _, fm in read_log(syn.path).channels["/formation/error"]]
             assert list(measured.get_ydata()) == [m["followers"][fid][key] for m in want]
-            q = next(ln for name, ln in lines.items() if name.startswith("desired"))
+            q = lines["_desired"]
             value = SLOTS[fid][0 if key == "d" else 1]
             assert set(q.get_ydata()) == {value}
-            assert desired.split("_")[0] in q.get_label()
+            assert q.get_linestyle() == "--"
             assert ax.get_ylabel().endswith("[m]")
-            # faults shaded and collisions marked, with legend entries
-            legend = [t.get_text() for t in ax.get_legend().get_texts()]
-            assert "fault: partition" in legend and "collision" in legend
+        # faults shaded and collisions marked, each once in the figure's one legend
+        legend = [t.get_text() for t in fig.legends[0].get_texts()]
+        assert "partition" in legend and "collision" in legend
+        assert f"desired ${desired.replace('_', '_{')}}}$" in legend and "measured" in legend
+        assert len(legend) == len(set(legend))
         assert fig.axes[-1].get_xlabel() == "time t [s]"
         assert fig.get_suptitle()
 
 
 def test_error_figure_has_band_and_converge_mark(single, runs):
     fig = review.plot_error(single.runs)
-    (ax,) = fig.axes
+    ax = fig.axes[0]
     labels = _labels(fig)[0]
-    assert "fast: e(F)" in labels and "band $e_2$ = 0.5 m" in labels
-    e_line = next(ln for ln in ax.get_lines() if ln.get_label() == "fast: e(F)")
-    assert list(e_line.get_ydata()) == [e for _, e in runs[0].e_F]
     tc = single.summaries[0].time_to_converge
+    name = f"fast: e(F), converged {tc:.1f} s"
+    assert name in labels and "band $e_2$ = 0.5 m" in labels
+    e_line = next(ln for ln in ax.get_lines() if ln.get_label() == name)
+    assert list(e_line.get_ydata()) == [e for _, e in runs[0].e_F]
     assert any(list(ln.get_xdata()) == [tc, tc] for ln in ax.get_lines())
     assert ax.get_ylabel() == "formation error e(F) [m]"
 
@@ -84,7 +94,7 @@ def test_modes_figure_rows_and_handover(single):
     marks = [ln for ln in ax.get_lines() if ln.get_marker() == "v"]
     assert sorted(float(m.get_xdata()[0]) for m in marks) == sorted(HANDOVER.values())
     legend = [t.get_text() for t in fig.legends[0].get_texts()]
-    assert "OTR" in legend and "SDR" in legend
+    assert "OTR" in legend and "SDR" in legend and "first OTR→SDR" in legend
 
 
 def test_paths_figure_has_robots_snapshots_obstacles_collisions(single):
@@ -106,11 +116,13 @@ def test_two_runs_overlaid_and_labelled(runs, tmp_path):
     assert [s.label for s in res.summaries] == ["k const", "k var"]
     fig = review.plot_error(res.runs)
     labels = _labels(fig)[0]
-    assert "k const: e(F)" in labels and "k var: e(F)" in labels
+    assert any(x.startswith("k const: e(F)") for x in labels)
+    assert any(x.startswith("k var: e(F)") for x in labels)
     fig = review.plot_offsets(res.runs)
     labels = _labels(fig)[0]
     assert "k const: $d_{1}$ (f1)" in labels and "k var: $d_{1}$ (f1)" in labels
-    assert len(review.plot_paths(res.runs).axes) == 2
+    paths = [a for a in review.plot_paths(res.runs).axes if a.get_visible()]
+    assert len(paths) == 2
     assert [t.get_text() for t in review.plot_modes(res.runs).axes[0].get_yticklabels()] == [
         "k const: f1",
         "k const: f2",
@@ -162,7 +174,8 @@ def test_cli(runs, tmp_path, capsys):
     assert "final e(F) [m]" in text and "A" in text and "B" in text
     assert sorted(p.name for p in out.iterdir()) == sorted(f"{n}.png" for n in review.FIGURES)
     assert review.main([str(tmp_path / "missing.mcap")]) == 2
-    assert "no such file" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "no such file" in err and err.count("\n") == 1
     assert review.main([runs[0].path, "--label", "a", "--label", "b", "--out", str(out)]) == 2
 
 
@@ -212,11 +225,546 @@ def test_ticks_missing_from_the_log_are_hatched_and_counted(runs, tmp_path):
     s = res.summaries[0]
     assert s.ticks_missing == 99 and s.log_gaps == [pytest.approx((40.1, 49.9))]
     fig = review.plot_error(res.runs)
-    (ax,) = fig.axes
-    legend = [t.get_text() for t in ax.get_legend().get_texts()]
+    ax = fig.axes[0]
+    legend = [t.get_text() for t in fig.legends[0].get_texts()]
     assert "not recorded" in legend
     hatched = [p for p in ax.patches if p.get_hatch() == "//"]
     assert len(hatched) == 1
     box = hatched[0].get_bbox()  # in data x, axes y
     assert (box.x0, box.x1) == (pytest.approx(40.1), pytest.approx(49.9))
     assert "99 ticks (t=40.1-49.9 s)" in res.format_table()
+
+
+# ---------------------------------------------------------------------------------------------
+# The command: a run's folder, the default output next to the log, one-line refusals
+
+
+@pytest.fixture
+def run_dir(runs, tmp_path) -> Path:
+    """A run's folder as the launcher leaves it: run.mcap and summary.json."""
+    d = tmp_path / "run-1"
+    d.mkdir()
+    shutil.copy(runs[0].path, d / "run.mcap")
+    (d / "summary.json").write_text('{"label": "fast"}\n')
+    return d
+
+
+def _one_line_error(capsys) -> str:
+    err = capsys.readouterr().err
+    assert err.startswith("formation review: error: ") and err.count("\n") == 1, err
+    assert "Traceback" not in err
+    return err
+
+
+def test_cli_takes_a_run_folder_and_writes_next_to_its_log(run_dir, capsys):
+    assert review.main([str(run_dir)]) == 0
+    out = capsys.readouterr().out
+    figs = run_dir / "figures"
+    assert sorted(p.name for p in figs.iterdir()) == sorted(f"{n}.png" for n in review.FIGURES)
+    assert f"review: figures in {figs}" in out
+    # its MCAP file gives the same place
+    assert review.main([str(run_dir / "run.mcap"), "--format", "svg"]) == 0
+    assert (figs / "paths.svg").read_text()[:200].lstrip().startswith(("<?xml", "<svg"))
+
+
+def test_help_shows_the_default_output_folder(capsys):
+    with pytest.raises(SystemExit) as e:
+        review.main(["--help"])
+    assert e.value.code == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert "default: RUN/figures next to the first run's log" in text
+    assert "png,pdf,svg" in text and "examples:" in text
+
+
+@pytest.mark.parametrize(
+    "name, content, why",
+    [
+        ("some.toml", b'name = "x"\nduration = 10.0\n', "not an MCAP file"),
+        ("summary.json", b'{"label": "x"}\n', "not an MCAP file"),
+        ("empty.mcap", b"", "empty file"),
+        ("notes.txt", b"hello\n", "not an MCAP file"),
+        ("binary.mcap", bytes(range(256)), "not an MCAP file"),
+    ],
+)
+def test_a_file_that_is_not_mcap_is_refused_in_one_line(tmp_path, capsys, name, content, why):
+    bad = tmp_path / name
+    bad.write_bytes(content)
+    before = sorted(tmp_path.iterdir())
+    assert review.main([str(bad)]) == 2
+    assert why in _one_line_error(capsys)
+    assert sorted(tmp_path.iterdir()) == before  # no figures folder made, nothing written
+
+
+def test_summary_json_of_a_run_points_at_the_folder(run_dir, capsys):
+    assert review.main([str(run_dir / "summary.json")]) == 2
+    assert "give the run's folder" in _one_line_error(capsys)
+
+
+def test_a_folder_without_a_log_and_a_missing_path_are_refused(tmp_path, capsys):
+    assert review.main([str(tmp_path)]) == 2
+    assert "without run.mcap" in _one_line_error(capsys)
+    assert review.main([str(tmp_path / "nope")]) == 2
+    assert "no such file" in _one_line_error(capsys)
+
+
+def test_out_that_is_a_file_or_cannot_be_made_is_refused(run_dir, tmp_path, capsys):
+    f = tmp_path / "keep.txt"
+    f.write_text("mine\n")
+    assert review.main([str(run_dir), "--out", str(f)]) == 2
+    assert "is a file" in _one_line_error(capsys)
+    assert f.read_text() == "mine\n"  # not overwritten
+    assert review.main([str(run_dir), "--out", "/proc/x"]) == 2
+    assert "--out: cannot make folder /proc/x" in _one_line_error(capsys)
+    assert not (run_dir / "figures").exists()
+
+
+@pytest.mark.parametrize(
+    "argv, flag",
+    [
+        (["--band", "-1"], "--band"),
+        (["--band", "0"], "--band"),
+        (["--band", "nan"], "--band"),
+        (["--format", "jpg"], "--format"),
+        (["--dpi", "0"], "--dpi"),
+        (["--speed", "-2"], "--speed"),
+        (["--still", "-1"], "--still"),
+    ],
+)
+def test_bad_flag_values_are_refused_at_parse_naming_the_flag(run_dir, capsys, argv, flag):
+    with pytest.raises(SystemExit) as e:
+        review.main([str(run_dir), *argv])
+    assert e.value.code == 2
+    err = _one_line_error(capsys)
+    assert flag in err
+    assert not (run_dir / "figures").exists()
+
+
+def test_labels_of_another_count_are_refused(run_dir, capsys):
+    assert review.main([str(run_dir), "--label", "a", "--label", "b"]) == 2
+    assert "--label: 2 labels for 1 runs" in _one_line_error(capsys)
+
+
+@pytest.mark.parametrize("fmt, magic", [("pdf", b"%PDF"), ("svg", b"<?xml"), ("png", b"\x89PNG")])
+def test_every_figure_in_each_format(runs, tmp_path, fmt, magic):
+    res = review.review([runs[0].path], str(tmp_path), fmt=fmt)
+    assert set(res.figures) == set(review.FIGURES)
+    for path in res.figures.values():
+        assert path.endswith(f".{fmt}") and Path(path).read_bytes()[: len(magic)] == magic
+
+
+# ---------------------------------------------------------------------------------------------
+# Outages and counters across restarts
+
+
+def _killed_run(path: Path, events: bool = True) -> Path:
+    """f1 killed at 60 s and restarted at 70 s (the world server's events), f2 alive; each
+    robot's status counters count 2 per tick and restart with f1's process."""
+    from world.mcaplog import LogWriter
+
+    with LogWriter(str(path), {"scenario": "killed", "control_period": "1.0"}) as w:
+        w.write(
+            "/formation/spec",
+            0.0,
+            {
+                "t": 0.0,
+                "leader": "L",
+                "followers": {"f1": {"d_q": 2.0, "l_q": 4.0}, "f2": {"d_q": -2.0, "l_q": 4.0}},
+            },
+        )
+        for k in range(101):
+            t = float(k)
+            robots = {
+                r: {"x": t, "y": y, "yaw": 0.0, "v": 1.0, "omega": 0.0}
+                for r, y in (("L", 0.0), ("f1", -2.0), ("f2", 2.0))
+            }
+            w.write("/world/poses", t, {"t": t, "robots": robots})
+            if events and k in (60, 70):
+                kind = "kill" if k == 60 else "restart"
+                w.write(
+                    "/faults/events",
+                    t,
+                    {"t": t, "kind": kind, "src": "f1", "dst": "world", "detail": "process"},
+                )
+            for f in ("f1", "f2"):
+                if f == "f1" and 60 <= k < 70:
+                    continue  # a dead process reports nothing
+                n = k - 70 if f == "f1" and k >= 70 else k  # counters restart with the process
+                mode = "WAIT" if f == "f1" and k == 70 else ("OTR" if k < 10 else "SDR")
+                w.write(
+                    f"/agents/{f}/status",
+                    t,
+                    {
+                        "src": f,
+                        "t": t,
+                        "mode": mode,
+                        "received": 2 * n,
+                        "sent": 3 * n,
+                        "dropped": 0,
+                        "invalid": 0,
+                    },
+                )
+    return path
+
+
+def test_a_killed_robot_is_an_outage_in_modes_never_its_last_mode(tmp_path):
+    rl = read_log(str(_killed_run(tmp_path / "k.mcap")))
+    s = metrics.summarize(rl)
+    assert s.outages == [("f1", 60.0, 70.0, "DEAD")]
+    segs = s.modes["f1"]
+    assert ("f1", 60.0, 70.0, "DEAD")[1:] in segs
+    for t0, t1, mode in segs:  # nothing but the outage covers 60-70 s
+        if mode != "DEAD":
+            assert t1 <= 60.0 or t0 >= 70.0, (t0, t1, mode)
+    assert s.modes["f2"] == [(0.0, 10.0, "OTR"), (10.0, 100.0, "SDR")]
+    assert "f1 dead 60.0-70.0 s" in s.format_table()
+
+
+def test_counters_are_summed_over_incarnations(tmp_path):
+    rl = read_log(str(_killed_run(tmp_path / "k.mcap")))
+    inc = metrics.counters_by_incarnation(rl)
+    assert [c["received"] for c in inc["f1"]] == [2 * 59, 2 * 30]
+    assert [c["received"] for c in inc["f2"]] == [200]
+    s = metrics.summarize(rl)
+    assert s.messages["received"] == 2 * 59 + 2 * 30 + 200
+    assert s.messages["sent"] == 3 * 59 + 3 * 30 + 300
+    assert s.incarnations == inc
+
+
+def test_a_restart_is_found_by_the_counter_going_down_without_events(tmp_path):
+    rl = read_log(str(_killed_run(tmp_path / "k.mcap", events=False)))
+    inc = metrics.counters_by_incarnation(rl)
+    assert len(inc["f1"]) == 2 and metrics.summarize(rl).messages["received"] == 378
+    assert metrics.summarize(rl).outages == []  # no event: no outage claimed
+
+
+def test_modes_figure_draws_the_outage_as_its_own_bar(tmp_path):
+    res = review.review([str(_killed_run(tmp_path / "k.mcap"))], str(tmp_path / "figs"))
+    fig = review.plot_modes(res.runs)
+    ax = fig.axes[0]
+    dead = [c for c in ax.collections if c.get_hatch() == review.MODE_HATCH["DEAD"]]
+    assert len(dead) == 1
+    ((x0, w),) = [(p.vertices[:, 0].min(), np.ptp(p.vertices[:, 0])) for p in dead[0].get_paths()]
+    assert (x0, w) == (pytest.approx(60.0), pytest.approx(10.0))
+    legend = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert "DEAD (process killed)" in legend
+    # the time figures shade it once, in the kill's colour
+    fig = review.plot_error(res.runs)
+    spans = [p for p in fig.axes[0].patches if p.get_label() == "process killed"]
+    assert len(spans) == 1
+    assert matplotlib.colors.to_hex(spans[0].get_facecolor()) == review.FAULT_COLORS["kill"]
+
+
+# ---------------------------------------------------------------------------------------------
+# Figures a reviewer accepts: spans per kind, drops, labels, references, no clipped text
+
+
+def _faulty_run(path: Path) -> Path:
+    """A run with a partition window (recorded scenario), burst states, per-message drops of
+    three causes and a kill."""
+    from world.mcaplog import LogWriter
+
+    toml = (
+        'name = "faulty"\ndescription = "Paper Fig. 9 left: test"\n'
+        '[faults]\npartitions = [{ start = 20.0, end = 30.0, isolate = ["L"] }]\n'
+    )
+    with LogWriter(str(path), {"scenario": "faulty", "scenario_toml": toml}) as w:
+        for k in range(61):
+            t = float(k)
+            ys = (("L", 0.0), ("f1", -2.0), ("f2", 2.0))
+            robots = {r: {"x": t, "y": y, "yaw": 0.0} for r, y in ys}
+            w.write("/world/poses", t, {"t": t, "robots": robots})
+            for f in ("f1", "f2"):
+                w.write(f"/agents/{f}/status", t, {"t": t, "mode": "SDR", "received": k})
+        ev = [(20.0 + i, "partition", "L #x") for i in range(10)]
+        ev += [
+            (5.0, "burst", "good->bad"),
+            (6.0, "drop", "L #6 burst"),
+            (7.0, "drop", "L #7 burst"),
+            (8.0, "burst", "bad->good"),
+            (40.0, "drop", "L #40 loss"),
+            (41.0, "corrupt", "L"),
+        ]
+        ev += [(50.0, "kill", "process"), (55.0, "restart", "process")]
+        ev = [(t, k, d, "f1") for t, k, d in ev]
+        ev += [(10.0, "burst", "good->bad", "f2"), (11.0, "drop", "L #11 burst", "f2")]
+        ev += [(12.0, "burst", "bad->good", "f2"), (45.0, "drop", "L #45 loss", "f2")]
+        for t, kind, detail, dst in sorted(ev):
+            src = "f1" if kind in ("kill", "restart") else "L"
+            w.write(
+                "/faults/events",
+                t,
+                {"t": t, "kind": kind, "src": src, "dst": dst, "detail": detail},
+            )
+    return path
+
+
+def test_fault_windows_one_colour_and_one_legend_entry_per_kind(tmp_path):
+    res = review.review([str(_faulty_run(tmp_path / "f.mcap"))], str(tmp_path / "figs"))
+    r = res.runs[0]
+    kinds = sorted((k, a, b) for a, b, k in r.faults)
+    assert kinds == [
+        ("burst", 5.0, 8.0),
+        ("burst", 10.0, 12.0),
+        ("kill", 50.0, 55.0),
+        ("partition", 20.0, 30.0),
+    ]
+    causes = sorted(c for _, c, _ in r.drops)
+    assert causes == ["burst"] * 3 + ["corrupt"] + ["loss"] * 2 + ["partition"] * 10
+    fig = review.plot_error(res.runs)
+    ax = fig.axes[0]
+    spans = {}
+    for p in ax.patches:
+        name = p.get_label().lstrip("_")
+        spans.setdefault(name, set()).add(matplotlib.colors.to_hex(p.get_facecolor()))
+    assert {k: len(v) for k, v in spans.items() if k in review.FAULT_NAMES.values()} == {
+        "partition": 1,
+        "burst loss (bad state)": 1,
+        "process killed": 1,
+    }
+    colours = [
+        next(iter(spans[n])) for n in ("partition", "burst loss (bad state)", "process killed")
+    ]
+    assert len(set(colours)) == 3
+    legend = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert len(legend) == len(set(legend))
+    # not one line per dropped message: a per-second histogram strip below e(F)
+    strip = fig.axes[1]
+    heights = sorted(p.get_height() for p in strip.patches if p.get_height() > 0)
+    assert sum(heights) == 16 and max(heights) == 1
+    # and a rug on the other time axes, one tick per message
+    fig = review.plot_modes(res.runs)
+    rug = [ln for ln in fig.axes[0].get_lines() if ln.get_marker() == "|"]
+    assert sum(len(ln.get_xdata()) for ln in rug) == 16
+    # a follower's panel: the drops and burst states of the links to it only
+    fig = review.plot_offsets(res.runs)
+    for ax, fid, n, burst in (
+        (fig.axes[0], "f1", 14, (5.0, 8.0)),
+        (fig.axes[1], "f2", 2, (10.0, 12.0)),
+    ):
+        assert ax.get_title(loc="left") == f"follower {fid}"
+        rug = [ln for ln in ax.get_lines() if ln.get_marker() == "|"]
+        assert sum(len(ln.get_xdata()) for ln in rug) == n
+        spans = [p for p in ax.patches if p.get_label().lstrip("_") == "burst loss (bad state)"]
+        assert [(p.get_x(), p.get_x() + p.get_width()) for p in spans] == [burst]
+
+
+def test_labels_say_what_differs_between_runs_of_one_scenario():
+    base = {"name": "tri", "seed": 1, "faults": {"links": [], "partitions": [], "processes": []}}
+    loss = {**base, "faults": {"links": [{"links": ["*"], "loss": 0.2}]}}
+    lat = {**base, "faults": {"links": [{"links": ["*"], "latency": 0.3}]}}
+    kill = {
+        **base,
+        "faults": {"processes": [{"robot": "f1", "kind": "kill", "at": 60.0, "until": 70.0}]},
+    }
+    seed = {**base, "seed": 2}
+    assert review.difference_labels([base, loss, lat, kill]) == [
+        "no faults",
+        "loss 0.2",
+        "latency 0.3 s",
+        "kill f1@60-70",
+    ]
+    assert review.difference_labels([base, seed]) == ["seed 1", "seed 2"]
+    assert review.difference_labels([base, base]) == ["", ""]
+
+
+def test_paper_figure_references_follow_the_scenario():
+    def run(desc):
+        return type("R", (), {"scenario": {"description": desc}})()
+
+    left = [run("Paper Fig. 9 left: line formation narrows")]
+    assert review.paper_figure(left, "paths") == " (cf. paper Fig. 9 left)"
+    assert review.paper_figure(left, "modes") == " (cf. paper Fig. 10 upper)"
+    assert review.paper_figure(left, "offsets") == ""
+    tri = [run("Paper Sec. 4 / Table 1: leader and two followers (Fig. 8)")]
+    assert review.paper_figure(tri, "paths") == " (cf. paper Fig. 8)"
+    assert review.paper_figure(tri, "offsets") == " (cf. paper Figs 4-5)"
+    assert review.paper_figure([run("A wedge of 9")], "paths") == ""
+
+
+def test_passage_window_zooms_where_a_path_passes_between_two_obstacles():
+    boxes = [(95.0, 1.25, 105.0, 8.0), (95.0, -12.0, 105.0, -2.25), (39.4, -5.5, 45.4, 0.5)]
+    xs = [float(x) for x in range(0, 150)]
+    through = [(xs, [0.0] * len(xs)), (xs, [-1.0] * len(xs))]
+    win = review.passage_window(boxes, through)
+    assert win is not None
+    x0, y0, x1, y1 = win
+    assert x0 < 95.0 and x1 > 105.0 and y0 <= -2.25 and y1 >= 1.25 and y1 - y0 < 8.0
+    assert review.passage_window(boxes, [(xs, [20.0] * len(xs))]) is None
+
+
+def _text_outside(fig) -> list[str]:
+    """What is drawn (axes with their tick labels and titles, annotations, legends, the
+    title) beyond the figure's edges."""
+    renderer = fig.canvas.get_renderer()
+    fig.draw(renderer)
+    box = fig.bbox
+
+    def out(bb) -> bool:
+        return bb.x0 < box.x0 - 1 or bb.x1 > box.x1 + 1 or bb.y0 < box.y0 - 1 or bb.y1 > box.y1 + 1
+
+    bad = []
+    for ax in fig.axes:
+        if not ax.get_visible():
+            continue
+        if out(ax.get_tightbbox(renderer)):
+            bad.append(f"axes {ax.get_title() or ax.get_ylabel()}")
+        bad += [t.get_text() for t in ax.texts if out(t.get_window_extent(renderer))]
+    bad += [
+        f"legend {i}" for i, lg in enumerate(fig.legends) if out(lg.get_window_extent(renderer))
+    ]
+    if fig._suptitle is not None and out(fig._suptitle.get_window_extent(renderer)):
+        bad.append("suptitle")
+    return bad
+
+
+def test_no_text_is_clipped_at_the_figure_edge(runs, tmp_path):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    res = review.review([r.path for r in runs], str(tmp_path), labels=["k const", "k var"])
+    more = [
+        review.review([str(make(tmp_path / f"{i}.mcap"))], str(tmp_path / f"f{i}")).runs
+        for i, make in enumerate((_killed_run, _faulty_run))
+    ]
+    for name, plot in review.PLOTTERS.items():
+        for rs in (res.runs[:1], res.runs, *more):
+            fig = plot(rs)
+            FigureCanvasAgg(fig)
+            assert _text_outside(fig) == [], name
+
+
+# ---------------------------------------------------------------------------------------------
+# The animation
+
+
+def test_animation_gif_has_a_frame_per_step_and_a_still(tmp_path):
+    from formation import animate
+
+    res = review.review([str(_killed_run(tmp_path / "k.mcap"))], str(tmp_path), figures=False)
+    r = res.runs[0]
+    times = animate.frame_times(r, speed=20.0, fps=5)
+    assert times[0] == 0.0 and times[-1] == pytest.approx(100.0) and len(times) == 26
+    out = animate.animate(r, str(tmp_path), speed=20.0, fps=5, dpi=40)
+    gif = tmp_path / "animation.gif"
+    assert str(gif) in out and gif.read_bytes()[:6] in (b"GIF89a", b"GIF87a")
+    assert animate.frames_of(str(gif)) == len(times)
+    png = animate.still(r, 65.0, str(tmp_path / "still.png"), dpi=40)
+    assert Path(png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_animation_frame_shows_time_error_modes_and_the_dead_robot(tmp_path):
+    from formation import animate
+
+    res = review.review([str(_killed_run(tmp_path / "k.mcap"))], str(tmp_path), figures=False)
+    scene = animate._Scene(res.runs[0], dpi=40)
+    scene.draw(65.0)
+    assert "t    =   65.0 s" in scene.clock.get_text() and "e(F)" in scene.clock.get_text()
+    assert "f1: DEAD" in scene.modes_text and "f2: SDR" in scene.modes_text
+    assert scene.names["f1"].get_text() == "f1 (dead)"
+    assert len(scene.bodies) == 3 and set(scene.links) == {"f1", "f2"}
+    scene.draw(80.0)
+    assert scene.names["f1"].get_text() == "f1" and "f1: SDR" in scene.modes_text
+
+
+def test_cli_animate_writes_the_gif_and_stills(run_dir, capsys):
+    rc = review.main([str(run_dir), "--animate", "--speed", "40", "--still", "30", "--no-figures"])
+    assert rc == 0
+    out = capsys.readouterr().out
+    figs = run_dir / "figures"
+    assert sorted(p.name for p in figs.iterdir()) == ["animation-t30.png", "animation.gif"]
+    assert f"animation {figs / 'animation.gif'}" in out
+
+
+# ---------------------------------------------------------------------------------------------
+# Through the real system: a run with a killed and a frozen robot, then `formation review`
+
+
+@pytest.mark.multiprocess
+@pytest.mark.slow
+def test_real_run_with_a_killed_and_a_frozen_robot(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    cli = [sys.executable, "-m", "formation.cli"]
+    run_dir = tmp_path / "run"
+    r = subprocess.run(
+        [
+            *cli,
+            "run",
+            "paper-triangle",
+            "--duration",
+            "100",
+            "--kill",
+            "f1@60-70",
+            "--freeze",
+            "f2@30-40",
+            "--out",
+            str(run_dir),
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=240,
+        stdin=subprocess.DEVNULL,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    summary = json.loads((run_dir / "summary.json").read_text())
+    modes = {f: [tuple(s) for s in segs] for f, segs in summary["modes"].items()}
+    assert (60.0, 70.0, "DEAD") in modes["f1"] and (30.0, 40.0, "FROZEN") in modes["f2"]
+    assert not [s for s in modes["f1"] if s[2] != "DEAD" and s[0] < 70.0 and s[1] > 60.0]
+    # the received counter of f1's two incarnations, from its raw statuses: the last status
+    # before the kill and the last one of the run
+    log = read_log(str(run_dir / "run.mcap"), exclude=("/wire/",))
+    f1 = sorted(log.channels["/agents/f1/status"], key=lambda tm: tm[0])
+    before = [m["received"] for t, m in f1 if t < 60.0][-1]
+    after = f1[-1][1]["received"]
+    assert 0 < after < before + after
+    others = sum(
+        sorted(log.channels[f"/agents/{rid}/status"], key=lambda tm: tm[0])[-1][1]["received"]
+        for rid in ("leader", "f2")
+    )
+    assert summary["messages"]["received"] == before + after + others
+    assert len(summary["incarnations"]["f1"]) == 2 and len(summary["incarnations"]["f2"]) == 1
+    r = subprocess.run(
+        [*cli, "review", str(run_dir)],
+        capture_output=True,
+        text=True,
+        timeout=240,
+        stdin=subprocess.DEVNULL,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "f2 frozen 30.0-40.0 s, f1 dead 60.0-70.0 s" in r.stdout
+    assert f"review: figures in {run_dir / 'figures'}" in r.stdout
+    assert sorted(p.name for p in (run_dir / "figures").iterdir()) == sorted(
+        f"{n}.png" for n in review.FIGURES
+    )
+
+
+def test_an_mcap_without_messages_is_refused_and_nothing_is_made(tmp_path, capsys):
+    from world.mcaplog import MCAP_MAGIC
+
+    bare = tmp_path / "run.mcap"
+    bare.write_bytes(MCAP_MAGIC)
+    assert review.main([str(tmp_path)]) == 2
+    assert "no messages" in _one_line_error(capsys)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.mcap"]
+
+
+def test_paths_mark_where_a_robot_was_killed(tmp_path):
+    res = review.review([str(_killed_run(tmp_path / "k.mcap"))], str(tmp_path / "figs"))
+    ax = review.plot_paths(res.runs).axes[0]
+    (mark,) = [ln for ln in ax.get_lines() if ln.get_label() == "process killed (outage)"]
+    assert (list(mark.get_xdata()), list(mark.get_ydata())) == ([60.0], [-2.0])  # f1 at 60 s
+
+
+def test_animation_mp4_where_ffmpeg_exists(tmp_path):
+    from matplotlib.animation import writers
+
+    from formation import animate
+
+    if not writers.is_available("ffmpeg"):
+        pytest.skip("no ffmpeg on this machine: GIF only")
+    res = review.review([str(_killed_run(tmp_path / "k.mcap"))], str(tmp_path), figures=False)
+    out = animate.animate(res.runs[0], str(tmp_path), speed=50.0, fps=5, dpi=40)
+    mp4 = tmp_path / "animation.mp4"
+    assert str(mp4) in out and mp4.read_bytes()[4:8] == b"ftyp"
