@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 
 from agents.core import LeaderState, Limits, Pose, Slot, Twist, wrap_angle
 from agents.geometry import integrate_unicycle
-from protocol import bundle, keys, messages
+from protocol import bundle, keys, messages, wire
 from protocol.faults import FaultInjector, FaultsConfig
 from protocol.session import direct, lossless
 
@@ -44,6 +44,7 @@ SAFETY_RADIUS = 1.2  # [m] centre distance under which a robot may not close in 
 SAFETY_SLOW = 2.0  # [m] centre distance under which closing speed is scaled down
 NEIGHBOURS = 3  # followers whose state a follower listens to (nearest slots)
 HELLO_PERIOD = 0.05  # [s wall] between two hello requests (and answers) of one agent
+PENDING_MAX = 20_000  # peer messages held for later ticks, at most (a hostile peer's bound)
 
 
 @dataclass(frozen=True, slots=True)
@@ -67,6 +68,7 @@ class Counters:
     sent: int = 0
     safety_acts: int = 0
     late: int = 0  # ticks at which the wait for a peer's previous-tick message timed out
+    rejected: int = 0  # valid messages their key's owner may not send (protocol.wire)
 
 
 class Runner:
@@ -95,6 +97,7 @@ class Runner:
         self.gone: set[str] = set()
         self.failed: BaseException | None = None
         self.stopped = threading.Event()
+        self.held: messages.Tick | None = None  # the newest tick out of the window (resync)
 
     # -- zenoh callbacks (each catches everything: an exception would be lost in zenoh) ----
     def on_tick(self, sample) -> None:
@@ -130,11 +133,27 @@ class Runner:
                 a.counters.invalid += 1
             return None
         with self.lock:
-            if m.k <= self.last_k or (self.tick is not None and m.k <= self.tick.k):
-                return None  # old, or a duplicate
-            self.tick = m  # a newer tick replaces one still waiting: the newest wins
-            self.tick_wall = self.last_tick_wall = time.monotonic()
-            return self._step(force=False)
+            if not m.poses.keys() <= a.robots:
+                a.counters.rejected += 1
+                return None
+            now = time.monotonic()
+            if a.ticks.verdict(m.k, m.t, now) is not None:
+                # out of the window (protocol.wire.Ticks): not a tick of the world's sequence,
+                # unless no tick comes for the resync time (then the main thread takes it)
+                a.counters.rejected += 1
+                if wire.tick_time_ok(m.k, m.t, a.T) and m.k <= a.ticks.K:
+                    self.held = m
+                return None
+            return self._take(m, now)
+
+    def _take(self, m: messages.Tick, now: float):
+        """Take tick ``m`` (locked): a newer tick replaces one still waiting (the newest
+        wins)."""
+        self.agent.ticks.take(m.k, now)
+        self.held = None
+        self.tick = m
+        self.tick_wall = self.last_tick_wall = now
+        return self._step(force=False)
 
     def _peer(self, arg: tuple[str, bytes]):
         src, raw = arg
@@ -164,7 +183,16 @@ class Runner:
 
     def _expired(self, wait_peers: float):
         with self.lock:
-            if self.tick is None or time.monotonic() - self.tick_wall < wait_peers:
+            held, now = self.held, time.monotonic()
+            if held is not None and self.agent.ticks.verdict(held.k, held.t, now) is None:
+                log.warning(
+                    "%s: no tick in the window for %.1f s: taking tick %d",
+                    self.agent.id,
+                    now - self.agent.ticks.taken_wall,
+                    held.k,
+                )
+                return self._take(held, now)
+            if self.tick is None or now - self.tick_wall < wait_peers:
                 return None
             return self._step(force=True)
 
@@ -298,6 +326,8 @@ class Agent:
         self.T = sc.control_period
         self.faults: FaultsConfig = sc.faults
         self.counters = Counters()
+        self.robots = frozenset(r.id for r in sc.robots)
+        self.ticks = wire.Ticks(T=self.T, K=wire.last_tick(sc.duration, self.T))
         self.know = Knowledge(slots=dict(sc.formation.followers))
         self.injector = (
             FaultInjector(self.faults, sc.seed, self.id) if self._has_link_faults() else None
@@ -351,38 +381,44 @@ class Agent:
         """Decode the frames of ``src``'s output that this agent uses into ``pending``.
 
         From the leader its leader state and the spec, from a peer its state; the rest of an
-        output (command, status) is not for peers. A frame that fails to decode is counted as
-        invalid; one that claims another sender than the key it came on is dropped.
+        output (command, status, faults) is not for peers. A frame that fails to decode is
+        counted as invalid; one that the key's owner may not send (protocol.wire: a kind not
+        of its role, another sender than the key's, a tick beyond the run) is rejected.
         """
+        c = self.counters
         if src not in self.listen:
-            self.counters.dropped += 1
+            c.rejected += 1
             return
         wanted = _FROM_LEADER if src == self.sc.leader else _FROM_PEER
+        allowed = wire.frames_of(src, self.sc.leader)
         for raw in frames:
             kind = bundle.kind_of(raw)
             if kind is None:
-                self.counters.invalid += 1
+                c.invalid += 1
                 continue
             cls = wanted.get(kind)
             if cls is None:
-                if kind in _FROM_LEADER:  # a non-leader speaking for the leader
-                    self.counters.dropped += 1
+                if kind not in allowed:  # a tick, an event, a leader state of a follower...
+                    c.rejected += 1
                 continue
             try:
                 msg = cls.decode(raw)
             except messages.ProtocolError:
-                self.counters.invalid += 1
+                c.invalid += 1
                 continue
             if kind == "spec":
                 if msg.leader != src:
-                    self.counters.dropped += 1
+                    c.rejected += 1
                     continue
                 k = int(round(msg.t / self.T))  # not tick-stamped: the tick of its time
             else:
                 if msg.src != src:
-                    self.counters.dropped += 1
+                    c.rejected += 1
                     continue
                 k = msg.k
+            if k > self.ticks.K or len(self.pending) >= PENDING_MAX:
+                c.rejected += 1
+                continue
             self.pending[(src, kind, k)] = (raw, msg)
 
     def expected(self, k_prev: int, t_prev: float, gone: set[str]) -> set[tuple[str, str]]:
@@ -631,8 +667,13 @@ def outputs(agent: Agent, pubs: dict, tick: messages.Tick, ego: Pose) -> list:
     frames.append(messages.PeerState(**moving).encode(check=False))
     cmd = messages.Command(src=me, k=k, t=t, v=twist.v, omega=twist.omega)
     frames.append(cmd.encode(check=False))
+    # the faults of the links into this robot, in its own output (protocol.wire: dst = the
+    # key's robot); what does not fit goes with the next tick's
+    room = bundle.MAX_FRAMES - len(frames) - 1
+    faults, agent.fault_events = agent.fault_events[:room], agent.fault_events[room:]
+    frames.extend(ev.encode() for ev in faults)
     c = agent.counters
-    c.sent += len(frames) + 1 + len(agent.fault_events)  # messages, the status included
+    c.sent += len(frames) + 1  # messages, the status included
     report = messages.AgentStatus(
         src=me,
         k=k,
@@ -642,34 +683,55 @@ def outputs(agent: Agent, pubs: dict, tick: messages.Tick, ego: Pose) -> list:
         invalid=c.invalid,
         safety_acts=c.safety_acts,
         sent=c.sent,
+        rejected=c.rejected,
         compensation=agent.faults.compensation and not agent.is_leader,
         **status,
     )
     frames.append(report.encode(check=False))
-    out = [(pubs["out"], bundle.pack(frames))]
-    for ev in agent.fault_events:
-        out.append((pubs["fault"], ev.encode()))
-    agent.fault_events.clear()
-    return out
+    return [(pubs["out"], bundle.pack(frames))]
+
+
+def _world_absent(session, world_key: str) -> bool:
+    """Whether no liveliness token is on the world's key (asked, not inferred from a
+    deletion: that may be another session's token on the same key)."""
+    for reply in session.liveliness().get(world_key, timeout=1.0):
+        if reply.ok is not None:
+            return False
+    return True
 
 
 def main(cfg: AgentConfig, session) -> int:
-    """Run one robot until the world ends the run, SIGINT/SIGTERM, or no tick for idle_timeout."""
+    """Run one robot until the world has ended the run, SIGINT/SIGTERM, or no tick for
+    idle_timeout.
+
+    The world's "end" event is information, not a command (issue 17: anyone who can put on
+    its key could send one): the agent leaves when the world said so and the world's
+    liveliness token is gone, which only the world's own session can make happen.
+    """
     import zenoh
 
     global _DELETE
     _DELETE = zenoh.SampleKind.DELETE
     run, me = cfg.run_id, cfg.robot
     agent = Agent(cfg)
-    ended = threading.Event()
+    ended = threading.Event()  # SIGINT/SIGTERM, or the world has ended the run
+    world_said_end = threading.Event()
+    world_gone = threading.Event()
+    world_key = keys.alive(run, "world", "world")
 
     def on_event(sample) -> None:
         try:
-            ev = messages.decode(sample.payload.to_bytes())
+            ev = messages.WorldEvent.decode(sample.payload.to_bytes())
         except messages.ProtocolError:
             return
-        if isinstance(ev, messages.WorldEvent) and ev.kind == "end":
-            ended.set()
+        if ev.kind in ("end", "abort"):
+            world_said_end.set()
+
+    def on_world_token(sample) -> None:
+        if sample.kind == _DELETE:
+            world_gone.set()
+        else:
+            world_gone.clear()
 
     def stop(signum, frame) -> None:
         ended.set()
@@ -680,12 +742,14 @@ def main(cfg: AgentConfig, session) -> int:
     pubs = {
         # not express: it may share a write with other messages to the same link (session)
         "out": session.declare_publisher(keys.output(run, me), **lossless()),
-        "fault": session.declare_publisher(keys.fault_event(run), **lossless()),
     }
     runner = Runner(agent, lambda tick, ego: outputs(agent, pubs, tick, ego))
     # Outputs that come before the handshake ends are kept: the first tick's wait ignores
     # them, and later ticks need them.
-    subs = [session.declare_subscriber(keys.world_event(run), direct(on_event))]
+    subs = [
+        session.declare_subscriber(keys.world_event(run), direct(on_event)),
+        session.liveliness().declare_subscriber(world_key, direct(on_world_token), history=True),
+    ]
     for src in agent.listen:
         handler = direct(lambda sample, src=src: runner.on_output(sample, src))
         subs.append(session.declare_subscriber(keys.output(run, src), handler))
@@ -756,6 +820,10 @@ def main(cfg: AgentConfig, session) -> int:
         while not ended.is_set() and not runner.stopped.is_set():
             ended.wait(0.05)
             runner.run_expired(cfg.wait_peers)
+            if world_said_end.is_set() and world_gone.is_set():
+                if _world_absent(session, world_key):
+                    break
+                world_gone.clear()  # another session's token on the world's key went
             if time.monotonic() - runner.last_tick_wall > cfg.idle_timeout:
                 log.error("%s: no tick for %.0f s; leaving", me, cfg.idle_timeout)
                 rc = 3

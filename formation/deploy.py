@@ -8,10 +8,10 @@ process (the world, the recorder, one per robot):
   and password. Every file with a secret is written with mode 0600.
 - access control: ``access_control`` with ``default_permission: "deny"`` on the router, and
   one subject (the user name) per process. Robot ``i`` may put only its own output
-  (``robot/i/out``: its state, command and status, the leader's also the leader state and the
-  spec) and fault events; it may subscribe to the clock, world events and the robots'
-  outputs. Only the leader's key carries what speaks for the leader (agents drop a leader
-  state or spec on any other key). The world alone puts the clock, the ground truth and world
+  (``robot/i/out``: its state, command, status and the faults of the links into it, the
+  leader's also the leader state and the spec); it may subscribe to the clock, world events and
+  the robots' outputs. Only the leader's key carries what speaks for the leader (agents drop a
+  leader state or spec on any other key). The world alone puts the clock, the ground truth and world
   events, and subscribes to the outputs (for the commands). The recorder only subscribes (to
   every key of the run), but for its own hello request of the start handshake and its
   progress summary. Every process may put its own hello, hear every hello,
@@ -136,9 +136,9 @@ def principals(run_id: str, robots: Sequence[str], leader: str) -> list[Principa
     for robot in robots:
         # Its own output only (a peer's key is another principal's): what speaks for the
         # leader comes on the leader's key, which no follower may write.
+        # (its link faults go in its output: the fault key is the world's process faults)
         puts = [
             keys.output(run_id, robot),
-            keys.fault_event(run_id),
             keys.hello(run_id, robot),
         ]
         subscribes = (

@@ -680,6 +680,7 @@ class AgentStatus(Message):
     safety_acts: int = 0  # ticks on which the safety layer changed the command
     compensation: bool = False  # the leader state was predicted forward by its age
     sent: int = 0  # messages the agent published
+    rejected: int = 0  # valid messages its key's owner may not send (protocol.wire)
     _CHECKS: ClassVar[dict[str, Check]] = {
         "src": _ident,
         "k": _tick,
@@ -698,6 +699,7 @@ class AgentStatus(Message):
         "safety_acts": _count,
         "compensation": _bool,
         "sent": _count,
+        "rejected": _count,
     }
 
 

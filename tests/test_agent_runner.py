@@ -189,7 +189,7 @@ def test_only_the_leaders_key_speaks_for_the_leader() -> None:
     runner.on_tick(sample(tick(sc, 0)))
     runner.on_output(leader_out(sc, 0), "f2")  # a leader state on f2's key
     runner.on_output(peer_out(sc, "leader", 0), "f2")  # f2's key, another robot's state
-    assert a.pending == {} and a.counters.dropped == 2
+    assert a.pending == {} and a.counters.rejected == 2 and a.counters.dropped == 0
     runner.on_output(leader_out(sc, 0), "leader")
     assert ("leader", "leader", 0) in a.pending
 
@@ -210,7 +210,8 @@ def test_commands_are_filed_for_the_open_tick_only() -> None:
     box.on_sample(cmd_sample("f1", 3, key_robot="leader"))  # src forged on another key
     box.on_sample(sample(b"junk", keys.output(RUN, "f1")))
     box.on_sample(cmd_sample("ghost", 3))  # not a robot of the run
-    assert box.got == {} and box.invalid == 3
+    assert box.got == {} and box.invalid == 1
+    assert box.rejected.as_dict() == {"key": 1, "sender": 1}  # protocol.wire, not invalid
     box.on_sample(cmd_sample("leader", 3))
     box.on_sample(cmd_sample("f1", 3))
     assert set(box.got) == {"leader", "f1"}

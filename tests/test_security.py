@@ -255,7 +255,7 @@ def test_declared_publishers_reach_wildcard_subscribers(deployed: Deployed) -> N
         # reach the publishers as new declarations.
         out = stack.enter_context(f1.declare_publisher(keys.output(RUN, "f1"), express=True))
         truth = stack.enter_context(world.declare_publisher(keys.world_truth(RUN)))
-        fault = stack.enter_context(f1.declare_publisher(keys.fault_event(RUN)))
+        fault = stack.enter_context(world.declare_publisher(keys.fault_event(RUN)))
         at_world, at_recorder = Inbox(), Inbox()
         stack.enter_context(world.declare_subscriber(keys.outputs_all(RUN), at_world))
         stack.enter_context(recorder.declare_subscriber(keys.everything(RUN), at_recorder))

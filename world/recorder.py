@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import logging
-import re
 import signal
 import threading
 import time
@@ -22,7 +21,7 @@ from collections import deque
 from dataclasses import dataclass
 
 from agents.core import Pose, Slot, Twist
-from protocol import bundle, keys, messages
+from protocol import bundle, keys, messages, wire
 
 log = logging.getLogger("formation.recorder")
 
@@ -34,7 +33,16 @@ CHANNEL_CAPACITY = 1 << 16  # samples zenoh may hold for the recorder between tw
 PROGRESS_PERIOD = 0.25  # [s wall] between two progress summaries for the launcher
 QUIET = 0.3  # [s wall] after the world's end, stop once nothing came for this long
 TRAIL = 200  # points kept per robot path in /scene (100 s at TRAIL_STEP)
-_T_FIELD = re.compile(rb'"t":(-?[0-9][0-9.eE+-]*)')
+WINDOW = 100  # [ticks] how far ahead of the newest tick a robot's message may be stamped
+REJECTED = "/wire/rejected"  # the record of rejected messages (protocol.wire)
+REJECTS_PER_S = 20  # records of rejections per simulated second, at most
+REJECTS_MAX = 2000  # records of rejections in one log, at most (~0.4 MB)
+KEY_SHOWN = 128  # characters of a rejected key kept in its record
+HELLOS_LOGGED = 8  # hello requests (and answers) logged per process
+# messages per key and simulated second, at most, over the control rate (a robot sends one
+# output per tick; the world a tick, a truth and a few events)
+BUDGET_PER_TICK = 8
+BUDGET_SLACK = 64
 
 
 @dataclass(frozen=True, slots=True)
@@ -61,7 +69,7 @@ def package_versions() -> dict[str, str]:
 class Derive:
     """Derived channels from the wire messages, written through a LogWriter."""
 
-    def __init__(self, writer, scenario) -> None:
+    def __init__(self, writer, scenario, run_id: str | None = None) -> None:
         from agents.geometry import formation_error
 
         self.w = writer
@@ -72,13 +80,25 @@ class Derive:
         self.next_path = 0.0
         self.next_trail = 0.0
         self.paths: dict[str, deque] = {r.id: deque(maxlen=TRAIL) for r in scenario.robots}
-        self.ended = False
         self.t = 0.0  # [s] the run's newest simulated time seen
         self.k = -1  # the newest tick seen
         self.has_truth = False
         self.e_F: float | None = None  # [m] the newest e(F), for the progress summary
         self.modes: dict[str, str] = {}  # each follower's newest mode
-        self._keys: dict[str, tuple] = {}  # key -> (kind, topic, frame topics, other topic)
+        self._keys: dict[str, tuple] = {}  # key -> (kind, channel, robot or process id)
+        self.run_id = run_id  # None: any run's keys (a log of one run's messages)
+        T = scenario.control_period
+        self.robots = frozenset(r.id for r in scenario.robots)
+        self.ticks = wire.Ticks(T=T, K=wire.last_tick(scenario.duration, T), first=0)
+        self.truth_k = -1
+        self.spec_t = -1.0
+        self.newest: dict[tuple[str, str], int] = {}  # (robot, frame kind) -> newest k logged
+        self.hellos: dict[tuple[str, bool], int] = {}
+        self.budget = wire.Budget(BUDGET_PER_TICK / T + BUDGET_SLACK)
+        self.rejected = wire.Rejections()
+        self.reject_budget = wire.Budget(REJECTS_PER_S)
+        self.reject_records = 0
+        self.world_ended = False  # the world's end event came (on the world's key)
         self.write_spec(0.0, scenario.leader, self.slots)
 
     def write_spec(self, t: float, leader: str, slots: dict[str, Slot]) -> None:
@@ -93,118 +113,268 @@ class Derive:
         )
 
     # frames of a robot's output, by kind: the channel each is logged on (as if it had come on
-    # a key of its own), and whether a derived channel needs it decoded
+    # a key of its own); what a robot may send at all is protocol.wire's
     FRAME_TOPIC = {
-        "cmd": ("/wire/robot/{rid}/cmd", False),
-        "peer": ("/wire/robot/{rid}/state", False),
-        "leader": ("/wire/leader/state", False),
-        "status": ("/wire/robot/{rid}/status", True),
-        "spec": ("/wire/formation/spec", True),
+        "cmd": "/wire/robot/{rid}/cmd",
+        "peer": "/wire/robot/{rid}/state",
+        "leader": "/wire/leader/state",
+        "status": "/wire/robot/{rid}/status",
+        "spec": "/wire/formation/spec",
+        "fault": "/wire/robot/{rid}/fault",
+    }
+    # what each key of the world carries (protocol.wire: the key's owner's kinds)
+    WORLD_KEYS = {
+        keys.CLOCK: messages.Tick,
+        keys.WORLD_TRUTH: messages.GroundTruth,
+        keys.WORLD_EVENT: messages.WorldEvent,
+        keys.FAULT_EVENT: messages.FaultEvent,
     }
 
-    def _frame_topics(self, rid: str | None) -> dict[str, tuple[str, bool]]:
-        """For robot ``rid``'s output: frame kind -> (channel, decode it?). Only the leader
-        speaks for the leader; any other frame goes to ``/wire/robot/<rid>/other``, decoded."""
-        out = {}
-        for kind, (topic, decode) in self.FRAME_TOPIC.items():
-            if kind in ("leader", "spec") and rid != self.sc.leader:
-                continue
-            out[kind] = (topic.format(rid=rid), decode)
-        return out
+    def _key(self, key: str) -> tuple:
+        """(kind, channel, robot or process id) of a key; kind None for a key not of the run
+        or of a robot not in the scenario. Cached for the run's keys only (hostile keys would
+        grow the cache)."""
+        known = self._keys.get(key)
+        if known is not None:
+            return known
+        try:
+            run, kind, rid = keys.parse(key)
+        except ValueError:
+            return (None, None, None)
+        if run != self.run_id and self.run_id is not None:
+            return (None, None, None)
+        if kind == keys.OUTPUT and rid not in self.robots:
+            return (None, None, None)
+        if kind == keys.HELLO and rid not in self.robots and rid != "recorder":
+            return (None, None, None)
+        if kind == keys.ALIVE:
+            return (None, None, None)
+        known = self._keys[key] = (kind, "/wire/" + key.split("/", 2)[-1], rid)
+        return known
 
     def on(self, key: str, raw: bytes) -> None:
-        """Record one wire message (a robot's output: each of its frames); decode (and
-        validate) only what a derived channel needs."""
-        known = self._keys.get(key)
-        if known is None:
-            rid = None
-            try:
-                _, kind, rid = keys.parse(key)
-            except ValueError:
-                kind = "unknown"
-            suffix = key.split("/", 2)[-1] if key.count("/") >= 2 else key
-            frames = self._frame_topics(rid) if kind == keys.OUTPUT else {}
-            known = self._keys[key] = (kind, "/wire/" + suffix, frames, f"/wire/robot/{rid}/other")
-        kind, topic, frame_topics, other = known
+        """Record one wire message (a robot's output: each of its frames) if its key's owner
+        may send it (protocol.wire); reject it otherwise. Every message is decoded and
+        validated before it is logged: nothing that is not a valid message lands on a
+        channel of its own."""
+        kind, topic, rid = self._key(key)
         if kind == keys.PROGRESS:  # the launcher's, derived from this log: not recorded
             return
+        if kind is None:
+            self.reject(key, wire.KEY, raw)
+            return
+        if not self.budget.take(key, self.t):
+            self.reject(key, wire.RATE, raw)
+            return
         if kind == keys.HELLO:
-            self.write_raw(topic, raw)
+            self.on_hello(key, topic, rid, raw)
             return
         if kind != keys.OUTPUT:
-            self.one(key, topic, raw)
+            self.on_world(key, kind, topic, raw)
             return
         try:
             frames = bundle.unpack(raw)
         except messages.ProtocolError as e:
             self.write_invalid(key, e, raw)
             return
+        allowed = wire.frames_of(rid, self.sc.leader)
         for frame in frames:
-            where = frame_topics.get(bundle.kind_of(frame) or "")
-            if where is None:
-                self.one(key, other, frame)
-            elif where[1]:
-                self.one(key, where[0], frame)
-            else:
-                self.write_raw(where[0], frame)
+            self.on_frame(key, rid, allowed, frame)
 
-    def write_raw(self, topic: str, raw: bytes) -> None:
-        """Log a message as it came, without decoding it."""
-        # log time: the message's own stamp when it has a sane one, else the run's time
-        m = _T_FIELD.search(raw)
-        t = float(m.group(1)) if m else self.t
-        if not (0.0 <= t < 1e9):
-            t = self.t
-        self.w.write(topic, t, raw)
-
-    def write_invalid(self, key: str, error: Exception, raw: bytes) -> None:
-        self.w.write(
-            "/wire/invalid", self.t, {"key": key, "error": str(error)[:200], "size": len(raw)}
-        )
-
-    def one(self, key: str, topic: str, raw: bytes) -> None:
-        """Log one message and feed the derived channels that need it."""
+    def on_hello(self, key: str, topic: str, rid: str, raw: bytes) -> None:
+        if len(raw) > wire.HELLO_MAX:
+            self.reject(key, wire.SIZE, raw)
+            return
         try:
-            msg = messages.decode(raw)
+            h = messages.Hello.decode(raw)
         except messages.ProtocolError as e:
             self.write_invalid(key, e, raw)
             return
-        t = float(getattr(msg, "t", self.t))
-        self.w.write(topic, t, raw)
-        if isinstance(msg, messages.GroundTruth):
+        if h.src != rid:
+            self.reject(key, wire.SENDER, raw)
+            return
+        # the handshake repeats every 50 ms while a process starts: the first few are enough
+        n = self.hellos.get((rid, h.reply), 0)
+        self.hellos[(rid, h.reply)] = n + 1
+        if n < HELLOS_LOGGED:
+            self.w.write(topic, self.t, raw)
+
+    def on_world(self, key: str, kind: str, topic: str, raw: bytes) -> None:
+        try:
+            msg = self.WORLD_KEYS[kind].decode(raw)
+        except KeyError:
+            self.reject(key, wire.KEY, raw)
+            return
+        except messages.KindMismatchError:
+            self.reject(key, wire.KIND, raw)
+            return
+        except messages.ProtocolError as e:
+            self.write_invalid(key, e, raw)
+            return
+        if kind in (keys.CLOCK, keys.WORLD_TRUTH):
+            robots = msg.poses if kind == keys.CLOCK else msg.robots
+            if not robots.keys() <= self.robots:
+                self.reject(key, wire.KEY, raw)
+                return
+        if kind == keys.CLOCK:
+            why = self.ticks.verdict(msg.k, msg.t, time.monotonic())
+            if why is not None:
+                self.reject(key, why, raw)
+                return
+            self.w.write(topic, msg.t, raw)
+            self.on_tick(msg)
+        elif kind == keys.WORLD_TRUTH:
+            if msg.k != self.k or msg.k <= self.truth_k:
+                self.reject(key, wire.TICK, raw)
+                return
+            self.truth_k = msg.k
+            self.w.write(topic, msg.t, raw)
             self.has_truth = True
             self.on_truth(msg.t, msg.robots)
-        elif isinstance(msg, messages.Tick):
-            if self.k >= 0 and msg.k > self.k + 1:
-                log.warning(
-                    "recorder: ticks %d-%d (t=%.1f-%.1f s) never came: the link to the run "
-                    "was closed (this process frozen or cut off longer than the zenoh lease?)",
-                    self.k + 1,
-                    msg.k - 1,
-                    self.t + self.sc.control_period,
-                    msg.t - self.sc.control_period,
-                )
-            self.k = max(self.k, msg.k)
-            self.t = msg.t
-            if not self.has_truth:  # without sensor noise the world sends no separate truth
-                self.on_truth(msg.t, msg.poses)
-        elif isinstance(msg, messages.FormationSpecMsg):
-            slots = {f: Slot(float(d), float(l)) for f, (d, l) in msg.followers.items()}
-            if slots != self.slots:
-                self.slots = slots
-                self.write_spec(msg.t, msg.leader, slots)
-        elif isinstance(msg, messages.AgentStatus):
-            self.w.write(f"/agents/{msg.src}/status", t, raw)
-            if msg.mode != "LEAD":
-                self.modes[msg.src] = msg.mode
-        elif isinstance(msg, messages.FaultEvent):
-            self.w.write(
-                "/faults/events",
-                t,
-                {"t": t, "kind": msg.kind, "src": msg.src, "dst": msg.dst, "detail": msg.detail},
-            )
-        elif isinstance(msg, messages.WorldEvent):
+        elif kind == keys.FAULT_EVENT:
+            # the world's announcements of process faults; a robot's faults come in its output
+            if msg.dst != "world" or msg.kind not in wire.PROCESS_FAULTS:
+                self.reject(key, wire.SENDER, raw)
+                return
+            if not self.time_ok(msg.t):
+                self.reject(key, wire.TIME, raw)
+                return
+            self.w.write(topic, msg.t, raw)
+            self.write_fault(msg)
+        else:  # WORLD_EVENT
+            if not self.time_ok(msg.t):
+                self.reject(key, wire.TIME, raw)
+                return
+            self.w.write(topic, msg.t, raw)
             self.on_world_event(msg)
+
+    def time_ok(self, t: float) -> bool:
+        """A simulated time near the run's: at most WINDOW ticks ahead of the newest tick."""
+        return t <= self.t + WINDOW * self.sc.control_period
+
+    def on_frame(self, key: str, rid: str, allowed: frozenset, frame: bytes) -> None:
+        fk = bundle.kind_of(frame)
+        if fk is not None and fk not in allowed:
+            self.reject(key, wire.KIND, frame)
+            return
+        try:
+            msg = messages.decode(frame)
+        except messages.ProtocolError as e:
+            self.write_invalid(key, e, frame)
+            return
+        fk = msg.KIND
+        if fk not in allowed:  # the kind hint lied (not possible for a valid frame; cheap)
+            self.reject(key, wire.KIND, frame)
+            return
+        if fk == "spec":
+            sender = msg.leader
+        elif fk == "fault":
+            sender = msg.dst  # a robot logs the faults of the links into it
+        else:
+            sender = msg.src
+        if sender != rid:
+            self.reject(key, wire.SENDER, frame)
+            return
+        topic = self.FRAME_TOPIC[fk].format(rid=rid)
+        if fk in ("spec", "fault"):
+            if not self.time_ok(msg.t):
+                self.reject(key, wire.TIME, frame)
+                return
+            if fk == "spec":
+                if msg.t < self.spec_t:
+                    self.reject(key, wire.REPEAT, frame)
+                    return
+                self.spec_t = msg.t
+            self.w.write(topic, msg.t, frame)
+            if fk == "fault":
+                self.write_fault(msg)
+            else:
+                slots = {f: Slot(float(d), float(l)) for f, (d, l) in msg.followers.items()}
+                if slots != self.slots:
+                    self.slots = slots
+                    self.write_spec(msg.t, msg.leader, slots)
+            return
+        # tick-stamped: one per tick and kind, newer than the last, near the run's newest tick
+        k = msg.k
+        newest = self.newest.get((rid, fk), -1)
+        if k <= newest:
+            self.reject(key, wire.REPEAT, frame)
+            return
+        if k > self.k + WINDOW or not wire.tick_time_ok(k, msg.t, self.sc.control_period):
+            self.reject(key, wire.TICK, frame)
+            return
+        self.newest[(rid, fk)] = k
+        self.w.write(topic, msg.t, frame)
+        if fk == "status":
+            self.w.write(f"/agents/{rid}/status", msg.t, frame)
+            if msg.mode != "LEAD":
+                self.modes[rid] = msg.mode
+
+    def reject(self, key: str, reason: str, raw: bytes) -> None:
+        """Count a rejected message; log a short record of it on REJECTED, at most
+        REJECTS_PER_S per simulated second and REJECTS_MAX in all."""
+        self.rejected.add(reason)
+        if self.reject_records >= REJECTS_MAX or not self.reject_budget.take("", self.t):
+            return
+        self.reject_records += 1
+        self.w.write(REJECTED, self.t, self._reject_record(key, reason, raw))
+
+    def _reject_record(self, key: str, reason: str, raw: bytes) -> dict:
+        return {
+            "t": self.t,
+            "key": key[:KEY_SHOWN],
+            "reason": reason,
+            "kind": (bundle.kind_of(raw) or "")[:32] if isinstance(raw, bytes) else "",
+            "size": len(raw),
+            "rejected": self.rejected.as_dict(),
+        }
+
+    def close(self) -> None:
+        """The rejections' totals, once at the end (beyond the records' caps)."""
+        if self.rejected.total:
+            self.w.write(
+                REJECTED,
+                self.t,
+                {
+                    "t": self.t,
+                    "key": "",
+                    "reason": "total",
+                    "kind": "",
+                    "size": 0,
+                    "rejected": self.rejected.as_dict(),
+                },
+            )
+
+    def write_invalid(self, key: str, error: Exception, raw: bytes) -> None:
+        self.w.write(
+            "/wire/invalid",
+            self.t,
+            {"key": key[:KEY_SHOWN], "error": str(error)[:200], "size": len(raw)},
+        )
+
+    def write_fault(self, msg) -> None:
+        self.w.write(
+            "/faults/events",
+            msg.t,
+            {"t": msg.t, "kind": msg.kind, "src": msg.src, "dst": msg.dst, "detail": msg.detail},
+        )
+
+    def on_tick(self, msg) -> None:
+        now = time.monotonic()
+        if self.k >= 0 and msg.k > self.k + 1:
+            log.warning(
+                "recorder: ticks %d-%d (t=%.1f-%.1f s) never came: the link to the run "
+                "was closed (this process frozen or cut off longer than the zenoh lease?)",
+                self.k + 1,
+                msg.k - 1,
+                self.t + self.sc.control_period,
+                msg.t - self.sc.control_period,
+            )
+        self.ticks.take(msg.k, now)
+        self.k = msg.k
+        self.t = msg.t
+        if not self.has_truth:  # without sensor noise the world sends no separate truth
+            self.on_truth(msg.t, msg.poses)
 
     def on_truth(self, t: float, records) -> None:
         self.t = t
@@ -281,7 +451,8 @@ class Derive:
         level = "WARNING" if msg.kind in ("unresponsive", "abort", "recorder_back") else "INFO"
         self.w.log(t, level, f"{msg.kind}: {json.dumps(detail)}", "world")
         if msg.kind in ("end", "abort"):
-            self.ended = True
+            # information, not a command: the recorder stops once the world's token is gone too
+            self.world_ended = True
 
 
 def main(cfg: RecorderConfig, session) -> int:
@@ -316,8 +487,20 @@ def main(cfg: RecorderConfig, session) -> int:
     }
     written = 0
     with LogWriter(cfg.out, meta) as writer:
-        derive = Derive(writer, sc)
+        derive = Derive(writer, sc, cfg.run_id)
         run = cfg.run_id
+        # The world's token: the run has ended when the world says so and its token is gone
+        # (a message alone, real or forged, does not stop the log).
+        world_key = keys.alive(run, "world", "world")
+        world_gone = threading.Event()
+
+        def on_world_token(sample) -> None:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                world_gone.set()
+            else:
+                world_gone.clear()
+
+        sub_world = session.liveliness().declare_subscriber(world_key, on_world_token, history=True)
         # Zenoh queues the samples in its own channel, without the GIL; this loop takes them
         # in batches every DRAIN_PERIOD, not one thread hand-off per message.
         sub = session.declare_subscriber(
@@ -351,10 +534,10 @@ def main(cfg: RecorderConfig, session) -> int:
             for key, raw in drain(CHANNEL_CAPACITY):
                 early.append((key, raw))
                 try:
-                    msg = messages.decode(raw)
+                    msg = messages.Hello.decode(raw)
                 except messages.ProtocolError:
                     continue
-                if isinstance(msg, messages.Hello):
+                if key == keys.hello(run, msg.src):  # a hello counts on its sender's key only
                     heard.add(msg.src)
         if not robots <= heard:
             log.warning("recorder: no hello from %s", sorted(robots - heard))
@@ -378,8 +561,10 @@ def main(cfg: RecorderConfig, session) -> int:
                         pub_progress.put(derive.progress().encode())
                 if stop.is_set():
                     break
-                if derive.ended and now - last > QUIET:
-                    break
+                if derive.world_ended and now - last > QUIET and world_gone.is_set():
+                    if _world_absent(session, world_key):
+                        break
+                    world_gone.clear()  # a token on the world's key is still there
                 if now - last > cfg.idle_timeout:
                     log.error("recorder: nothing for %.0f s; closing", cfg.idle_timeout)
                     break
@@ -389,6 +574,20 @@ def main(cfg: RecorderConfig, session) -> int:
             token.undeclare()
             rest = drain(CHANNEL_CAPACITY)  # the channel goes with its subscriber
             sub.undeclare()
+            sub_world.undeclare()
             written += record(rest)
+            derive.close()
     log.info("recorder: %d messages recorded to %s", written, cfg.out)
+    if derive.rejected.total:
+        log.warning("recorder: rejected %s", derive.rejected.as_dict())
     return 0
+
+
+def _world_absent(session, world_key: str) -> bool:
+    """Whether no liveliness token is on the world's key (a get: a deletion seen on the
+    subscriber may be another session's token on that key, not the world's)."""
+    replies = session.liveliness().get(world_key, timeout=1.0)
+    for reply in replies:
+        if reply.ok is not None:
+            return False
+    return True

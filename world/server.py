@@ -31,7 +31,7 @@ import time
 from dataclasses import dataclass
 
 from agents.core import Twist
-from protocol import bundle, keys, messages
+from protocol import bundle, keys, messages, wire
 from protocol.session import direct, lossless
 
 log = logging.getLogger("formation.world")
@@ -111,23 +111,31 @@ class Commands:
         self.expected: frozenset[str] = frozenset()
         self.got: dict[str, messages.Command] = {}
         self.invalid = 0
+        self.rejected = wire.Rejections()  # valid, but not what the key's owner may send
         self.changed = False  # liveliness changed since the world last looked
 
     def on_sample(self, sample) -> None:
-        """A robot's output (protocol.bundle): its command frame is what the world takes."""
+        """A robot's output (protocol.bundle): its command frame is what the world takes,
+        from the robot's own key and for itself only (protocol.wire)."""
         rid = self.robot_of.get(str(sample.key_expr))
+        if rid is None:
+            with self.cond:
+                self.rejected.add(wire.KEY)  # a robot that is not in the scenario
+            return
         cmd = None
-        if rid is not None:
-            try:
-                for frame in bundle.unpack(sample.payload.to_bytes()):
-                    if bundle.kind_of(frame) == "cmd":
-                        cmd = messages.Command.decode(frame)
-                        break
-            except messages.ProtocolError:
-                cmd = None
+        try:
+            for frame in bundle.unpack(sample.payload.to_bytes()):
+                if bundle.kind_of(frame) == "cmd":
+                    cmd = messages.Command.decode(frame)
+                    break
+        except messages.ProtocolError:
+            cmd = None
         with self.cond:
-            if cmd is None or rid != cmd.src:
+            if cmd is None:
                 self.invalid += 1
+                return
+            if rid != cmd.src:
+                self.rejected.add(wire.SENDER)
                 return
             if cmd.k != self.k:
                 return  # an answer to an earlier tick, after its deadline
@@ -355,9 +363,20 @@ def main(cfg: ServerConfig, session) -> int:
         world.apply(applied)
         world.step(T)
     silent = sorted(set(robots) - answered) if K > 0 else []
+    with box.cond:
+        rejected = box.rejected.as_dict()
     event(
-        k * T, "end", k=k, complete=complete, invalid=box.invalid, unresponsive=late, silent=silent
+        k * T,
+        "end",
+        k=k,
+        complete=complete,
+        invalid=box.invalid,
+        rejected=rejected,
+        unresponsive=late,
+        silent=silent,
     )
+    if rejected:
+        log.warning("world: rejected %s", rejected)
     wall = time.monotonic() - t0_wall
     log.info(
         "world: %s at t=%.1f s after %.2f s wall", "done" if complete else "stopped", k * T, wall
