@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from agents.core import Gains, Pose, Slot, Twist
-from world.mcaplog import RunLog
+from world.mcaplog import RunLog, check_contract
 
 POSES = "/world/poses"
 SPEC = "/formation/spec"
@@ -26,7 +26,8 @@ CONTACTS = "/world/contacts"
 FAULTS = "/faults/events"
 STATUS_PREFIX = "/agents/"
 STATUS_SUFFIX = "/status"
-COUNTERS = ("sent", "received", "dropped", "invalid", "safety_acts", "late")
+REJECTED = "/wire/rejected"
+COUNTERS = ("sent", "received", "dropped", "invalid", "rejected", "safety_acts", "late")
 FOLLOWER_MODES = ("OTR", "SDR")
 
 Segment = tuple[float, float, str]  # (t_start [s], t_end [s], mode)
@@ -65,6 +66,10 @@ class RunSummary:
     ticks_missing: int = 0  # control ticks absent from /world/poses between its first and last
     log_gaps: list[tuple[float, float]] = field(default_factory=list)  # [s] missing tick spans
     metadata: dict[str, str] = field(default_factory=dict)
+    # messages the recorder rejected, per reason (protocol.wire: not what the key's owner may
+    # send); the agents' own count is messages["rejected"]
+    rejected: dict[str, int] = field(default_factory=dict)
+    messages_invalid: int = 0  # log records that are not valid JSON of their channel's shape
 
     def to_json(self) -> str:
         """The summary as JSON (NaN written as null)."""
@@ -114,6 +119,10 @@ def format_tables(summaries: list[RunSummary]) -> str:
             ],
         ),
         ("msgs sent", [str(s.messages.get("sent", "-")) for s in summaries]),
+        (
+            "rejected (log / agents)",
+            [f"{sum(s.rejected.values())} / {s.messages.get('rejected', 0)}" for s in summaries],
+        ),
         ("safety acts", [str(s.messages.get("safety_acts", 0)) for s in summaries]),
         ("faults injected", [str(s.faults) for s in summaries]),
     ]
@@ -196,6 +205,7 @@ def log_gaps(times: list[float], T: float | None) -> list[tuple[float, float, in
 
 def error_series(log: RunLog) -> list[tuple[float, float]]:
     """e(F) [m] over time [s]: the recorder's ``/formation/error``, else recomputed."""
+    check_contract(log)
     items = sorted(log.channels.get(ERROR, ()), key=lambda tm: tm[0])
     if items:
         return [(t, float(m["e_F"])) for t, m in items if m.get("e_F") is not None]
@@ -217,6 +227,7 @@ def time_to_converge(series: list[tuple[float, float]], band: float) -> float | 
 
 def spec_timeline(log: RunLog) -> list[tuple[float, str, dict[str, Slot]]]:
     """The desired shapes in time order: (t [s], leader id, {follower: Slot})."""
+    check_contract(log)
     out = []
     for t, m in zip(*log.series(SPEC), strict=True):
         slots = {f: Slot(float(s["d_q"]), float(s["l_q"])) for f, s in m["followers"].items()}
@@ -245,6 +256,7 @@ def _formation_error():
 def recompute(log: RunLog) -> list[tuple[float, Any]]:
     """(t [s], FormationError) at every ``/world/poses`` tick, from the log's ground truth
     and its ``/formation/spec`` alone, through ``agents.geometry.formation_error`` (eqs 1-3)."""
+    check_contract(log)
     formation_error = _formation_error()
     timeline = spec_timeline(log)
     if not timeline:
@@ -291,6 +303,7 @@ def status_ids(log: RunLog) -> list[str]:
 
 def mode_segments(log: RunLog, robot: str, t_end: float | None = None) -> list[Segment]:
     """Consecutive runs of one mode in a robot's statuses: (t_start, t_end, mode)."""
+    check_contract(log)
     times, modes = log.series(f"{STATUS_PREFIX}{robot}{STATUS_SUFFIX}", "mode")
     segs: list[Segment] = []
     for i, (t, mode) in enumerate(zip(times, modes, strict=True)):
@@ -317,6 +330,7 @@ def handover_time(segs: list[Segment]) -> float | None:
 
 def min_spacing(log: RunLog) -> tuple[float | None, tuple[str, str] | None, float | None]:
     """Smallest centre distance [m] between two robots over the run, the pair and the time."""
+    check_contract(log)
     times, msgs = log.series(POSES)
     ids = sorted({rid for m in msgs for rid in m["robots"]})
     if len(ids) < 2 or not msgs:
@@ -336,6 +350,7 @@ def min_spacing(log: RunLog) -> tuple[float | None, tuple[str, str] | None, floa
 
 def message_counters(log: RunLog) -> dict[str, int]:
     """The counters of every agent's last status, summed over agents."""
+    check_contract(log)
     total: dict[str, int] = {}
     for rid in status_ids(log):
         items = log.channels[f"{STATUS_PREFIX}{rid}{STATUS_SUFFIX}"]
@@ -348,6 +363,22 @@ def message_counters(log: RunLog) -> dict[str, int]:
             if isinstance(v, int | float):
                 total[key] = total.get(key, 0) + int(v)
     return total
+
+
+def rejected_counts(log: RunLog) -> dict[str, int]:
+    """The recorder's rejections per reason: the totals of its newest ``/wire/rejected``
+    record (each record holds the totals so far; the last one, written at its end, all)."""
+    items = log.channels.get(REJECTED, ())
+    if not items:
+        return {}
+    last = max(items, key=lambda tm: tm[0])[1].get("rejected")
+    if not isinstance(last, Mapping):
+        return {}
+    return {
+        str(r)[:32]: int(n)
+        for r, n in list(last.items())[:64]
+        if isinstance(n, int | float) and math.isfinite(n) and n >= 0
+    }
 
 
 def default_band(log: RunLog) -> float:
@@ -365,6 +396,7 @@ def default_band(log: RunLog) -> float:
 def summarize(log: RunLog, band: float | None = None, label: str | None = None) -> RunSummary:
     """The figures of one run (see :class:`RunSummary`); ``band`` [m] defaults to
     :func:`default_band`."""
+    check_contract(log)  # messages of a wrong shape are counted invalid, never a crash
     band = default_band(log) if band is None else float(band)
     md = dict(log.metadata.get("run", {}))
     leader, followers = followers_and_leader(log)
@@ -412,6 +444,8 @@ def summarize(log: RunLog, band: float | None = None, label: str | None = None) 
         ticks_missing=sum(n for _, _, n in gaps),
         log_gaps=[(a, b) for a, b, _ in gaps],
         metadata={k: v for k, v in md.items() if k != "scenario_toml"},
+        rejected=rejected_counts(log),
+        messages_invalid=log.messages_invalid,
     )
 
 
@@ -421,6 +455,7 @@ def fault_windows(log: RunLog) -> list[tuple[float, float | None, str]]:
     A window comes from an event's ``detail`` (``end``/``until``/``duration``), or from a
     ``<kind>_start`` / ``<kind>_end`` pair of events.
     """
+    check_contract(log)
     out: list[tuple[float, float | None, str]] = []
     open_: dict[tuple[str, str, str], float] = {}
     for t, m in zip(*log.series(FAULTS), strict=True):
@@ -428,12 +463,15 @@ def fault_windows(log: RunLog) -> list[tuple[float, float | None, str]]:
         detail = m.get("detail")
         end = None
         if isinstance(detail, Mapping):
-            if detail.get("end") is not None:
-                end = float(detail["end"])
-            elif detail.get("until") is not None:
-                end = float(detail["until"])
-            elif detail.get("duration") is not None:
-                end = t + float(detail["duration"])
+            try:
+                if detail.get("end") is not None:
+                    end = float(detail["end"])
+                elif detail.get("until") is not None:
+                    end = float(detail["until"])
+                elif detail.get("duration") is not None:
+                    end = t + float(detail["duration"])
+            except (TypeError, ValueError):  # a detail of another shape: an instant
+                end = None
         key = (_base_kind(kind), str(m.get("src", "")), str(m.get("dst", "")))
         if kind.endswith(("_start", "-start", ":start")):
             open_[key] = t

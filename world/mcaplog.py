@@ -57,6 +57,103 @@ _RECORD_PREFIX = struct.Struct("<BQ")  # opcode u8, length u64
 
 _JSON = json.JSONEncoder(separators=(",", ":"), allow_nan=False, check_circular=False).encode
 
+
+def _not_json(name: str) -> Any:
+    raise ValueError(f"{name} is not JSON")
+
+
+# strict JSON: NaN and Infinity, which json.loads takes, are not JSON (RFC 8259)
+_READ_JSON = json.JSONDecoder(parse_constant=_not_json).decode
+
+
+def _num(x: Any) -> bool:
+    return (type(x) is float or type(x) is int) and math.isfinite(x)
+
+
+def _opt_num(x: Any) -> bool:
+    return x is None or _num(x)
+
+
+def _pose_ok(r: Any) -> bool:
+    return (
+        type(r) is dict
+        and _num(r.get("x"))
+        and _num(r.get("y"))
+        and _num(r.get("yaw"))
+        and _num(r.get("v", 0.0))
+        and _num(r.get("omega", 0.0))
+    )
+
+
+def _poses_ok(m: Any) -> bool:
+    robots = m.get("robots")
+    return type(robots) is dict and all(
+        type(rid) is str and _pose_ok(r) for rid, r in robots.items()
+    )
+
+
+def _spec_ok(m: Any) -> bool:
+    followers = m.get("followers")
+    return (
+        type(m.get("leader")) is str
+        and type(followers) is dict
+        and all(
+            type(f) is str
+            and type(s) is dict
+            and _num(s.get("d_q"))
+            and _num(s.get("l_q"))
+            and s["l_q"] > 0.0
+            for f, s in followers.items()
+        )
+    )
+
+
+def _error_ok(m: Any) -> bool:
+    followers = m.get("followers", {})
+    return (
+        _opt_num(m.get("e_F"))
+        and type(followers) is dict
+        and all(type(e) is dict and all(map(_opt_num, e.values())) for e in followers.values())
+    )
+
+
+def _status_ok(m: Any) -> bool:
+    mode = m.get("mode")
+    return (mode is None or type(mode) is str) and all(
+        _opt_num(m.get(c))
+        for c in ("sent", "received", "dropped", "invalid", "rejected", "safety_acts", "late")
+    )
+
+
+def _event_ok(m: Any) -> bool:
+    kind = m.get("kind")
+    return kind is None or type(kind) is str
+
+
+# The shape each channel's readers rely on (docs/CONTRACTS.md): a message of another shape, as
+# hostile content could make, is counted invalid and not handed on (issue 17).
+_CONTRACT_CHECKS = {
+    "/world/poses": _poses_ok,
+    "/formation/spec": _spec_ok,
+    "/formation/error": _error_ok,
+    "/world/contacts": _event_ok,
+    "/faults/events": _event_ok,
+    "/world/events": _event_ok,
+}
+
+
+def contract_ok(topic: str, obj: Any) -> bool:
+    """Whether a decoded message has the shape the readers of its channel rely on: a JSON
+    object with ``t`` a finite number, and, for the contract channels and the agents'
+    statuses, their fields of the right types (finite numbers, strings, objects)."""
+    if type(obj) is not dict or not _opt_num(obj.get("t")):
+        return False
+    check = _CONTRACT_CHECKS.get(topic)
+    if check is None and topic.startswith("/agents/") and topic.endswith("/status"):
+        check = _status_ok
+    return check is None or check(obj)
+
+
 # ---------------------------------------------------------------------------------------------
 # JSON schemas of the project's channels (docs/CONTRACTS.md)
 
@@ -548,6 +645,7 @@ class RunLog:
     messages_read: int = 0
     messages_invalid: int = 0  # complete records whose payload is not valid JSON
     data_complete: bool = False  # the data section's end was read: no message was lost
+    checked: bool = False  # the channels' shapes were checked (check_contract)
 
     def series(self, channel: str, key: str | None = None) -> tuple[list[float], list[Any]]:
         """Times [s] and messages of a channel (or ``message[key]`` of each), in time order."""
@@ -586,6 +684,21 @@ class RunLog:
         if t0 is None or t1 is None or t1 <= t0 or self.bytes_read <= 0:
             return math.nan
         return self.bytes_lost * (t1 - t0) / self.bytes_read
+
+
+def check_contract(run: RunLog) -> RunLog:
+    """Drop, from the channels whose readers rely on a shape (:func:`contract_ok`), every
+    message of another shape, counting it in ``messages_invalid``; once per log (issue 17:
+    hostile content on a channel must not make a summary fail)."""
+    if run.checked:
+        return run
+    for topic, items in run.channels.items():
+        kept = [tm for tm in items if contract_ok(topic, tm[1])]
+        if len(kept) != len(items):
+            run.messages_invalid += len(items) - len(kept)
+            run.channels[topic] = kept
+    run.checked = True
+    return run
 
 
 class _Truncated(Exception):
@@ -653,8 +766,8 @@ def _read_into(run: RunLog, buf: bytes, size: int, exclude: tuple[str, ...]) -> 
         if skip[msg.channel_id]:
             return
         try:
-            obj = json.loads(msg.data)
-        except (ValueError, UnicodeDecodeError):
+            obj = _READ_JSON(bytes(msg.data).decode("utf-8"))
+        except (ValueError, UnicodeDecodeError, RecursionError):  # RecursionError: deep nesting
             run.messages_invalid += 1
             return
         channels[topic].append((msg.log_time / NS_PER_S, obj))

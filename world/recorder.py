@@ -98,6 +98,9 @@ class Derive:
         self.rejected = wire.Rejections()
         self.reject_budget = wire.Budget(REJECTS_PER_S)
         self.reject_records = 0
+        self.invalid = 0  # messages that did not decode
+        self.accepted = 0  # messages taken whole (a flood of rejected ones keeps no log open)
+        self.unlogged = False  # the message in hand was valid but not logged (a repeat hello)
         self.world_ended = False  # the world's end event came (on the world's key)
         self.write_spec(0.0, scenario.leader, self.slots)
 
@@ -157,17 +160,24 @@ class Derive:
         may send it (protocol.wire); reject it otherwise. Every message is decoded and
         validated before it is logged: nothing that is not a valid message lands on a
         channel of its own."""
+        before = self.rejected.total + self.invalid
+        self.unlogged = False
+        self._on(key, raw)
+        if self.rejected.total + self.invalid == before and not self.unlogged:
+            self.accepted += 1
+
+    def _on(self, key: str, raw: bytes) -> None:
         kind, topic, rid = self._key(key)
         if kind == keys.PROGRESS:  # the launcher's, derived from this log: not recorded
             return
         if kind is None:
             self.reject(key, wire.KEY, raw)
             return
+        if kind == keys.HELLO:  # small, and logged only HELLOS_LOGGED times: no budget
+            self.on_hello(key, topic, rid, raw)
+            return
         if not self.budget.take(key, self.t):
             self.reject(key, wire.RATE, raw)
-            return
-        if kind == keys.HELLO:
-            self.on_hello(key, topic, rid, raw)
             return
         if kind != keys.OUTPUT:
             self.on_world(key, kind, topic, raw)
@@ -198,6 +208,8 @@ class Derive:
         self.hellos[(rid, h.reply)] = n + 1
         if n < HELLOS_LOGGED:
             self.w.write(topic, self.t, raw)
+        else:
+            self.unlogged = True
 
     def on_world(self, key: str, kind: str, topic: str, raw: bytes) -> None:
         try:
@@ -346,6 +358,11 @@ class Derive:
             )
 
     def write_invalid(self, key: str, error: Exception, raw: bytes) -> None:
+        """Count a message that does not decode; log a short record of it (as for rejections,
+        at most REJECTS_PER_S per simulated second and REJECTS_MAX in all)."""
+        self.invalid += 1
+        if self.invalid > REJECTS_MAX or not self.reject_budget.take("invalid", self.t):
+            return
         self.w.write(
             "/wire/invalid",
             self.t,
@@ -552,9 +569,10 @@ def main(cfg: RecorderConfig, session) -> int:
         try:
             while True:
                 batch = drain(CHANNEL_CAPACITY)
+                taken = derive.accepted
                 written += record(batch)
                 now = time.monotonic()
-                if batch:
+                if derive.accepted != taken:  # rejected messages do not keep the run open
                     last = now
                     if now - last_progress >= PROGRESS_PERIOD:
                         last_progress = now
