@@ -258,12 +258,27 @@ def degrade(twist: Twist, age: float, faults: FaultsConfig) -> tuple[Twist, str]
 
 
 def safety_filter(
-    ego: Pose, twist: Twist, others: Mapping[str, Pose], radius: float = SAFETY_RADIUS
+    ego: Pose,
+    twist: Twist,
+    others: Mapping[str, Pose],
+    radius: float = SAFETY_RADIUS,
+    T: float | None = None,
+    motion: Mapping[str, tuple[float, float]] | None = None,
 ) -> tuple[Twist, bool]:
-    """Short-range collision avoidance: never close in on a peer nearer than ``radius``.
+    """Short-range collision avoidance: never close in on a peer nearer than ``radius`` [m].
 
     Only the forward speed is limited (the heading law keeps its intent); a peer behind the
-    robot never stops it. Returns the filtered command and whether the layer acted.
+    robot never stops it. Two stages:
+
+    1. within SAFETY_SLOW of a peer ahead, the speed is scaled down linearly to 0 at ``radius``;
+    2. with the control period ``T`` [s]: the command is held for T, so the speed is further
+       cut to the largest fraction (in steps of 1/SAFETY_STEPS) whose arc keeps the distance
+       to every peer, sampled SAFETY_SAMPLES times over the period, at or above
+       min(radius, its distance now), whether a peer goes on along its ``motion`` (v [m/s],
+       omega [rad/s]) or stands. Without this stage a robot at 1.3 m moving
+       at 1 m/s for T = 1 s ends inside the radius.
+
+    Returns the filtered command and whether the layer acted.
     """
     v = twist.v
     acted = False
@@ -283,9 +298,65 @@ def safety_filter(
         if abs(v) > v_allowed:
             v = math.copysign(v_allowed, v)
             acted = True
+    if T is not None and v != 0.0 and others:
+        v_held = _held_speed(ego, v, twist.omega, others, radius, T, motion or {})
+        if v_held != v:
+            v, acted = v_held, True
     if not acted:
         return twist, False
     return Twist(v, twist.omega), True
+
+
+SAFETY_STEPS = 16  # fractions of the speed tried by the held-command stage
+SAFETY_SAMPLES = 8  # samples of the distance over one period
+
+
+def _held_speed(
+    ego: Pose,
+    v: float,
+    omega: float,
+    others: Mapping[str, Pose],
+    radius: float,
+    T: float,
+    motion: Mapping[str, tuple[float, float]],
+) -> float:
+    """A speed of (v, v (n-1)/n, ..., 0), found by bisection, whose arc, held for T, keeps each
+    peer at min(radius, its distance now) or more (stage 2 of :func:`safety_filter`); 0 if
+    only standing does (standing is taken to keep: a peer that drives into a standing robot
+    is that peer's layer's to stop)."""
+    near = []
+    for pid, p in others.items():
+        pv, _ = motion.get(pid, (0.0, 0.0))
+        d0 = math.hypot(p.x - ego.x, p.y - ego.y)
+        if d0 < radius + (abs(v) + abs(pv)) * T:  # reachable within the period
+            near.append((p, motion.get(pid, (0.0, 0.0)), min(radius, d0)))
+    if not near:
+        return v
+    times = [T * j / SAFETY_SAMPLES for j in range(1, SAFETY_SAMPLES + 1)]
+    # the peer along its last motion, and the peer stopping (it may have changed its mind)
+    tracks = [
+        ([integrate_unicycle(p, pv, pw, tau)[:2] for tau in times], floor)
+        for p, (pv, pw), floor in near
+    ] + [([(p.x, p.y)] * len(times), floor) for p, m, floor in near if m != (0.0, 0.0)]
+
+    def keeps(i: int) -> bool:
+        mine = [integrate_unicycle(ego, v * i / SAFETY_STEPS, omega, tau)[:2] for tau in times]
+        return all(
+            math.dist(a, b) >= floor - 1e-9
+            for track, floor in tracks
+            for a, b in zip(mine, track, strict=True)
+        )
+
+    if keeps(SAFETY_STEPS):
+        return v
+    lo, hi = 0, SAFETY_STEPS  # bisection: keeps(lo) assumed (standing), not keeps(hi)
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if keeps(mid):
+            lo = mid
+        else:
+            hi = mid
+    return v * lo / SAFETY_STEPS
 
 
 @dataclass(slots=True)
@@ -569,7 +640,8 @@ class Agent:
         if level == "stop":
             mode = "STOP"
         others = self.others_now(t)
-        twist, acted = safety_filter(ego, twist, others)
+        motion = {pid: (pv.v, pv.omega) for pid, pv in self.know.peers.items() if pid in others}
+        twist, acted = safety_filter(ego, twist, others, T=self.T, motion=motion)
         if acted:
             self.counters.safety_acts += 1
         status = {
