@@ -1,7 +1,10 @@
 """Encode and decode cost per message of the wire codec (the per-tick path).
 
 Prints, for each message kind, the payload size and the mean encode and decode+validate time
-in microseconds, measured with ``timeit`` (best of 5 repeats). Usage:
+in microseconds, measured with ``timeit`` (best of 5 repeats); then the per-tick cost of the
+consumers' key rules (protocol.wire): an agent's checks of a tick, and the recorder's handling
+of one robot's output, every frame validated, with the decodes it adds (before issue 17 the
+recorder logged command, state and leader-state frames unread). Usage:
 ``python bench/bench_codec.py [--robots N]``.
 """
 
@@ -48,7 +51,78 @@ def main() -> int:
         enc = min(timeit.repeat(msg.encode, number=n, repeat=5)) / n * 1e6
         dec = min(timeit.repeat(lambda d=data: m.decode(d), number=n, repeat=5)) / n * 1e6
         print(f"{msg.KIND:<8} {len(data):>6} {enc:>10.2f} {dec:>10.2f}")
+    wire_checks(args.number)
     return 0
+
+
+class _NullWriter:
+    def write(self, *args) -> None:
+        pass
+
+    def scene(self, *args, **kw) -> None:
+        pass
+
+    def log(self, *args) -> None:
+        pass
+
+
+def wire_checks(number: int) -> None:
+    """Per-tick cost [us] of the key rules on the receive paths (protocol.wire)."""
+    from protocol import bundle, keys, wire
+    from world.recorder import Derive
+    from world.scenario import load_scenario
+
+    sc = load_scenario("paper-triangle")
+    T = sc.control_period
+    poses = {r.id: m.PoseRecord(r.start.x, r.start.y, r.start.yaw, 0.5, 0.0) for r in sc.robots}
+    robots = frozenset(poses)
+    ticks = wire.Ticks(T=T, K=wire.last_tick(sc.duration, T))
+    ticks.take(9, 0.0)
+
+    def agent_checks() -> None:
+        tick = m.Tick(10, 10 * T, poses)
+        if tick.poses.keys() <= robots:
+            ticks.verdict(tick.k, tick.t, 0.0)
+
+    n = number
+    cost = min(timeit.repeat(agent_checks, number=n, repeat=5)) / n * 1e6
+    base = min(timeit.repeat(lambda: m.Tick(10, 10 * T, poses), number=n, repeat=5)) / n * 1e6
+    print(f"\nagent: a tick's window and robot checks     {cost - base:6.2f} us")
+
+    frames = [
+        m.PeerState("f1", 0, 0.0, 1.0, 2.0, 0.1, 0.5, 0.0).encode(),
+        m.Command("f1", 0, 0.0, 0.5, 0.0).encode(),
+        m.AgentStatus("f1", 0, 0.0, "OTR", 1.0, 2.0, 0.1, 0.1, 0.07, 1.0, "ok", 9, 0).encode(),
+    ]
+    key = keys.output("bench", "f1")
+    n = max(1000, number // 10)
+    best = math.inf
+    for _ in range(5):  # a fresh recorder each repeat: every output is of a new tick
+        d = Derive(_NullWriter(), sc, "bench")
+        d.on(keys.clock("bench"), m.Tick(0, 0.0, poses).encode())
+        payloads = []
+        for k in range(1, n + 1):
+            fs = [
+                m.PeerState("f1", k, k * T, 1.0, 2.0, 0.1, 0.5, 0.0).encode(),
+                m.Command("f1", k, k * T, 0.5, 0.0).encode(),
+                m.AgentStatus(
+                    "f1", k, k * T, "OTR", 1.0, 2.0, 0.1, 0.1, 0.07, 1.0, "ok", 9, 0
+                ).encode(),
+            ]
+            payloads.append((k, bundle.pack(fs)))
+        t0 = timeit.default_timer()
+        for k, payload in payloads:
+            d.k = d.ticks.last = k  # as if the tick had come
+            d.t = k * T
+            d.on(key, payload)
+        best = min(best, timeit.default_timer() - t0)
+    whole = best / n * 1e6
+    assert d.rejected.total == 0 and d.accepted == n + 1, (d.rejected.as_dict(), d.accepted)
+    added = (
+        min(timeit.repeat(lambda: [m.decode(f) for f in frames[:2]], number=n, repeat=5)) / n * 1e6
+    )
+    print(f"recorder: one follower's output (3 frames)  {whole:6.2f} us")
+    print(f"  of which the decodes of cmd and state     {added:6.2f} us")
 
 
 if __name__ == "__main__":

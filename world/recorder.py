@@ -94,6 +94,7 @@ class Derive:
         self.spec_t = -1.0
         self.newest: dict[tuple[str, str], int] = {}  # (robot, frame kind) -> newest k logged
         self.hellos: dict[tuple[str, bool], int] = {}
+        self._topics: dict[tuple[str, str], str] = {}  # (robot, frame kind) -> channel
         self.budget = wire.Budget(BUDGET_PER_TICK / T + BUDGET_SLACK)
         self.rejected = wire.Rejections()
         self.reject_budget = wire.Budget(REJECTS_PER_S)
@@ -287,7 +288,9 @@ class Derive:
         if sender != rid:
             self.reject(key, wire.SENDER, frame)
             return
-        topic = self.FRAME_TOPIC[fk].format(rid=rid)
+        topic = self._topics.get((rid, fk))
+        if topic is None:  # rid is a robot of the scenario, fk a frame kind: bounded
+            topic = self._topics[(rid, fk)] = self.FRAME_TOPIC[fk].format(rid=rid)
         if fk in ("spec", "fault"):
             if not self.time_ok(msg.t):
                 self.reject(key, wire.TIME, frame)
