@@ -182,6 +182,7 @@ def launch(sc, ns) -> int:
         subs = _subscribe(session, run, prog)
     show = not ns.quiet
     last_show = 0.0
+    rec_done = 0.0  # [s wall] when the recorder stopped cleanly after the world's end
     try:
         while reason is None:
             if interrupted.is_set():
@@ -191,7 +192,13 @@ def launch(sc, ns) -> int:
             if not w.alive():
                 break
             rec = children["recorder"]
-            if not rec.alive():
+            with prog.lock:
+                ended = prog.ended
+            # a recorder that stopped cleanly after the world's end (which it takes only once
+            # the world's token is gone) has done its job: the world's process is exiting
+            if not rec.alive() and ended and rec.proc.returncode == 0:
+                rec_done = rec_done or time.monotonic()
+            if not rec.alive() and not (rec_done and time.monotonic() - rec_done < STOP_GRACE):
                 with prog.lock:
                     stalled, t_last = time.monotonic() - prog.advanced, prog.t
                 reason = _recorder_gone(rec, w, stalled, t_last)
