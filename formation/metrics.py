@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from agents.core import Gains, Pose, Slot, Twist
-from world.mcaplog import RunLog
+from world.mcaplog import RunLog, check_contract
 
 POSES = "/world/poses"
 SPEC = "/formation/spec"
@@ -26,7 +26,8 @@ CONTACTS = "/world/contacts"
 FAULTS = "/faults/events"
 STATUS_PREFIX = "/agents/"
 STATUS_SUFFIX = "/status"
-COUNTERS = ("sent", "received", "dropped", "invalid", "safety_acts", "late")
+REJECTED = "/wire/rejected"
+COUNTERS = ("sent", "received", "dropped", "invalid", "rejected", "safety_acts", "late")
 FOLLOWER_MODES = ("OTR", "SDR")
 # Process faults of /faults/events (world.server): the event that starts an outage, the one
 # that ends it, and the mode a robot is shown in meanwhile.
@@ -72,6 +73,10 @@ class RunSummary:
     # incarnation of a robot's process (its status counters restart with the process)
     outages: list[tuple[str, float, float, str]] = field(default_factory=list)
     incarnations: dict[str, list[dict[str, int]]] = field(default_factory=dict)
+    # messages the recorder rejected, per reason (protocol.wire: not what the key's owner may
+    # send); the agents' own count is messages["rejected"]
+    rejected: dict[str, int] = field(default_factory=dict)
+    messages_invalid: int = 0  # log records that are not valid JSON of their channel's shape
 
     def to_json(self) -> str:
         """The summary as JSON (NaN written as null)."""
@@ -121,6 +126,10 @@ def format_tables(summaries: list[RunSummary]) -> str:
             ],
         ),
         ("msgs sent", [str(s.messages.get("sent", "-")) for s in summaries]),
+        (
+            "rejected (log / agents)",
+            [f"{sum(s.rejected.values())} / {s.messages.get('rejected', 0)}" for s in summaries],
+        ),
         ("safety acts", [str(s.messages.get("safety_acts", 0)) for s in summaries]),
         ("faults injected", [str(s.faults) for s in summaries]),
     ]
@@ -212,6 +221,7 @@ def log_gaps(times: list[float], T: float | None) -> list[tuple[float, float, in
 
 def error_series(log: RunLog) -> list[tuple[float, float]]:
     """e(F) [m] over time [s]: the recorder's ``/formation/error``, else recomputed."""
+    check_contract(log)
     items = sorted(log.channels.get(ERROR, ()), key=lambda tm: tm[0])
     if items:
         return [(t, float(m["e_F"])) for t, m in items if m.get("e_F") is not None]
@@ -233,6 +243,7 @@ def time_to_converge(series: list[tuple[float, float]], band: float) -> float | 
 
 def spec_timeline(log: RunLog) -> list[tuple[float, str, dict[str, Slot]]]:
     """The desired shapes in time order: (t [s], leader id, {follower: Slot})."""
+    check_contract(log)
     out = []
     for t, m in zip(*log.series(SPEC), strict=True):
         slots = {f: Slot(float(s["d_q"]), float(s["l_q"])) for f, s in m["followers"].items()}
@@ -261,6 +272,7 @@ def _formation_error():
 def recompute(log: RunLog) -> list[tuple[float, Any]]:
     """(t [s], FormationError) at every ``/world/poses`` tick, from the log's ground truth
     and its ``/formation/spec`` alone, through ``agents.geometry.formation_error`` (eqs 1-3)."""
+    check_contract(log)
     formation_error = _formation_error()
     timeline = spec_timeline(log)
     if not timeline:
@@ -317,6 +329,7 @@ def mode_segments(
     :func:`outages_of`, the default) cuts it and is a segment of its own ("DEAD" or "FROZEN"),
     so a killed robot is never shown in the mode it had before it died.
     """
+    check_contract(log)
     times, modes = log.series(f"{STATUS_PREFIX}{robot}{STATUS_SUFFIX}", "mode")
     segs: list[Segment] = []
     for i, (t, mode) in enumerate(zip(times, modes, strict=True)):
@@ -387,6 +400,7 @@ def handover_time(segs: list[Segment]) -> float | None:
 
 def min_spacing(log: RunLog) -> tuple[float | None, tuple[str, str] | None, float | None]:
     """Smallest centre distance [m] between two robots over the run, the pair and the time."""
+    check_contract(log)
     times, msgs = log.series(POSES)
     ids = sorted({rid for m in msgs for rid in m["robots"]})
     if len(ids) < 2 or not msgs:
@@ -411,6 +425,7 @@ def counters_by_incarnation(log: RunLog) -> dict[str, list[dict[str, int]]]:
     statuses are split where any counter goes down or where a ``restart`` event of it lies
     between two statuses; the last status before each split holds that incarnation's totals.
     """
+    check_contract(log)
     restarts: dict[str, list[float]] = {}
     for t, m in zip(*log.series(FAULTS), strict=True):
         if m.get("kind") == "restart":
@@ -457,6 +472,22 @@ def message_counters(
     return total
 
 
+def rejected_counts(log: RunLog) -> dict[str, int]:
+    """The recorder's rejections per reason: the totals of its newest ``/wire/rejected``
+    record (each record holds the totals so far; the last one, written at its end, all)."""
+    items = log.channels.get(REJECTED, ())
+    if not items:
+        return {}
+    last = max(items, key=lambda tm: tm[0])[1].get("rejected")
+    if not isinstance(last, Mapping):
+        return {}
+    return {
+        str(r)[:32]: int(n)
+        for r, n in list(last.items())[:64]
+        if isinstance(n, int | float) and math.isfinite(n) and n >= 0
+    }
+
+
 def default_band(log: RunLog) -> float:
     """The permitted band of e(F): the run's metadata (``band`` or ``e_2``), else Gains.e_2."""
     md = log.metadata.get("run", {})
@@ -472,6 +503,7 @@ def default_band(log: RunLog) -> float:
 def summarize(log: RunLog, band: float | None = None, label: str | None = None) -> RunSummary:
     """The figures of one run (see :class:`RunSummary`); ``band`` [m] defaults to
     :func:`default_band`."""
+    check_contract(log)  # messages of a wrong shape are counted invalid, never a crash
     band = default_band(log) if band is None else float(band)
     md = dict(log.metadata.get("run", {}))
     leader, followers = followers_and_leader(log)
@@ -523,6 +555,8 @@ def summarize(log: RunLog, band: float | None = None, label: str | None = None) 
         metadata={k: v for k, v in md.items() if k != "scenario_toml"},
         outages=outs,
         incarnations=incarnations,
+        rejected=rejected_counts(log),
+        messages_invalid=log.messages_invalid,
     )
 
 
@@ -532,6 +566,7 @@ def fault_windows(log: RunLog) -> list[tuple[float, float | None, str]]:
     A window comes from an event's ``detail`` (``end``/``until``/``duration``), or from a
     ``<kind>_start`` / ``<kind>_end`` pair of events.
     """
+    check_contract(log)
     out: list[tuple[float, float | None, str]] = []
     open_: dict[tuple[str, str, str], float] = {}
     for t, m in zip(*log.series(FAULTS), strict=True):
@@ -539,12 +574,15 @@ def fault_windows(log: RunLog) -> list[tuple[float, float | None, str]]:
         detail = m.get("detail")
         end = None
         if isinstance(detail, Mapping):
-            if detail.get("end") is not None:
-                end = float(detail["end"])
-            elif detail.get("until") is not None:
-                end = float(detail["until"])
-            elif detail.get("duration") is not None:
-                end = t + float(detail["duration"])
+            try:
+                if detail.get("end") is not None:
+                    end = float(detail["end"])
+                elif detail.get("until") is not None:
+                    end = float(detail["until"])
+                elif detail.get("duration") is not None:
+                    end = t + float(detail["duration"])
+            except (TypeError, ValueError):  # a detail of another shape: an instant
+                end = None
         key = (_base_kind(kind), str(m.get("src", "")), str(m.get("dst", "")))
         if kind.endswith(("_start", "-start", ":start")):
             open_[key] = t
