@@ -197,7 +197,6 @@ def launch(sc, ns) -> int:
         subs = _subscribe(session, run, prog)
     show = not ns.quiet
     last_show = 0.0
-    rec_done = 0.0  # [s wall] when the recorder stopped cleanly after the world's end
     try:
         while reason is None:
             if interrupted.is_set():
