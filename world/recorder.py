@@ -134,6 +134,7 @@ class Derive:
         "cmd": "/wire/robot/{rid}/cmd",
         "peer": "/wire/robot/{rid}/state",
         "leader": "/wire/leader/state",
+        "group": "/wire/leader/group",  # GroupStateMsg: the formation's e(F), the slow-down
         "status": "/wire/robot/{rid}/status",
         "spec": "/wire/formation/spec",
         "fault": "/wire/robot/{rid}/fault",
