@@ -278,7 +278,11 @@ def _add_ros2_args(run, world, agent, recorder) -> None:
     ros2cli.add_run_args(world)
     ros2cli.add_agent_args(agent)
     recorder.add_argument(
-        "--external", action="append", default=[], metavar="ID", help="a robot driven via ROS 2"
+        "--external",
+        action="append",
+        default=[],
+        metavar="ID",
+        help="a robot driven via ROS 2 (default: none)",
     )
 
 

@@ -30,7 +30,7 @@ def _common(g) -> None:
         choices=ros2.CONVENTIONS,
         default=None,
         help="speak ROS 2 over zenoh: rmw_zenoh's keys, attachments and liveliness tokens, "
-        "or zenoh-bridge-ros2dds' plain keys",
+        "or zenoh-bridge-ros2dds' plain keys (default: no ROS 2)",
     )
     g.add_argument(
         "--ros-domain",
@@ -43,7 +43,7 @@ def _common(g) -> None:
         choices=("twist", "twist-stamped"),
         default="twist",
         help="cmd_vel's type: geometry_msgs/Twist, or TwistStamped (TurtleBot3 on Jazzy with "
-        "enable_stamped_cmd_vel); a wrong type reaches nobody",
+        "enable_stamped_cmd_vel); a wrong type reaches nobody (default twist)",
     )
 
 
@@ -58,7 +58,7 @@ def add_agent_args(p: argparse.ArgumentParser) -> None:
         choices=("odom", "pose"),
         default="odom",
         help="odom: nav_msgs/Odometry placed by the scenario's start pose; pose: "
-        "geometry_msgs/PoseStamped already in the shared frame",
+        "geometry_msgs/PoseStamped already in the shared frame (default odom)",
     )
     g.add_argument(
         "--pose-topic", default=None, metavar="NAME", help="pose topic (default odom or pose)"
@@ -88,7 +88,7 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
         default=[],
         metavar="ID",
         help="robot ID is driven through /ID/cmd_vel by a controller outside the run "
-        "(repeatable; needs --ros2 and --realtime)",
+        "(repeatable; needs --ros2 and --realtime; default: none)",
     )
 
 

@@ -290,7 +290,8 @@ def answered(sent: list) -> list[int]:
 
 
 def test_a_forged_tick_at_2_53_does_not_make_an_agent_ignore_real_ticks() -> None:
-    sc, a, runner, sent = make_agent("leader")  # listens to nobody: answers at once
+    sc, a, runner, sent = make_agent("leader")
+    a.listen = ()  # its followers silent and not waited for: it answers each tick at once
     runner.on_tick(Smp(tick(sc, 0)))
     runner.on_tick(Smp(messages.Tick(k=BIG, t=1e9, poses=poses(sc)).encode()))
     runner.on_tick(Smp(tick(sc, 700)))  # inside the run, out of the sequence
@@ -302,6 +303,7 @@ def test_a_forged_tick_at_2_53_does_not_make_an_agent_ignore_real_ticks() -> Non
 
 def test_an_agent_resyncs_after_a_silence_and_takes_no_orders_from_peers() -> None:
     sc, a, runner, sent = make_agent("leader")
+    a.listen = ()  # answers each tick at once
     a.ticks.resync = 0.05  # [s wall] (2 s in a run)
     runner.on_tick(Smp(tick(sc, 0)))
     runner.on_tick(Smp(tick(sc, 40)))  # a real jump (it was frozen, or its link closed)
