@@ -317,6 +317,38 @@ def slot_body_position(slot: Slot) -> tuple[float, float]:
     return -math.sqrt(max(slot.l_q**2 - slot.d_q**2, 0.0)), -slot.d_q
 
 
+def slot_path_position(slot: Slot, k: float) -> tuple[float, float]:
+    """The desired position of a slot on the leader's arc of curvature k [1/m] (eq 20).
+
+    Path coordinates (sigma, d) [m]: d = d_q, on the follower's following trajectory (the
+    parallel curve of radius |1/k + d_q|, eq 14), and sigma <= 0 such that the chord from the
+    leader is l_q (eq 20's law of cosines with rho_p = 1/|k|, rho_d = |1 + k d_q|/|k|):
+    l_q^2 = d_q^2 + (1 + k d_q) (2 sin(k sigma / 2) / k)^2, hence
+    sigma = -(2/|k|) asin(|k| c / 2), c = sqrt((l_q^2 - d_q^2) / (1 + k d_q)) (-> -c as k -> 0,
+    the straight slot of :func:`slot_body_position`). Where eq 20 has no solution the slot is
+    clipped: l_q < |d_q| puts it beside the leader (sigma = 0); |k| c / 2 > 1 half a circle
+    behind; 1 + k d_q <= 0 (the slot beyond the curvature centre) is read as 1e-6.
+    """
+    d_q, l_q = slot.d_q, slot.l_q
+    one_kd = max(1.0 + k * d_q, 1e-6)
+    c = math.sqrt(max(l_q * l_q - d_q * d_q, 0.0) / one_kd)
+    x = min(0.5 * abs(k) * c, 1.0)
+    if x < 1e-6:
+        return -c * (1.0 + x * x / 6.0), d_q
+    return -2.0 * math.asin(x) / abs(k), d_q
+
+
+_ORIGIN = Pose(0.0, 0.0, 0.0)
+
+
+def slot_arc_position(slot: Slot, k: float) -> tuple[float, float]:
+    """A slot's desired place in the leader body frame (forward, left) [m] on the arc of
+    curvature k [1/m] (:func:`slot_path_position`, eq 20); k = 0 gives
+    :func:`slot_body_position`."""
+    sigma, d = slot_path_position(slot, k)
+    return path_point(_ORIGIN, k, sigma, d)
+
+
 @dataclass(frozen=True, slots=True)
 class FollowerError:
     """One follower's offset and spacing to its leader and their errors (eqs 2, 14)."""
@@ -329,28 +361,36 @@ class FollowerError:
 
 @dataclass(frozen=True, slots=True)
 class FormationError:
-    """Offset and spacing matrices, their desired values and the formation error (eqs 1-3)."""
+    """Offset and spacing matrices, their desired values and the formation error (eqs 1-3).
+
+    ``QL`` and ``e_F`` take the follower-follower spacings of Q(L) from the slots' desired
+    positions in the current frame (eq 20); ``e_L_fixed`` and ``e_F_fixed`` from the slots'
+    positions on a straight segment, the paper's literal fixed Q(L) of Sec. 2.
+    """
 
     ids: tuple[str, ...]  # robot order of the matrices: leader first, then sorted followers
     D: np.ndarray | None  # (m, m) [m] offset matrix
     QD: np.ndarray | None  # (m, m) [m] desired offset matrix Q(D)
     L: np.ndarray | None  # (m, m) [m] spacing matrix
-    QL: np.ndarray | None  # (m, m) [m] desired spacing matrix Q(L)
+    QL: np.ndarray | None  # (m, m) [m] desired spacing matrix Q(L) in the current frame
     e_D: float  # [m] sum_{i>j} |(D - Q(D))_ij|
     e_L: float  # [m] sum_{i>j} |(L - Q(L))_ij|
     e_F: float  # [m] eq 3
     followers: dict[str, FollowerError] = field(default_factory=dict)
+    k: float = 0.0  # [1/m] the frame's curvature
+    e_L_fixed: float = math.nan  # [m] sum_{i>j} |L - Q(L)|_ij with the straight-segment Q(L)
+    e_F_fixed: float = math.nan  # [m] eq 3 with the straight-segment Q(L)
 
 
 def desired_matrices(
-    slots: Mapping[str, Slot], ids: Sequence[str]
+    slots: Mapping[str, Slot], ids: Sequence[str], k: float = 0.0
 ) -> tuple[np.ndarray, np.ndarray]:
     """Q(D) and Q(L) for robots ``ids`` (leader first) from the followers' slots (Sec. 2).
 
     Q(D)_ij = d_q(j) - d_q(i) with d_q(leader) = 0; Q(L)_0j = Q(L)_j0 = l_q(j); for two
-    followers Q(L)_ij = the distance between their slot positions of
-    :func:`slot_body_position` (the desired shape on a straight segment). For the paper's
-    triangle (d_q = +-d+, l_q = l_d) this is the paper's Q(D), Q(L) with l_d* = 2 d+.
+    followers Q(L)_ij = the distance between their desired positions on the arc of curvature
+    k [1/m] (:func:`slot_arc_position`, eq 20). With k = 0 (the straight segment) and the
+    paper's triangle (d_q = +-d+, l_q = l_d) this is the paper's Q(D), Q(L) with l_d* = 2 d+.
     """
     import numpy as np
 
@@ -361,7 +401,7 @@ def desired_matrices(
     for i, rid in enumerate(ids[1:], start=1):
         dq[i] = slots[rid].d_q
         lq0[i] = slots[rid].l_q
-        pos[i] = slot_body_position(slots[rid])
+        pos[i] = slot_arc_position(slots[rid], k)
     QD = dq[None, :] - dq[:, None]
     QL = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=2)
     QL[0, :] = lq0
@@ -375,16 +415,21 @@ def formation_error(
     leader_twist: Twist,
     slots: Mapping[str, Slot],
     matrices: bool = True,
+    *,
+    k: float | None = None,
 ) -> FormationError:
-    """D, L, Q(D), Q(L), e(d), e(l) and e(F) of a formation (eqs 1-3, 14).
+    """D, L, Q(D), Q(L), e(d), e(l) and e(F) of a formation (eqs 1-3, 14, 20).
 
-    ``matrices=False`` leaves D, Q(D), L, Q(L) as None (the errors only, for per-tick use).
+    The frame is the leader's pose and its control input u_p(v_p, omega_p) (Sec. 2): pass
+    the input the leader applies from this instant as ``leader_twist``, or its curvature as
+    ``k`` [1/m] (which then wins; a leader that stands still keeps a frame). ``matrices=False``
+    leaves D, Q(D), L, Q(L) as None (the errors only, for per-tick use).
 
     How to recompute it from logged poses and the spec alone:
 
     1. Order the robots as ``ids = (leader_id, *sorted(followers))``; the followers are the
        keys of ``slots`` present in ``poses``.
-    2. k = omega/v of the leader's twist (0 if |v| < 1e-9). For every robot i, its offset
+    2. k = omega/v of the leader's input (0 if |v| < 1e-9). For every robot i, its offset
        d_i from the leader's reference trajectory is, with (x, y) = the robot's position
        relative to the leader in the leader's body frame (x forward, y left) and
        s = sqrt((k x)^2 + (1 - k y)^2): d_i = (k (x^2 + y^2) - 2 y)/(s + 1); this is
@@ -392,47 +437,65 @@ def formation_error(
        segment. d_leader = 0.
     3. D_ij = d_j - d_i (offset of robot j from the following trajectory of robot i, > 0 right);
        L_ij = Euclidean distance between robots i and j.
-    4. Q(D), Q(L) by :func:`desired_matrices` (slot positions (-sqrt(l_q^2 - d_q^2), -d_q)
-       in the leader's body frame for follower-follower spacings).
+    4. Q(D)_ij = d_q(j) - d_q(i); Q(L)_0j = l_q(j); between two followers Q(L)_ij is the
+       distance of their desired positions in the current frame (eq 20): slot q sits on its
+       following trajectory at arc length sigma_q = -(2/|k|) asin(|k| c_q / 2) behind the
+       leader, c_q = sqrt((l_q^2 - d_q^2)/(1 + k d_q)) (sigma_q = -c_q when k = 0), i.e. at
+       (x, y) = ((1/k + d_q) sin(phi), 1/k - (1/k + d_q) cos(phi)), phi = k sigma_q, in the
+       leader's body frame ((sigma_q, -d_q) when k = 0). :func:`desired_matrices`.
     5. e_D = sum_{i>j} |D - Q(D)|_ij, e_L = sum_{i>j} |L - Q(L)|_ij,
        e(F) = 0.5 sqrt(e_D^2 + e_L^2) (eq 3).
+    ``e_F_fixed``: the same with Q(L) of the straight segment (slot positions
+    (-sqrt(l_q^2 - d_q^2), -d_q)) on every arc, the paper's literal fixed Q(L).
     Per follower: e(d) = |d - d_q|, e(l) = |l - l_q| with l = L_0j (eq 2).
     """
     leader = poses[leader_id]
-    k = curvature_of(leader_twist)
+    if k is None:
+        k = curvature_of(leader_twist)
     followers = tuple(sorted(rid for rid in slots if rid in poses and rid != leader_id))
     ids = (leader_id, *followers)
     # Plain Python on the per-tick path (the recorder's): numpy is slower for these sizes.
     pts = [(poses[rid].x, poses[rid].y) for rid in ids]
     d = [0.0] + [path_coords(leader, k, x, y)[1] for x, y in pts[1:]]
     dq = [0.0] + [slots[rid].d_q for rid in followers]
+    arc = [(0.0, 0.0)] + [slot_arc_position(slots[rid], k) for rid in followers]
     body = [(0.0, 0.0)] + [slot_body_position(slots[rid]) for rid in followers]
     lq0 = [0.0] + [slots[rid].l_q for rid in followers]
     eps = [di - qi for di, qi in zip(d, dq, strict=True)]  # (D - Q(D))_ij = eps_j - eps_i
     m = len(ids)
     e_D = 0.0
     e_L = 0.0
+    e_L_fixed = 0.0
     dist = [[0.0] * m for _ in range(m)]
     qdist = [[0.0] * m for _ in range(m)]
     for i in range(1, m):
         xi, yi = pts[i]
+        ax, ay = arc[i]
         bx, by = body[i]
         for j in range(i):
             xj, yj = pts[j]
             lij = math.hypot(xi - xj, yi - yj)
-            qij = lq0[i] if j == 0 else math.hypot(bx - body[j][0], by - body[j][1])
+            if j == 0:
+                qij = qfix = lq0[i]
+            else:
+                qij = math.hypot(ax - arc[j][0], ay - arc[j][1])
+                qfix = math.hypot(bx - body[j][0], by - body[j][1])
             dist[i][j] = dist[j][i] = lij
             qdist[i][j] = qdist[j][i] = qij
             e_D += abs(eps[j] - eps[i])
             e_L += abs(lij - qij)
+            e_L_fixed += abs(lij - qfix)
     e_F = 0.5 * math.hypot(e_D, e_L)
+    e_F_fixed = 0.5 * math.hypot(e_D, e_L_fixed)
     errs = {
         rid: FollowerError(d=d[i], l=dist[0][i], e_d=abs(eps[i]), e_l=abs(dist[0][i] - lq0[i]))
         for i, rid in enumerate(ids)
         if i
     }
     if not matrices:
-        return FormationError(ids, None, None, None, None, e_D, e_L, e_F, errs)
+        return FormationError(
+            ids, None, None, None, None, e_D, e_L, e_F, errs, k, e_L_fixed, e_F_fixed
+        )
     import numpy as np
 
     dv = np.asarray(d)
@@ -447,6 +510,9 @@ def formation_error(
         e_L,
         e_F,
         errs,
+        k,
+        e_L_fixed,
+        e_F_fixed,
     )
 
 

@@ -223,3 +223,126 @@ def test_eq12_desired_position(x, y, yaw, k_old, ratio, flip, rel_angle, rel_rho
         assert math.dist((px, py), leader) == pytest.approx(l_d, rel=1e-6, abs=1e-6)
         sigma, _ = path_coords(Pose(x, y, yaw), k_new, px, py)
         assert sigma <= 1e-9
+
+
+# --- e(F) with Q(L) from the desired positions in the current frame (eqs 3, 14, 20) --------
+
+WEDGE_5 = {"f1": Slot(2.0, 4.0), "f2": Slot(-2.0, 4.0), "f3": Slot(4.0, 8.0), "f4": Slot(-4.0, 8.0)}
+
+
+def _wedge_9_slots() -> dict[str, Slot]:
+    from world.scenario import load_scenario
+
+    return dict(load_scenario("wedge-9").formation.followers)
+
+
+def eq20_slot(leader: Pose, k: float, slot: Slot) -> tuple[float, float]:
+    """Reference, from the paper's polar frame alone (eqs 1, 14, 20), not agents.geometry:
+    O on the leader's left at 1/k; rho_d = rho_p + d_q sign(omega_p) (eq 14);
+    theta_d = theta_p + mu arccos((rho_p^2 + rho_d^2 - l_q^2)/(2 rho_p rho_d)) (eq 20)."""
+    ox = leader.x - math.sin(leader.yaw) / k
+    oy = leader.y + math.cos(leader.yaw) / k
+    rho_p = 1.0 / abs(k)
+    rho_d = rho_p + slot.d_q * math.copysign(1.0, k)
+    theta_p = math.atan2(leader.y - oy, leader.x - ox)
+    mu = 1.0 if k <= 0.0 else -1.0
+    c = (rho_p**2 + rho_d**2 - slot.l_q**2) / (2.0 * rho_p * rho_d)
+    theta_d = theta_p + mu * math.acos(c)
+    return ox + rho_d * math.cos(theta_d), oy + rho_d * math.sin(theta_d)
+
+
+def recipe_e_F(poses, leader_id, k, slots, fixed=False):
+    """Reference: the README's recipe step by step with numpy (eq 3), positions from eq20_slot
+    (or, ``fixed``, the straight-segment slots); not agents.geometry's code."""
+    ids = [leader_id, *sorted(slots)]
+    lead = poses[leader_id]
+    c, s = math.cos(lead.yaw), math.sin(lead.yaw)
+    xy = np.array([(poses[r].x, poses[r].y) for r in ids])
+    rel = xy - xy[0]
+    bx, by = rel[:, 0] * c + rel[:, 1] * s, -rel[:, 0] * s + rel[:, 1] * c
+    sq = np.sqrt((k * bx) ** 2 + (1 - k * by) ** 2)
+    d = (k * (bx**2 + by**2) - 2 * by) / (sq + 1)
+    dq = np.array([0.0] + [slots[r].d_q for r in ids[1:]])
+    D, QD = d[None, :] - d[:, None], dq[None, :] - dq[:, None]
+    L = np.linalg.norm(xy[:, None] - xy[None, :], axis=2)
+    if fixed or k == 0.0:
+        want = [(0.0, 0.0)] + [
+            (-math.sqrt(slots[r].l_q ** 2 - slots[r].d_q ** 2), -slots[r].d_q) for r in ids[1:]
+        ]
+        want = np.array([(lead.x + a * c - b * s, lead.y + a * s + b * c) for a, b in want])
+    else:
+        want = np.array([(lead.x, lead.y)] + [eq20_slot(lead, k, slots[r]) for r in ids[1:]])
+    QL = np.linalg.norm(want[:, None] - want[None, :], axis=2)
+    QL[0, 1:] = QL[1:, 0] = [slots[r].l_q for r in ids[1:]]
+    low = np.tril_indices(len(ids), -1)
+    return 0.5 * math.hypot(np.abs(D - QD)[low].sum(), np.abs(L - QL)[low].sum())
+
+
+def _placed(leader: Pose, k: float, slots, jitter: float = 0.0, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    poses = {"L": leader}
+    for f, s in slots.items():
+        if k == 0.0:  # on the straight: chord l_q behind, d_q to the right
+            x, y = path_point(leader, 0.0, -math.sqrt(s.l_q**2 - s.d_q**2), s.d_q)
+        else:
+            x, y = eq20_slot(leader, k, s)
+        dx, dy = rng.uniform(-jitter, jitter, 2)
+        poses[f] = Pose(x + dx, y + dy, leader.yaw)
+    return poses
+
+
+@pytest.mark.parametrize("which", ["wedge-5", "wedge-9"])
+@pytest.mark.parametrize("radius", [10.0, -10.0, 30.0, -30.0, math.inf])
+def test_followers_in_their_slots_score_zero_on_circles_of_both_signs(which, radius):
+    """The issue's wedge (d_q = +-2, +-4; l_q = 4, 8) and wedge-9, every follower within 1 mm of
+    its eq 20 slot on circles of radius 10 m and 30 m of either sign: e(F) < 0.05 m (and ~0
+    exactly placed), where the fixed Q(L) scores them 1.20 m (radius 10, wedge of 5)."""
+    slots = WEDGE_5 if which == "wedge-5" else _wedge_9_slots()
+    k = 0.0 if math.isinf(radius) else 1.0 / radius
+    leader = Pose(3.0, -1.0, 0.7)
+    exact = formation_error(_placed(leader, k, slots), "L", Twist(1.0, k), slots)
+    assert exact.e_F < 1e-9
+    near = _placed(leader, k, slots, jitter=1e-3, seed=7)
+    fe = formation_error(near, "L", Twist(0.8, 0.8 * k), slots)
+    assert fe.e_F < 0.05
+    assert fe.e_F == pytest.approx(recipe_e_F(near, "L", k, slots), abs=1e-9)
+    assert fe.e_F_fixed == pytest.approx(recipe_e_F(near, "L", k, slots, fixed=True), abs=1e-9)
+    if which == "wedge-5" and abs(radius) == 10.0:
+        assert fe.e_F_fixed == pytest.approx(1.20, abs=0.01)  # the issue's figure
+
+
+def test_rigid_triangle_on_the_r12_arc_scores_its_floor():
+    """A triangle held rigid in the leader's frame (the baselines' straight slots) on the
+    R = 12 m arc: 0.583 m under both yardsticks (the issue's figure): the offsets of eq 14 of a
+    rigid shape are not the d_q on an arc, so that is the floor of a rigid formation there."""
+    slots = {"f1": Slot(2.0, 4.0), "f2": Slot(-2.0, 4.0)}
+    leader = Pose(0.0, 0.0, 0.0)
+    poses = _placed(leader, 0.0, slots)
+    for k in (1 / 12, -1 / 12):
+        fe = formation_error(poses, "L", Twist(1.0, k), slots)
+        assert fe.e_F == pytest.approx(0.583, abs=1e-3)
+        assert fe.e_F == pytest.approx(recipe_e_F(poses, "L", k, slots), abs=1e-9)
+
+
+@settings(max_examples=200, deadline=None)
+@given(finite, finite, angle, curv, st.floats(-8.0, 8.0), st.floats(0.5, 12.0), st.integers(0, 99))
+def test_formation_error_matches_the_recipe(x, y, yaw, k, d_q, l_q, seed):
+    """e(F) and e_F_fixed equal the recipe's numpy reference for random formations and arcs
+    (slots with 1 + k d_q > 0 and a chord that eq 20 can reach)."""
+    slots = {
+        "a": Slot(d_q, max(l_q, abs(d_q) + 0.1)),
+        "b": Slot(-0.5 * d_q, max(l_q, 0.5 * abs(d_q) + 0.1) + 1.0),
+    }
+    for s in slots.values():
+        if 1.0 + k * s.d_q <= 0.05:
+            return
+        if abs(k) * math.sqrt((s.l_q**2 - s.d_q**2) / (1 + k * s.d_q)) >= 1.9:
+            return
+    rng = np.random.default_rng(seed)
+    poses = {"L": Pose(x, y, yaw)}
+    for f in slots:
+        poses[f] = Pose(x + rng.uniform(-10, 10), y + rng.uniform(-10, 10), 0.0)
+    fe = formation_error(poses, "L", Twist(1.0, k), slots)
+    assert fe.e_F == pytest.approx(recipe_e_F(poses, "L", k, slots), abs=1e-7)
+    assert fe.e_F_fixed == pytest.approx(recipe_e_F(poses, "L", k, slots, fixed=True), abs=1e-7)
+    assert formation_error(poses, "L", Twist(0.0, 0.0), slots, k=k).e_F == pytest.approx(fe.e_F)
