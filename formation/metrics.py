@@ -22,6 +22,7 @@ from world.mcaplog import RunLog
 POSES = "/world/poses"
 SPEC = "/formation/spec"
 ERROR = "/formation/error"
+FRAME = "/formation/frame"
 CONTACTS = "/world/contacts"
 FAULTS = "/faults/events"
 STATUS_PREFIX = "/agents/"
@@ -30,6 +31,25 @@ COUNTERS = ("sent", "received", "dropped", "invalid", "safety_acts", "late")
 FOLLOWER_MODES = ("OTR", "SDR")
 
 Segment = tuple[float, float, str]  # (t_start [s], t_end [s], mode)
+
+# A switch of the leader's curvature: a jump of the frame's k of more than SWITCH_DK between two
+# ticks. The leader's path-following correction decays over a few ticks after a switch (jumps
+# of up to ~0.05 1/m measured); jumps within SWITCH_GRACE of a switch belong to it.
+SWITCH_DK = 0.02  # [1/m]
+SWITCH_GRACE = 10.0  # [s] after a switch, e(F) outside the band does not unsettle a run
+
+
+@dataclass(frozen=True, slots=True)
+class SwitchTransient:
+    """e(F) after one switch of the leader's curvature (after the run first entered the band)."""
+
+    t: float  # [s] the switch: first tick in the new frame
+    k_from: float  # [1/m] the frame's curvature the tick before
+    k_to: float  # [1/m] at the switch
+    peak_e_F: float  # [m] the largest e(F) from the switch until back in the band
+    t_peak: float  # [s]
+    t_back: float | None  # [s] the first tick from the switch on with e(F) <= band
+    recovery: float | None  # [s] t_back - t (0: never left the band); None if never back
 
 
 @dataclass(slots=True)
@@ -45,7 +65,8 @@ class RunSummary:
     band: float  # [m] permitted band e_2 of e(F)
     final_e_F: float | None  # [m]
     max_e_F: float | None  # [m]
-    time_to_converge: float | None  # [s] e(F) <= band from then on to the end; None if never
+    time_to_converge: float | None  # [s] e(F) <= band from then on to the end, except within
+    # SWITCH_GRACE after each switch of the leader's curvature; None if never
     collisions: int
     collisions_robot_robot: int
     collisions_robot_obstacle: int
@@ -65,6 +86,11 @@ class RunSummary:
     ticks_missing: int = 0  # control ticks absent from /world/poses between its first and last
     log_gaps: list[tuple[float, float]] = field(default_factory=list)  # [s] missing tick spans
     metadata: dict[str, str] = field(default_factory=dict)
+    time_to_converge_strict: float | None = None  # [s] e(F) <= band at every tick from then on
+    time_to_converge_measured: float | None = None  # [s] strict, e(F) in the measured frame
+    grace: float = SWITCH_GRACE  # [s] the grace window after each switch
+    switches: list[SwitchTransient] = field(default_factory=list)
+    worst_recovery: float | None = None  # [s] the longest recovery (inf: one never came back)
 
     def to_json(self) -> str:
         """The summary as JSON (NaN written as null)."""
@@ -103,7 +129,12 @@ def format_tables(summaries: list[RunSummary]) -> str:
         ("sim time [s]", [_fmt(_span(s), digits=1) for s in summaries]),
         ("final e(F) [m]", [_fmt(s.final_e_F) for s in summaries]),
         ("band e_2 [m]", [_fmt(s.band) for s in summaries]),
-        ("time to converge [s]", [_fmt(s.time_to_converge, digits=1) for s in summaries]),
+        (
+            "time to converge [s]",
+            [_fmt(s.time_to_converge, digits=1) for s in summaries],
+        ),
+        ("  strict / grace [s]", [_strict(s) for s in summaries]),
+        ("switch transients", [_switches_text(s) for s in summaries]),
         ("collisions (r-r / r-o)", [_collisions(s) for s in summaries]),
         ("min spacing [m]", [_fmt(s.min_spacing) for s in summaries]),
         (
@@ -138,6 +169,20 @@ def _span(s: RunSummary) -> float | None:
     if s.t_start is None or s.t_end is None:
         return None
     return s.t_end - s.t_start
+
+
+def _strict(s: RunSummary) -> str:
+    return f"{_fmt(s.time_to_converge_strict, digits=1)} / {_fmt(s.grace, digits=0)}"
+
+
+def _switches_text(s: RunSummary) -> str:
+    """``N, worst R s (peak P m)``: the switches after the run entered its band."""
+    if not s.switches:
+        return "none"
+    worst = max(s.switches, key=lambda w: math.inf if w.recovery is None else w.recovery)
+    peak = max(w.peak_e_F for w in s.switches)
+    rec = "never back" if worst.recovery is None else f"worst {worst.recovery:.0f} s"
+    return f"{len(s.switches)}, {rec} (peak {peak:.2f} m)"
 
 
 def _collisions(s: RunSummary) -> str:
@@ -215,6 +260,72 @@ def time_to_converge(series: list[tuple[float, float]], band: float) -> float | 
     return series[last_out + 1][0]
 
 
+def time_to_converge_graced(
+    series: list[tuple[float, float]], band: float, switches: list[float], grace: float
+) -> float | None:
+    """First time [s] from which e(F) stays within ``band`` [m] to the end, not counting the
+    ticks within [t_s, t_s + grace) of each switch t_s [s]; the tick found is in the band, and
+    so is the last one (a run that ends out of its band has not converged). None if never."""
+    if not series or not (series[-1][1] <= band):
+        return None
+
+    def excused(t: float) -> bool:
+        return any(ts - 1e-9 <= t < ts + grace - 1e-9 for ts in switches)
+
+    found = None
+    for t, e in reversed(series):
+        if e <= band:
+            found = t
+        elif not excused(t):
+            break
+    return found
+
+
+def frame_series(log: RunLog) -> list[tuple[float, float]]:
+    """The frame's curvature k [1/m] at every tick [s] of ``/formation/frame`` (the leader's
+    input); empty for a log without it."""
+    items = sorted(log.channels.get(FRAME, ()), key=lambda tm: tm[0])
+    return [(t, float(m["k"])) for t, m in items if m.get("k") is not None]
+
+
+def curvature_switches(
+    frames: list[tuple[float, float]], dk: float = SWITCH_DK, merge: float = SWITCH_GRACE
+) -> list[tuple[float, float, float]]:
+    """The switches of the leader's curvature: (t [s], k before, k at t [1/m]) where k jumps
+    by more than ``dk`` between two ticks; a jump within ``merge`` [s] of the previous switch
+    is part of it (the leader's correction settling)."""
+    out: list[tuple[float, float, float]] = []
+    for (_, ka), (tb, kb) in itertools.pairwise(frames):
+        if abs(kb - ka) > dk:
+            if out and tb - out[-1][0] < merge - 1e-9:
+                continue
+            out.append((tb, ka, kb))
+    return out
+
+
+def switch_transients(
+    series: list[tuple[float, float]], switches: list[tuple[float, float, float]], band: float
+) -> list[SwitchTransient]:
+    """Peak e(F) and the time back into ``band`` after each switch that comes after e(F) first
+    entered the band."""
+    entered = next((t for t, e in series if e <= band), None)
+    if entered is None:
+        return []
+    out = []
+    for ts, ka, kb in switches:
+        if ts < entered:
+            continue
+        after = [(t, e) for t, e in series if t >= ts - 1e-9]
+        if not after:
+            continue
+        t_back = next((t for t, e in after if e <= band), None)
+        upto = [(t, e) for t, e in after if t_back is None or t <= t_back + 1e-9]
+        t_peak, peak = max(upto, key=lambda te: te[1])
+        rec = None if t_back is None else t_back - ts
+        out.append(SwitchTransient(ts, ka, kb, peak, t_peak, t_back, rec))
+    return out
+
+
 def spec_timeline(log: RunLog) -> list[tuple[float, str, dict[str, Slot]]]:
     """The desired shapes in time order: (t [s], leader id, {follower: Slot})."""
     out = []
@@ -242,13 +353,16 @@ def _formation_error():
     return formation_error
 
 
-def recompute(log: RunLog) -> list[tuple[float, Any]]:
-    """(t [s], FormationError) at every ``/world/poses`` tick, from the log's ground truth
-    and its ``/formation/spec`` alone, through ``agents.geometry.formation_error`` (eqs 1-3)."""
+def recompute(log: RunLog, measured: bool = False) -> list[tuple[float, Any]]:
+    """(t [s], FormationError) at every ``/world/poses`` tick, from the log's ground truth,
+    its ``/formation/spec`` and the frame of ``/formation/frame`` (the leader's input; the
+    leader's measured v, omega of ``/world/poses`` where a tick has none, or with
+    ``measured``), through ``agents.geometry.formation_error`` (eqs 1-3, 20)."""
     formation_error = _formation_error()
     timeline = spec_timeline(log)
     if not timeline:
         return []
+    frames = {round(t, 6): m for t, m in log.channels.get(FRAME, ())}
     out = []
     for t, m in zip(*log.series(POSES), strict=True):
         spec = spec_at(timeline, t)
@@ -257,6 +371,11 @@ def recompute(log: RunLog) -> list[tuple[float, Any]]:
         if leader not in robots or not all(f in robots for f in slots):
             continue
         poses = {rid: Pose(r["x"], r["y"], r["yaw"]) for rid, r in robots.items()}
+        frame = frames.get(round(t, 6)) if not measured else None
+        if frame is not None:  # the leader's input (Sec. 2), as the recorder logged it
+            twist = Twist(float(frame["v"]), float(frame["omega"]))
+            out.append((t, formation_error(poses, leader, twist, slots, k=float(frame["k"]))))
+            continue
         lr = robots[leader]
         twist = Twist(float(lr.get("v", 0.0)), float(lr.get("omega", 0.0)))
         out.append((t, formation_error(poses, leader, twist, slots)))
@@ -267,6 +386,15 @@ def recompute_error(log: RunLog) -> list[tuple[float, float]]:
     """e(F) [m] (eq 3) at every ``/world/poses`` tick, from ``/world/poses`` and
     ``/formation/spec`` alone."""
     return [(t, float(fe.e_F)) for t, fe in recompute(log)]
+
+
+def measured_error_series(log: RunLog) -> list[tuple[float, float]]:
+    """e(F) [m] in the frame of the leader's measured (v, omega): the recorder's
+    ``e_F_measured``, else recomputed from ``/world/poses``."""
+    items = sorted(log.channels.get(ERROR, ()), key=lambda tm: tm[0])
+    if items and all("e_F_measured" in m for _, m in items):
+        return [(t, float(m["e_F_measured"])) for t, m in items]
+    return [(t, float(fe.e_F)) for t, fe in recompute(log, measured=True)]
 
 
 def followers_and_leader(log: RunLog) -> tuple[str | None, list[str]]:
@@ -369,6 +497,9 @@ def summarize(log: RunLog, band: float | None = None, label: str | None = None) 
     md = dict(log.metadata.get("run", {}))
     leader, followers = followers_and_leader(log)
     series = error_series(log)
+    switches = curvature_switches(frame_series(log))
+    transients = switch_transients(series, switches, band)
+    recoveries = [math.inf if w.recovery is None else w.recovery for w in transients]
     times, _ = log.series(POSES)
     t_start = times[0] if times else log.t_start
     t_end = times[-1] if times else log.t_end
@@ -392,7 +523,13 @@ def summarize(log: RunLog, band: float | None = None, label: str | None = None) 
         band=band,
         final_e_F=series[-1][1] if series else None,
         max_e_F=max((e for _, e in series), default=None),
-        time_to_converge=time_to_converge(series, band),
+        time_to_converge=time_to_converge_graced(
+            series, band, [w[0] for w in switches], SWITCH_GRACE
+        ),
+        time_to_converge_strict=time_to_converge(series, band),
+        time_to_converge_measured=time_to_converge(measured_error_series(log), band),
+        switches=transients,
+        worst_recovery=max(recoveries, default=None),
         collisions=len(contacts),
         collisions_robot_robot=n_rr,
         collisions_robot_obstacle=n_ro,

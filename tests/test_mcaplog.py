@@ -66,18 +66,16 @@ def follower_place(t: float, d: float, l: float) -> tuple[float, float, float]: 
     return rf * math.cos(ang), rf * math.sin(ang), wrap_angle(ang + 0.5 * math.pi)
 
 
-def slot_point(d_q: float, l_q: float) -> tuple[float, float]:
-    """A slot's position in the leader's body frame (x forward, y left): behind, d_q right."""
-    return -math.sqrt(l_q * l_q - d_q * d_q), -d_q
-
-
-def paper_error(robots: dict[str, tuple[float, float, float]], d: dict[str, float]) -> tuple:
+def paper_error(
+    t: float, robots: dict[str, tuple[float, float, float]], d: dict[str, float]
+) -> tuple:
     """(e_D, e_L, e(F)) of eq 3 over every pair i > j of robots (leader L first):
-    D_ij = d_j - d_i, L_ij = distance; desired from the slots."""
+    D_ij = d_j - d_i, L_ij = distance; desired: each slot's place on its following trajectory
+    at chord l_q behind the leader on the arc (eq 20, the cosine law of follower_place)."""
     ids = ["L", *sorted(SLOTS)]
     dd = {"L": 0.0, **d}
     dq = {"L": 0.0, **{f: s[0] for f, s in SLOTS.items()}}
-    pq = {"L": (0.0, 0.0), **{f: slot_point(*s) for f, s in SLOTS.items()}}
+    pq = {"L": robots["L"][:2], **{f: follower_place(t, *s)[:2] for f, s in SLOTS.items()}}
     e_D = e_L = 0.0
     for a in range(len(ids)):
         for b in range(a + 1, len(ids)):
@@ -125,7 +123,7 @@ def write_synthetic_run(
                 robots[f] = follower_place(t, d, l)
                 ds[f] = d
                 fe[f] = {"d": d, "l": l, "e_d": abs(d - d_q), "e_l": abs(l - l_q)}
-            e_D, e_L, e_F = paper_error(robots, ds)
+            e_D, e_L, e_F = paper_error(t, robots, ds)
             poses = {
                 rid: {"x": x, "y": y, "yaw": yaw, "v": V_LEADER, "omega": omega}
                 for rid, (x, y, yaw) in robots.items()

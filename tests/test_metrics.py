@@ -232,3 +232,102 @@ def test_control_period_comes_from_the_run_metadata(tmp_path):
     assert s.ticks_missing == 3
     assert s.log_gaps == [pytest.approx((0.5, 0.5)), pytest.approx((1.5, 1.5)), (2.5, 2.5)]
     assert "3 ticks (3 gaps)" in s.format_table()
+
+
+# --- the frame of the leader's input, switch transients, graced time to converge ------------
+
+
+def test_switches_and_their_transients():
+    """Two jumps of the frame's curvature (the second decays over ticks: one switch), e(F)
+    leaving its band for two ticks after the first switch and never after the second."""
+    frames = [
+        (float(t), 0.0 if t < 10 else (-0.08 if t < 20 else 0.05 - 0.03 * (t == 20)))
+        for t in range(30)
+    ]
+    frames[21] = (21.0, 0.025)  # the leader's correction settling: part of the switch at 20
+    sw = metrics.curvature_switches(frames)
+    assert [s[0] for s in sw] == [10.0, 20.0]
+    assert sw[0][1:] == (0.0, -0.08)
+    e = [2.0 - 0.2 * t if t < 8 else 0.1 for t in range(30)]
+    e[10], e[11] = 0.9, 0.6  # the transient of the switch at 10
+    series = [(float(t), v) for t, v in enumerate(e)]
+    tr = metrics.switch_transients(series, sw, 0.5)
+    assert [(w.t, w.peak_e_F, w.t_back, w.recovery) for w in tr] == [
+        (10.0, 0.9, 12.0, 2.0),
+        (20.0, 0.1, 20.0, 0.0),
+    ]
+    assert metrics.time_to_converge(series, 0.5) == 12.0  # strict
+    assert metrics.time_to_converge_graced(series, 0.5, [s[0] for s in sw], 10.0) == 8.0
+    # outside the grace window the transient counts again; a run ending out of band never
+    assert metrics.time_to_converge_graced(series, 0.5, [s[0] for s in sw], 1.0) == 12.0
+    assert metrics.time_to_converge_graced([*series, (30.0, 0.7)], 0.5, [29.5], 10.0) is None
+    # a switch before the band was first entered is not a transient
+    assert metrics.switch_transients(series, [(5.0, 0.0, 0.1)], 0.5) == []
+
+
+def test_recorder_uses_the_leaders_input_as_the_frame():
+    """world.recorder.Derive: e(F) of tick k in the frame of the leader's state of tick k,
+    whichever comes first; 'held' when the leader's state of a tick never comes; the logged
+    e(F) equals metrics.recompute from /world/poses, /formation/spec and /formation/frame."""
+    from agents.core import Pose, Twist
+    from agents.geometry import formation_error, path_point, slot_path_position
+    from protocol import messages as m
+    from world.recorder import Derive
+    from world.scenario import load_scenario
+
+    class Sink:
+        def __init__(self):
+            self.channels: dict[str, list] = {}
+
+        def write(self, topic, t, obj):
+            self.channels.setdefault(topic, []).append((t, obj))
+
+        def scene(self, *a, **kw):
+            pass
+
+        def log(self, *a, **kw):
+            pass
+
+    sc = load_scenario("paper-triangle")
+    sink = Sink()
+    dv = Derive(sink, sc)
+    slots = dict(sc.formation.followers)
+    k_cmd = -1 / 12
+    lead = Pose(0.0, 12.0, 0.0)
+
+    def truth(k):
+        recs = {"leader": m.PoseRecord(lead.x, lead.y, lead.yaw, 1.0, 0.0)}  # measured: straight
+        for f, s in slots.items():
+            x, y = path_point(lead, k_cmd, *slot_path_position(s, k_cmd))
+            recs[f] = m.PoseRecord(x, y + 0.01 * k, 0.0, 1.0, 0.0)
+        return m.GroundTruth(k=k, t=float(k), robots=recs)
+
+    def state(k):
+        return m.LeaderStateMsg(
+            "leader", k, float(k), lead.x, lead.y, lead.yaw, 0.7, 0.7 * k_cmd, k_cmd
+        )
+
+    dv.one("x", "/wire/world/truth", truth(0).encode())
+    dv.one("x", "/wire/leader/state", state(0).encode())  # after its tick
+    dv.one("x", "/wire/leader/state", state(1).encode())  # before its tick
+    dv.one("x", "/wire/world/truth", truth(1).encode())
+    for k in (2, 3, 4):  # the leader's state of tick 2 never comes
+        dv.one("x", "/wire/world/truth", truth(k).encode())
+        if k != 2:
+            dv.one("x", "/wire/leader/state", state(k).encode())
+    dv.flush()
+    frames = sorted(sink.channels["/formation/frame"], key=lambda tm: tm[0])
+    assert [f["source"] for _, f in frames] == ["command", "command", "held", "command", "command"]
+    assert all(f["k"] == pytest.approx(k_cmd) for _, f in frames)
+    errs = dict(sink.channels["/formation/error"])
+    assert sorted(errs) == [0.0, 1.0, 2.0, 3.0, 4.0]
+    poses0 = {r: Pose(p.x, p.y, p.yaw) for r, p in truth(0).robots.items()}
+    assert errs[0.0]["e_F"] < 1e-9  # in their eq 20 slots of the commanded arc
+    want_meas = formation_error(poses0, "leader", Twist(1.0, 0.0), slots).e_F
+    assert errs[0.0]["e_F_measured"] == pytest.approx(want_meas) and want_meas > 0.1
+    assert errs[0.0]["e_F_fixed"] > 0.01
+    # the independent recomputation from the contract channels agrees
+    rl = RunLog(path="mem", channels={k: v for k, v in sink.channels.items()}, metadata={})
+    rec = dict((t, fe.e_F) for t, fe in metrics.recompute(rl))
+    for t, msg in errs.items():
+        assert rec[t] == pytest.approx(msg["e_F"], abs=1e-9)

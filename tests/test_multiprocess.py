@@ -55,8 +55,9 @@ def test_paper_triangle_converges_without_collisions(paper_run: Path) -> None:
     assert s.time_to_converge is not None, s.format_table()
     errs = log.channels["/formation/error"]
     assert errs[-1][0] == pytest.approx(200.0)
-    after = [m["e_F"] for t, m in errs if t >= s.time_to_converge]
+    after = [m["e_F"] for t, m in errs if t >= s.time_to_converge_strict]
     assert max(after) < 0.5
+    assert s.time_to_converge <= s.time_to_converge_strict  # the switches' grace windows
     assert s.collisions == 0
     assert s.min_spacing > 1.0
     summary = json.loads((paper_run / "summary.json").read_text())

@@ -104,12 +104,17 @@ _SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
         "formation.FormationError",
         {
             "type": "object",
-            "description": "Offsets d, spacings l, their errors and e(F) (eqs 2-3)",
+            "description": "Offsets d, spacings l, their errors and e(F) (eqs 2-3, 20), in the "
+            "frame of the leader's input (/formation/frame)",
             "properties": {
                 "t": _NUM,
                 "e_F": _NUM,
                 "e_D": _NUM,
                 "e_L": _NUM,
+                "e_F_fixed": {**_NUM, "description": "e(F) with the straight segment's Q(L)"},
+                "e_F_measured": {**_NUM, "description": "e(F) in the measured (v, omega) frame"},
+                "k": {**_NUM, "description": "the frame's curvature [1/m]"},
+                "frame": {"type": "string", "enum": ["command", "held", "measured"]},
                 "followers": {
                     "type": "object",
                     "additionalProperties": {
@@ -119,6 +124,24 @@ _SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
                 },
             },
             "required": ["t", "e_F"],
+        },
+    ),
+    "/formation/frame": (
+        "formation.FormationFrame",
+        {
+            "type": "object",
+            "description": "The formation frame of a tick: the leader's input u_p(v_p, omega_p) "
+            "applied from t (source 'command'), its last one ('held') or its measured motion",
+            "properties": {
+                "t": _NUM,
+                "leader": _STR,
+                "source": {"type": "string", "enum": ["command", "held", "measured"]},
+                "v": {**_NUM, "description": "v_p [m/s]"},
+                "omega": {**_NUM, "description": "omega_p [rad/s]"},
+                "k": {**_NUM, "description": "curvature k_p [1/m]"},
+                "k_measured": {**_NUM, "description": "omega/v of /world/poses [1/m]"},
+            },
+            "required": ["t", "leader", "source", "v", "omega", "k"],
         },
     ),
     "/world/contacts": (

@@ -22,6 +22,7 @@ from collections import deque
 from dataclasses import dataclass
 
 from agents.core import Pose, Slot, Twist
+from agents.geometry import curvature_of
 from protocol import bundle, keys, messages
 
 log = logging.getLogger("formation.recorder")
@@ -34,6 +35,8 @@ CHANNEL_CAPACITY = 1 << 16  # samples zenoh may hold for the recorder between tw
 PROGRESS_PERIOD = 0.25  # [s wall] between two progress summaries for the launcher
 QUIET = 0.3  # [s wall] after the world's end, stop once nothing came for this long
 TRAIL = 200  # points kept per robot path in /scene (100 s at TRAIL_STEP)
+INPUT_WAIT = 2  # [ticks] e(F) of tick k waits this long for the leader's state of tick k
+INPUT_KEEP = 16  # [ticks] the leader's states kept for a tick whose own state never came
 _T_FIELD = re.compile(rb'"t":(-?[0-9][0-9.eE+-]*)')
 
 
@@ -78,6 +81,9 @@ class Derive:
         self.has_truth = False
         self.e_F: float | None = None  # [m] the newest e(F), for the progress summary
         self.modes: dict[str, str] = {}  # each follower's newest mode
+        # e(F) of tick k waits for the input the leader applies from tick k (its state of k)
+        self.pending: dict[int, tuple] = {}  # k -> (t, records, slots)
+        self.inputs: dict[int, messages.LeaderStateMsg] = {}  # k -> the leader's state
         self._keys: dict[str, tuple] = {}  # key -> (kind, topic, frame topics, other topic)
         self.write_spec(0.0, scenario.leader, self.slots)
 
@@ -97,7 +103,7 @@ class Derive:
     FRAME_TOPIC = {
         "cmd": ("/wire/robot/{rid}/cmd", False),
         "peer": ("/wire/robot/{rid}/state", False),
-        "leader": ("/wire/leader/state", False),
+        "leader": ("/wire/leader/state", True),  # its input u_p: the frame of e(F)
         "status": ("/wire/robot/{rid}/status", True),
         "spec": ("/wire/formation/spec", True),
     }
@@ -173,7 +179,7 @@ class Derive:
         self.w.write(topic, t, raw)
         if isinstance(msg, messages.GroundTruth):
             self.has_truth = True
-            self.on_truth(msg.t, msg.robots)
+            self.on_truth(msg.k, msg.t, msg.robots)
         elif isinstance(msg, messages.Tick):
             if self.k >= 0 and msg.k > self.k + 1:
                 log.warning(
@@ -187,12 +193,14 @@ class Derive:
             self.k = max(self.k, msg.k)
             self.t = msg.t
             if not self.has_truth:  # without sensor noise the world sends no separate truth
-                self.on_truth(msg.t, msg.poses)
+                self.on_truth(msg.k, msg.t, msg.poses)
         elif isinstance(msg, messages.FormationSpecMsg):
             slots = {f: Slot(float(d), float(l)) for f, (d, l) in msg.followers.items()}
             if slots != self.slots:
                 self.slots = slots
                 self.write_spec(msg.t, msg.leader, slots)
+        elif isinstance(msg, messages.LeaderStateMsg):
+            self.on_leader(msg)
         elif isinstance(msg, messages.AgentStatus):
             self.w.write(f"/agents/{msg.src}/status", t, raw)
             if msg.mode != "LEAD":
@@ -206,7 +214,7 @@ class Derive:
         elif isinstance(msg, messages.WorldEvent):
             self.on_world_event(msg)
 
-    def on_truth(self, t: float, records) -> None:
+    def on_truth(self, k: int, t: float, records) -> None:
         self.t = t
         robots = {
             r: {"x": p.x, "y": p.y, "yaw": p.yaw, "v": p.v, "omega": p.omega}
@@ -214,32 +222,16 @@ class Derive:
         }
         self.w.write("/world/poses", t, {"t": t, "robots": robots})
         poses = {r: Pose(p.x, p.y, p.yaw) for r, p in records.items()}
-        lead = records.get(self.sc.leader)
         slots = {f: s for f, s in self.slots.items() if f in poses}
-        if lead is not None and slots:
-            fe = self.formation_error(
-                poses, self.sc.leader, Twist(lead.v, lead.omega), slots, matrices=False
-            )
-            self.e_F = float(fe.e_F)
-            self.w.write(
-                "/formation/error",
-                t,
-                {
-                    "t": t,
-                    "e_F": float(fe.e_F),
-                    "e_D": float(fe.e_D),
-                    "e_L": float(fe.e_L),
-                    "followers": {
-                        f: {
-                            "d": float(e.d),
-                            "l": float(e.l),
-                            "e_d": float(e.e_d),
-                            "e_l": float(e.e_l),
-                        }
-                        for f, e in fe.followers.items()
-                    },
-                },
-            )
+        if self.sc.leader in records and slots:
+            self.pending[k] = (t, records, slots)
+            if k in self.inputs:
+                self.write_error(k)
+        # a tick whose leader state never came (leader dead, or its state lost on the way)
+        for old in [j for j in self.pending if j <= k - INPUT_WAIT]:
+            self.write_error(old)
+        for old in [j for j in self.inputs if j <= k - INPUT_KEEP]:
+            del self.inputs[old]
         if t + 1e-9 >= self.next_trail:
             self.next_trail = t + TRAIL_STEP
             for r, p in poses.items():
@@ -253,6 +245,79 @@ class Derive:
                 self.w.scene(t, poses, paths, self.sc.obstacles, self.sc.arena, self.sc.leader)
             else:
                 self.w.scene(t, poses, leader=self.sc.leader)
+
+    def on_leader(self, msg: messages.LeaderStateMsg) -> None:
+        """The leader's state of tick k: its pose and the input u_p (v, omega, curvature) it
+        applies from t, the frame of the formation error of tick k (Sec. 2, eq 1)."""
+        if msg.src != self.sc.leader:
+            return
+        self.inputs[msg.k] = msg
+        if msg.k in self.pending:
+            self.write_error(msg.k)
+
+    def flush(self) -> None:
+        """The formation error of every tick still waiting for the leader's state."""
+        for k in sorted(self.pending):
+            self.write_error(k)
+
+    def write_error(self, k: int) -> None:
+        """``/formation/frame`` and ``/formation/error`` of tick k: e(F) (eq 3, Q(L) of the
+        current frame) in the frame of the leader's input, with e_F_fixed (the straight
+        segment's Q(L)) and e_F_measured (the frame of the leader's measured v, omega)."""
+        t, records, slots = self.pending.pop(k)
+        msg = self.inputs.get(k)
+        before = [j for j in self.inputs if j < k]
+        lead = records[self.sc.leader]
+        if msg is not None:
+            source, v, omega, k_p = "command", msg.v, msg.omega, msg.curvature
+        elif before:
+            last = self.inputs[max(before)]  # the newest input the leader announced before k
+            source, v, omega, k_p = "held", last.v, last.omega, last.curvature
+        else:
+            source, v, omega = "measured", lead.v, lead.omega
+            k_p = curvature_of(Twist(v, omega))
+        k_meas = curvature_of(Twist(lead.v, lead.omega))
+        poses = {r: Pose(p.x, p.y, p.yaw) for r, p in records.items()}
+        leader = self.sc.leader
+        fe = self.formation_error(poses, leader, Twist(v, omega), slots, matrices=False, k=k_p)
+        fm = self.formation_error(poses, leader, Twist(lead.v, lead.omega), slots, matrices=False)
+        self.e_F = float(fe.e_F)
+        self.w.write(
+            "/formation/frame",
+            t,
+            {
+                "t": t,
+                "leader": leader,
+                "source": source,
+                "v": float(v),
+                "omega": float(omega),
+                "k": float(k_p),
+                "k_measured": float(k_meas),
+            },
+        )
+        self.w.write(
+            "/formation/error",
+            t,
+            {
+                "t": t,
+                "e_F": float(fe.e_F),
+                "e_D": float(fe.e_D),
+                "e_L": float(fe.e_L),
+                "e_F_fixed": float(fe.e_F_fixed),
+                "e_F_measured": float(fm.e_F),
+                "k": float(k_p),
+                "frame": source,
+                "followers": {
+                    f: {
+                        "d": float(e.d),
+                        "l": float(e.l),
+                        "e_d": float(e.e_d),
+                        "e_l": float(e.e_l),
+                    }
+                    for f, e in fe.followers.items()
+                },
+            },
+        )
 
     def progress(self) -> messages.Progress:
         """The running summary: newest simulated time, e(F) and each follower's mode."""
@@ -390,5 +455,6 @@ def main(cfg: RecorderConfig, session) -> int:
             rest = drain(CHANNEL_CAPACITY)  # the channel goes with its subscriber
             sub.undeclare()
             written += record(rest)
+            derive.flush()
     log.info("recorder: %d messages recorded to %s", written, cfg.out)
     return 0
