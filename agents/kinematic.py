@@ -5,6 +5,13 @@ Every period T the leader runs :func:`agents.trajectory.leader_step`, each follo
 exactly for T. The follower sees either the leader state of the same tick, or (``delayed``) the
 state of the previous tick predicted forward with :func:`agents.geometry.predict_leader`, as in
 the networked system. Used by the closed-loop tests and by benchmarks.
+
+e(F) is taken in the frame of the leader's input of the tick (the paper's u_p, Sec. 2), as the
+recorder logs it; ``e_F_measured`` in the frame of the leader's motion over the period before
+(what a world's odometry reports at the tick: the previous input), the frame the recorder used
+before it read the leader's input. At a curvature switch the two differ for a tick: that tick
+alone made the networked triangle "converge" at 27 s and this loop at 100 s
+(docs/paper-comparison.md).
 """
 
 from __future__ import annotations
@@ -32,7 +39,9 @@ class KinematicRun:
     modes: dict[str, np.ndarray]  # follower id -> (K,) str
     d: dict[str, np.ndarray]  # follower id -> (K,) offset [m] (eq 14, true poses)
     l: dict[str, np.ndarray]  # noqa: E741 - the paper's symbol; follower id -> (K,) spacing [m]
-    e_F: np.ndarray  # (K,) formation error [m] (eq 3, true poses)
+    e_F: np.ndarray  # (K,) formation error [m] (eq 3, true poses, the leader's input's frame)
+    e_F_measured: np.ndarray  # (K,) [m] the same in the frame of the previous period's input
+    e_F_fixed: np.ndarray  # (K,) [m] eq 3 with the straight segment's Q(L)
     min_distance: np.ndarray  # (K,) [m] smallest distance between two robots
     leader_s: np.ndarray  # (K,) [m] leader's progress on its plan
     done: bool  # the leader reached the end of its plan
@@ -86,6 +95,8 @@ def simulate(
     d = {f: np.zeros(n) for f in followers}
     spc = {f: np.zeros(n) for f in followers}
     e_F = np.zeros(n)
+    e_F_meas = np.zeros(n)
+    e_F_fix = np.zeros(n)
     dmin = np.zeros(n)
     s_arr = np.zeros(n)
     done = False
@@ -115,6 +126,9 @@ def simulate(
             spc[f][i] = fe.followers[f].l
         t_arr[i] = t
         e_F[i] = fe.e_F
+        e_F_fix[i] = fe.e_F_fixed
+        moved = Twist(0.0, 0.0) if prev is None else Twist(prev.v, prev.omega)
+        e_F_meas[i] = formation_error(pose, leader_id, moved, slots, matrices=False).e_F
         s_arr[i] = lout.s
         iu = np.triu_indices(len(ids), 1)
         dmin[i] = float(fe.L[iu].min()) if len(ids) > 1 else math.inf
@@ -138,6 +152,8 @@ def simulate(
         d={f: a[cut] for f, a in d.items()},
         l={f: a[cut] for f, a in spc.items()},
         e_F=e_F[cut],
+        e_F_measured=e_F_meas[cut],
+        e_F_fixed=e_F_fix[cut],
         min_distance=dmin[cut],
         leader_s=s_arr[cut],
         done=done,

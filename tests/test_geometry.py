@@ -346,3 +346,62 @@ def test_formation_error_matches_the_recipe(x, y, yaw, k, d_q, l_q, seed):
     assert fe.e_F == pytest.approx(recipe_e_F(poses, "L", k, slots), abs=1e-7)
     assert fe.e_F_fixed == pytest.approx(recipe_e_F(poses, "L", k, slots, fixed=True), abs=1e-7)
     assert formation_error(poses, "L", Twist(0.0, 0.0), slots, k=k).e_F == pytest.approx(fe.e_F)
+
+
+# --- closed loop (agents.kinematic): the yardstick on circles, and the frame at switches ----
+
+
+@pytest.mark.parametrize(
+    ("which", "radius"),
+    [("wedge-5", 10.0), ("wedge-5", -10.0), ("wedge-9", 30.0), ("wedge-9", -30.0)],
+)
+def test_closed_loop_wedges_on_circles_score_below_5_cm(which, radius):
+    """The paper's laws drive the wedges onto circles of either sign from their straight slots:
+    once on the circle (60 m after entering it) e(F) < 0.05 m; the fixed Q(L) does not see it
+    (> 1 m: 1.20 m for the wedge of 5 on radius 10)."""
+    from agents.core import Gains, Limits
+    from agents.kinematic import simulate
+    from agents.trajectory import ArcSegment, LeaderPlan
+
+    slots = WEDGE_5 if which == "wedge-5" else _wedge_9_slots()
+    start = Pose(0.0, 0.0, 0.0)
+    plan = LeaderPlan.from_schedule(start, [ArcSegment(20.0, 0.0), ArcSegment(400.0, 1 / radius)])
+    starts = {}
+    for f, s in slots.items():
+        x, y = path_point(start, 0.0, -math.sqrt(s.l_q**2 - s.d_q**2), s.d_q)
+        starts[f] = Pose(x, y, 0.0)
+    run = simulate(plan, starts, slots, Gains(e_2=2.0), Limits(), 1.0, 300.0, delayed=True)
+    on = run.leader_s > 80.0
+    assert on.sum() > 100
+    assert run.e_F[on].max() < 0.05
+    assert run.e_F_fixed[on].min() > 1.0
+
+
+def test_kinematic_triangle_converges_late_only_through_the_switch_ticks():
+    """The 27 s (networked) vs ~100 s (kinematic) of the issue: in the frame of the leader's
+    input e(F) leaves its band only on the tick of two curvature switches (61 s, 99 s), so the
+    strict time to converge is 100 s; in the frame of the previous input (what odometry
+    reports, the recorder's former frame) it never does and the same run converges at ~20 s."""
+    from agents.core import Gains, Limits
+    from agents.kinematic import paper_triangle_starts, settle_time, simulate
+    from agents.trajectory import ArcSegment, LeaderPlan
+    from world.scenario import load_scenario
+
+    sc = load_scenario("paper-triangle")
+    st = paper_triangle_starts()
+    plan = LeaderPlan.from_schedule(
+        st["leader"], [ArcSegment(a.length, a.k) for a in sc.path.schedule]
+    )
+    slots = dict(sc.formation.followers)
+    run = simulate(
+        plan, {"f1": st["f1"], "f2": st["f2"]}, slots, Gains(), Limits(), 1.0, 200.0, delayed=True
+    )
+    strict = settle_time(run.t, run.e_F <= 0.5)
+    measured = settle_time(run.t, run.e_F_measured <= 0.5)
+    assert 95.0 <= strict <= 105.0
+    assert measured < 30.0
+    late = run.t[(run.t > measured) & (run.e_F > 0.5)]
+    assert 1 <= len(late) <= 3  # single ticks at the switches
+    k = run.twists["leader"][:, 1] / np.maximum(run.twists["leader"][:, 0], 1e-9)
+    jumps = set(run.t[1:][np.abs(np.diff(k)) > 0.02])
+    assert set(late) <= jumps
