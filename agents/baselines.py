@@ -29,6 +29,7 @@ radians; every angle difference goes through :func:`agents.core.wrap_angle`.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -42,6 +43,8 @@ __all__ = [
     "desai_twist",
     "gradient_step",
     "gradient_velocity",
+    "held_gradient_gains",
+    "neighbour_distance_sum",
     "l_psi_of",
     "l_psi_to_slot",
     "saturate",
@@ -63,7 +66,12 @@ class DesaiGains:
 
 @dataclass(frozen=True, slots=True)
 class GradientGains:
-    """Gains of the distance-based gradient law and of its unicycle mapping."""
+    """Gains of the distance-based gradient law and of its unicycle mapping.
+
+    ``k_p`` and ``k_w`` are the continuous-time gains; a command held for a control period
+    uses them bounded by the discrete-time bound of :func:`held_gradient_gains` (at T = 1 s
+    on the paper's triangle: k_p 0.0083, k_w 1.0).
+    """
 
     k_p: float = 0.05  # [1/(m^2 s)] gradient gain: u = -k_p sum_j (|e_ij|^2 - d_ij^2) e_ij
     k_v: float = 1.0  # [-] forward gain: v = k_v u . h
@@ -298,6 +306,41 @@ def unicycle_from_velocity(u: tuple[float, float], yaw: float, gains: GradientGa
     return Twist(v=v, omega=omega)
 
 
+def neighbour_distance_sum(ego_id: str, slots: Mapping[str, Slot], gains: GradientGains) -> float:
+    """sum_j d_ij^2 [m^2] over the neighbours of ``ego_id`` that the gradient law may use: the
+    leader, the anchor (unless at (0, 0)) and every other slot (:func:`gradient_velocity`)."""
+    desired = slot_positions(Pose(0.0, 0.0, 0.0), slots)
+    p_i = desired[ego_id]
+    pts = [(0.0, 0.0)] + [p for rid, p in desired.items() if rid != ego_id]
+    if gains.a_x != 0.0 or gains.a_y != 0.0:
+        pts.append((gains.a_x, gains.a_y))
+    return sum((p_i[0] - x) ** 2 + (p_i[1] - y) ** 2 for x, y in pts)
+
+
+def held_gradient_gains(gains: GradientGains, dt: float, d_sq_sum: float) -> GradientGains:
+    """The gains bounded so that the law, held for ``dt`` [s], does not overshoot.
+
+    Near the shape, the gradient term of :func:`gradient_velocity` is
+    ``u = -H (p_i - p_i*)`` with ``H = 2 k_p sum_j e_ij e_ij^T`` (|e_ij| = d_ij), whose largest
+    eigenvalue is at most ``2 k_p sum_j d_ij^2``; once the heading follows u the position moves
+    by ``k_v dt u`` in a period, so one period multiplies the error by ``1 - k_v dt lambda``:
+    no overshoot needs ``k_p <= 1 / (2 k_v dt sum_j d_ij^2)``. The held heading command
+    multiplies the heading error by ``1 - k_w dt``: ``k_w <= 1/dt``. Gains below the bounds
+    are kept (at T = 0.1 s the defaults are); ``d_sq_sum`` [m^2] is
+    :func:`neighbour_distance_sum`. (With the defaults held for T = 1 s the factors are
+    about -2.9 for the position, measured, and -4 for the heading: unstable.)
+    """
+    if not dt > 0.0:
+        raise ValueError(f"dt must be > 0, got {dt}")
+    k_p = gains.k_p
+    if d_sq_sum > 0.0 and gains.k_v > 0.0:
+        k_p = min(k_p, 1.0 / (2.0 * gains.k_v * dt * d_sq_sum))
+    k_w = min(gains.k_w, 1.0 / dt)
+    if k_p == gains.k_p and k_w == gains.k_w:
+        return gains
+    return dataclasses.replace(gains, k_p=k_p, k_w=k_w)
+
+
 def gradient_step(
     ego: Pose,
     ego_id: str,
@@ -311,11 +354,14 @@ def gradient_step(
 ) -> Twist:
     """The distance-based gradient law mapped to a saturated unicycle command.
 
-    :func:`gradient_velocity`, then :func:`unicycle_from_velocity`, then :func:`saturate`.
-    ``dt`` [s] is the control period (> 0); the law itself is static.
+    :func:`gradient_velocity`, then :func:`unicycle_from_velocity`, then :func:`saturate`,
+    with the gains of :func:`held_gradient_gains` for a command held ``dt`` [s] (> 0).
     Returns ``(v [m/s], omega [rad/s])``.
     """
     if not dt > 0.0:
         raise ValueError(f"dt must be > 0, got {dt}")
+    if ego_id not in slots:
+        raise KeyError(f"no slot for {ego_id!r}")
+    gains = held_gradient_gains(gains, dt, neighbour_distance_sum(ego_id, slots, gains))
     u = gradient_velocity(ego, ego_id, leader, peers, slots, leader_id, gains)
     return saturate(unicycle_from_velocity(u, ego.yaw, gains), limits)

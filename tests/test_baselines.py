@@ -28,6 +28,7 @@ from agents.baselines import (
     slot_point,
     slot_positions,
     slot_to_l_psi,
+    unicycle_from_velocity,
 )
 from agents.core import LeaderState, Limits, Pose, Slot, Twist, wrap_angle
 
@@ -87,7 +88,11 @@ def simulate(
     duration: float,
     desai_gains: DesaiGains = DesaiGains(),  # noqa: B008 (frozen)
     gradient_gains: GradientGains = GradientGains(),  # noqa: B008 (frozen)
+    dt: float = T,
+    held: bool = True,
 ) -> Run:
+    """``held=False``: the gradient law with its gains as given, without the discrete-time
+    bound of gradient_step (what the law did before it)."""
     leader = leader0
     fol = dict(starts)
     # the leader's arc centre, for the paper's offset d measured from its curved path
@@ -102,8 +107,8 @@ def simulate(
         ("L", "f2"): math.hypot(*desired["f2"]),
         ("f1", "f2"): math.dist(desired["f1"], desired["f2"]),
     }
-    for k in range(int(round(duration / T)) + 1):
-        t = k * T
+    for k in range(int(round(duration / dt)) + 1):
+        t = k * dt
         state = LeaderState(leader, V_L, omega_l, omega_l / V_L, t)
         slots_now = slot_positions(leader, SLOTS)
         run.t.append(t)
@@ -121,17 +126,21 @@ def simulate(
         cmds = {}
         for i, p in fol.items():
             if law == "desai":
-                cmds[i] = desai_step(p, state, SLOTS[i], desai_gains, LIMITS, T)
+                cmds[i] = desai_step(p, state, SLOTS[i], desai_gains, LIMITS, dt)
             else:
                 peers = {**fol, LEADER_ID: leader}
-                cmds[i] = gradient_step(
-                    p, i, state, peers, SLOTS, LEADER_ID, gradient_gains, LIMITS, T
-                )
+                if held:
+                    cmds[i] = gradient_step(
+                        p, i, state, peers, SLOTS, LEADER_ID, gradient_gains, LIMITS, dt
+                    )
+                else:
+                    u = gradient_velocity(p, i, state, peers, SLOTS, LEADER_ID, gradient_gains)
+                    cmds[i] = saturate(unicycle_from_velocity(u, p.yaw, gradient_gains), LIMITS)
             run.peak_wheel = max(
                 run.peak_wheel, abs(cmds[i].v) + 0.5 * abs(cmds[i].omega) * LIMITS.wheel_base
             )
-        fol = {i: integrate(p, cmds[i], T) for i, p in fol.items()}
-        leader = integrate(leader, Twist(V_L, omega_l), T)
+        fol = {i: integrate(p, cmds[i], dt) for i, p in fol.items()}
+        leader = integrate(leader, Twist(V_L, omega_l), dt)
     return run
 
 
@@ -489,3 +498,61 @@ def test_invalid_inputs_raise() -> None:
         gradient_step(Pose(-4, -2, 0), "f1", leader, {}, SLOTS, "L", GradientGains(), LIMITS, 0.0)
     with pytest.raises(KeyError):
         gradient_step(Pose(-4, -2, 0), "f9", leader, {}, SLOTS, "L", GradientGains(), LIMITS, T)
+
+
+# --- the gradient law at the scenario's period T = 1 s (the discrete-time bound) --------------
+
+
+def _one_period_factor(gains: GradientGains, dt: float) -> float:
+    """One held period's factor on a small position error of f1 along its worst direction
+    (the leader standing, f2 in its slot): (error after) / (error before)."""
+    from agents.baselines import neighbour_distance_sum
+
+    leader = Pose(0.0, 0.0, 0.0)
+    state = LeaderState(leader, 0.0, 0.0, 0.0, 0.0)
+    slots = slot_positions(leader, SLOTS)
+    peers = {"f2": Pose(*slots["f2"], 0.0), LEADER_ID: leader}
+    assert neighbour_distance_sum("f1", SLOTS, gains) == pytest.approx(60.0)  # 16 + 16 + 28
+    worst = None
+    for k in range(72):  # directions of the error
+        a = k * math.pi / 72
+        delta = 0.01
+        p = (slots["f1"][0] + delta * math.cos(a), slots["f1"][1] + delta * math.sin(a))
+        u = gradient_velocity(Pose(*p, a), "f1", state, peers, SLOTS, LEADER_ID, gains)
+        after = (p[0] + dt * u[0] - slots["f1"][0], p[1] + dt * u[1] - slots["f1"][1])
+        f = (after[0] * math.cos(a) + after[1] * math.sin(a)) / delta
+        worst = f if worst is None or f < worst else worst
+    return worst
+
+
+def test_gradient_gains_held_for_one_second_are_bounded():
+    """The defaults (k_p = 0.05, k_w = 5) held for T = 1 s multiply f1's position error by
+    about -2.9 and its heading error by -4 in one period; the gains of the discrete-time
+    bound keep both factors in [0, 1); at T = 0.1 s the defaults are within the bound."""
+    from agents.baselines import held_gradient_gains, neighbour_distance_sum
+
+    g = GradientGains()
+    assert _one_period_factor(g, 1.0) == pytest.approx(-2.9, abs=0.1)
+    held = held_gradient_gains(g, 1.0, neighbour_distance_sum("f1", SLOTS, g))
+    assert held.k_p == pytest.approx(1 / 120) and held.k_w == 1.0
+    assert 0.0 <= _one_period_factor(held, 1.0) < 1.0
+    assert (1.0 - g.k_w * 1.0, 1.0 - held.k_w * 1.0) == (-4.0, 0.0)  # heading factors
+    assert held_gradient_gains(g, 0.1, neighbour_distance_sum("f1", SLOTS, g)) == g
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_gradient_converges_at_one_second(case: str) -> None:
+    """The gradient law at the scenario's period T = 1 s, from 3-5 m off its slots: it
+    settles on the straight (< 0.3 m), wheels in limits. (On a long arc it does not hold the
+    slots at T = 1 s: the translation-only feed-forward's lag grows, measured 6.7 m / 8.6 m
+    after 200 s on radius 12 at 0.5 m/s; 0.05-0.3 m at T = 0.1 s, test_arc_steady_error.)"""
+    leader = LEADERS["east"]
+    starts = starts_off_slots(leader, CASES[case])
+    run = simulate("gradient", starts, leader, 0.0, 200.0, dt=1.0)
+    for i in SLOTS:
+        assert run.slot_err[i][-1] < 0.3, (i, run.slot_err[i][-1])
+        assert run.settle_time(i, 0.3) is not None
+    assert run.peak_wheel <= LIMITS.v_wheel_max + 1e-12
+    assert min(run.sep) > 1.0
+    unbounded = simulate("gradient", starts, leader, 0.0, 200.0, dt=1.0, held=False)
+    assert max(unbounded.slot_err[i][-1] for i in SLOTS) > 1.0  # the defaults, held: no
