@@ -91,6 +91,7 @@ class RunSummary:
     grace: float = SWITCH_GRACE  # [s] the grace window after each switch
     switches: list[SwitchTransient] = field(default_factory=list)
     worst_recovery: float | None = None  # [s] the longest recovery (inf: one never came back)
+    switch_times: list[float] = field(default_factory=list)  # [s] every curvature switch
 
     def to_json(self) -> str:
         """The summary as JSON (NaN written as null)."""
@@ -530,6 +531,7 @@ def summarize(log: RunLog, band: float | None = None, label: str | None = None) 
         time_to_converge_measured=time_to_converge(measured_error_series(log), band),
         switches=transients,
         worst_recovery=max(recoveries, default=None),
+        switch_times=[w[0] for w in switches],
         collisions=len(contacts),
         collisions_robot_robot=n_rr,
         collisions_robot_obstacle=n_ro,

@@ -195,6 +195,17 @@ def _mark_events(ax, runs: Sequence[RunData], legend: set[str]) -> None:
             ax.axvline(float(c["t"]), color=COLLISION_COLOR, lw=0.8, ls=":", label=lab)
 
 
+def _mark_switches(ax, runs: Sequence[RunData], legend: set[str]) -> None:
+    """The leader's curvature switches (formation.metrics.curvature_switches) as thin
+    dash-dotted lines on a time axis, one legend entry per run."""
+    for r in runs:
+        lab = f"{r.label}: curvature switch" if len(runs) > 1 else "curvature switch"
+        for ts in r.summary.switch_times:
+            first = lab not in legend
+            legend.add(lab)
+            ax.axvline(ts, color="0.45", lw=0.7, ls="-.", alpha=0.7, label=lab if first else None)
+
+
 def _desired_steps(r: RunData, fid: str, key: str) -> tuple[list[float], list[float]]:
     """A desired value (``d_q`` or ``l_q``) of one follower as a step function of time."""
     ts: list[float] = []
@@ -245,6 +256,7 @@ def _per_follower(runs: Sequence[RunData], what: str):
                     label=f"{dl} ${desired.replace('_', '_{')}}}$",
                 )
         _mark_events(ax, runs, legend)
+        _mark_switches(ax, runs, legend)
         ax.set_ylabel(f"${sym}_{{{i + 1}}}$ [m]")
         ax.set_title(f"follower {fid}", fontsize=10, loc="left")
         ax.grid(True, alpha=0.3)
@@ -288,6 +300,7 @@ def plot_error(runs: Sequence[RunData]):
                 color=colors[j],
             )
     _mark_events(ax, runs, legend)
+    _mark_switches(ax, runs, legend)
     ax.set_xlabel("time t [s]")
     ax.set_ylabel("formation error e(F) [m]")
     ax.set_ylim(bottom=0.0)
@@ -318,6 +331,7 @@ def plot_modes(runs: Sequence[RunData]):
             ax.plot([h], [y], marker="v", color="black", ms=6)
     legend: set[str] = set()
     _mark_events(ax, runs, legend)
+    _mark_switches(ax, runs, legend)
     ax.set_yticks(range(len(rows)))
     ax.set_yticklabels([fid if len(runs) == 1 else f"{r.label}: {fid}" for r, fid in rows])
     ax.set_ylim(-0.7, len(rows) - 0.3)
