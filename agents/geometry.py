@@ -516,6 +516,18 @@ def formation_error(
     )
 
 
+def rigid_floor(slots: Mapping[str, Slot], k: float) -> tuple[float, float]:
+    """(e(F), e_F_fixed) [m] of a formation held rigid in the leader's frame at the straight
+    segment's slots (:func:`slot_body_position`; what agents.baselines hold) on the arc of
+    curvature k [1/m]: the least e(F) a rigid shape has there (0 on a straight segment)."""
+    lead = Pose(0.0, 0.0, 0.0)
+    poses = {"": lead}
+    for f, s in slots.items():
+        poses[f] = Pose(*slot_body_position(s), 0.0)
+    fe = formation_error(poses, "", Twist(1.0, k), dict(slots), matrices=False, k=k)
+    return fe.e_F, fe.e_F_fixed
+
+
 # --- Formation shapes ---------------------------------------------------------------------
 
 

@@ -405,3 +405,12 @@ def test_kinematic_triangle_converges_late_only_through_the_switch_ticks():
     k = run.twists["leader"][:, 1] / np.maximum(run.twists["leader"][:, 0], 1e-9)
     jumps = set(run.t[1:][np.abs(np.diff(k)) > 0.02])
     assert set(late) <= jumps
+
+
+def test_rigid_floor_is_the_rigid_triangles_error():
+    from agents.geometry import rigid_floor
+
+    slots = {"f1": Slot(2.0, 4.0), "f2": Slot(-2.0, 4.0)}
+    assert rigid_floor(slots, 0.0) == (0.0, 0.0)
+    e, e_fixed = rigid_floor(slots, -1 / 12)
+    assert e == pytest.approx(0.5834, abs=1e-4) and e_fixed == pytest.approx(0.5830, abs=1e-4)

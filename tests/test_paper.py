@@ -14,7 +14,7 @@ from world.scenario import load_scenario
 
 CLAIM_IDS = [
     "1a", "1b", "1c", "2a", "2b", "3a", "3b", "4a", "4b", "4c",
-    "5a", "5b", "5c", "5d", "5e", "6a", "6b", "7a", "7b", "7c",
+    "5a", "5b", "5c", "5d", "5e", "5f", "5g", "6a", "6b", "6c", "7a", "7b", "7c",
 ]  # fmt: skip
 
 
@@ -165,7 +165,13 @@ def test_quick_paper_writes_every_claim_with_a_verdict(quick_run) -> None:
     rows = {r["id"]: r for r in data["claims"]}
     assert list(rows) == CLAIM_IDS
     for r in data["claims"]:
-        assert r["verdict"] in (paper.AGREES, paper.DIFFERS, paper.NOT_MEASURED), r
+        assert r["verdict"] in (
+            paper.AGREES,
+            paper.DIFFERS,
+            paper.NOT_MEASURED,
+            paper.BY_CONSTRUCTION,
+            paper.REPORTED,
+        ), r
         assert r["paper"] and r["measured"] and r["criterion"], r
         assert not r["measured"].startswith("run failed"), r
     assert data["differs"] == [r["id"] for r in data["claims"] if r["verdict"] == paper.DIFFERS]
@@ -204,9 +210,37 @@ def test_quick_paper_values_come_from_the_logs(quick_run) -> None:
     t = [s[0] for s in series]
     e = [s[1] for s in series]
     tc = paper.settling_time(t, e, band, t_eval)
-    assert rows["7a"]["values"]["time_to_converge"] == pytest.approx(tc, abs=1.0)
-    assert (rows["7a"]["verdict"] == paper.AGREES) == (tc is not None)
+    assert rows["7a"]["values"]["time_to_converge_strict"] == pytest.approx(tc, abs=1.0)
+    switches = [w[0] for w in metrics.curvature_switches(metrics.frame_series(rl))]
+    inside = [(ti, ei) for ti, ei in series if ti <= t_eval + 1e-9]
+    graced = metrics.time_to_converge_graced(inside, band, switches, metrics.SWITCH_GRACE)
+    assert rows["7a"]["values"]["time_to_converge"] == pytest.approx(graced, abs=1.0)
+    assert (rows["7a"]["verdict"] == paper.AGREES) == (graced is not None)
     # baselines: the paper's own no-fault row is the triangle-variable run
     b = next(r for r in data["baselines"] if r["law"] == "paper" and r["faults"] == "none")
     assert b["run"] == "triangle-variable"
     assert b["time_to_converge"] == rows["7a"]["values"]["time_to_converge"]
+
+
+@pytest.mark.slow
+@pytest.mark.multiprocess
+def test_quick_paper_marks_what_each_row_proves(quick_run) -> None:
+    """Rows that hold because the scenario schedules them are marked 'by construction'; the
+    rows that measure the law beside them are reported; the baselines state the floor a rigid
+    formation has on the triangle's R = 12 m arc (0.583 m: agents.geometry.rigid_floor)."""
+    rc, out = quick_run
+    data = json.loads((out / "paper.json").read_text())
+    rows = {r["id"]: r for r in data["claims"]}
+    for i in ("2a", "2b", "5a", "5b", "5d", "5e", "6a"):
+        assert rows[i]["criterion"].startswith("by construction"), rows[i]
+        if i != "5e":  # --quick ends before the recovery at 170 s: 5e is not measured
+            assert rows[i]["verdict"] == paper.BY_CONSTRUCTION, rows[i]
+    for i in ("5f", "5g", "6c"):
+        assert rows[i]["verdict"] == paper.REPORTED, rows[i]
+    assert rows["5g"]["values"]["l_min"] > 0.0
+    assert rows["5g"]["values"]["safety_acts_passage"] is not None
+    for b in data["baselines"]:
+        assert b["floor_max"] >= 0.58, b  # the R = 12 m arc lies in the evaluation window
+        assert b["floor_steady"] is not None and b["floor_steady"] < 0.1, b  # mostly straight
+    md = (out / "paper.md").read_text()
+    assert "By construction" in md and "Rigid floor" in md

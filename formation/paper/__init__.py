@@ -19,12 +19,14 @@ from formation.paper.measure import (
 )
 from formation.paper.plan import (
     AGREES,
+    BY_CONSTRUCTION,
     CONSTANT_GAINS,
     DIFFERS,
     LAWS,
     NARROW,
     NOT_MEASURED,
     QUICK_DURATION,
+    REPORTED,
     TRIANGLE,
     Experiment,
     VariantError,
@@ -37,12 +39,14 @@ from formation.paper.plan import (
 
 __all__ = [
     "AGREES",
+    "BY_CONSTRUCTION",
     "CONSTANT_GAINS",
     "DIFFERS",
     "LAWS",
     "NARROW",
     "NOT_MEASURED",
     "QUICK_DURATION",
+    "REPORTED",
     "TRIANGLE",
     "Experiment",
     "VariantError",

@@ -41,6 +41,11 @@ class Measured:
     t_eval: float  # end of the evaluation window: the leader's arrival (or the last sample)
     passage: tuple[float, float] | None  # x-span of the passage, from the scenario's obstacles
     summary: dict[str, Any] = field(default_factory=dict)
+    k: list[float] = field(default_factory=list)  # [1/m] the frame's curvature at each sample
+    e_F_fixed: list[float] = field(default_factory=list)  # [m] eq 3 with the straight Q(L)
+    switches: list[float] = field(default_factory=list)  # [s] the leader's curvature switches
+    grace: float = 0.0  # [s] grace window after each switch (formation.metrics.SWITCH_GRACE)
+    safety: dict[str, list[float]] = field(default_factory=dict)  # cumulative safety acts
 
 
 def passage_span(obstacles: Sequence[Any]) -> tuple[float, float] | None:
@@ -122,6 +127,17 @@ def measure(result: RunResult, scenario: Any) -> Measured:
             dq[f].append(slot.d_q if slot else math.nan)
             lq[f].append(slot.l_q if slot else math.nan)
         xs[f] = [float(pos[tt][f]["x"]) if tt in pos and f in pos[tt] else math.nan for tt in t]
+    frames = {tf: float(fm["k"]) for tf, fm in r.log.channels.get(metrics.FRAME, ())}
+    fixed = {
+        te: float(em.get("e_F_fixed", math.nan)) for te, em in r.log.channels.get(metrics.ERROR, ())
+    }
+    safety: dict[str, list[float]] = {}
+    for f in followers:
+        st_t, st_n = r.log.series(
+            f"{metrics.STATUS_PREFIX}{f}{metrics.STATUS_SUFFIX}", "safety_acts"
+        )
+        by = dict(zip(st_t, st_n, strict=True))
+        safety[f] = [float(by[tt]) if by.get(tt) is not None else math.nan for tt in t]
     s = r.summary
     return Measured(
         name=result.name,
@@ -149,6 +165,11 @@ def measure(result: RunResult, scenario: Any) -> Measured:
             "faults": s.faults,
             "handover": s.handover,
         },
+        k=[frames.get(tt, math.nan) for tt in t],
+        e_F_fixed=[fixed.get(tt, math.nan) for tt in t],
+        switches=list(s.switch_times),
+        grace=s.grace,
+        safety=safety,
     )
 
 

@@ -13,6 +13,7 @@ from formation.paper.claims import BaselineRow, Row, _m, _s
 from formation.paper.measure import Measured
 from formation.paper.plan import (
     AGREES,
+    BY_CONSTRUCTION,
     DIFFERS,
     FAULT_TEXT,
     LAWS,
@@ -20,6 +21,7 @@ from formation.paper.plan import (
     NOT_MEASURED,
     REG_HOLD,
     REG_TOL,
+    REPORTED,
     SHORT,
     STEADY_WINDOW,
     TRIANGLE,
@@ -59,12 +61,20 @@ def format_claims(rows: Sequence[Row], criteria: bool = False) -> str:
     table = _md_table(header, body)
     differs = [r.id for r in rows if r.verdict == DIFFERS]
     missing = [r.id for r in rows if r.verdict == NOT_MEASURED]
+    built = [r.id for r in rows if r.verdict == BY_CONSTRUCTION]
+    reported = [r.id for r in rows if r.verdict == REPORTED]
     agree = sum(1 for r in rows if r.verdict == AGREES)
-    tail = f"\n{agree} of {len(rows)} claims agree."
+    judged = len(rows) - len(built) - len(reported)
+    tail = f"\n{agree} of {judged} claims judged against the paper agree."
     if differs:
         tail += f" Differs: {', '.join(differs)}."
     if missing:
         tail += f" Not measured: {', '.join(missing)}."
+    if built:
+        tail += " By construction (the scenario schedules it; proves nothing of the law): "
+        tail += f"{', '.join(built)}."
+    if reported:
+        tail += f" Reported (the law's figure, no paper value): {', '.join(reported)}."
     return table + tail
 
 
@@ -74,32 +84,45 @@ def format_baselines(rows: Sequence[BaselineRow]) -> str:
         "scenario",
         "law",
         "faults",
-        "time to converge",
-        "steady e(F)",
+        "time to converge (strict)",
+        "steady e(F) (fixed Q(L))",
         "max e(F)",
+        "rigid floor steady / max (fixed)",
         "collisions r-r / r-o",
         "min spacing",
     ]
     body = []
     for r in rows:
         if not r.ok:
-            body.append(
-                [r.scenario, r.law, _faults_short(r.faults), "run failed", "-", "-", "-", "-"]
-            )
+            body.append([r.scenario, r.law, _faults_short(r.faults), "run failed", *["-"] * 5])
             continue
         body.append(
             [
                 r.scenario,
                 r.law,
                 _faults_short(r.faults),
-                _s(r.time_to_converge),
-                _m(r.steady_e_F),
+                f"{_s(r.time_to_converge)} ({_s(r.time_to_converge_strict)})",
+                f"{_m(r.steady_e_F)} ({_m(r.steady_e_F_fixed)})",
                 _m(r.max_e_F),
+                f"{_m(r.floor_steady)} / {_m(r.floor_max)} ({_m(r.floor_fixed_max)})",
                 f"{r.collisions_rr} / {r.collisions_ro}",
                 _m(r.min_spacing),
             ]
         )
     return _md_table(header, body)
+
+
+BASELINE_NOTE = (
+    "Time to converge: e(F) <= e_2 from then on until the leader arrives, except within the "
+    "grace window after each of the leader's curvature switches (strict: at every sample). "
+    f"Steady e(F): mean over the last {STEADY_WINDOW:g} s before the leader arrives, with "
+    "Q(L) from the desired positions in the current frame (eq 20) and, in brackets, with the "
+    "straight segment's fixed Q(L). Rigid floor: e(F) of the desired shape held rigid in the "
+    "leader's frame (what the Desai and gradient baselines hold) in each tick's frame, its mean "
+    "over the steady window and its largest value in the window (in brackets under the fixed "
+    "Q(L)): on an arc no rigid formation scores below it, so a baseline's e(F) on an arc is "
+    "judged against its floor, not against 0."
+)
 
 
 def _faults_short(text: str) -> str:
@@ -230,9 +253,7 @@ def to_markdown(
         lines += [
             "## Baselines",
             "",
-            f"Every follower runs the given law. Time to converge: e(F) <= e_2 from then on "
-            f"until the leader arrives; steady e(F): mean over the last {STEADY_WINDOW:g} s "
-            f"before it arrives. Faults: {FAULT_TEXT}.",
+            f"Every follower runs the given law. {BASELINE_NOTE} Faults: {FAULT_TEXT}.",
             "",
             format_baselines(base_rows),
             "",
