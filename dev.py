@@ -3,6 +3,8 @@
 
     python3 dev.py run [ARGS...]    set up .venv, then `formation run ARGS` (default paper-triangle)
     python3 dev.py test [ARGS...]   set up .venv (with the test extras), then `pytest ARGS`
+    python3 dev.py figures [ARGS]   set up .venv, then regenerate every measured block of the
+                                    README and docs from real runs (formation/figures.py)
 
 Set-up is idempotent: a second call reuses .venv unless pyproject.toml changed.
 """
@@ -52,7 +54,7 @@ def compose_validator() -> None:
 
 
 def main(argv: list[str]) -> int:
-    if not argv or argv[0] not in ("run", "test"):
+    if not argv or argv[0] not in ("run", "test", "figures"):
         print(__doc__)
         return 2
     setup()
@@ -60,6 +62,10 @@ def main(argv: list[str]) -> int:
     if argv[0] == "run":
         args = argv[1:] or ["paper-triangle", "--out", "runs/paper-triangle"]
         return subprocess.call([str(BIN / "formation"), "run", *args], cwd=ROOT, env=env)
+    if argv[0] == "figures":
+        return subprocess.call(
+            [str(BIN / "python"), "-m", "formation.figures", *argv[1:]], cwd=ROOT, env=env
+        )
     compose_validator()
     return subprocess.call([str(BIN / "python"), "-m", "pytest", *argv[1:]], cwd=ROOT, env=env)
 

@@ -1,0 +1,436 @@
+"""Every measured block of the README and the docs, regenerated from real runs.
+
+A measured block sits between two marker comments in a Markdown file::
+
+    <!-- figures:NAME -->
+    ... written by this module, never by hand ...
+    <!-- /figures -->
+
+``python3 dev.py figures`` (or ``python -m formation.figures``) runs what each block needs
+(real ``formation run`` / ``formation paper`` / ``formation sweep`` runs: processes over zenoh,
+the pymunk world) and replaces the text between its markers; ``--check`` writes nothing and
+exits 1 if a block differs from a fresh run; ``--only NAME`` regenerates some blocks. Runs go
+to ``--work DIR`` (default ``runs/figures``). Every block is deterministic (lockstep, seeded
+faults) except where its text says otherwise, so ``--check`` holds on any machine.
+
+Blocks (name: what it holds, the file it is in):
+
+- ``run-sample``: ``formation run paper-triangle``'s summary (README);
+- ``paper-claims``, ``paper-baselines``: ``formation paper --baselines``'s two tables (README);
+- ``sweep``: ``formation sweep paper-triangle`` over latency x loss, 2 seeds (README);
+- ``frames``: the triangle's time to converge in each frame, networked and kinematic
+  (docs/paper-comparison.md);
+- ``circles``: wedges of 5 and 9 robots on circles of both signs, closed loop over the
+  network, e(F) with the current frame's and the fixed Q(L) (docs/paper-comparison.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import logging
+import math
+import re
+import subprocess
+import sys
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+log = logging.getLogger("formation.figures")
+
+ROOT = Path(__file__).resolve().parents[1]
+FILES = ("README.md", "docs/paper-comparison.md")
+_BLOCK = re.compile(r"(<!-- figures:([a-z0-9-]+) -->\n)(.*?)(<!-- /figures -->)", re.S)
+_OPEN = re.compile(r"<!-- figures:([a-z0-9-]+) -->")
+
+SWEEP_LATENCY = ("0", "0.25", "0.5", "0.75", "1", "1.5", "2")
+SWEEP_LOSS = ("0", "0.1", "0.3", "0.5")
+SWEEP_SEEDS = "2"
+CIRCLE_FROM = 160.0  # [s] the circles' steady window starts (the leader is on the circle)
+RUN_TIMEOUT = 3600.0  # [s wall] per command
+
+
+class FiguresError(Exception):
+    """A block could not be regenerated (a run failed, a marker is broken)."""
+
+
+def _cli(args: Sequence[str], cwd: Path, timeout: float = RUN_TIMEOUT, tries: int = 2) -> str:
+    """Run ``formation ARGS`` in ``cwd``; its stdout, or FiguresError with its stderr tail.
+    A failed command is run again (at most ``tries`` times in all) and says so on stderr: on
+    a loaded machine a run can fail for reasons that are not its own (the launcher's)."""
+    cmd = [sys.executable, "-m", "formation.cli", *args]
+    for attempt in range(1, tries + 1):
+        log.info("figures: %s", " ".join(["formation", *args]))
+        p = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=timeout)
+        if p.returncode == 0:
+            return p.stdout
+        tail = " | ".join((p.stderr or p.stdout).strip().splitlines()[-2:])
+        log.warning(
+            "figures: attempt %d of %d failed: exit %d: %s", attempt, tries, p.returncode, tail
+        )
+    raise FiguresError(f"formation {' '.join(args)}: exit {p.returncode}: {tail}")
+
+
+def _fence(lines: Sequence[str]) -> str:
+    return "```\n" + "\n".join(lines).rstrip() + "\n```\n"
+
+
+# --- the blocks ------------------------------------------------------------------------------
+
+
+def block_run_sample(work: Path) -> str:
+    """``formation run paper-triangle``: its summary table, as printed."""
+    out = _cli(["run", "paper-triangle", "--out", "runs/paper-triangle", "--quiet"], work)
+    lines = ["$ formation run paper-triangle --out runs/paper-triangle", *out.splitlines()]
+    return _fence(lines)
+
+
+_PAPER_DONE: set[Path] = set()  # work directories whose `formation paper` ran in this process
+
+
+REUSE = {"on": False}  # --reuse: keep the paper's and the sweep's finished runs in --work
+
+
+def _paper(work: Path) -> str:
+    """``formation paper --baselines`` run once per call of main; its paper.md."""
+    out = work / "paper"
+    if REUSE["on"] and (out / "paper.md").exists():
+        _PAPER_DONE.add(work)
+    if work not in _PAPER_DONE:
+        _cli(["paper", "--baselines", "--out", str(out)], work)
+        _PAPER_DONE.add(work)
+    return (out / "paper.md").read_text(encoding="utf-8")
+
+
+def _table_after(md: str, start: str) -> list[str]:
+    """The lines of the first Markdown table at or after the line that starts with ``start``
+    (and the text line that follows the table, if any)."""
+    lines = md.splitlines()
+    i = next(j for j, ln in enumerate(lines) if ln.startswith(start))
+    while not lines[i].startswith("|"):
+        i += 1
+    out = []
+    while i < len(lines) and lines[i].startswith("|"):
+        out.append(lines[i])
+        i += 1
+    if i < len(lines) and lines[i].strip():
+        out.append(lines[i])
+    return out
+
+
+def block_paper_claims(work: Path) -> str:
+    """``formation paper --baselines``: the claims table as it prints it (without paper.md's
+    last column, how each row is measured: docs/paper-comparison.md has it)."""
+    from formation.paper.report import _md_table
+
+    lines = _table_after(_paper(work), "| #")
+    rows = [[c.strip() for c in ln.strip().strip("|").split("|")][:-1] for ln in lines[:-1]]
+    return _fence([*_md_table(rows[0], rows[2:]).splitlines(), lines[-1]])
+
+
+def block_paper_baselines(work: Path) -> str:
+    """``formation paper --baselines``: the baselines' table and its note."""
+    md = _paper(work)
+    lines = md.splitlines()
+    i = lines.index("## Baselines")
+    note = next(ln for ln in lines[i + 1 :] if ln.strip())
+    table = [ln for ln in _table_after(md, "## Baselines") if ln.startswith("|")]
+    return note + "\n\n" + _fence(table or ["(none)"])
+
+
+def block_sweep(work: Path) -> str:
+    """``formation sweep paper-triangle``: time to converge [s] / final e(F) [m] per cell."""
+    out = work / "sweep"
+    args = ["sweep", "paper-triangle", "--latency", *SWEEP_LATENCY, "--loss", *SWEEP_LOSS]
+    args += ["--seeds", SWEEP_SEEDS, "--out", str(out)]
+    _cli([*args, "--reuse"] if REUSE["on"] else args, work)
+    with open(out / "cells.csv", newline="") as f:
+        cells = list(csv.DictReader(f))
+    with open(out / "sweep.csv", newline="") as f:
+        runs = list(csv.DictReader(f))
+    losses = [float(x) for x in SWEEP_LOSS]
+    head = "| compensation, latency [s] | " + " | ".join(f"loss {x:g}" for x in losses) + " |"
+    lines = [head, "|" + " --- |" * (len(losses) + 1)]
+    for comp in ("True", "False"):
+        for lat in SWEEP_LATENCY:
+            row = []
+            for loss in losses:
+                c = next(
+                    (
+                        c
+                        for c in cells
+                        if c["compensation"] == comp
+                        and float(c["latency"]) == float(lat)
+                        and float(c["loss"]) == loss
+                    ),
+                    None,
+                )
+                row.append("-" if c is None else _cell_text(c))
+            on = "on" if comp == "True" else "off"
+            lines.append(f"| {on}, {float(lat):g} | " + " | ".join(row) + " |")
+    collisions = sum(int(float(r["collisions"] or 0)) for r in runs)
+    jitter = sorted({r["jitter"] for r in runs})
+    tail = (
+        f"\n{len(runs)} runs ({SWEEP_SEEDS} seeds per cell, jitter {', '.join(jitter)} s "
+        f"uniform on top of the latency, every agent link); collisions in all runs: "
+        f"{collisions}. A cell: time to converge [s] (mean over the seeds that converged, "
+        "'k of n' when not all did) / final e(F) [m] (mean).\n"
+    )
+    return "\n".join(lines) + "\n" + tail
+
+
+def _cell_text(c: Mapping[str, str]) -> str:
+    n, k = int(c["runs"]), int(c["converged"])
+    tc = float(c["time_to_converge"]) if c["time_to_converge"] not in ("", "nan") else math.nan
+    fe = float(c["final_error"]) if c["final_error"] not in ("", "nan") else math.nan
+    t = "never" if k == 0 else f"{tc:g}" + ("" if k == n else f" ({k} of {n})")
+    return f"{t} / {fe:.3f}"
+
+
+def block_frames(work: Path) -> str:
+    """The triangle's time to converge in the frame of the leader's input and in the measured
+    frame, networked (the run of run-sample, or a fresh one) and on the kinematic loop."""
+    from formation import metrics
+    from world.mcaplog import read_log
+
+    mcap = work / "runs" / "paper-triangle" / "run.mcap"
+    if not mcap.exists():
+        block_run_sample(work)
+    s = metrics.summarize(read_log(str(mcap), exclude=("/wire/",)))
+    kin = kinematic_triangle()
+    rows = [
+        "| paper-triangle, band 0.5 m | networked (pymunk, zenoh) | kinematic loop |",
+        "| --- | --- | --- |",
+        f"| strict, frame of the leader's input u_p | {_t(s.time_to_converge_strict)} | "
+        f"{_t(kin['strict'])} |",
+        f"| strict, measured frame (the previous period's motion) | "
+        f"{_t(s.time_to_converge_measured)} | {_t(kin['measured'])} |",
+        f"| graced ({s.grace:g} s after each curvature switch), leader's input | "
+        f"{_t(s.time_to_converge)} | {_t(kin['graced'])} |",
+        f"| e(F) out of the band after first entering it | {_ticks(s)} | {kin['late']} |",
+    ]
+    return "\n".join(rows) + "\n"
+
+
+def _t(v: float | None) -> str:
+    return "never" if v is None or not math.isfinite(v) else f"{v:g} s"
+
+
+def _ticks(s) -> str:
+    return ", ".join(f"{w.t:g} s ({w.peak_e_F:.2f} m)" for w in s.switches if w.recovery) or "-"
+
+
+def kinematic_triangle() -> dict[str, object]:
+    """The paper-triangle scenario on agents.kinematic (followers see the leader one period
+    late, as over the network): strict/graced/measured-frame times to converge."""
+    from agents.core import Limits
+    from agents.kinematic import paper_triangle_starts, settle_time, simulate
+    from agents.trajectory import ArcSegment, LeaderPlan
+    from formation import metrics
+    from world.scenario import load_scenario
+
+    sc = load_scenario("paper-triangle")
+    st = paper_triangle_starts()
+    plan = LeaderPlan.from_schedule(
+        st["leader"], [ArcSegment(a.length, a.k) for a in sc.path.schedule]
+    )
+    fs = {r.id: st[r.id] for r in sc.robots if r.role == "follower"}
+    run = simulate(
+        plan, fs, dict(sc.formation.followers), sc.control, Limits(), sc.control_period,
+        sc.duration, delayed=True,
+    )  # fmt: skip
+    band = sc.control.e_2
+    w = run.twists["leader"]
+    frames = [
+        (float(t), float(o / v) if v > 1e-9 else 0.0) for t, (v, o) in zip(run.t, w, strict=True)
+    ]
+    switches = [x[0] for x in metrics.curvature_switches(frames)]
+    series = [(float(t), float(e)) for t, e in zip(run.t, run.e_F, strict=True)]
+    strict = settle_time(run.t, run.e_F <= band)
+    entered = next(t for t, e in series if e <= band)
+    late = [f"{t:g} s ({e:.2f} m)" for t, e in series if t > entered and e > band]
+    return {
+        "strict": strict,
+        "measured": settle_time(run.t, run.e_F_measured <= band),
+        "graced": metrics.time_to_converge_graced(series, band, switches, metrics.SWITCH_GRACE),
+        "late": ", ".join(late) or "-",
+    }
+
+
+def block_circles(work: Path) -> str:
+    """Wedges on circles of both signs over the network: e(F) from CIRCLE_FROM on."""
+    from agents.core import Slot
+    from world.mcaplog import read_log
+    from world.scenario import load_scenario
+
+    w5 = {"f1": Slot(2.0, 4.0), "f2": Slot(-2.0, 4.0), "f3": Slot(4.0, 8.0), "f4": Slot(-4.0, 8.0)}
+    w9 = dict(load_scenario("wedge-9").formation.followers)
+    rows = [
+        "| formation | circle | e(F) max (mean) | e_F_fixed mean | collisions |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    (work / "circles").mkdir(parents=True, exist_ok=True)
+    for name, slots, radius, e_2 in (("wedge of 5", w5, 10.0, 1.0), ("wedge-9", w9, 30.0, 2.0)):
+        for sign in (1.0, -1.0):
+            tag = f"{'w5' if len(slots) == 4 else 'w9'}-r{radius:g}-{'ccw' if sign > 0 else 'cw'}"
+            path = work / "circles" / f"{tag}.toml"
+            path.write_text(circle_scenario(tag, slots, sign / radius, e_2), encoding="utf-8")
+            _cli(["run", str(path), "--out", f"circles/{tag}", "--quiet"], work)
+            rl = read_log(str(work / "circles" / tag / "run.mcap"), exclude=("/wire/",))
+            err = [m for t, m in rl.channels["/formation/error"] if t >= CIRCLE_FROM]
+            e = [float(m["e_F"]) for m in err]
+            ef = [float(m["e_F_fixed"]) for m in err]
+            turn = "counter-clockwise" if sign > 0 else "clockwise"
+            rows.append(
+                f"| {name} ({len(slots) + 1} robots) | R = {radius:g} m {turn} | "
+                f"{max(e):.4f} m ({sum(e) / len(e):.4f} m) | {sum(ef) / len(ef):.3f} m | "
+                f"{len(rl.channels.get('/world/contacts', ()))} |"
+            )
+    return "\n".join(rows) + "\n"
+
+
+def circle_scenario(name: str, slots: Mapping, k: float, e_2: float) -> str:
+    """A scenario: the leader 20 m straight then on a circle of curvature k [1/m], the
+    followers starting in their straight slots (TOML text)."""
+    from agents.core import Pose
+    from agents.geometry import path_point, slot_path_position
+
+    out = [
+        f'name = "{name}"',
+        f'description = "{len(slots) + 1} robots on a circle of curvature {k:g} 1/m"',
+        "seed = 1",
+        "duration = 260.0",
+        "control_period = 1.0",
+        "physics_rate = 100.0",
+        "",
+        '[[robots]]\nid = "leader"\nrole = "leader"\nstart = { x = 0.0, y = 0.0, yaw = 0.0 }\n',
+    ]
+    for f, s in slots.items():
+        x, y = path_point(Pose(0.0, 0.0, 0.0), 0.0, *slot_path_position(s, 0.0))
+        out.append(
+            f'[[robots]]\nid = "{f}"\nrole = "follower"\n'
+            f"start = {{ x = {x!r}, y = {y!r}, yaw = 0.0 }}\n"
+        )
+    out += [
+        "[path]\nv_max = 1.0\nk_max = 0.5\n",
+        "[[path.schedule]]\nlength = 20.0\nk = 0.0\n",
+        f"[[path.schedule]]\nlength = 400.0\nk = {k!r}\n",
+        "[formation.followers]",
+        *(f"{f} = {{ d_q = {s.d_q!r}, l_q = {s.l_q!r} }}" for f, s in slots.items()),
+        "",
+        f"[control]\ne_2 = {e_2!r}",
+    ]
+    return "\n".join(out) + "\n"
+
+
+@dataclass(frozen=True, slots=True)
+class Block:
+    name: str
+    make: Callable[[Path], str]
+    deterministic: bool = True
+
+
+BLOCKS = {
+    b.name: b
+    for b in (
+        Block("run-sample", block_run_sample),
+        Block("frames", block_frames),
+        Block("circles", block_circles),
+        Block("paper-claims", block_paper_claims),
+        Block("paper-baselines", block_paper_baselines),
+        Block("sweep", block_sweep),
+    )
+}
+
+
+# --- the files -------------------------------------------------------------------------------
+
+
+def blocks_in(text: str) -> dict[str, str]:
+    """The measured blocks of a Markdown text: name -> content. FiguresError for a marker
+    without its end or a name twice."""
+    found = {m.group(2): m.group(3) for m in _BLOCK.finditer(text)}
+    opened = _OPEN.findall(text)
+    if len(opened) != len(found) or len(set(opened)) != len(opened):
+        raise FiguresError(f"unclosed or repeated markers: {sorted(opened)}")
+    return found
+
+
+def replace_blocks(text: str, contents: Mapping[str, str]) -> str:
+    """``text`` with the blocks named in ``contents`` replaced (others kept)."""
+    blocks_in(text)
+
+    def sub(m: re.Match) -> str:
+        name = m.group(2)
+        if name not in contents:
+            return m.group(0)
+        body = contents[name]
+        return m.group(1) + body + ("" if body.endswith("\n") else "\n") + m.group(4)
+
+    return _BLOCK.sub(sub, text)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="formation-figures",
+        description="Regenerate the measured blocks of the README and docs from real runs.",
+    )
+    ap.add_argument("--only", nargs="+", metavar="NAME", help=f"blocks: {', '.join(BLOCKS)}")
+    ap.add_argument("--check", action="store_true", help="write nothing; exit 1 if stale")
+    ap.add_argument("--work", default="runs/figures", help="directory for the runs")
+    ap.add_argument("--root", default=str(ROOT), help="the repository (README.md, docs/)")
+    ap.add_argument(
+        "--reuse",
+        action="store_true",
+        help="keep the finished runs of an earlier call in --work (formation paper's paper.md, "
+        "formation sweep's runs with a summary.json)",
+    )
+    ns = ap.parse_args(argv)
+    REUSE["on"] = ns.reuse
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    names = list(ns.only or BLOCKS)
+    unknown = [n for n in names if n not in BLOCKS]
+    if unknown:
+        print(f"formation-figures: error: --only: unknown block {unknown[0]!r}", file=sys.stderr)
+        return 2
+    root = Path(ns.root)
+    texts = {}
+    try:
+        for rel in FILES:
+            texts[rel] = (root / rel).read_text(encoding="utf-8")
+            blocks_in(texts[rel])
+    except (OSError, FiguresError) as e:
+        print(f"formation-figures: error: {rel}: {e}", file=sys.stderr)
+        return 2
+    work = Path(ns.work).resolve()
+    work.mkdir(parents=True, exist_ok=True)
+    contents: dict[str, str] = {}
+    try:
+        for n in names:
+            contents[n] = BLOCKS[n].make(work)
+    except (FiguresError, subprocess.TimeoutExpired) as e:
+        print(f"formation-figures: {e}", file=sys.stderr)
+        return 1
+    stale = []
+    for rel, text in texts.items():
+        new = replace_blocks(text, contents)
+        present = [n for n in contents if n in blocks_in(text)]
+        for n in present:
+            if blocks_in(new)[n] != blocks_in(text)[n]:
+                stale.append(f"{rel}:{n}")
+        if not ns.check and new != text:
+            (root / rel).write_text(new, encoding="utf-8")
+    missing = [n for n in contents if not any(n in blocks_in(t) for t in texts.values())]
+    for n in missing:
+        print(f"formation-figures: block {n!r} has no markers in {', '.join(FILES)}")
+    if ns.check:
+        for s in stale:
+            print(f"stale: {s}")
+        return 1 if stale else 0
+    print(f"updated: {', '.join(stale) or 'nothing (all blocks fresh)'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
