@@ -135,6 +135,16 @@ def format_tables(summaries: list[RunSummary]) -> str:
             [_fmt(s.time_to_converge, digits=1) for s in summaries],
         ),
         ("  strict / grace [s]", [_strict(s) for s in summaries]),
+        *(
+            [
+                (
+                    "  strict, measured frame [s]",
+                    [_fmt(s.time_to_converge_measured, digits=1) for s in summaries],
+                )
+            ]
+            if any(s.time_to_converge_measured != s.time_to_converge_strict for s in summaries)
+            else []
+        ),
         ("switch transients", [_switches_text(s) for s in summaries]),
         ("collisions (r-r / r-o)", [_collisions(s) for s in summaries]),
         ("min spacing [m]", [_fmt(s.min_spacing) for s in summaries]),

@@ -81,15 +81,21 @@ def test_logged_error_agrees_with_one_recomputed_from_the_contract_channels(
     log = read_log(str(paper_run / "run.mcap"))
     specs = [m for _, m in log.channels["/formation/spec"]]
     assert specs and specs[0]["leader"] == "leader"
-    logged = {round(t, 6): m["e_F"] for t, m in log.channels["/formation/error"]}
+    logged = {round(t, 6): m for t, m in log.channels["/formation/error"]}
+    frames = {round(t, 6): m for t, m in log.channels["/formation/frame"]}
     n = 0
     for t, robots in poses_of(log):
         spec = [s for s in specs if s["t"] <= t + 1e-9][-1]
         lead = robots[spec["leader"]]
         slots = {f: Slot(v["d_q"], v["l_q"]) for f, v in spec["followers"].items()}
         poses = {r: Pose(p["x"], p["y"], p["yaw"]) for r, p in robots.items()}
-        fe = formation_error(poses, spec["leader"], Twist(lead["v"], lead["omega"]), slots)
-        assert fe.e_F == pytest.approx(logged[round(t, 6)], rel=1e-9, abs=1e-9)
+        fr = frames[round(t, 6)]  # the leader's input of the tick (every tick: "command")
+        assert fr["source"] == "command"
+        fe = formation_error(poses, spec["leader"], Twist(fr["v"], fr["omega"]), slots, k=fr["k"])
+        got = logged[round(t, 6)]
+        assert fe.e_F == pytest.approx(got["e_F"], rel=1e-9, abs=1e-9)
+        fm = formation_error(poses, spec["leader"], Twist(lead["v"], lead["omega"]), slots)
+        assert fm.e_F == pytest.approx(got["e_F_measured"], rel=1e-9, abs=1e-9)
         n += 1
     assert n == 201
 
