@@ -4,6 +4,8 @@
     python3 dev.py run [ARGS...]    set up .venv, then `formation run ARGS` (default paper-triangle,
                                     into a new folder runs/paper-triangle-<n>)
     python3 dev.py test [ARGS...]   set up .venv (with the test extras), then `pytest ARGS`
+    python3 dev.py figures [ARGS]   set up .venv, then regenerate every measured block of the
+                                    README and docs from real runs (formation/figures.py)
 
 Set-up is idempotent: a second call reuses .venv unless pyproject.toml changed.
 """
@@ -76,7 +78,7 @@ def node_clients() -> None:
 
 
 def main(argv: list[str]) -> int:
-    if not argv or argv[0] not in ("run", "test"):
+    if not argv or argv[0] not in ("run", "test", "figures"):
         print(__doc__)
         return 2
     setup()
@@ -84,6 +86,10 @@ def main(argv: list[str]) -> int:
     if argv[0] == "run":
         args = argv[1:] or ["paper-triangle"]  # into a new runs/paper-triangle-<n>, printed
         return subprocess.call([str(BIN / "formation"), "run", *args], cwd=ROOT, env=env)
+    if argv[0] == "figures":
+        return subprocess.call(
+            [str(BIN / "python"), "-m", "formation.figures", *argv[1:]], cwd=ROOT, env=env
+        )
     compose_validator()
     node_clients()
     return subprocess.call([str(BIN / "python"), "-m", "pytest", *argv[1:]], cwd=ROOT, env=env)

@@ -563,6 +563,17 @@ def _fig_legend(fig, axes, extra: Sequence[Any] = (), ncols: int = 4, skip=None)
         lg.remove()
 
 
+def _mark_switches(ax, runs: Sequence[RunData], legend: set[str]) -> None:
+    """The leader's curvature switches (formation.metrics.curvature_switches) as thin
+    dash-dotted lines on a time axis, one legend entry per run."""
+    for r in runs:
+        lab = f"{r.label}: curvature switch" if len(runs) > 1 else "curvature switch"
+        for ts in r.summary.switch_times:
+            first = lab not in legend
+            legend.add(lab)
+            ax.axvline(ts, color="0.45", lw=0.7, ls="-.", alpha=0.7, label=lab if first else None)
+
+
 def _desired_steps(r: RunData, fid: str, key: str) -> tuple[list[float], list[float]]:
     """A desired value (``d_q`` or ``l_q``) of one follower as a step function of time."""
     ts: list[float] = []
@@ -618,6 +629,7 @@ def _per_follower(runs: Sequence[RunData], what: str):
                     label="_desired",
                 )
         _mark_events(ax, runs, to=fid)  # the rug: messages dropped on their way to fid
+        _mark_switches(ax, runs, set())
         ax.set_ylabel(f"${sym}_{{{i + 1}}}$ [m]")
         ax.set_title(f"follower {fid}", fontsize=9, loc="left")
         ax.grid(True, alpha=0.3)
@@ -671,6 +683,7 @@ def plot_error(runs: Sequence[RunData]):
         if tc is not None:
             ax.axvline(tc, color=colors[j], lw=1.0, ls="-.", alpha=0.8)
     _mark_events(ax, runs, rug=False)
+    _mark_switches(ax, runs, set())
     ax.set_ylabel("formation error e(F) [m]")
     ax.set_ylim(bottom=0.0)
     ax.grid(True, alpha=0.3)
@@ -738,6 +751,7 @@ def plot_modes(runs: Sequence[RunData]):
             if n_rows:
                 _mark_rows(ax, r, y - 0.45, y + n_rows - 0.55, seen_kinds)
             y += n_rows
+    _mark_switches(ax, runs, set())
     ax.set_yticks(range(len(rows)))
     ax.set_yticklabels([fid if len(runs) == 1 else f"{r.label}: {fid}" for r, fid in rows])
     ax.set_ylim(-0.7, len(rows) - 0.3)

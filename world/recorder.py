@@ -21,6 +21,7 @@ from collections import deque
 from dataclasses import dataclass
 
 from agents.core import Pose, Slot, Twist
+from agents.geometry import curvature_of
 from protocol import bundle, keys, messages, wire
 
 log = logging.getLogger("formation.recorder")
@@ -53,6 +54,8 @@ HELLOS_LOGGED = 8  # hello requests (and answers) logged per process
 # output per tick; the world a tick, a truth and a few events)
 BUDGET_PER_TICK = 8
 BUDGET_SLACK = 64
+INPUT_WAIT = 2  # [ticks] e(F) of tick k waits this long for the leader's state of tick k
+INPUT_KEEP = 16  # [ticks] the leader's states kept for a tick whose own state never came
 
 
 @dataclass(frozen=True, slots=True)
@@ -97,6 +100,9 @@ class Derive:
         self.has_truth = False
         self.e_F: float | None = None  # [m] the newest e(F), for the progress summary
         self.modes: dict[str, str] = {}  # each follower's newest mode
+        # e(F) of tick k waits for the input the leader applies from tick k (its state of k)
+        self.pending: dict[int, tuple] = {}  # k -> (t, records, slots)
+        self.inputs: dict[int, messages.LeaderStateMsg] = {}  # k -> the leader's state
         self._keys: dict[str, tuple] = {}  # key -> (kind, channel, robot or process id)
         self.run_id = run_id  # None: any run's keys (a log of one run's messages)
         T = scenario.control_period
@@ -256,7 +262,7 @@ class Derive:
             self.truth_k = msg.k
             self.w.write(topic, msg.t, raw)
             self.has_truth = True
-            self.on_truth(msg.t, msg.robots)
+            self.on_truth(msg.k, msg.t, msg.robots)
         elif kind == keys.FAULT_EVENT:
             # the world's announcements of process faults; a robot's faults come in its output
             if msg.dst != "world" or msg.kind not in wire.PROCESS_FAULTS:
@@ -337,6 +343,8 @@ class Derive:
             self.w.write(f"/agents/{rid}/status", msg.t, frame)
             if msg.mode != "LEAD":
                 self.modes[rid] = msg.mode
+        elif fk == "leader":  # the leader's own key (checked above): its input, e(F)'s frame
+            self.on_leader(msg)
 
     def reject(self, key: str, reason: str, raw: bytes) -> None:
         """Count a rejected message; log a short record of it on REJECTED, at most
@@ -407,9 +415,9 @@ class Derive:
         self.k = msg.k
         self.t = msg.t
         if not self.has_truth:  # without sensor noise the world sends no separate truth
-            self.on_truth(msg.t, msg.poses)
+            self.on_truth(msg.k, msg.t, msg.poses)
 
-    def on_truth(self, t: float, records) -> None:
+    def on_truth(self, k: int, t: float, records) -> None:
         self.t = t
         robots = {
             r: {"x": p.x, "y": p.y, "yaw": p.yaw, "v": p.v, "omega": p.omega}
@@ -417,32 +425,16 @@ class Derive:
         }
         self.w.write("/world/poses", t, {"t": t, "robots": robots})
         poses = {r: Pose(p.x, p.y, p.yaw) for r, p in records.items()}
-        lead = records.get(self.sc.leader)
         slots = {f: s for f, s in self.slots.items() if f in poses}
-        if lead is not None and slots:
-            fe = self.formation_error(
-                poses, self.sc.leader, Twist(lead.v, lead.omega), slots, matrices=False
-            )
-            self.e_F = float(fe.e_F)
-            self.w.write(
-                "/formation/error",
-                t,
-                {
-                    "t": t,
-                    "e_F": float(fe.e_F),
-                    "e_D": float(fe.e_D),
-                    "e_L": float(fe.e_L),
-                    "followers": {
-                        f: {
-                            "d": float(e.d),
-                            "l": float(e.l),
-                            "e_d": float(e.e_d),
-                            "e_l": float(e.e_l),
-                        }
-                        for f, e in fe.followers.items()
-                    },
-                },
-            )
+        if self.sc.leader in records and slots:
+            self.pending[k] = (t, records, slots)
+            if k in self.inputs:
+                self.write_error(k)
+        # a tick whose leader state never came (leader dead, or its state lost on the way)
+        for old in [j for j in self.pending if j <= k - INPUT_WAIT]:
+            self.write_error(old)
+        for old in [j for j in self.inputs if j <= k - INPUT_KEEP]:
+            del self.inputs[old]
         if t + 1e-9 >= self.next_trail:
             self.next_trail = t + TRAIL_STEP
             for r, p in poses.items():
@@ -456,6 +448,77 @@ class Derive:
                 self.w.scene(t, poses, paths, self.sc.obstacles, self.sc.arena, self.sc.leader)
             else:
                 self.w.scene(t, poses, leader=self.sc.leader)
+
+    def on_leader(self, msg: messages.LeaderStateMsg) -> None:
+        """The leader's state of tick k: its pose and the input u_p (v, omega, curvature) it
+        applies from t, the frame of the formation error of tick k (Sec. 2, eq 1)."""
+        self.inputs[msg.k] = msg
+        if msg.k in self.pending:
+            self.write_error(msg.k)
+
+    def flush(self) -> None:
+        """The formation error of every tick still waiting for the leader's state."""
+        for k in sorted(self.pending):
+            self.write_error(k)
+
+    def write_error(self, k: int) -> None:
+        """``/formation/frame`` and ``/formation/error`` of tick k: e(F) (eq 3, Q(L) of the
+        current frame) in the frame of the leader's input, with e_F_fixed (the straight
+        segment's Q(L)) and e_F_measured (the frame of the leader's measured v, omega)."""
+        t, records, slots = self.pending.pop(k)
+        msg = self.inputs.get(k)
+        before = [j for j in self.inputs if j < k]
+        lead = records[self.sc.leader]
+        if msg is not None:
+            source, v, omega, k_p = "command", msg.v, msg.omega, msg.curvature
+        elif before:
+            last = self.inputs[max(before)]  # the newest input the leader announced before k
+            source, v, omega, k_p = "held", last.v, last.omega, last.curvature
+        else:
+            source, v, omega = "measured", lead.v, lead.omega
+            k_p = curvature_of(Twist(v, omega))
+        k_meas = curvature_of(Twist(lead.v, lead.omega))
+        poses = {r: Pose(p.x, p.y, p.yaw) for r, p in records.items()}
+        leader = self.sc.leader
+        fe = self.formation_error(poses, leader, Twist(v, omega), slots, matrices=False, k=k_p)
+        fm = self.formation_error(poses, leader, Twist(lead.v, lead.omega), slots, matrices=False)
+        self.e_F = float(fe.e_F)
+        self.w.write(
+            "/formation/frame",
+            t,
+            {
+                "t": t,
+                "leader": leader,
+                "source": source,
+                "v": float(v),
+                "omega": float(omega),
+                "k": float(k_p),
+                "k_measured": float(k_meas),
+            },
+        )
+        self.w.write(
+            "/formation/error",
+            t,
+            {
+                "t": t,
+                "e_F": float(fe.e_F),
+                "e_D": float(fe.e_D),
+                "e_L": float(fe.e_L),
+                "e_F_fixed": float(fe.e_F_fixed),
+                "e_F_measured": float(fm.e_F),
+                "k": float(k_p),
+                "frame": source,
+                "followers": {
+                    f: {
+                        "d": float(e.d),
+                        "l": float(e.l),
+                        "e_d": float(e.e_d),
+                        "e_l": float(e.e_l),
+                    }
+                    for f, e in fe.followers.items()
+                },
+            },
+        )
 
     def progress(self) -> messages.Progress:
         """The running summary: newest simulated time, e(F) and each follower's mode."""
@@ -612,6 +675,7 @@ def main(cfg: RecorderConfig, session) -> int:
             sub.undeclare()
             sub_world.undeclare()
             written += record(rest)
+            derive.flush()
             derive.close()
     log.info("recorder: %d messages recorded to %s", written, cfg.out)
     if derive.rejected.total:
