@@ -18,14 +18,21 @@ the tick at which a robot leaves or rejoins never depends on process timing.
 
 The recorder is waited for too: no tick is published while its liveliness token is gone (its
 link closed: it froze or was cut off for longer than the zenoh lease), so that a run does not go
-on unrecorded (:func:`await_recorder`).
+on unrecorded (:func:`await_recorder`). After the end, the world (the run's router) stays up
+until the recorder has left, bounded, so that nothing on its way to the log is cut off.
+
+The launcher hears the world on a private pipe, never on the wire (:class:`Status`, fd in
+``FORMATION_STATUS_FD``): the endpoint its router got (it listens on port 0), the simulated
+time of each process fault it announces, and its end, each written before the world acts on it.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import os
 import signal
+import socket
 import threading
 import time
 from dataclasses import dataclass
@@ -50,6 +57,67 @@ class ServerConfig:
 
 
 RECORDER = ("recorder", "recorder")  # the recorder's (role, id) in liveliness
+STATUS_FD = "FORMATION_STATUS_FD"  # env: the write end of the launcher's pipe (Status)
+RECORDER_LEAVES = 30.0  # [s wall] after the end, for the recorder to close its log and leave
+
+
+class Status:
+    """One JSON object a line to the launcher's private pipe (none: a no-op).
+
+    Each line is one ``os.write`` far below PIPE_BUF, so a line is never torn. A launcher that
+    is gone (EPIPE) is logged once; the run does not depend on it.
+    """
+
+    def __init__(self, fd: int | None) -> None:
+        self.fd = fd
+
+    @classmethod
+    def from_env(cls) -> Status:
+        raw = os.environ.get(STATUS_FD, "")
+        return cls(int(raw) if raw.isdigit() else None)
+
+    def send(self, **fields) -> None:
+        if self.fd is None:
+            return
+        try:
+            os.write(self.fd, (json.dumps(fields) + "\n").encode())
+        except OSError as e:
+            log.warning("world: the launcher's pipe is gone (%s)", e)
+            self.fd = None
+
+
+def listening_endpoints() -> list[str]:
+    """The TCP endpoints this process listens on, from Linux's /proc: the port that a listener
+    on port 0 got (the kernel picks it; nothing else can take it in between)."""
+    inodes = set()
+    for fd in os.listdir("/proc/self/fd"):
+        try:
+            target = os.readlink(f"/proc/self/fd/{fd}")
+        except OSError:  # closed meanwhile
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[len("socket:[") : -1])
+    out = []
+    for path, family in (("/proc/self/net/tcp", socket.AF_INET), ("/proc/self/net/tcp6", None)):
+        try:
+            with open(path) as fh:
+                rows = fh.read().splitlines()[1:]
+        except OSError:
+            continue
+        for row in rows:
+            f = row.split()
+            if len(f) < 10 or f[3] != "0A" or f[9] not in inodes:  # 0A: LISTEN
+                continue
+            addr_hex, port_hex = f[1].split(":")
+            raw = bytes.fromhex(addr_hex)
+            # /proc prints each 32-bit word of the address in host (little-endian) order
+            raw = b"".join(raw[i : i + 4][::-1] for i in range(0, len(raw), 4))
+            if family == socket.AF_INET:
+                host = socket.inet_ntop(socket.AF_INET, raw)
+            else:
+                host = f"[{socket.inet_ntop(socket.AF_INET6, raw)}]"
+            out.append(f"tcp/{host}:{int(port_hex, 16)}")
+    return sorted(out)
 
 
 class Liveliness:
@@ -203,6 +271,10 @@ def main(cfg: ServerConfig, session) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    status = Status.from_env()
+    endpoints = listening_endpoints()
+    log.info("world: listening on %s", ", ".join(endpoints) or "-")
+    status.send(listening=endpoints)
 
     box = Commands(run, robots)
     alive = Liveliness(box.wake)
@@ -228,6 +300,7 @@ def main(cfg: ServerConfig, session) -> int:
     if not alive.wait_for(lambda a: needed <= a, cfg.start_timeout):
         missing = sorted(f"{role}/{i}" for role, i in needed - alive.snapshot())
         log.error("world: not alive after %.0f s: %s", cfg.start_timeout, ", ".join(missing))
+        status.send(end=0, t=0.0, complete=False)
         event(0.0, "abort", reason="processes not alive", missing=missing)
         token.undeclare()
         return 2
@@ -259,6 +332,7 @@ def main(cfg: ServerConfig, session) -> int:
         t = k * T
         while pending_faults and pending_faults[0][0] <= t + 1e-9:
             _, kind, rid = pending_faults.pop(0)
+            status.send(fault=kind, robot=rid, k=k, t=t)  # the launcher carries it out
             pub_fault.put(
                 messages.FaultEvent(t=t, kind=kind, src=rid, dst="world", detail="process").encode()
             )
@@ -355,6 +429,7 @@ def main(cfg: ServerConfig, session) -> int:
         world.apply(applied)
         world.step(T)
     silent = sorted(set(robots) - answered) if K > 0 else []
+    status.send(end=k, t=k * T, complete=complete)  # before anyone can leave on the event
     event(
         k * T, "end", k=k, complete=complete, invalid=box.invalid, unresponsive=late, silent=silent
     )
@@ -363,6 +438,14 @@ def main(cfg: ServerConfig, session) -> int:
         "world: %s at t=%.1f s after %.2f s wall", "done" if complete else "stopped", k * T, wall
     )
     token.undeclare()
+    if cfg.expect_recorder:
+
+        def gone(a) -> bool:
+            return RECORDER not in a
+
+        # a signal shortens the wait (the recorder has the end event too), never skips it
+        if not (alive.wait_for(gone, RECORDER_LEAVES, stop) or alive.wait_for(gone, 3.0)):
+            log.warning("world: the recorder is still there after the end; leaving")
     sub_cmd.undeclare()
     sub_alive.undeclare()
     if not complete:
