@@ -298,9 +298,12 @@ def launch(sc, ns) -> int:
     log.info("run %s: %s, seed %d, %d robots -> %s", run, sc.name, seed, len(sc.robots), out)
     try:
         return _launch(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start)
-    except Exception as e:  # a bug or the OS failing the launcher: never orphan the fleet
-        log.exception("the launcher failed")
-        print(f"formation: run failed: the launcher failed: {e!r}", file=sys.stderr)
+    except Exception as e:  # the OS failing the launcher, or a bug: never orphan the fleet
+        if isinstance(e, OSError | subprocess.SubprocessError):
+            log.error("the launcher failed: %s", e)
+        else:
+            log.exception("the launcher failed")
+        print(f"formation: run failed: the launcher failed: {e}", file=sys.stderr)
         return 1
     finally:
         if fleet.any_alive():
@@ -647,10 +650,10 @@ def _verdict(children, robots, end: dict | None, world_rc: int, late: set[str]) 
         return f"the world stopped early (exit {world_rc}); see {world_log}"
     if world_rc == 3:
         return f"robots did not answer the world; see {world_log}"
-    if "world" in late:
-        return f"the world did not exit after its end; see {world_log}"
-    if world_rc != 0 or end.get("complete") is not True:
+    if end.get("complete") is not True:
         return f"the world stopped early (exit {world_rc}) at t={end.get('t')} s; see {world_log}"
+    if world_rc != 0:  # a world stopped after its end (its wait for the recorder) exits 0
+        return f"the world failed after its end (exit {world_rc}); see {world_log}"
     rec = children["recorder"]
     if "recorder" in late:
         return f"the recorder did not close its log after the world's end; see {rec.log_path}"
