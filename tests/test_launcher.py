@@ -15,7 +15,16 @@ import pytest
 import formation.run as run_module
 from formation.cli import build_parser
 from formation.overrides import load_with_overrides
-from formation.run import STALLED, Child, Fleet, _process_fault, _recorder_gone
+from formation.run import (
+    STALLED,
+    Child,
+    Fleet,
+    _log_incomplete,
+    _process_fault,
+    _recorder_gone,
+    _summarize,
+    _verdict,
+)
 from protocol import keys, messages
 from protocol.session import open_session
 from tests.test_multiprocess import _children, _outputs, _pid_of, _run_of, _wait_progress
@@ -187,3 +196,77 @@ def test_an_error_in_the_launcher_leaves_no_child_running(
     assert "formation: run failed: the launcher failed: [Errno 28] No space left on device" in err
     assert len(started) == 3  # the world and the two
     assert all(exited(pid) for pid in started)
+
+
+# -- the verdict of the end sequence, on given exits -------------------------------------------
+
+
+def fleet_of(world: int | None, recorder: int | None, **robots: int | None) -> dict[str, Child]:
+    out = {"world": child("world", world), "recorder": child("recorder", recorder)}
+    out.update({rid: child(rid, rc) for rid, rc in robots.items()})
+    return out
+
+
+END = {"end": 200, "t": 20.0, "complete": True}
+
+
+def test_every_exit_0_after_a_complete_end_is_a_complete_run():
+    assert _verdict(fleet_of(0, 0, leader=0, f1=0), ["leader", "f1"], END, 0, set()) is None
+
+
+def test_the_verdict_names_what_did_not_end_well():
+    robots = ["leader", "f1"]
+    no_end = _verdict(fleet_of(-9, 0, leader=0, f1=0), robots, None, -9, set())
+    assert no_end.startswith("the world stopped early (exit -9)")
+    stopped = dict(END, complete=False, t=7.5)
+    assert "stopped early (exit 1) at t=7.5 s" in _verdict(
+        fleet_of(1, 0, leader=0, f1=0), robots, stopped, 1, set()
+    )
+    assert _verdict(fleet_of(3, 0, leader=0, f1=0), robots, END, 3, set()).startswith(
+        "robots did not answer"
+    )
+    assert _verdict(fleet_of(0, 0, leader=0, f1=0), robots, END, 0, {"recorder"}).startswith(
+        "the recorder did not close its log"
+    )
+    assert _verdict(fleet_of(0, 1, leader=0, f1=0), robots, END, 0, set()).startswith(
+        "the recorder failed (exit 1)"
+    )
+    assert (
+        _verdict(fleet_of(0, 0, leader=0, f1=-9), robots, END, 0, set())
+        == "robot f1 exited -9 after the end"
+    )
+    killed = fleet_of(0, 0, leader=0, f1=-9)
+    killed["f1"].expected_exit = True  # a scheduled kill that the schedule did not restart
+    assert _verdict(killed, robots, END, 0, set()) is None
+
+
+def test_a_log_that_ends_before_the_world_is_incomplete():
+    full = SimpleNamespace(ticks_missing=0, truncated=False, t_end=20.0)
+    assert _log_incomplete(full, END, child("recorder", 0), 0.1) is None
+    short = SimpleNamespace(ticks_missing=0, truncated=False, t_end=12.3)
+    why = _log_incomplete(short, END, child("recorder", 0), 0.1)
+    assert why.startswith("the log ends at t=12.3 s, the world's run at t=20.0 s")
+    cut = SimpleNamespace(ticks_missing=0, truncated=True, t_end=20.0)
+    assert _log_incomplete(cut, END, child("recorder", 0), 0.1) is not None
+
+
+def test_a_summary_that_fails_is_one_line_of_reason(tmp_path: Path, monkeypatch) -> None:
+    import formation.metrics
+
+    def deep(log, band=None):
+        raise RecursionError("maximum recursion depth exceeded\nwhile decoding a JSON object")
+
+    path = tmp_path / "run.mcap"
+    path.write_bytes(b"\x89MCAP0\r\n")
+    monkeypatch.setattr(formation.metrics, "summarize", deep)
+    sc = load_with_overrides("paper-triangle", build_parser().parse_args(["run"]))
+    summary, why = _summarize(path, sc)
+    assert summary is None
+    assert why == (
+        f"cannot summarize {path}: RecursionError: maximum recursion depth exceeded while "
+        "decoding a JSON object"
+    )
+    assert _summarize(tmp_path / "none.mcap", sc) == (
+        None,
+        f"no log was written ({tmp_path}/none.mcap)",
+    )
