@@ -1,8 +1,9 @@
 #!/usr/bin/env python3
 """Exit codes at the end of real runs (#24): how many of N ``formation run`` exits are wrong.
 
-- ``ends``: N ends of a short fast run (paper-triangle at T = 0.1 s, 0.5 s simulated; every
-  other one with f1 killed at 0.3 s and restarted at 0.4 s). A run is complete when its log,
+- ``ends``: N ends of a short fast run (paper-triangle at T = 0.1 s, 0.5 s simulated), ending
+  in turn as ``ENDINGS`` say (plainly, or with a robot killed and restarted near the end, at the
+  last tick, or killed at the last tick and left down). A run is complete when its log,
   read back, is not truncated and holds every tick 0..5 in ``/world/poses``; its exit code is
   wrong when it is not 0 for a complete run, or 0 for an incomplete one.
 - ``wedge12``: the run of #24: wedge-9's geometry extended to a leader and 11 followers, loss
@@ -31,6 +32,9 @@ sys.path.insert(0, str(ROOT))
 from world.mcaplog import read_log  # noqa: E402
 
 CLI = [sys.executable, "-m", "formation.cli"]
+# how the short runs end, in turn: plainly; a robot killed and restarted near the end; one
+# restarted at the last tick; one killed at the last tick and left down (0.5 s = tick 5)
+ENDINGS = ([], ["--kill", "f1@0.3-0.4"], ["--kill", "f2@0.4-0.5"], ["--kill", "leader@0.5"])
 
 
 def fast_scenario(tmp: Path) -> Path:
@@ -100,8 +104,7 @@ def ends(n: int, tmp: Path) -> int:
     for i in range(n):
         out = tmp / f"end-{i}"
         flags = ["--duration", "0.5", "--seed", str(i)]
-        if i % 2:
-            flags += ["--kill", "f1@0.3-0.4"]
+        flags += ENDINGS[i % len(ENDINGS)]
         rc, last, wall = run(sc, out, flags, 120)
         walls.append(wall)
         log = read_log(str(out / "run.mcap"))

@@ -50,6 +50,7 @@ from formation import lifeline
 from formation.overrides import override_argv
 from protocol import keys, messages
 from protocol.session import direct
+from world.server import STATUS_FD  # the world's private pipe to the launcher
 
 log = logging.getLogger("formation.run")
 
@@ -61,7 +62,6 @@ STOP_GRACE = 5.0  # [s wall] for a process to exit after SIGINT before SIGKILL
 END_GRACE = 60.0  # [s wall] after the world's end, for the recorder to write the rest and close
 STALLED = 30.0  # [s wall] without progress: a recorder that exits then was starved, not broken
 LISTEN_WAIT = 30.0  # [s wall] for the world to say where its router listens
-STATUS_FD = "FORMATION_STATUS_FD"  # = world.server.STATUS_FD (the world's pipe to the launcher)
 SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 

@@ -28,6 +28,9 @@ from world.mcaplog import read_log
 pytestmark = pytest.mark.multiprocess
 
 CLI = [sys.executable, "-m", "formation.cli"]
+# how the short runs end, in turn: plainly; a robot killed and restarted near the end; one
+# restarted at the last tick; one killed at the last tick and left down (0.5 s = tick 5)
+ENDINGS = ([], ["--kill", "f1@0.3-0.4"], ["--kill", "f2@0.4-0.5"], ["--kill", "leader@0.5"])
 ROOT = Path(__file__).resolve().parents[1]
 END_RUNS = 12  # ends of a short run in CI (bench/bench_run_end.py: 200)
 
@@ -180,16 +183,15 @@ def test_no_child_outlives_a_sigkilled_launcher(tmp_path: Path) -> None:
 
 
 def test_repeated_ends_give_no_wrong_exit_code(tmp_path: Path) -> None:
-    """Many ends of a short run (half of them with a robot killed and restarted near the end):
-    every one exits 0, and every log read back holds every tick to the end (the exit code is
-    the truth). bench/bench_run_end.py runs the same 200 times."""
+    """Many ends of a short run (ENDINGS in turn): every one exits 0, and every log read back
+    holds every tick to the end (the exit code is the truth). bench/bench_run_end.py runs the
+    same 200 times."""
     sc = fast_scenario(tmp_path)
     wrong = []
     for i in range(END_RUNS):
         out = tmp_path / f"end-{i}"
         flags = ["--duration", "0.5", "--seed", str(i)]
-        if i % 2:
-            flags += ["--kill", "f1@0.3-0.4"]
+        flags += ENDINGS[i % len(ENDINGS)]
         r = subprocess.run(
             [*CLI, "run", str(sc), "--out", str(out), "--quiet", *flags],
             capture_output=True,
