@@ -445,7 +445,7 @@ def _watch_run(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, 
     wall = time.monotonic() - t_start
     world_rc = children["world"].proc.returncode
     if reason is None:
-        reason = _verdict(children, robots, end, world_rc, late)
+        reason = _verdict(children, robots, end, world_rc, late, deaths)
     summary, why_not = _summarize(mcap_path, sc)
     if reason is None and summary is None:
         reason = why_not
@@ -642,7 +642,9 @@ def _finish(fleet: Fleet, ended: bool, stop: Stop) -> set[str]:
     return late
 
 
-def _verdict(children, robots, end: dict | None, world_rc: int, late: set[str]) -> str | None:
+def _verdict(
+    children, robots, end: dict | None, world_rc: int, late: set[str], deaths: list[str] = ()
+) -> str | None:
     """Why a run that was not interrupted is not complete, judged on the processes' exits after
     the end sequence (None: it is)."""
     world_log = children["world"].log_path
@@ -654,6 +656,17 @@ def _verdict(children, robots, end: dict | None, world_rc: int, late: set[str]) 
         return f"the world stopped early (exit {world_rc}) at t={end.get('t')} s; see {world_log}"
     if world_rc != 0:  # a world stopped after its end (its wait for the recorder) exits 0
         return f"the world failed after its end (exit {world_rc}); see {world_log}"
+    if deaths:  # they explain the ticks that went unanswered
+        return "; ".join(deaths)
+    missed = end.get("missed")
+    if isinstance(missed, dict) and missed:
+        return (
+            "; ".join(
+                f"robot {rid} did not answer {n} ticks it was up for"
+                for rid, n in sorted(missed.items())
+            )
+            + f"; see {world_log}"
+        )
     rec = children["recorder"]
     if "recorder" in late:
         return f"the recorder did not close its log after the world's end; see {rec.log_path}"

@@ -235,6 +235,12 @@ def test_the_verdict_names_what_did_not_end_well():
         _verdict(fleet_of(0, 0, leader=0, f1=-9), robots, END, 0, set())
         == "robot f1 exited -9 after the end"
     )
+    missed = dict(END, missed={"f1": 12})
+    assert _verdict(fleet_of(0, 0, leader=0, f1=0), robots, missed, 0, set()).startswith(
+        "robot f1 did not answer 12 ticks it was up for"
+    )
+    left = ["robot f1 left at t=3.0 s, before the run's end"]
+    assert _verdict(fleet_of(0, 0, leader=0, f1=0), robots, missed, 0, set(), left) == left[0]
     killed = fleet_of(0, 0, leader=0, f1=-9)
     killed["f1"].expected_exit = True  # a scheduled kill that the schedule did not restart
     assert _verdict(killed, robots, END, 0, set()) is None

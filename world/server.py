@@ -313,6 +313,7 @@ def main(cfg: ServerConfig, session) -> int:
     last_cmd_t: dict[str, float] = {r: 0.0 for r in robots}
     unresponsive: set[str] = set()
     answered: set[str] = set()  # robots that answered at least one tick
+    missed: dict[str, int] = {}  # ticks a robot was up for and did not answer
     down: set[str] = set()
     late = 0
     pending_faults = sorted(
@@ -349,7 +350,9 @@ def main(cfg: ServerConfig, session) -> int:
                     log.warning("world: %s did not come back", rid)
                 down.discard(rid)
                 world.set_enabled(rid, True)
-            else:
+            else:  # resume: as a restart, the tick it rejoins at never depends on its link
+                if not alive.wait_for(lambda a, r=rid: ("agent", r) in a, cfg.start_timeout):
+                    log.warning("world: %s did not come back", rid)
                 down.discard(rid)
         if cfg.expect_recorder and RECORDER not in alive:
             waited = await_recorder(alive, stop, cfg.start_timeout, t, pub_truth)
@@ -402,6 +405,9 @@ def main(cfg: ServerConfig, session) -> int:
                     box.cond.wait(min(remaining, 0.1))
             got = {r: c for r, c in box.got.items() if r not in down}
             box.k = -1
+        for r in robots:  # for the launcher: a robot up (not scheduled down) answers every tick
+            if r not in down and r not in got:
+                missed[r] = missed.get(r, 0) + 1
         for r in silent_now:
             unresponsive.add(r)
             late += 1
@@ -429,7 +435,10 @@ def main(cfg: ServerConfig, session) -> int:
         world.apply(applied)
         world.step(T)
     silent = sorted(set(robots) - answered) if K > 0 else []
-    status.send(end=k, t=k * T, complete=complete)  # before anyone can leave on the event
+    if missed:
+        log.warning("world: ticks not answered while up: %s", json.dumps(missed, sort_keys=True))
+    # before anyone can leave on the event
+    status.send(end=k, t=k * T, complete=complete, missed=missed)
     event(
         k * T, "end", k=k, complete=complete, invalid=box.invalid, unresponsive=late, silent=silent
     )
