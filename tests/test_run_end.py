@@ -94,12 +94,13 @@ def test_a_recorder_that_ends_while_the_world_is_held_open_is_no_failure(tmp_pat
     """#24 deterministically: the recorder ends after the world's end while the world process
     is still shutting down (held open here), and the run exits 0."""
     out = tmp_path / "held"
-    p = start(fast_scenario(tmp_path), out, "--duration", "6", "--realtime", "3")
+    p = start(fast_scenario(tmp_path), out, "--duration", "20", "--realtime", "4")
     settings, run = _run_of(p)
     world, rec = _pid_of(p, " world "), _pid_of(p, " recorder ")
     with open_session(settings) as s:
         _wait_progress(s, run, 1.0)  # under way, with its real recorder
         hold = s.liveliness().declare_token(keys.alive(run, "recorder", "recorder"))
+        assert not exited(rec), "the run ended before the hold (a loaded machine?)"
         wait_until(lambda: exited(rec), 60, "the recorder never ended")
         assert not exited(world), "the world was not held open"
         hold.undeclare()
@@ -108,16 +109,20 @@ def test_a_recorder_that_ends_while_the_world_is_held_open_is_no_failure(tmp_pat
     assert "recorder died" not in stderr
     assert json.loads((out / "summary.json").read_text())["failure"] is None
     closed_log(out / "run.mcap")
+    # the router the launcher named is the one the world got on port 0 and said it got
+    world_log = (out / "logs" / "world.log").read_text()
+    assert f"world: listening on {settings.connect[0]}\n" in world_log
 
 
 def test_ctrl_c_during_the_end_keeps_a_complete_run_complete(tmp_path: Path) -> None:
     out = tmp_path / "late-int"
-    p = start(fast_scenario(tmp_path), out, "--duration", "6", "--realtime", "3")
+    p = start(fast_scenario(tmp_path), out, "--duration", "20", "--realtime", "4")
     settings, run = _run_of(p)
     world, rec = _pid_of(p, " world "), _pid_of(p, " recorder ")
     with open_session(settings) as s:
         _wait_progress(s, run, 1.0)
         hold = s.liveliness().declare_token(keys.alive(run, "recorder", "recorder"))
+        assert not exited(rec), "the run ended before the hold (a loaded machine?)"
         wait_until(lambda: exited(rec), 60, "the recorder never ended")
         assert not exited(world)
         p.send_signal(signal.SIGINT)  # the world's end has come: the run is complete
