@@ -12,9 +12,11 @@ motor controller's watchdog.
 Real-time mode paces the same loop to the wall clock, with a speed factor.
 
 Process faults (kill/restart, freeze/resume) are announced here as fault events at the first
-tick at or after their time; the launcher, which owns the processes, carries them out. The world
-waits (bounded) for a killed robot's liveliness to go and for a restarted one's to come back, so
-the tick at which a robot leaves or rejoins never depends on process timing.
+tick at or after their time; the launcher, which owns the processes, carries out those of its
+own schedule (never an event on the wire). The world waits (bounded) for a killed robot's
+liveliness to go and for a restarted or resumed one's to come back, so the tick at which a robot
+leaves or rejoins never depends on process timing. A robot up (not scheduled down) that does
+not answer a tick is counted, and the count goes to the launcher with the end.
 
 The recorder is waited for too: no tick is published while its liveliness token is gone (its
 link closed: it froze or was cut off for longer than the zenoh lease), so that a run does not go
