@@ -451,30 +451,48 @@ def _watch_run(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, 
         reason = why_not
     if reason is None and summary is not None:
         reason = _log_incomplete(summary, end, children["recorder"], sc.control_period)
+    if reason is None and deaths:
+        reason = "; ".join(deaths)
+    written = False
+    if summary is not None:  # first to disk: the terminal may be gone (SIGHUP)
+        data = json.loads(summary.to_json())
+        data.update({"run_id": run, "wall_s": round(wall, 3), "deaths": deaths, "failure": reason})
+        try:
+            (out / "summary.json").write_text(json.dumps(data, indent=2) + "\n")
+            written = True
+        except OSError as e:
+            reason = reason or f"cannot write {out / 'summary.json'}: {e.strerror or e}"
+            data["failure"] = reason
+            _say(json.dumps(data, indent=2), sys.stderr)
     if show:  # the last line from the log itself: the world (the router) may end first
         if summary is not None and summary.t_end is not None:
             with prog.lock:
                 prog.t, prog.e_F = summary.t_end, summary.final_e_F
                 prog.modes.update({f: segs[-1][2] for f, segs in summary.modes.items() if segs})
-        _show(prog, sc, final=True)
-    if reason is None and deaths:
-        reason = "; ".join(deaths)
-    if summary is not None:
-        print(summary.format_table())
-        data = json.loads(summary.to_json())
-        data.update({"run_id": run, "wall_s": round(wall, 3), "deaths": deaths, "failure": reason})
-        text = json.dumps(data, indent=2) + "\n"
         try:
-            (out / "summary.json").write_text(text)
-        except OSError as e:
-            print(text, file=sys.stderr)
-            reason = reason or f"cannot write {out / 'summary.json'}: {e.strerror or e}"
-        else:
-            print(f"log: {mcap_path}\nsummary: {out / 'summary.json'}")
+            _show(prog, sc, final=True)
+        except OSError:
+            _say("", sys.stderr)  # the terminal is gone: from now on nothing is shown
+    if summary is not None:
+        _say(summary.format_table())
+        if written:
+            _say(f"log: {mcap_path}\nsummary: {out / 'summary.json'}")
     if reason is not None:
-        print(f"formation: run failed: {reason}", file=sys.stderr)
+        _say(f"formation: run failed: {reason}", sys.stderr)
         return _code(stop) if reason == "interrupted" else 1
     return 0
+
+
+def _say(text: str, file=None) -> None:
+    """Print to stdout (or ``file``), unless the terminal is gone (EIO after a hang-up, EPIPE):
+    the run's result is then in summary.json and the exit code. A stream that failed once is
+    replaced by /dev/null, so that the interpreter's last flush cannot fail the exit code."""
+    name = "stderr" if file is sys.stderr else "stdout"
+    stream = getattr(sys, name)
+    try:
+        print(text, file=stream, flush=True)
+    except OSError:
+        setattr(sys, name, open(os.devnull, "w"))  # open as long as sys.<name> is it
 
 
 def _code(stop: Stop) -> int:

@@ -21,7 +21,7 @@ import pytest
 from mcap.reader import make_reader
 
 from protocol import keys
-from protocol.session import open_session
+from protocol.session import ZenohSettings, open_session
 from tests.test_multiprocess import _children, _outputs, _pid_of, _run_of, _wait_progress
 from world.mcaplog import read_log
 
@@ -210,3 +210,46 @@ def test_repeated_ends_give_no_wrong_exit_code(tmp_path: Path) -> None:
         if r.returncode != 0 or not complete:
             wrong.append((i, r.returncode, complete, r.stderr.strip().splitlines()[-1:]))
     assert not wrong, wrong
+
+
+def test_sighup_with_the_terminal_gone_still_writes_the_summary(tmp_path: Path) -> None:
+    """A closed terminal: SIGHUP, and every later write to it fails (EIO). The run still stops
+    cleanly, writes summary.json and exits 129."""
+    import pty
+
+    out = tmp_path / "hangup"
+    master, slave = pty.openpty()
+    p = subprocess.Popen(
+        [*CLI, "run", str(fast_scenario(tmp_path)), "--out", str(out), "--duration", "60"]
+        + ["--realtime", "5"],
+        stdout=slave,
+        stderr=slave,
+        stdin=subprocess.DEVNULL,
+    )
+    os.close(slave)
+    try:
+        world_log = out / "logs" / "world.log"
+        wait_until(
+            lambda: world_log.exists() and "of run " in world_log.read_text(), 60, "no world"
+        )
+        text = world_log.read_text()
+        endpoint = text.split("world: listening on ", 1)[1].split()[0]
+        run = text.split("of run ", 1)[1].split()[0]
+        with open_session(ZenohSettings(mode="client", connect=(endpoint,))) as s:
+            _wait_progress(s, run, 2.0)
+        pids = [pid for pid, _ in _children(p.pid)]
+        assert len(pids) == 5
+        os.close(master)  # the terminal goes ...
+        master = None
+        p.send_signal(signal.SIGHUP)  # ... and says so
+        assert p.wait(timeout=60) == 128 + signal.SIGHUP
+    finally:
+        if master is not None:
+            os.close(master)
+        if p.poll() is None:
+            p.kill()
+            p.wait(timeout=10)
+    assert all(exited(pid) for pid in pids)
+    data = json.loads((out / "summary.json").read_text())
+    assert data["failure"] == "interrupted"
+    closed_log(out / "run.mcap")
