@@ -34,7 +34,12 @@ from world.mcaplog import read_log  # noqa: E402
 CLI = [sys.executable, "-m", "formation.cli"]
 # how the short runs end, in turn: plainly; a robot killed and restarted near the end; one
 # restarted at the last tick; one killed at the last tick and left down (0.5 s = tick 5)
-ENDINGS = ([], ["--kill", "f1@0.3-0.4"], ["--kill", "f2@0.4-0.5"], ["--kill", "leader@0.5"])
+ENDINGS = (
+    [],
+    ["--kill", "f1@0.3-0.4"],
+    ["--kill", "f2@0.4-0.5"],
+    ["--kill", "leader@0.5", "--force"],
+)
 
 
 def fast_scenario(tmp: Path) -> Path:

@@ -87,9 +87,10 @@ def test_leader_cut_off_followers_degrade_then_reconverge(tmp_path: Path) -> Non
         levels = {m["degraded"] for t, m in statuses(log, f) if 60 < t <= 71}
         assert {"stale", "slow", "stop"} <= levels, levels
         assert all(m["degraded"] == "ok" for t, m in statuses(log, f) if t >= 72)
-    errs = [(t, m["e_F"]) for t, m in log.channels["/formation/error"]]
-    after = [e for t, e in errs if t >= 100]
-    assert max(after) < BAND, "no re-convergence within 30 s of the partition's end"
+    # back in the band within 30 s of the partition's end, and there from then on but for the
+    # frame's one-tick jumps at the leader's curvature switches (formation.metrics' grace)
+    assert s.time_to_converge is not None and s.time_to_converge <= 100.0, s.time_to_converge
+    assert all(w.recovery is not None and w.recovery <= 2.0 for w in s.switches if w.t >= 100)
 
 
 def test_follower_killed_and_restarted_rejoins(tmp_path: Path) -> None:
@@ -139,9 +140,10 @@ def test_after_a_15_s_cut_of_the_leaders_links_the_formation_is_back_within_30_s
     from 79 s, 4 s after the cut; before the leader heard its followers: 8.2 m and 114 s)."""
     log, s = run(tmp_path / "cut", "--partition", "leader@60-75", "--duration", "120")
     e_F = [(t, m["e_F"]) for t, m in log.channels["/formation/error"]]
-    after = [e for t, e in e_F if t >= 75.0 + 30.0]
-    assert after and max(after) < BAND
+    # in the band within 30 s of the cut's end (the frame's one-tick jumps at the leader's
+    # curvature switches excused, formation.metrics' grace)
+    assert s.time_to_converge is not None and s.time_to_converge <= 75.0 + 30.0
     assert max(e for t, e in e_F if 60.0 <= t < 75.0) < 2 * BAND
-    groups = [m for _, m in log.channels["/wire/robot/leader/other"] if m["kind"] == "group"]
+    groups = [m for _, m in log.channels["/wire/leader/group"]]
     reasons = {g["reason"] for g in groups if 64 <= g["t"] < 75}
     assert reasons == {"stopped"}

@@ -198,4 +198,4 @@ def test_a_bad_live_address_is_refused_in_one_line(text):
     )
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("formation: error: --live:"), r.stderr
+    assert len(lines) == 1 and lines[0].startswith("formation run: error: --live:"), r.stderr

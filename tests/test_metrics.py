@@ -271,6 +271,7 @@ def test_recorder_uses_the_leaders_input_as_the_frame():
     e(F) equals metrics.recompute from /world/poses, /formation/spec and /formation/frame."""
     from agents.core import Pose, Twist
     from agents.geometry import formation_error, path_point, slot_path_position
+    from protocol import bundle, keys
     from protocol import messages as m
     from world.recorder import Derive
     from world.scenario import load_scenario
@@ -295,33 +296,35 @@ def test_recorder_uses_the_leaders_input_as_the_frame():
     k_cmd = -1 / 12
     lead = Pose(0.0, 12.0, 0.0)
 
-    def truth(k):
+    def tick(k):  # the world's tick (without sensor noise its poses are the ground truth)
         recs = {"leader": m.PoseRecord(lead.x, lead.y, lead.yaw, 1.0, 0.0)}  # measured: straight
         for f, s in slots.items():
             x, y = path_point(lead, k_cmd, *slot_path_position(s, k_cmd))
             recs[f] = m.PoseRecord(x, y + 0.01 * k, 0.0, 1.0, 0.0)
-        return m.GroundTruth(k=k, t=float(k), robots=recs)
+        return m.Tick(k=k, t=float(k), poses=recs)
 
-    def state(k):
-        return m.LeaderStateMsg(
+    def state(k):  # the leader's state of tick k, in its output on its own key
+        msg = m.LeaderStateMsg(
             "leader", k, float(k), lead.x, lead.y, lead.yaw, 0.7, 0.7 * k_cmd, k_cmd
         )
+        return bundle.pack([msg.encode()])
 
-    dv.one("x", "/wire/world/truth", truth(0).encode())
-    dv.one("x", "/wire/leader/state", state(0).encode())  # after its tick
-    dv.one("x", "/wire/leader/state", state(1).encode())  # before its tick
-    dv.one("x", "/wire/world/truth", truth(1).encode())
+    run = "r"
+    dv.on(keys.clock(run), tick(0).encode())
+    dv.on(keys.output(run, "leader"), state(0))  # after its tick
+    dv.on(keys.output(run, "leader"), state(1))  # before its tick
+    dv.on(keys.clock(run), tick(1).encode())
     for k in (2, 3, 4):  # the leader's state of tick 2 never comes
-        dv.one("x", "/wire/world/truth", truth(k).encode())
+        dv.on(keys.clock(run), tick(k).encode())
         if k != 2:
-            dv.one("x", "/wire/leader/state", state(k).encode())
+            dv.on(keys.output(run, "leader"), state(k))
     dv.flush()
     frames = sorted(sink.channels["/formation/frame"], key=lambda tm: tm[0])
     assert [f["source"] for _, f in frames] == ["command", "command", "held", "command", "command"]
     assert all(f["k"] == pytest.approx(k_cmd) for _, f in frames)
     errs = dict(sink.channels["/formation/error"])
     assert sorted(errs) == [0.0, 1.0, 2.0, 3.0, 4.0]
-    poses0 = {r: Pose(p.x, p.y, p.yaw) for r, p in truth(0).robots.items()}
+    poses0 = {r: Pose(p.x, p.y, p.yaw) for r, p in tick(0).poses.items()}
     assert errs[0.0]["e_F"] < 1e-9  # in their eq 20 slots of the commanded arc
     want_meas = formation_error(poses0, "leader", Twist(1.0, 0.0), slots).e_F
     assert errs[0.0]["e_F_measured"] == pytest.approx(want_meas) and want_meas > 0.1

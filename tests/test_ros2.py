@@ -336,18 +336,10 @@ def stop(p: subprocess.Popen, timeout: float = 10.0) -> int:
         raise
 
 
-LAUNCHER_RACE = "the recorder died (exit 0)"
-
-
 def run_completed(rc: int, out: Path) -> dict:
-    """The run's summary, checked complete: exit 0, or exit 1 for the launcher's race alone.
-
-    The launcher (main as of this branch, too) sometimes takes a recorder that exits cleanly
-    before the world's process has ended for a death: exit 1, "the recorder died (exit 0)",
-    with a complete log. What these tests check is the run and its log, not that race.
-    """
+    """The run's summary, checked complete: exit 0, no tick missing from the log."""
     summary = json.loads((out / "summary.json").read_text())
-    assert rc == 0 or (rc == 1 and LAUNCHER_RACE in (summary["failure"] or "")), summary
+    assert rc == 0 and summary["failure"] is None, summary
     assert summary["ticks_missing"] == 0 and not summary["truncated"], summary
     return summary
 
@@ -972,9 +964,6 @@ def test_lockstep_run_serves_odometry_and_clock_on_bridge_keys(tmp_path):
             return clock and ros2.Clock.decode(clock[-1]).stamp_ns == 6 * 10**9
 
         wait_until(last_tick, 60, "the last tick's clock")
-        # leave the world's router before the world ends: once, with this client still linked,
-        # the world's process outlived the recorder's and the launcher took the recorder's
-        # clean exit for a death (exit 1, "the recorder died (exit 0)")
         for s in subs:
             s.undeclare()
         watcher.close()

@@ -30,7 +30,12 @@ pytestmark = pytest.mark.multiprocess
 CLI = [sys.executable, "-m", "formation.cli"]
 # how the short runs end, in turn: plainly; a robot killed and restarted near the end; one
 # restarted at the last tick; one killed at the last tick and left down (0.5 s = tick 5)
-ENDINGS = ([], ["--kill", "f1@0.3-0.4"], ["--kill", "f2@0.4-0.5"], ["--kill", "leader@0.5"])
+ENDINGS = (
+    [],
+    ["--kill", "f1@0.3-0.4"],
+    ["--kill", "f2@0.4-0.5"],
+    ["--kill", "leader@0.5", "--force"],
+)
 ROOT = Path(__file__).resolve().parents[1]
 END_RUNS = 12  # ends of a short run in CI (bench/bench_run_end.py: 200)
 

@@ -427,7 +427,7 @@ def main(cfg: ServerConfig, session) -> int:
             got = {r: c for r, c in box.got.items() if r not in down}
             box.k = -1
         for r in robots:  # for the launcher: a robot up (not scheduled down) answers every tick
-            if r not in down and r not in got:
+            if r not in down and r not in got and r not in external:  # external: over ROS 2
                 missed[r] = missed.get(r, 0) + 1
         for r in silent_now:
             unresponsive.add(r)

@@ -81,11 +81,10 @@ def _run_in(spec: RunSpec, d: Path, should_stop: Callable[[], bool]) -> dict:
         row["exit"] = INTERRUPTED
         return row
     d.mkdir(parents=True, exist_ok=True)
-    for stale in ("summary.json", "run.mcap"):
-        (d / stale).unlink(missing_ok=True)
     (d / "scenario.toml").write_text(spec.scenario_toml, encoding="utf-8")
     argv = [sys.executable, "-m", "formation.cli", "run", str(d / "scenario.toml")]
-    argv += ["--out", str(d), "--quiet", "--seed", str(spec.seed)]
+    # the cell's folder is the sweep's own: a cell run again (--resume) replaces its run there
+    argv += ["--out", str(d), "--force", "--quiet", "--seed", str(spec.seed)]
     t0 = time.monotonic()
     with open(d / "run.log", "wb") as fh:
         proc = subprocess.Popen(
