@@ -35,6 +35,7 @@ import json
 import logging
 import os
 import secrets
+import sys
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -345,10 +346,15 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="formation deploy",
         description="Generate the secured router and client zenoh configs of a scenario's run.",
+        epilog="examples:\n  formation deploy paper-triangle --out deploy\n"
+        "  formation deploy wedge-9 --out deploy --run-id lab1 --connect tcp/router:7447",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("scenario", help="built-in scenario name or TOML file")
-    parser.add_argument("--out", required=True, type=Path, help="output directory")
-    parser.add_argument("--run-id", default="paper", help="the run's id (keys are per run)")
+    parser.add_argument("--out", required=True, type=Path, help="output directory (required)")
+    parser.add_argument(
+        "--run-id", default="paper", help="the run's id (keys are per run; default paper)"
+    )
     parser.add_argument(
         "--connect",
         action="append",
@@ -397,7 +403,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             tls=tls,
         )
     except (ValueError, OSError) as exc:  # ScenarioError and KeyExprError are ValueErrors
-        log.error("cannot deploy %s: %s", args.scenario, exc)
+        print(f"formation deploy: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     log.info("router config %s; client configs in %s", dep.router, dep.router.parent / CLIENTS_DIR)
     return 0

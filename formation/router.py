@@ -15,6 +15,7 @@ import json
 import logging
 import os
 import signal
+import sys
 import threading
 from collections.abc import Callable, Sequence
 
@@ -92,6 +93,10 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="formation router",
         description="Run a zenoh router from the Python package (no zenohd needed).",
+        epilog="examples:\n  formation router --listen tcp/0.0.0.0:7447\n"
+        "  formation deploy paper-triangle --out deploy && "
+        "formation router --config deploy/router.json5",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument(
         "--listen",
@@ -119,7 +124,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         config = router_config(args.listen, args.config)
     except zenoh.ZError as exc:
-        log.error("invalid router config %s: %s", args.config, exc)
+        from formation.deploy import zenoh_text
+
+        print(
+            f"formation router: error: --config {args.config}: {zenoh_text(exc)}", file=sys.stderr
+        )
         return 2
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in _STOP_SIGNALS}

@@ -394,3 +394,18 @@ def test_recorder_out_where_nothing_can_be_written(tmp_path: Path) -> None:
     )
     line = one_line_error(r, "recorder")
     assert line.startswith("formation recorder: error: --out /proc/x/run.mcap: cannot create")
+
+
+def test_router_and_deploy_errors_are_one_line(tmp_path):
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{bad")
+    cases = [
+        (["router", "--config", str(bad)], "formation router: error: --config "),
+        (["deploy", "nosuch", "--out", str(tmp_path / "d")], "formation deploy: error: "),
+    ]
+    for args, prefix in cases:
+        r = formation(*args, cwd=tmp_path, timeout=60)
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and len(lines) == 1 and lines[0].startswith(prefix), r.stderr
+        assert ".rs:" not in r.stderr  # no zenoh source paths
+    assert not (tmp_path / "d").exists()  # nothing written for a bad scenario
