@@ -31,6 +31,7 @@ import csv
 import logging
 import math
 import re
+import shutil
 import subprocess
 import sys
 from collections.abc import Callable, Mapping, Sequence
@@ -82,7 +83,15 @@ def _fence(lines: Sequence[str]) -> str:
 
 def block_run_sample(work: Path) -> str:
     """``formation run paper-triangle``: its summary table, as printed."""
-    out = _cli(["run", "paper-triangle", "--out", "runs/paper-triangle", "--quiet"], work)
+    args = ["run", "paper-triangle", "--out", "runs/paper-triangle", "--quiet"]
+    for attempt in (1, 2):  # figures' own work folder: cleared, since a run is never overwritten
+        shutil.rmtree(work / "runs" / "paper-triangle", ignore_errors=True)
+        try:
+            out = _cli(args, work, tries=1)
+            break
+        except FiguresError:
+            if attempt == 2:
+                raise
     lines = ["$ formation run paper-triangle --out runs/paper-triangle", *out.splitlines()]
     return _fence(lines)
 
