@@ -670,7 +670,10 @@ def test_cli_animate_writes_the_gif_and_stills(run_dir, capsys):
     assert rc == 0
     out = capsys.readouterr().out
     figs = run_dir / "figures"
-    assert sorted(p.name for p in figs.iterdir()) == ["animation-t30.png", "animation.gif"]
+    want = ["animation-t30.png", "animation.gif"]
+    if shutil.which("ffmpeg"):  # MP4 too where ffmpeg exists
+        want.append("animation.mp4")
+    assert sorted(p.name for p in figs.iterdir()) == want
     assert f"animation {figs / 'animation.gif'}" in out
 
 
