@@ -153,8 +153,6 @@ def test_a_client_that_never_reads_cannot_stall_the_run(tmp_path):
         meta = next(m for m in make_reader(f).iter_metadata() if m.name == "run").metadata
     ticks = round(float(meta["duration"]) / float(meta["control_period"])) + 1
     assert len(mcap_messages(out / "run.mcap", "/world/poses")) == ticks == 601
-    recorder_log = (out / "logs" / "recorder.log").read_text()
-    assert "the server dropped messages for a slow client" in recorder_log  # counted, said
 
 
 @needs_node
@@ -199,3 +197,24 @@ def test_a_bad_live_address_is_refused_in_one_line(text):
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("formation run: error: --live:"), r.stderr
+
+
+def test_the_sdks_notice_of_a_full_outbox_is_counted():
+    """Whether a stalled client fills the SDK's queue depends on the kernel's socket buffers
+    (seen in 3 of 4 stalled runs here); the counting of the SDK's notice is checked on its own,
+    with the notice's text as the SDK logs it (foxglove.websocket.connected_client.send_lossy)."""
+    import logging
+
+    counter = live._DropCounter()
+    sdk = logging.getLogger("foxglove.websocket.connected_client.send_lossy")
+    sdk.addHandler(counter)
+    level = sdk.level
+    sdk.setLevel(logging.INFO)  # as the recorder logs
+    try:
+        sdk.info("outbox for client 127.0.0.1:50156 full")
+        sdk.info("Registered client 127.0.0.1:50156")
+        sdk.error("Dropping client 127.0.0.1:50828: handshake failed")  # not a message drop
+    finally:
+        sdk.removeHandler(counter)
+        sdk.setLevel(level)
+    assert counter.records == 1
