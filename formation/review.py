@@ -1217,14 +1217,24 @@ def check_out_dir(out: str, create: bool = True) -> None:
         raise ReviewError(f"--out: folder {out} is not writable")
 
 
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number [m] > 0, got {text!r}") from None
-    if not (math.isfinite(v) and v > 0.0):
-        raise argparse.ArgumentTypeError(f"expected a number [m] > 0, got {text}")
-    return v
+def _float_arg(what: str, ok):
+    """An argparse type: a finite float for which ``ok(v)`` holds; ``what`` names it."""
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        if not (math.isfinite(v) and ok(v)):
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text}")
+        return v
+
+    return parse
+
+
+_positive = _float_arg("a number [m] > 0", lambda v: v > 0.0)
+_speed = _float_arg("a factor > 0", lambda v: v > 0.0)
+_time = _float_arg("a time [s] >= 0", lambda v: v >= 0.0)
 
 
 def _positive_int(text: str) -> int:
@@ -1234,26 +1244,6 @@ def _positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected a whole number > 0, got {text!r}") from None
     if v <= 0:
         raise argparse.ArgumentTypeError(f"expected a whole number > 0, got {text}")
-    return v
-
-
-def _speed(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a factor > 0, got {text!r}") from None
-    if not (math.isfinite(v) and v > 0.0):
-        raise argparse.ArgumentTypeError(f"expected a factor > 0, got {text}")
-    return v
-
-
-def _time(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a time [s] >= 0, got {text!r}") from None
-    if not (math.isfinite(v) and v >= 0.0):
-        raise argparse.ArgumentTypeError(f"expected a time [s] >= 0, got {text}")
     return v
 
 
