@@ -979,32 +979,16 @@ def test_lockstep_run_serves_odometry_and_clock_on_bridge_keys(tmp_path):
     assert last.position[0] > 1.0 and last.linear[0] > 0.0  # the leader drove forward
 
 
-NPM_PACKAGES = (  # Foxglove's TypeScript readers, pinned
-    "@mcap/core@2.2.2",
-    "@foxglove/rosmsg@5.0.5",
-    "@foxglove/rosmsg2-serialization@3.1.0",
-    "fzstd@0.1.1",
-)
-
-
 @pytest.fixture(scope="module")
-def foxglove_js(tmp_path_factory):
-    """A directory with Foxglove's readers installed by npm and tests/js/read_ros2_bag.mjs."""
+def foxglove_js():
+    """tests/js, with Foxglove's readers (@mcap/core, @foxglove/rosmsg, rosmsg2-serialization),
+    pinned in its package-lock.json and installed by `python3 dev.py test` (npm ci)."""
     import shutil
 
-    if shutil.which("node") is None or shutil.which("npm") is None:
-        pytest.skip("Node.js and npm are not installed")
-    d = tmp_path_factory.mktemp("js")
-    p = subprocess.run(
-        ["npm", "install", "--no-audit", "--no-fund", "--silent", "--prefix", str(d)]
-        + list(NPM_PACKAGES),
-        capture_output=True,
-        timeout=300,
-    )
-    if p.returncode != 0:
-        pytest.skip(f"npm install failed (registry unreachable?): {p.stderr.decode()[-300:]}")
-    shutil.copy(HERE / "js" / "read_ros2_bag.mjs", d / "read_ros2_bag.mjs")
-    return d
+    js = HERE / "js"
+    if shutil.which("node") is None or not (js / "node_modules" / "@foxglove" / "rosmsg").exists():
+        pytest.skip("Node.js and tests/js/node_modules (python3 dev.py test installs them) are needed")
+    return js
 
 
 @pytest.mark.multiprocess
