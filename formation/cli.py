@@ -48,8 +48,20 @@ def _session(ns: argparse.Namespace, sc=None):
 
     import zenoh
 
-    from protocol.session import open_session, settings_from_args, transport, use_client_runtime
+    from protocol.session import (
+        auth_sections,
+        open_session,
+        settings_from_args,
+        transport,
+        use_client_runtime,
+    )
 
+    auth = getattr(ns, "auth", None)
+    if auth is not None:
+        try:
+            auth_sections(auth)
+        except (OSError, ValueError) as e:
+            raise CliError(f"--auth: {' '.join(str(e).split())}") from None
     try:
         settings = settings_from_args(ns, sc.zenoh if sc is not None else None)
         use_client_runtime(settings)
@@ -62,7 +74,7 @@ def _session(ns: argparse.Namespace, sc=None):
     deadline = time.monotonic() + CONNECT_RETRY
     while True:
         try:
-            return open_session(settings)
+            return open_session(settings, auth)
         except zenoh.ZError as e:
             if settings.mode != "client" or time.monotonic() > deadline:
                 raise CliError(f"cannot open a zenoh session ({settings.mode}): {e}") from None
@@ -410,6 +422,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="pace simulated time to the wall clock x FACTOR (default: as fast as it goes)",
     )
     r.add_argument("--quiet", action="store_true", help="no progress line (default: shown)")
+    r.add_argument(
+        "--insecure",
+        action="store_true",
+        help="an open router on 127.0.0.1 (no credentials, no access control): any process "
+        "on the machine may join the run (default: per-run credentials and access control)",
+    )
     r.add_argument(
         "--live",
         nargs="?",

@@ -79,7 +79,7 @@ class Principal:
     role: str
     puts: tuple[str, ...]
     subscribes: tuple[str, ...]
-    token: str
+    token: str | None  # None: it declares no token (the launcher)
 
 
 @dataclass(frozen=True, slots=True)
@@ -185,7 +185,8 @@ def access_control(run_id: str, users: Iterable[Principal]) -> dict:
         if p.subscribes:
             grants.append(("subscribe", "ingress", ["declare_subscriber"], p.subscribes))
             grants.append(("receive", "egress", ["put"], p.subscribes))
-        grants.append(("token", "ingress", _LIVELINESS_OWN, [p.token]))
+        if p.token is not None:
+            grants.append(("token", "ingress", _LIVELINESS_OWN, [p.token]))
         grants.append(("watch", "ingress", _LIVELINESS_WATCH, everyone_alive))
         grants.append(("seen", "egress", _LIVELINESS_SEEN, everyone_alive))
         ids = [f"{p.user}:{name}" for name, *_ in grants]
@@ -332,6 +333,83 @@ def generate(
     )
     log.info("deployment of run %s (%d users) written to %s", run_id, len(users), out)
     return Deployment(router=router, credentials=credentials, clients=clients, manifest=manifest)
+
+
+# --- a local run's credentials (formation run) ---------------------------------------------
+
+LOCAL_DIR = "zenoh"  # in a run's folder: its per-run auth files, mode 0700, each file 0600
+LAUNCHER_USER = "launcher"
+
+
+def launcher_principal(run_id: str) -> Principal:
+    """The launcher of a local run: it only hears the recorder's progress summary."""
+    return Principal(
+        user=LAUNCHER_USER,
+        role="launcher",
+        puts=(),
+        subscribes=(keys.progress(run_id),),
+        token=None,
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class LocalAuth:
+    """The auth files of one local run (protocol.session.auth_sections): the world's (its
+    router's credentials file and access control) and one per client, by user."""
+
+    directory: Path
+    credentials: Path
+    router: Path
+    clients: dict[str, Path]
+
+
+def _private_dir(path: Path) -> None:
+    """``path`` as a directory that only its owner may enter (0700), made if missing; refused
+    (OSError) if it is a symlink or belongs to another user."""
+    path.mkdir(mode=0o700, exist_ok=True)
+    st = os.lstat(path)
+    if not os.path.isdir(path) or os.path.islink(path) or st.st_uid != os.getuid():
+        raise OSError(f"{path}: not a directory of this user")
+    os.chmod(path, 0o700)  # mkdir's mode is masked by the umask, and it may have existed
+
+
+def local_run(run_id: str, robots: Sequence[str], leader: str, directory: Path) -> LocalAuth:
+    """Write a local run's per-run credentials and access control under ``directory``.
+
+    The same users and rules as :func:`generate` (one user per process with a fresh random
+    password, default deny, each process allowed only its own keys), plus the launcher (it may
+    only hear the progress summary), as auth files that a process's ``--auth`` sets over its
+    own config: each process is given the path of its own file, never a secret on a command
+    line or in an environment. ``directory`` is made 0700 and every file in it is 0600.
+    """
+    users = [*principals(run_id, robots, leader), launcher_principal(run_id)]
+    _private_dir(directory)
+    passwords = {p.user: secrets.token_urlsafe(PASSWORD_BYTES) for p in users}
+    credentials = directory / CREDENTIALS_FILE
+    _write_private(credentials, "".join(f"{u}:{pw}\n" for u, pw in passwords.items()))
+    router = directory / ROUTER_FILE
+    sections = {
+        "transport/auth/usrpwd": {"dictionary_file": str(credentials.resolve())},
+        "access_control": access_control(run_id, users),
+    }
+    _write_private(router, json.dumps(sections, indent=2) + "\n")
+    clients: dict[str, Path] = {}
+    for p in users:
+        path = directory / f"{p.user}.json"
+        own = {"transport/auth/usrpwd": {"user": p.user, "password": passwords[p.user]}}
+        _write_private(path, json.dumps(own) + "\n")
+        clients[p.user] = path
+    return LocalAuth(directory=directory, credentials=credentials, router=router, clients=clients)
+
+
+def remove_local_run(auth: LocalAuth) -> None:
+    """Remove a local run's auth files once the run is over (its passwords are dead then)."""
+    for path in (auth.credentials, auth.router, *auth.clients.values()):
+        path.unlink(missing_ok=True)
+    try:
+        auth.directory.rmdir()
+    except OSError:  # something else in it: left as it is
+        pass
 
 
 def scenario_robots(name: str) -> tuple[list[str], str]:

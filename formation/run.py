@@ -297,6 +297,21 @@ def launch(sc, ns) -> int:
         log.info(
             "live: open %s in Foxglove (Open connection), or %s", url, FOXGLOVE_APP.format(url=url)
         )
+    auth = None
+    if _insecure(ns):
+        log.warning(_insecure(ns))
+    else:
+        from formation import deploy
+
+        try:  # per-run credentials and access control: no foreign process can join the run
+            auth = deploy.local_run(
+                run, [r.id for r in sc.robots], sc.leader, out / deploy.LOCAL_DIR
+            )
+        except OSError as e:
+            why = f"cannot write the run's credentials: {e}"
+            print(f"formation: run failed: {why}", file=sys.stderr)
+            return 1
+        world_argv += ["--auth", str(auth.router)]
     children: dict[str, Child] = {"world": Child("world", world_argv, out / "logs" / "world.log")}
     for c in children.values():
         c.log_path.write_bytes(b"")
@@ -307,7 +322,7 @@ def launch(sc, ns) -> int:
     t_start = time.monotonic()
     log.info("run %s: %s, seed %d, %d robots -> %s", run, sc.name, seed, len(sc.robots), out)
     try:
-        return _launch(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start)
+        return _launch(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, auth)
     except Exception as e:  # the OS failing the launcher, or a bug: never orphan the fleet
         if isinstance(e, OSError | subprocess.SubprocessError):
             log.error("the launcher failed: %s", e)
@@ -319,11 +334,29 @@ def launch(sc, ns) -> int:
         if fleet.any_alive():
             fleet.kill_all()
         fleet.close()
+        if auth is not None:  # its passwords are dead with the run
+            from formation import deploy
+
+            deploy.remove_local_run(auth)
         for s, h in old.items():
             signal.signal(s, h)
 
 
-def _launch(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start) -> int:
+def _insecure(ns) -> str | None:
+    """Why the run's router is open (its one-line warning), or None: a secured run."""
+    if getattr(ns, "insecure", False):
+        return "--insecure: the run's router on 127.0.0.1 is open: any process may join the run"
+    if getattr(ns, "ros2", None):
+        return (
+            "--ros2: the run's router on 127.0.0.1 is open (ROS 2 nodes join without "
+            "credentials): any process may join the run"
+        )
+    if (MODE_WORLD, MODE_OTHERS) != ("router", "client"):
+        return f"a {MODE_WORLD}/{MODE_OTHERS} topology is not secured: any process may join the run"
+    return None
+
+
+def _launch(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, auth) -> int:
     children = fleet.children
     status_r, status_w = os.pipe()
     try:
@@ -332,7 +365,9 @@ def _launch(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start) -> 
         os.close(status_w)  # the world holds the only write end: end of file = the world left
     status = StatusPipe(status_r)
     try:
-        return _watch_run(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, status)
+        return _watch_run(
+            sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, status, auth
+        )
     finally:
         status.close()
 
@@ -354,7 +389,9 @@ def _listening(status: StatusPipe, world: Child, stop: Stop) -> tuple[str | None
     return None, []
 
 
-def _watch_run(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, status) -> int:
+def _watch_run(
+    sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, status, auth
+) -> int:
     import zenoh
 
     from protocol.session import open_session
@@ -377,9 +414,13 @@ def _watch_run(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, 
 
     external = ros2cli.external(ns)  # robots driven from outside the run: no process of ours
     live = ["--live", ns.live] if getattr(ns, "live", None) else []
+
+    def own(user: str) -> list[str]:  # the path of the process's own auth file, no secret
+        return [] if auth is None else ["--auth", str(auth.clients[user])]
+
     children["recorder"] = Child(
         "recorder",
-        [*base, "recorder", *common, "--out", str(mcap_path), *live, *connect]
+        [*base, "recorder", *common, "--out", str(mcap_path), *live, *connect, *own("recorder")]
         + [f"--external={rid}" for rid in sorted(external)],
         out / "logs" / "recorder.log",
     )
@@ -387,7 +428,9 @@ def _watch_run(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, 
         if r.id in external:
             continue
         children[r.id] = Child(
-            r.id, [*base, "agent", *common, "--robot", r.id, *connect], out / "logs" / f"{r.id}.log"
+            r.id,
+            [*base, "agent", *common, "--robot", r.id, *connect, *own(r.id)],
+            out / "logs" / f"{r.id}.log",
         )
     for name, c in children.items():
         if name != "world":
@@ -401,7 +444,7 @@ def _watch_run(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, 
     try:
         # the scenario's session settings, as its processes have them, on the run's router
         mine = replace(sc.zenoh, mode="client", connect=(endpoint,), listen=())
-        session = open_session(mine)
+        session = open_session(mine, None if auth is None else str(auth.clients["launcher"]))
         subs = _subscribe(session, run, prog)
     except zenoh.ZError as e:  # the progress line only: the run goes on without it
         log.warning("no progress line: cannot open a zenoh session: %s", e)

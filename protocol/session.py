@@ -21,6 +21,13 @@ on the low-latency transport, 8 robots 177-212 against 149-170, 16 robots 90-117
 low-latency one. ``low_latency`` gives the low-latency transport, whose round trip of a message
 alone is the shorter (DESIGN.md).
 
+Authentication and access control come from a file of their own (``--auth FILE``, see
+:func:`auth_sections`): a JSON object of zenoh config paths and their values (the user and
+password of a client; the credentials file and the ACL of a router), set over the rest of the
+config, whether that is a config file or the project's defaults. The launcher writes one per
+process of a local run (formation.deploy.local_run), so a secret is never on a command line or
+in an environment, and the run's transport settings stay those of its scenario.
+
 A short lease (``transport/link/tx/lease``, with ``keep_alive`` messages per lease) makes a
 frozen (SIGSTOP) process's token vanish in about 1 to 2 s instead of 10 s.
 """
@@ -141,6 +148,13 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
         help=f"zenoh JSON5 config (default: ${ENV_CONFIG}, else the scenario's [zenoh])",
     )
     g.add_argument(
+        "--auth",
+        default=None,
+        metavar="FILE",
+        help="zenoh authentication/access-control sections (JSON: config path -> value) set "
+        "over the config, e.g. the per-run file formation run writes (default: none)",
+    )
+    g.add_argument(
         "--multicast-scouting",
         action="store_true",
         help="enable multicast scouting (off by default)",
@@ -184,8 +198,30 @@ def _insert(cfg: zenoh.Config, key: str, value: object) -> None:
     cfg.insert_json5(key, json.dumps(value))
 
 
-def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
-    """The zenoh.Config of ``settings``.
+AUTH_PATHS = ("transport/auth/usrpwd", "access_control")  # what an auth file may set
+
+
+def auth_sections(path: str) -> dict[str, object]:
+    """The sections of auth file ``path``: ``{"transport/auth/usrpwd": {...}, ...}``.
+
+    Only the paths of :data:`AUTH_PATHS`; anything else is refused (ValueError naming it), so
+    that such a file cannot quietly change a run's transport.
+    """
+    with open(path, encoding="utf-8") as f:
+        try:
+            data = json.load(f)
+        except ValueError as e:
+            raise ValueError(f"auth file {path}: not JSON ({e})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"auth file {path}: expected a JSON object of config paths")
+    for key in data:
+        if key not in AUTH_PATHS:
+            raise ValueError(f"auth file {path}: {key!r} is not one of {AUTH_PATHS}")
+    return data
+
+
+def zenoh_config(settings: ZenohSettings, auth: str | None = None) -> zenoh.Config:
+    """The zenoh.Config of ``settings``, with the sections of auth file ``auth`` over it.
 
     Without a config file: the project's defaults (multicast scouting off, zenoh's batched
     transport unless ``low_latency``, short lease, gossip with the greater-zid strategy,
@@ -221,6 +257,9 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
         _insert(cfg, "listen/endpoints", list(settings.listen))
     if settings.connect:
         _insert(cfg, "connect/endpoints", list(settings.connect))
+    if auth is not None:
+        for key, value in auth_sections(auth).items():
+            _insert(cfg, key, value)
     return cfg
 
 
@@ -251,12 +290,13 @@ def use_client_runtime(
         (os.environ if environ is None else environ).setdefault("ZENOH_RUNTIME", CLIENT_RUNTIME)
 
 
-def open_session(settings: ZenohSettings) -> zenoh.Session:
-    """Open a zenoh session with ``settings`` (use it in a ``with`` block)."""
+def open_session(settings: ZenohSettings, auth: str | None = None) -> zenoh.Session:
+    """Open a zenoh session with ``settings`` and auth file ``auth`` (use it in a ``with``
+    block)."""
     import zenoh
 
     log.debug("opening zenoh session %s", settings)
-    return zenoh.open(zenoh_config(settings))
+    return zenoh.open(zenoh_config(settings, auth))
 
 
 def transport(settings: ZenohSettings) -> str:

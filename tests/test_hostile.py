@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import signal
+import stat
 import subprocess
 import sys
 import threading
@@ -25,6 +26,7 @@ import pytest
 
 from agents import agent as agent_mod
 from agents.agent import Agent, AgentConfig, Runner
+from formation import deploy
 from formation.metrics import summarize
 from protocol import bundle, keys, messages
 from world import recorder as rec_mod
@@ -435,11 +437,13 @@ def check_attacked(out: Path, mcap: Path, clean: Path, rounds: int) -> dict:
 
 
 @multiprocess
-def test_a_foreign_client_on_a_default_run_believed_by_nobody(
+def test_a_foreign_client_on_an_insecure_run_believed_by_nobody(
     clean_run: Path, tmp_path: Path
 ) -> None:
+    """``--insecure`` keeps the open router of old, with a warning: a foreign client joins, and
+    the consumers' own rules still believe none of what it sends."""
     from protocol.session import open_session
-    from tests.test_multiprocess import _outputs, _run_of
+    from tests.test_multiprocess import _outputs
 
     out = tmp_path / "attacked"
     p = subprocess.Popen(
@@ -454,6 +458,7 @@ def test_a_foreign_client_on_a_default_run_believed_by_nobody(
             "--realtime",
             "25",
             "--quiet",
+            "--insecure",
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -461,7 +466,7 @@ def test_a_foreign_client_on_a_default_run_believed_by_nobody(
     )
     stop, info = threading.Event(), {}
     try:
-        settings, run = _run_of(p)
+        settings, run, before = _run_of(p)
         with open_session(settings) as s:
             thread = threading.Thread(target=attack, args=(s, run, "f1", stop, info))
             thread.start()
@@ -474,6 +479,9 @@ def test_a_foreign_client_on_a_default_run_believed_by_nobody(
             p.kill()
             p.wait()
     assert p.returncode == 0, stderr
+    warnings = [line for line in before + stderr.splitlines() if "--insecure" in line]
+    assert len(warnings) == 1 and "open" in warnings[0], stderr
+    assert not (out / deploy.LOCAL_DIR).exists()  # no credentials written
     rejected = check_attacked(out, out / "run.mcap", clean_run, info["rounds"])
     assert rejected.get("tick", 0) > 0  # the forged ticks reached the recorder
     summary = json.loads((out / "summary.json").read_text())
@@ -482,6 +490,128 @@ def test_a_foreign_client_on_a_default_run_believed_by_nobody(
         f"foreign client: {info['rounds']} rounds, rejected {rejected}, "
         f"agents rejected {summary['messages']['rejected']}"
     )
+
+
+def _run_of(launcher: subprocess.Popen, timeout: float = 30.0):
+    """The run's client settings and id (tests.test_multiprocess._run_of), and the lines of the
+    launcher's stderr up to the one that says where its router listens."""
+    import re
+    import select
+
+    from protocol.session import ZenohSettings
+
+    deadline, line, lines = time.monotonic() + timeout, b"", []
+    while True:
+        remaining = deadline - time.monotonic()
+        assert remaining > 0, "the launcher never said where the router listens"
+        if not select.select([launcher.stderr], [], [], remaining)[0]:
+            continue
+        c = launcher.stderr.read(1)
+        assert c, "the launcher ended before it said where the router listens: " + repr(lines)
+        if c != b"\n":
+            line += c
+            continue
+        lines.append(line.decode(errors="replace"))
+        m = re.search(rb"run (\S+): router listening on (tcp/\S+)$", line)
+        if m:
+            settings = ZenohSettings(mode="client", connect=(m.group(2).decode(),))
+            return settings, m.group(1).decode(), lines
+        line = b""
+
+
+def _private_files(directory: Path) -> dict[str, int]:
+    """The permission bits of ``directory`` ("."), and of every file in it, by name."""
+    modes = {".": stat.S_IMODE(directory.stat().st_mode)}
+    modes.update({f.name: stat.S_IMODE(f.stat().st_mode) for f in directory.iterdir()})
+    return modes
+
+
+@multiprocess
+def test_a_default_run_lets_no_foreign_process_join(clean_run: Path, tmp_path: Path) -> None:
+    """A default ``formation run`` is secured: a foreign process (a real zenoh session in a
+    process of its own) with no credentials, with a guessed password for f1, or with f1's
+    credentials of another run cannot open a client session; as a peer it opens but gets no
+    link, hears nothing and reaches nobody. The run is the clean run, tick for tick, nothing
+    was even rejected (nothing came), and it exits 0. Its credentials are 0600 files in a 0700
+    folder while it runs, in no process's command line, gone after it; the log and the summary
+    stay readable and hold no password."""
+    from tests.test_multiprocess import _children, _outputs
+
+    out = tmp_path / "default"
+    other = deploy.local_run("other-run", ["leader", "f1", "f2"], "leader", tmp_path / "other")
+    other_f1 = json.loads(other.clients["f1"].read_text())["transport/auth/usrpwd"]["password"]
+    p = subprocess.Popen(
+        [*CLI, "run", "paper-triangle", "--seed", "7", "--out", str(out), "--realtime", "25"]
+        + ["--quiet"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        bufsize=0,
+    )
+    try:
+        settings, run, before = _run_of(p)
+        (endpoint,) = settings.connect
+        secrets_dir = out / deploy.LOCAL_DIR
+        modes = _private_files(secrets_dir)
+        users = dict(
+            line.split(":", 1)
+            for line in (secrets_dir / deploy.CREDENTIALS_FILE).read_text().splitlines()
+        )
+        passwords, own_f1 = list(users.values()), users["f1"]
+        attempts = [
+            {"name": "none", "mode": "client", "user": None, "password": None},
+            {"name": "guessed", "mode": "client", "user": "f1", "password": "f1"},
+            {"name": "other run", "mode": "client", "user": "f1", "password": other_f1},
+            {"name": "peer", "mode": "peer", "user": None, "password": None},
+            # the control: f1's own credentials of this run open a session on this endpoint
+            {"name": "own", "mode": "client", "user": "f1", "password": own_f1, "quiet": True},
+        ]
+        foreign = subprocess.run(
+            [sys.executable, "-m", "tests.foreign_client", endpoint, run, "f1", "4"]
+            + [json.dumps(attempts)],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        cmdlines = [cmd for _, cmd in _children(p.pid)]  # the run goes on (8 s at 25x)
+        stdout, stderr = _outputs(p, 120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert foreign.returncode == 0, foreign.stderr
+    seen = json.loads(foreign.stdout)
+    for name in ("none", "guessed", "other run"):
+        assert seen[name]["opened"] is False, seen
+    assert seen["peer"]["opened"] and not seen["peer"]["linked"], seen
+    assert seen["peer"]["heard"] == 0 and seen["peer"]["rounds"] > 20, seen
+    assert seen["own"]["opened"] and seen["own"]["linked"], seen
+    assert p.returncode == 0, stderr
+    assert not [line for line in before + stderr.splitlines() if "WARNING" in line], stderr
+    # the files with a secret: the folder 0700, each file 0600 (the world's, the credentials,
+    # one per client); no password on any child's command line
+    assert modes.pop(".") == 0o700 and set(modes.values()) == {0o600}, modes
+    assert {deploy.CREDENTIALS_FILE, deploy.ROUTER_FILE, "launcher.json", "f1.json"} <= set(modes)
+    assert len(passwords) == 6 and all(len(pw) >= 32 for pw in passwords)
+    assert len(cmdlines) == 5 and all("--auth" in c for c in cmdlines), cmdlines
+    assert not any(pw in c for pw in passwords for c in cmdlines)
+    assert not (out / deploy.LOCAL_DIR).exists()  # dead with the run
+    # untouched: the clean run's ground truth, every robot to the end, nothing even rejected
+    mcap = out / "run.mcap"
+    assert wire_poses(mcap) == wire_poses(clean_run / "run.mcap")
+    log = read_log(str(mcap))
+    for rid in ("leader", "f1", "f2"):
+        assert len(log.channels[f"/agents/{rid}/status"]) == len(log.channels["/world/poses"])
+    assert summarize(log).rejected == {}
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["messages"]["rejected"] == 0 and summary["failure"] is None
+    # what a later reader needs stays readable by others; no secret in it
+    for f in (mcap, out / "summary.json", *(out / "logs").iterdir()):
+        assert stat.S_IMODE(f.stat().st_mode) & 0o044 == 0o044, f
+        data = f.read_bytes()
+        assert not any(pw.encode() in data for pw in passwords), f
+    meta = json.dumps(log.metadata)
+    assert "--auth" in meta and not any(pw in meta for pw in passwords)
+    print(f"default run, foreign attempts: {seen}")
 
 
 @multiprocess
