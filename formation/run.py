@@ -212,6 +212,7 @@ class Fleet:
         self.env = env
         self.lifeline_r, self.lifeline_w = os.pipe()  # neither is inherited unless passed
         self.group: int | None = None
+        self.auth = None  # the run's auth files (formation.deploy.LocalAuth); None: insecure
 
     def start(self, c: Child, extra_fds: tuple[int, ...] = (), extra_env: dict | None = None):
         env = dict(self.env)
@@ -319,10 +320,11 @@ def launch(sc, ns) -> int:
     stop = Stop()
     old = {s: signal.signal(s, stop) for s in SIGNALS}
     fleet = Fleet(children, env)
+    fleet.auth = auth
     t_start = time.monotonic()
     log.info("run %s: %s, seed %d, %d robots -> %s", run, sc.name, seed, len(sc.robots), out)
     try:
-        return _launch(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, auth)
+        return _launch(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start)
     except Exception as e:  # the OS failing the launcher, or a bug: never orphan the fleet
         if isinstance(e, OSError | subprocess.SubprocessError):
             log.error("the launcher failed: %s", e)
@@ -356,7 +358,7 @@ def _insecure(ns) -> str | None:
     return None
 
 
-def _launch(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, auth) -> int:
+def _launch(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start) -> int:
     children = fleet.children
     status_r, status_w = os.pipe()
     try:
@@ -365,9 +367,7 @@ def _launch(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, aut
         os.close(status_w)  # the world holds the only write end: end of file = the world left
     status = StatusPipe(status_r)
     try:
-        return _watch_run(
-            sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, status, auth
-        )
+        return _watch_run(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, status)
     finally:
         status.close()
 
@@ -389,14 +389,13 @@ def _listening(status: StatusPipe, world: Child, stop: Stop) -> tuple[str | None
     return None, []
 
 
-def _watch_run(
-    sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, status, auth
-) -> int:
+def _watch_run(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, status) -> int:
     import zenoh
 
     from protocol.session import open_session
 
     children = fleet.children
+    auth = fleet.auth  # the run's auth files (formation.deploy.local_run); None: insecure
     endpoint, early = _listening(status, children["world"], stop)
     if endpoint is None:
         _finish(fleet, ended=False, stop=stop)

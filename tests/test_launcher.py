@@ -66,12 +66,21 @@ def _done_tick(log_path: Path) -> int | None:
 
 @pytest.mark.multiprocess
 def test_forged_fault_events_kill_restart_and_freeze_nothing(tmp_path: Path) -> None:
-    """A foreign client on the run's router puts FaultEvents (kill of the world, of the
+    """A foreign client on the router of an ``--insecure`` run (a default run lets none join:
+    tests/test_hostile.py) puts FaultEvents (kill of the world, of the
     recorder and of f2, restart of a live f1, freeze of the leader): the launcher carries out
     only its own schedule (f1 killed at 8 s and restarted at 10 s) and the run exits 0."""
     out = tmp_path / "forged-faults"
     p = start(
-        fast_scenario(tmp_path), out, "--duration", "20", "--realtime", "4", "--kill", "f1@8-10"
+        fast_scenario(tmp_path),
+        out,
+        "--duration",
+        "20",
+        "--realtime",
+        "4",
+        "--kill",
+        "f1@8-10",
+        "--insecure",
     )
     settings, run = _run_of(p)
     with open_session(settings) as s:
@@ -108,11 +117,12 @@ def test_forged_fault_events_kill_restart_and_freeze_nothing(tmp_path: Path) -> 
 
 @pytest.mark.multiprocess
 def test_a_forged_world_end_ends_nothing_and_the_exit_code_says_who_left(tmp_path: Path) -> None:
-    """A forged WorldEvent ``end`` (and ``abort``) does not end the run: the world runs to its
+    """A forged WorldEvent ``end`` (and ``abort``), from a foreign client on an ``--insecure``
+    run, does not end the run: the world runs to its
     end, and the exit code is 0 only if no robot left before it (a robot that believed the
     forgery and left is named, exit 1)."""
     out = tmp_path / "forged-end"
-    p = start(fast_scenario(tmp_path), out, "--duration", "20", "--realtime", "4")
+    p = start(fast_scenario(tmp_path), out, "--duration", "20", "--realtime", "4", "--insecure")
     settings, run = _run_of(p)
     with open_session(settings) as s:
         _wait_progress(s, run, 2.0)

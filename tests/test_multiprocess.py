@@ -188,6 +188,15 @@ def _run_of(launcher: subprocess.Popen, timeout: float = 30.0) -> tuple[ZenohSet
         line = b""
 
 
+def _observer(out: Path, user: str = "recorder") -> str | None:
+    """The auth file (protocol.session.auth_sections) of ``user`` in the run folder ``out`` of
+    a secured run, for a test's session on the run's router (a recorder's rights by default:
+    it may hear every key of the run and hold the recorder's token); None for an insecure run.
+    The test runs as the launcher's user, who may read the run's 0600 files."""
+    path = out / "zenoh" / f"{user}.json"
+    return str(path) if path.exists() else None
+
+
 def _outputs(launcher: subprocess.Popen, timeout: float) -> tuple[str, str]:
     """The launcher's stdout and the rest of its stderr, once it ended."""
     out, err = launcher.communicate(timeout=timeout)
@@ -231,7 +240,7 @@ def test_killed_robot_does_not_hang_the_world_and_is_reported(tmp_path: Path) ->
     p = _launch_paper_at_25x(out)
     settings, run = _run_of(p)
     # kill the robot mid-run: once the recorder's progress says 40 s of simulated time
-    with open_session(settings) as s:
+    with open_session(settings, _observer(out)) as s:
         assert _wait_progress(s, run, 40.0) < 190.0
     os.kill(_pid_of(p, "--robot f2"), signal.SIGKILL)
     stdout, stderr = _outputs(p, 60)
@@ -349,7 +358,7 @@ def test_a_frozen_recorder_pauses_the_run_and_the_gap_is_reported(tmp_path: Path
             gone.set()
 
     # ticks only: a subscriber of the whole run would stand in for the recorder's
-    with open_session(settings) as s:
+    with open_session(settings, _observer(out)) as s:
         subs = [
             s.declare_subscriber(keys.clock(run), on_tick),
             s.liveliness().declare_subscriber(keys.alive(run, "recorder", "recorder"), on_token),

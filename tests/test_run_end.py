@@ -22,7 +22,14 @@ from mcap.reader import make_reader
 
 from protocol import keys
 from protocol.session import ZenohSettings, open_session
-from tests.test_multiprocess import _children, _outputs, _pid_of, _run_of, _wait_progress
+from tests.test_multiprocess import (
+    _children,
+    _observer,
+    _outputs,
+    _pid_of,
+    _run_of,
+    _wait_progress,
+)
 from world.mcaplog import read_log
 
 pytestmark = pytest.mark.multiprocess
@@ -102,7 +109,7 @@ def test_a_recorder_that_ends_while_the_world_is_held_open_is_no_failure(tmp_pat
     p = start(fast_scenario(tmp_path), out, "--duration", "20", "--realtime", "4")
     settings, run = _run_of(p)
     world, rec = _pid_of(p, " world "), _pid_of(p, " recorder ")
-    with open_session(settings) as s:
+    with open_session(settings, _observer(out)) as s:
         _wait_progress(s, run, 1.0)  # under way, with its real recorder
         hold = s.liveliness().declare_token(keys.alive(run, "recorder", "recorder"))
         assert not exited(rec), "the run ended before the hold (a loaded machine?)"
@@ -124,7 +131,7 @@ def test_ctrl_c_during_the_end_keeps_a_complete_run_complete(tmp_path: Path) -> 
     p = start(fast_scenario(tmp_path), out, "--duration", "20", "--realtime", "4")
     settings, run = _run_of(p)
     world, rec = _pid_of(p, " world "), _pid_of(p, " recorder ")
-    with open_session(settings) as s:
+    with open_session(settings, _observer(out)) as s:
         _wait_progress(s, run, 1.0)
         hold = s.liveliness().declare_token(keys.alive(run, "recorder", "recorder"))
         assert not exited(rec), "the run ended before the hold (a loaded machine?)"
@@ -146,7 +153,7 @@ def test_a_signal_stops_the_run_cleanly(tmp_path: Path, sig: signal.Signals) -> 
     out = tmp_path / sig.name
     p = start(fast_scenario(tmp_path), out, "--duration", "60", "--realtime", "5")
     settings, run = _run_of(p)
-    with open_session(settings) as s:
+    with open_session(settings, _observer(out)) as s:
         _wait_progress(s, run, 2.0)
     pids = [pid for pid, _ in _children(p.pid)]
     assert len(pids) == 5
@@ -168,7 +175,7 @@ def test_no_child_outlives_a_sigkilled_launcher(tmp_path: Path) -> None:
     pids: dict[str, int] = {}
     try:
         settings, run = _run_of(p)
-        with open_session(settings) as s:
+        with open_session(settings, _observer(out)) as s:
             _wait_progress(s, run, 1.0)
         pids = {cmd: pid for pid, cmd in _children(p.pid)}
         assert len(pids) == 5
@@ -240,7 +247,8 @@ def test_sighup_with_the_terminal_gone_still_writes_the_summary(tmp_path: Path) 
         text = world_log.read_text()
         endpoint = text.split("world: listening on ", 1)[1].split()[0]
         run = text.split("of run ", 1)[1].split()[0]
-        with open_session(ZenohSettings(mode="client", connect=(endpoint,))) as s:
+        settings = ZenohSettings(mode="client", connect=(endpoint,))
+        with open_session(settings, _observer(out)) as s:
             _wait_progress(s, run, 2.0)
         pids = [pid for pid, _ in _children(p.pid)]
         assert len(pids) == 5
