@@ -18,7 +18,9 @@ process (the world, the recorder, one per robot):
   declare its own liveliness token and watch the run's tokens.
 - optionally, mutual TLS (``transport.link.tls`` with ``enable_mtls`` on both sides) with
   certificates such as ``docker/make-certs.sh`` makes: ``ca.pem``, ``router.pem/.key`` and
-  ``<user>.pem/.key``.
+  ``<user>.pem/.key`` (common name: the user). Each ACL subject is then bound to both its user
+  name and its certificate's common name: one user's certificate with another's password is
+  granted nothing.
 
 An ACL denial is silent: zenoh drops the message at the router and the publisher is not told.
 Keys come from :mod:`protocol.keys`; nothing here spells a key.
@@ -160,8 +162,14 @@ def principals(run_id: str, robots: Sequence[str], leader: str) -> list[Principa
     return out
 
 
-def access_control(run_id: str, users: Iterable[Principal]) -> dict:
+def access_control(run_id: str, users: Iterable[Principal], tls: bool = False) -> dict:
     """The router's ``access_control`` section: default deny, one subject and policy per user.
+
+    With ``tls`` (mutual TLS on) a subject is its user name AND its certificate's common name
+    (zenoh combines a subject's lists as a Cartesian product: AND across lists): a client is
+    granted a user's rules only with both that user's password and that user's certificate, so
+    f1's certificate with the world's password is granted nothing (docker/make-certs.sh names
+    a client's certificate after its user).
 
     At the router a client's put is ``ingress``, and its delivery to a subscriber ``egress``;
     a subscription is an ingress ``declare_subscriber``. A rule matches a message only when
@@ -200,7 +208,10 @@ def access_control(run_id: str, users: Iterable[Principal]) -> dict:
                     "key_exprs": list(key_exprs),
                 }
             )
-        subjects.append({"id": p.user, "usernames": [p.user]})
+        subject: dict = {"id": p.user, "usernames": [p.user]}
+        if tls:
+            subject["cert_common_names"] = [p.user]
+        subjects.append(subject)
         policies.append({"id": p.user, "rules": ids, "subjects": [p.user]})
     return {
         "enabled": True,
@@ -224,7 +235,7 @@ def router_config(
         "listen": {"endpoints": list(listen)},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
         "transport": {"auth": {"usrpwd": {"dictionary_file": credentials_file}}},
-        "access_control": access_control(run_id, users),
+        "access_control": access_control(run_id, users, tls=tls is not None),
     }
     if tls is not None:
         config["transport"]["link"] = {
