@@ -1,8 +1,12 @@
 # The formation as containers: a zenoh router, the world server, the recorder and one
 # container per robot of the paper's scenario, all in client mode through the router, with
 # user/password authentication and a default-deny access control list generated per run.
+# Each service gets only its own secret (compose `secrets:`, under /run/secrets/): a process
+# its own client config, the router its config and the credentials; no service sees another's.
 #
 #   cd docker && cp .env.example .env        # optional: faults, run id, speed
+#   docker compose --profile deploy run --rm deploy   # the secrets, into ./secrets (fresh
+#                                                     # passwords; again for a new run id)
 #   docker compose up --build                # paper-triangle in real time; MCAP in the
 #                                            # "recordings" volume (/data/<run id>.mcap)
 #   docker compose --profile sweep up sweep  # a sweep on a Dask scheduler and workers
@@ -33,8 +37,6 @@ x-process: &process
   depends_on:
     router:
       condition: service_healthy
-  volumes:
-    - config:/config:ro
   # The probes' own start-up (python + zenoh) is ~0.3 s; a process is healthy when its
   # liveliness token is seen through the router with its own credentials.
   healthcheck: &health
@@ -44,40 +46,40 @@ x-process: &process
     start_period: 20s
 
 services:
-  # One-shot: the router config, the credentials (0600) and one client config per process,
-  # fresh random passwords on every `up`, into the shared "config" volume.
+  # One-shot, before `up` (profile "deploy"): the router config, the credentials and one
+  # client config per process, fresh random passwords, into ./secrets on the host (files 0600,
+  # owned by the image's user, uid 10001, who alone reads them in the services). The router's
+  # config names the credentials where its secret is mounted (/run/secrets).
   deploy:
     <<: *image
+    profiles: [deploy]
     restart: "no"
+    user: root  # to hand the files to the image's user, on a host folder of any owner
+    entrypoint: [sh, -c]
     command:
-      - deploy
-      - ${FORMATION_SCENARIO:-paper-triangle}
-      - --run-id
-      - ${FORMATION_RUN_ID:-paper}
-      - --out
-      - /config
-      - --mount
-      - /config
-      - --connect
-      - tcp/router:7447
+      - >-
+        formation deploy ${FORMATION_SCENARIO:-paper-triangle}
+        --run-id ${FORMATION_RUN_ID:-paper} --out /secrets --mount /run/secrets
+        --connect tcp/router:7447
+        && chown -R formation:formation /secrets && chmod 0700 /secrets
     volumes:
-      - config:/config
+      - ./secrets:/secrets
     healthcheck:
-      test: ["CMD", "test", "-s", "/config/router.json5"]
+      test: ["CMD", "test", "-s", "/secrets/router.json5"]
       interval: 2s
       retries: 3
 
   # The router from the Python package. The eclipse/zenoh:1.10.2 image (the wheel's zenoh
-  # version) can take its place: image: eclipse/zenoh:1.10.2, command: -c /config/router.json5
+  # version) can take its place: image: eclipse/zenoh:1.10.2, command: -c /run/secrets/router.json5
   router:
     <<: *image
     restart: "no"
-    command: [router, --config, /config/router.json5]
-    depends_on:
-      deploy:
-        condition: service_completed_successfully
-    volumes:
-      - config:/config:ro
+    command: [router, --config, /run/secrets/router.json5]
+    secrets:
+      - source: router
+        target: router.json5
+      - source: credentials
+        target: credentials.txt
     ports:
       - "${FORMATION_ROUTER_PORT:-7447}:7447"
     healthcheck:
@@ -106,7 +108,10 @@ services:
       - tcp/router:7447
     environment:
       <<: *faults
-      ZENOH_CONFIG: /config/clients/world.json5
+      ZENOH_CONFIG: /run/secrets/world.json5
+    secrets:
+      - source: world
+        target: world.json5
     healthcheck:
       <<: *health
       test: [CMD, formation, health, --run-id, "${FORMATION_RUN_ID:-paper}", --role, world, --id, world]
@@ -126,9 +131,11 @@ services:
       - tcp/router:7447
     environment:
       <<: *faults
-      ZENOH_CONFIG: /config/clients/recorder.json5
+      ZENOH_CONFIG: /run/secrets/recorder.json5
+    secrets:
+      - source: recorder
+        target: recorder.json5
     volumes:
-      - config:/config:ro
       - recordings:/data
     healthcheck:
       <<: *health
@@ -149,7 +156,10 @@ services:
       - tcp/router:7447
     environment:
       <<: *faults
-      ZENOH_CONFIG: /config/clients/leader.json5
+      ZENOH_CONFIG: /run/secrets/leader.json5
+    secrets:
+      - source: leader
+        target: leader.json5
     healthcheck:
       <<: *health
       test: [CMD, formation, health, --run-id, "${FORMATION_RUN_ID:-paper}", --role, agent, --id, leader]
@@ -169,7 +179,10 @@ services:
       - tcp/router:7447
     environment:
       <<: *faults
-      ZENOH_CONFIG: /config/clients/f1.json5
+      ZENOH_CONFIG: /run/secrets/f1.json5
+    secrets:
+      - source: f1
+        target: f1.json5
     healthcheck:
       <<: *health
       test: [CMD, formation, health, --run-id, "${FORMATION_RUN_ID:-paper}", --role, agent, --id, f1]
@@ -189,7 +202,10 @@ services:
       - tcp/router:7447
     environment:
       <<: *faults
-      ZENOH_CONFIG: /config/clients/f2.json5
+      ZENOH_CONFIG: /run/secrets/f2.json5
+    secrets:
+      - source: f2
+        target: f2.json5
     healthcheck:
       <<: *health
       test: [CMD, formation, health, --run-id, "${FORMATION_RUN_ID:-paper}", --role, agent, --id, f2]
@@ -278,5 +294,22 @@ services:
       retries: 3
 
 volumes:
-  config:
   recordings:
+
+# What `docker compose --profile deploy run --rm deploy` writes (formation deploy's layout):
+# each service above is given only its own.
+secrets:
+  router:
+    file: ./secrets/router.json5
+  credentials:
+    file: ./secrets/credentials.txt
+  world:
+    file: ./secrets/clients/world.json5
+  recorder:
+    file: ./secrets/clients/recorder.json5
+  leader:
+    file: ./secrets/clients/leader.json5
+  f1:
+    file: ./secrets/clients/f1.json5
+  f2:
+    file: ./secrets/clients/f2.json5

@@ -13,6 +13,7 @@ import json
 import os
 import re
 import shutil
+import stat
 import subprocess
 import sys
 from pathlib import Path
@@ -27,6 +28,7 @@ REPO = Path(__file__).resolve().parents[1]
 DOCKER = REPO / "docker"
 COMPOSE = DOCKER / "compose.yaml"
 ROUTER = "tcp/router:7447"
+SECRETS = "/run/secrets"  # where compose mounts a service's secrets
 PROCESS_USERS = {
     "world": "world",
     "recorder": "recorder",
@@ -99,21 +101,68 @@ def test_every_process_is_a_client_of_the_router_with_its_own_credentials(resolv
         command = service["command"]
         assert command[command.index("--mode") + 1] == "client", name
         assert command[command.index("--connect") + 1] == ROUTER, name
-        assert (
-            service["environment"]["ZENOH_CONFIG"] == f"/config/{deploy.CLIENTS_DIR}/{user}.json5"
-        )
+        assert service["environment"]["ZENOH_CONFIG"] == f"{SECRETS}/{user}.json5"
         assert user in users
         assert service["depends_on"]["router"]["condition"] == "service_healthy"
-        assert any(v.startswith("config:/config") for v in _volumes(service)), name
         assert "formation" in service["healthcheck"]["test"], name
     agents = [services[r]["command"] for r in robots]
     assert [c[c.index("--robot") + 1] for c in agents] == robots
     world = services["world"]["command"]
     assert world[world.index("--realtime") + 1] == "1"
-    assert services["router"]["command"] == ["router", "--config", f"/config/{deploy.ROUTER_FILE}"]
-    assert (
-        services["router"]["depends_on"]["deploy"]["condition"] == "service_completed_successfully"
-    )
+    assert services["router"]["command"] == [
+        "router",
+        "--config",
+        f"{SECRETS}/{deploy.ROUTER_FILE}",
+    ]
+
+
+def _secrets(service: dict) -> dict[str, str]:
+    """A service's secrets: where it sees each (its path under /run/secrets) -> its source."""
+    out = {}
+    for s in service.get("secrets", []):
+        s = {"source": s} if isinstance(s, str) else s
+        out[f"{SECRETS}/{s.get('target', s['source'])}"] = s["source"]
+    return out
+
+
+@needs_compose
+def test_each_service_gets_only_its_own_secret(resolved: dict, tmp_path: Path) -> None:
+    """Compose ``secrets:`` per service (docs/deployment.md): a process its own client config,
+    the router its config and the credentials; no volume or folder with the secrets is mounted
+    in any service but the one-shot ``deploy`` that writes them; and the secrets' files are
+    the ones ``formation deploy`` writes, where the router's config names the credentials."""
+    services, secrets = resolved["services"], resolved["secrets"]
+    folder = Path(secrets["credentials"]["file"]).parent
+    assert folder == DOCKER / "secrets"
+    deploy_cmd = " ".join(services["deploy"]["command"])
+    assert "--out /secrets" in deploy_cmd and f"--mount {SECRETS}" in deploy_cmd
+    assert services["deploy"]["profiles"] == ["deploy"]  # run before `up`, not by it
+    expected = {name: {f"{SECRETS}/{user}.json5": user} for name, user in PROCESS_USERS.items()}
+    expected["router"] = {
+        f"{SECRETS}/{deploy.ROUTER_FILE}": "router",
+        f"{SECRETS}/{deploy.CREDENTIALS_FILE}": "credentials",
+    }
+    for name, service in services.items():
+        assert _secrets(service) == expected.get(name, {}), name
+        if name != "deploy":
+            mounted = [v.split(":", 1)[0] for v in _volumes(service)]
+            assert not [m for m in mounted if m in ("config", str(folder))], (name, mounted)
+    # no two services share a secret; a robot's is not another robot's
+    sources = [src for service in services.values() for src in _secrets(service).values()]
+    assert len(sources) == len(set(sources)) == len(secrets)
+    # the files are formation deploy's: generate into a folder like ./secrets and compare
+    out = tmp_path / "secrets"
+    assert deploy.main(["paper-triangle", "--out", str(out), "--mount", SECRETS]) == 0
+    for source, spec in secrets.items():
+        path = out / Path(spec["file"]).relative_to(folder)
+        assert path.is_file(), source
+        assert stat.S_IMODE(path.stat().st_mode) == 0o600, source
+    router_cfg = json.loads((out / deploy.ROUTER_FILE).read_text())
+    credentials = router_cfg["transport"]["auth"]["usrpwd"]["dictionary_file"]
+    assert credentials in expected["router"]  # the router sees its credentials there
+    for name, user in PROCESS_USERS.items():  # each client file holds its own user only
+        client = json.loads((out / deploy.CLIENTS_DIR / f"{user}.json5").read_text())
+        assert client["transport"]["auth"]["usrpwd"]["user"] == user, name
 
 
 def _volumes(service: dict) -> list[str]:
