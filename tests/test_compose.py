@@ -300,3 +300,80 @@ def test_formation_router_passes_its_flags_through_the_cli() -> None:
             proc.wait(10)
         assert proc.stderr is not None
         proc.stderr.close()
+
+
+@needs_compose
+@pytest.mark.multiprocess
+@pytest.mark.timeout(120)
+def test_the_services_run_each_with_only_its_own_secret(tmp_path: Path) -> None:
+    """Each service's command from the resolved compose file, run through the image's
+    entrypoint as a process whose ``/run/secrets`` (a folder of its own standing in for the
+    mount) holds only the secrets compose gives it: the router and the five processes of a short
+    run complete it, every process exits 0 and the log holds every tick. Only the addresses
+    change: ``router`` -> 127.0.0.1 on a free port, ``/data`` -> a folder here."""
+    from world.mcaplog import read_log
+
+    resolved = compose_config(env={"FORMATION_REALTIME": "10", "FORMATION_RUN_ID": "cmp"})
+    services, secrets = resolved["services"], resolved["secrets"]
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    mounts = {name: tmp_path / name for name in ("router", *PROCESS_USERS)}
+    # the deploy service's command, into a folder like ./secrets, its router seeing its own
+    # mount (the router's stand-in folder) and the clients the router's address
+    words = services["deploy"]["command"][0].split("&&")[0].split()
+    assert words[:2] == ["formation", "deploy"]
+    args = [
+        {"/secrets": str(tmp_path / "secrets"), SECRETS: str(mounts["router"])}.get(w, w)
+        for w in words[2:]
+    ]
+    args = [endpoint if w == ROUTER else w for w in args]
+    assert deploy.main([*args, "--listen", endpoint]) == 0
+    folder = Path(secrets["credentials"]["file"]).parent
+    for name, where in mounts.items():
+        where.mkdir(mode=0o700)
+        for target, source in _secrets(services[name]).items():
+            src = tmp_path / "secrets" / Path(secrets[source]["file"]).relative_to(folder)
+            shutil.copy2(src, where / Path(target).name)
+    assert sorted(os.listdir(mounts["f1"])) == ["f1.json5"]  # nothing of anyone else's
+
+    def argv_env(name: str) -> tuple[list[str], dict[str, str]]:
+        def local(word: str) -> str:
+            word = word.replace(SECRETS, str(mounts[name])).replace("/data/", f"{tmp_path}/")
+            return endpoint if word == ROUTER else word
+
+        env = {k: local(str(v)) for k, v in services[name].get("environment", {}).items()}
+        env.update(
+            FORMATION_DURATION="3", PATH=f"{Path(sys.executable).parent}:{os.environ['PATH']}"
+        )
+        base = {k: v for k, v in os.environ.items() if not k.startswith(("FORMATION_", "ZENOH_"))}
+        cmd = ["sh", str(DOCKER / "entrypoint.sh"), *map(local, services[name]["command"])]
+        return cmd, {**base, **env}
+
+    procs: dict[str, subprocess.Popen] = {}
+    cmd, env = argv_env("router")
+    router = RouterProcess(
+        subprocess.Popen(
+            cmd, env=env, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+        )
+    )
+    try:
+        router.wait_line("listening on")
+        for name in PROCESS_USERS:
+            cmd, env = argv_env(name)
+            fh = open(tmp_path / f"{name}.log", "wb")
+            procs[name] = subprocess.Popen(
+                cmd, env=env, cwd=tmp_path, stdout=fh, stderr=subprocess.STDOUT
+            )
+            fh.close()
+        codes = {name: p.wait(timeout=90) for name, p in procs.items()}
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+                p.wait(10)
+        router.stop()
+        assert router.proc.stderr is not None
+        router.proc.stderr.close()
+    logs = {n: (tmp_path / f"{n}.log").read_text()[-600:] for n in procs}
+    assert codes == dict.fromkeys(PROCESS_USERS, 0), logs
+    log = read_log(str(tmp_path / "cmp.mcap"))
+    assert [round(t) for t, _ in log.channels["/world/poses"]] == [0, 1, 2, 3]
