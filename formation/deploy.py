@@ -18,7 +18,9 @@ process (the world, the recorder, one per robot):
   declare its own liveliness token and watch the run's tokens.
 - optionally, mutual TLS (``transport.link.tls`` with ``enable_mtls`` on both sides) with
   certificates such as ``docker/make-certs.sh`` makes: ``ca.pem``, ``router.pem/.key`` and
-  ``<user>.pem/.key``.
+  ``<user>.pem/.key`` (common name: the user). Each ACL subject is then bound to both its user
+  name and its certificate's common name: one user's certificate with another's password is
+  granted nothing.
 
 An ACL denial is silent: zenoh drops the message at the router and the publisher is not told.
 Keys come from :mod:`protocol.keys`; nothing here spells a key.
@@ -79,7 +81,7 @@ class Principal:
     role: str
     puts: tuple[str, ...]
     subscribes: tuple[str, ...]
-    token: str
+    token: str | None  # None: it declares no token (the launcher)
 
 
 @dataclass(frozen=True, slots=True)
@@ -160,8 +162,14 @@ def principals(run_id: str, robots: Sequence[str], leader: str) -> list[Principa
     return out
 
 
-def access_control(run_id: str, users: Iterable[Principal]) -> dict:
+def access_control(run_id: str, users: Iterable[Principal], tls: bool = False) -> dict:
     """The router's ``access_control`` section: default deny, one subject and policy per user.
+
+    With ``tls`` (mutual TLS on) a subject is its user name AND its certificate's common name
+    (zenoh combines a subject's lists as a Cartesian product: AND across lists): a client is
+    granted a user's rules only with both that user's password and that user's certificate, so
+    f1's certificate with the world's password is granted nothing (docker/make-certs.sh names
+    a client's certificate after its user).
 
     At the router a client's put is ``ingress``, and its delivery to a subscriber ``egress``;
     a subscription is an ingress ``declare_subscriber``. A rule matches a message only when
@@ -185,7 +193,8 @@ def access_control(run_id: str, users: Iterable[Principal]) -> dict:
         if p.subscribes:
             grants.append(("subscribe", "ingress", ["declare_subscriber"], p.subscribes))
             grants.append(("receive", "egress", ["put"], p.subscribes))
-        grants.append(("token", "ingress", _LIVELINESS_OWN, [p.token]))
+        if p.token is not None:
+            grants.append(("token", "ingress", _LIVELINESS_OWN, [p.token]))
         grants.append(("watch", "ingress", _LIVELINESS_WATCH, everyone_alive))
         grants.append(("seen", "egress", _LIVELINESS_SEEN, everyone_alive))
         ids = [f"{p.user}:{name}" for name, *_ in grants]
@@ -199,7 +208,10 @@ def access_control(run_id: str, users: Iterable[Principal]) -> dict:
                     "key_exprs": list(key_exprs),
                 }
             )
-        subjects.append({"id": p.user, "usernames": [p.user]})
+        subject: dict = {"id": p.user, "usernames": [p.user]}
+        if tls:
+            subject["cert_common_names"] = [p.user]
+        subjects.append(subject)
         policies.append({"id": p.user, "rules": ids, "subjects": [p.user]})
     return {
         "enabled": True,
@@ -223,7 +235,7 @@ def router_config(
         "listen": {"endpoints": list(listen)},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
         "transport": {"auth": {"usrpwd": {"dictionary_file": credentials_file}}},
-        "access_control": access_control(run_id, users),
+        "access_control": access_control(run_id, users, tls=tls is not None),
     }
     if tls is not None:
         config["transport"]["link"] = {
@@ -332,6 +344,83 @@ def generate(
     )
     log.info("deployment of run %s (%d users) written to %s", run_id, len(users), out)
     return Deployment(router=router, credentials=credentials, clients=clients, manifest=manifest)
+
+
+# --- a local run's credentials (formation run) ---------------------------------------------
+
+LOCAL_DIR = "zenoh"  # in a run's folder: its per-run auth files, mode 0700, each file 0600
+LAUNCHER_USER = "launcher"
+
+
+def launcher_principal(run_id: str) -> Principal:
+    """The launcher of a local run: it only hears the recorder's progress summary."""
+    return Principal(
+        user=LAUNCHER_USER,
+        role="launcher",
+        puts=(),
+        subscribes=(keys.progress(run_id),),
+        token=None,
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class LocalAuth:
+    """The auth files of one local run (protocol.session.auth_sections): the world's (its
+    router's credentials file and access control) and one per client, by user."""
+
+    directory: Path
+    credentials: Path
+    router: Path
+    clients: dict[str, Path]
+
+
+def _private_dir(path: Path) -> None:
+    """``path`` as a directory that only its owner may enter (0700), made if missing; refused
+    (OSError) if it is a symlink or belongs to another user."""
+    path.mkdir(mode=0o700, exist_ok=True)
+    st = os.lstat(path)
+    if not os.path.isdir(path) or os.path.islink(path) or st.st_uid != os.getuid():
+        raise OSError(f"{path}: not a directory of this user")
+    os.chmod(path, 0o700)  # mkdir's mode is masked by the umask, and it may have existed
+
+
+def local_run(run_id: str, robots: Sequence[str], leader: str, directory: Path) -> LocalAuth:
+    """Write a local run's per-run credentials and access control under ``directory``.
+
+    The same users and rules as :func:`generate` (one user per process with a fresh random
+    password, default deny, each process allowed only its own keys), plus the launcher (it may
+    only hear the progress summary), as auth files that a process's ``--auth`` sets over its
+    own config: each process is given the path of its own file, never a secret on a command
+    line or in an environment. ``directory`` is made 0700 and every file in it is 0600.
+    """
+    users = [*principals(run_id, robots, leader), launcher_principal(run_id)]
+    _private_dir(directory)
+    passwords = {p.user: secrets.token_urlsafe(PASSWORD_BYTES) for p in users}
+    credentials = directory / CREDENTIALS_FILE
+    _write_private(credentials, "".join(f"{u}:{pw}\n" for u, pw in passwords.items()))
+    router = directory / ROUTER_FILE
+    sections = {
+        "transport/auth/usrpwd": {"dictionary_file": str(credentials.resolve())},
+        "access_control": access_control(run_id, users),
+    }
+    _write_private(router, json.dumps(sections, indent=2) + "\n")
+    clients: dict[str, Path] = {}
+    for p in users:
+        path = directory / f"{p.user}.json"
+        own = {"transport/auth/usrpwd": {"user": p.user, "password": passwords[p.user]}}
+        _write_private(path, json.dumps(own) + "\n")
+        clients[p.user] = path
+    return LocalAuth(directory=directory, credentials=credentials, router=router, clients=clients)
+
+
+def remove_local_run(auth: LocalAuth) -> None:
+    """Remove a local run's auth files once the run is over (its passwords are dead then)."""
+    for path in (auth.credentials, auth.router, *auth.clients.values()):
+        path.unlink(missing_ok=True)
+    try:
+        auth.directory.rmdir()
+    except OSError:  # something else in it: left as it is
+        pass
 
 
 def scenario_robots(name: str) -> tuple[list[str], str]:

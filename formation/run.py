@@ -212,6 +212,7 @@ class Fleet:
         self.env = env
         self.lifeline_r, self.lifeline_w = os.pipe()  # neither is inherited unless passed
         self.group: int | None = None
+        self.auth = None  # the run's auth files (formation.deploy.LocalAuth); None: insecure
 
     def start(self, c: Child, extra_fds: tuple[int, ...] = (), extra_env: dict | None = None):
         env = dict(self.env)
@@ -297,6 +298,21 @@ def launch(sc, ns) -> int:
         log.info(
             "live: open %s in Foxglove (Open connection), or %s", url, FOXGLOVE_APP.format(url=url)
         )
+    auth = None
+    if _insecure(ns):
+        log.warning(_insecure(ns))
+    else:
+        from formation import deploy
+
+        try:  # per-run credentials and access control: no foreign process can join the run
+            auth = deploy.local_run(
+                run, [r.id for r in sc.robots], sc.leader, out / deploy.LOCAL_DIR
+            )
+        except OSError as e:
+            why = f"cannot write the run's credentials: {e}"
+            print(f"formation: run failed: {why}", file=sys.stderr)
+            return 1
+        world_argv += ["--auth", str(auth.router)]
     children: dict[str, Child] = {"world": Child("world", world_argv, out / "logs" / "world.log")}
     for c in children.values():
         c.log_path.write_bytes(b"")
@@ -304,6 +320,7 @@ def launch(sc, ns) -> int:
     stop = Stop()
     old = {s: signal.signal(s, stop) for s in SIGNALS}
     fleet = Fleet(children, env)
+    fleet.auth = auth
     t_start = time.monotonic()
     log.info("run %s: %s, seed %d, %d robots -> %s", run, sc.name, seed, len(sc.robots), out)
     try:
@@ -319,8 +336,26 @@ def launch(sc, ns) -> int:
         if fleet.any_alive():
             fleet.kill_all()
         fleet.close()
+        if auth is not None:  # its passwords are dead with the run
+            from formation import deploy
+
+            deploy.remove_local_run(auth)
         for s, h in old.items():
             signal.signal(s, h)
+
+
+def _insecure(ns) -> str | None:
+    """Why the run's router is open (its one-line warning), or None: a secured run."""
+    if getattr(ns, "insecure", False):
+        return "--insecure: the run's router on 127.0.0.1 is open: any process may join the run"
+    if getattr(ns, "ros2", None):
+        return (
+            "--ros2: the run's router on 127.0.0.1 is open (ROS 2 nodes join without "
+            "credentials): any process may join the run"
+        )
+    if (MODE_WORLD, MODE_OTHERS) != ("router", "client"):
+        return f"a {MODE_WORLD}/{MODE_OTHERS} topology is not secured: any process may join the run"
+    return None
 
 
 def _launch(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start) -> int:
@@ -360,6 +395,7 @@ def _watch_run(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, 
     from protocol.session import open_session
 
     children = fleet.children
+    auth = fleet.auth  # the run's auth files (formation.deploy.local_run); None: insecure
     endpoint, early = _listening(status, children["world"], stop)
     if endpoint is None:
         _finish(fleet, ended=False, stop=stop)
@@ -377,9 +413,13 @@ def _watch_run(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, 
 
     external = ros2cli.external(ns)  # robots driven from outside the run: no process of ours
     live = ["--live", ns.live] if getattr(ns, "live", None) else []
+
+    def own(user: str) -> list[str]:  # the path of the process's own auth file, no secret
+        return [] if auth is None else ["--auth", str(auth.clients[user])]
+
     children["recorder"] = Child(
         "recorder",
-        [*base, "recorder", *common, "--out", str(mcap_path), *live, *connect]
+        [*base, "recorder", *common, "--out", str(mcap_path), *live, *connect, *own("recorder")]
         + [f"--external={rid}" for rid in sorted(external)],
         out / "logs" / "recorder.log",
     )
@@ -387,7 +427,9 @@ def _watch_run(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, 
         if r.id in external:
             continue
         children[r.id] = Child(
-            r.id, [*base, "agent", *common, "--robot", r.id, *connect], out / "logs" / f"{r.id}.log"
+            r.id,
+            [*base, "agent", *common, "--robot", r.id, *connect, *own(r.id)],
+            out / "logs" / f"{r.id}.log",
         )
     for name, c in children.items():
         if name != "world":
@@ -401,7 +443,7 @@ def _watch_run(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, 
     try:
         # the scenario's session settings, as its processes have them, on the run's router
         mine = replace(sc.zenoh, mode="client", connect=(endpoint,), listen=())
-        session = open_session(mine)
+        session = open_session(mine, None if auth is None else str(auth.clients["launcher"]))
         subs = _subscribe(session, run, prog)
     except zenoh.ZError as e:  # the progress line only: the run goes on without it
         log.warning("no progress line: cannot open a zenoh session: %s", e)

@@ -13,6 +13,7 @@ import json
 import os
 import re
 import shutil
+import stat
 import subprocess
 import sys
 from pathlib import Path
@@ -27,6 +28,7 @@ REPO = Path(__file__).resolve().parents[1]
 DOCKER = REPO / "docker"
 COMPOSE = DOCKER / "compose.yaml"
 ROUTER = "tcp/router:7447"
+SECRETS = "/run/secrets"  # where compose mounts a service's secrets
 PROCESS_USERS = {
     "world": "world",
     "recorder": "recorder",
@@ -99,21 +101,68 @@ def test_every_process_is_a_client_of_the_router_with_its_own_credentials(resolv
         command = service["command"]
         assert command[command.index("--mode") + 1] == "client", name
         assert command[command.index("--connect") + 1] == ROUTER, name
-        assert (
-            service["environment"]["ZENOH_CONFIG"] == f"/config/{deploy.CLIENTS_DIR}/{user}.json5"
-        )
+        assert service["environment"]["ZENOH_CONFIG"] == f"{SECRETS}/{user}.json5"
         assert user in users
         assert service["depends_on"]["router"]["condition"] == "service_healthy"
-        assert any(v.startswith("config:/config") for v in _volumes(service)), name
         assert "formation" in service["healthcheck"]["test"], name
     agents = [services[r]["command"] for r in robots]
     assert [c[c.index("--robot") + 1] for c in agents] == robots
     world = services["world"]["command"]
     assert world[world.index("--realtime") + 1] == "1"
-    assert services["router"]["command"] == ["router", "--config", f"/config/{deploy.ROUTER_FILE}"]
-    assert (
-        services["router"]["depends_on"]["deploy"]["condition"] == "service_completed_successfully"
-    )
+    assert services["router"]["command"] == [
+        "router",
+        "--config",
+        f"{SECRETS}/{deploy.ROUTER_FILE}",
+    ]
+
+
+def _secrets(service: dict) -> dict[str, str]:
+    """A service's secrets: where it sees each (its path under /run/secrets) -> its source."""
+    out = {}
+    for s in service.get("secrets", []):
+        s = {"source": s} if isinstance(s, str) else s
+        out[f"{SECRETS}/{s.get('target', s['source'])}"] = s["source"]
+    return out
+
+
+@needs_compose
+def test_each_service_gets_only_its_own_secret(resolved: dict, tmp_path: Path) -> None:
+    """Compose ``secrets:`` per service (docs/deployment.md): a process its own client config,
+    the router its config and the credentials; no volume or folder with the secrets is mounted
+    in any service but the one-shot ``deploy`` that writes them; and the secrets' files are
+    the ones ``formation deploy`` writes, where the router's config names the credentials."""
+    services, secrets = resolved["services"], resolved["secrets"]
+    folder = Path(secrets["credentials"]["file"]).parent
+    assert folder == DOCKER / "secrets"
+    deploy_cmd = " ".join(services["deploy"]["command"])
+    assert "--out /secrets" in deploy_cmd and f"--mount {SECRETS}" in deploy_cmd
+    assert services["deploy"]["profiles"] == ["deploy"]  # run before `up`, not by it
+    expected = {name: {f"{SECRETS}/{user}.json5": user} for name, user in PROCESS_USERS.items()}
+    expected["router"] = {
+        f"{SECRETS}/{deploy.ROUTER_FILE}": "router",
+        f"{SECRETS}/{deploy.CREDENTIALS_FILE}": "credentials",
+    }
+    for name, service in services.items():
+        assert _secrets(service) == expected.get(name, {}), name
+        if name != "deploy":
+            mounted = [v.split(":", 1)[0] for v in _volumes(service)]
+            assert not [m for m in mounted if m in ("config", str(folder))], (name, mounted)
+    # no two services share a secret; a robot's is not another robot's
+    sources = [src for service in services.values() for src in _secrets(service).values()]
+    assert len(sources) == len(set(sources)) == len(secrets)
+    # the files are formation deploy's: generate into a folder like ./secrets and compare
+    out = tmp_path / "secrets"
+    assert deploy.main(["paper-triangle", "--out", str(out), "--mount", SECRETS]) == 0
+    for source, spec in secrets.items():
+        path = out / Path(spec["file"]).relative_to(folder)
+        assert path.is_file(), source
+        assert stat.S_IMODE(path.stat().st_mode) == 0o600, source
+    router_cfg = json.loads((out / deploy.ROUTER_FILE).read_text())
+    credentials = router_cfg["transport"]["auth"]["usrpwd"]["dictionary_file"]
+    assert credentials in expected["router"]  # the router sees its credentials there
+    for name, user in PROCESS_USERS.items():  # each client file holds its own user only
+        client = json.loads((out / deploy.CLIENTS_DIR / f"{user}.json5").read_text())
+        assert client["transport"]["auth"]["usrpwd"]["user"] == user, name
 
 
 def _volumes(service: dict) -> list[str]:
@@ -251,3 +300,80 @@ def test_formation_router_passes_its_flags_through_the_cli() -> None:
             proc.wait(10)
         assert proc.stderr is not None
         proc.stderr.close()
+
+
+@needs_compose
+@pytest.mark.multiprocess
+@pytest.mark.timeout(120)
+def test_the_services_run_each_with_only_its_own_secret(tmp_path: Path) -> None:
+    """Each service's command from the resolved compose file, run through the image's
+    entrypoint as a process whose ``/run/secrets`` (a folder of its own standing in for the
+    mount) holds only the secrets compose gives it: the router and the five processes of a short
+    run complete it, every process exits 0 and the log holds every tick. Only the addresses
+    change: ``router`` -> 127.0.0.1 on a free port, ``/data`` -> a folder here."""
+    from world.mcaplog import read_log
+
+    resolved = compose_config(env={"FORMATION_REALTIME": "10", "FORMATION_RUN_ID": "cmp"})
+    services, secrets = resolved["services"], resolved["secrets"]
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    mounts = {name: tmp_path / name for name in ("router", *PROCESS_USERS)}
+    # the deploy service's command, into a folder like ./secrets, its router seeing its own
+    # mount (the router's stand-in folder) and the clients the router's address
+    words = services["deploy"]["command"][0].split("&&")[0].split()
+    assert words[:2] == ["formation", "deploy"]
+    args = [
+        {"/secrets": str(tmp_path / "secrets"), SECRETS: str(mounts["router"])}.get(w, w)
+        for w in words[2:]
+    ]
+    args = [endpoint if w == ROUTER else w for w in args]
+    assert deploy.main([*args, "--listen", endpoint]) == 0
+    folder = Path(secrets["credentials"]["file"]).parent
+    for name, where in mounts.items():
+        where.mkdir(mode=0o700)
+        for target, source in _secrets(services[name]).items():
+            src = tmp_path / "secrets" / Path(secrets[source]["file"]).relative_to(folder)
+            shutil.copy2(src, where / Path(target).name)
+    assert sorted(os.listdir(mounts["f1"])) == ["f1.json5"]  # nothing of anyone else's
+
+    def argv_env(name: str) -> tuple[list[str], dict[str, str]]:
+        def local(word: str) -> str:
+            word = word.replace(SECRETS, str(mounts[name])).replace("/data/", f"{tmp_path}/")
+            return endpoint if word == ROUTER else word
+
+        env = {k: local(str(v)) for k, v in services[name].get("environment", {}).items()}
+        env.update(
+            FORMATION_DURATION="3", PATH=f"{Path(sys.executable).parent}:{os.environ['PATH']}"
+        )
+        base = {k: v for k, v in os.environ.items() if not k.startswith(("FORMATION_", "ZENOH_"))}
+        cmd = ["sh", str(DOCKER / "entrypoint.sh"), *map(local, services[name]["command"])]
+        return cmd, {**base, **env}
+
+    procs: dict[str, subprocess.Popen] = {}
+    cmd, env = argv_env("router")
+    router = RouterProcess(
+        subprocess.Popen(
+            cmd, env=env, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+        )
+    )
+    try:
+        router.wait_line("listening on")
+        for name in PROCESS_USERS:
+            cmd, env = argv_env(name)
+            fh = open(tmp_path / f"{name}.log", "wb")
+            procs[name] = subprocess.Popen(
+                cmd, env=env, cwd=tmp_path, stdout=fh, stderr=subprocess.STDOUT
+            )
+            fh.close()
+        codes = {name: p.wait(timeout=90) for name, p in procs.items()}
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+                p.wait(10)
+        router.stop()
+        assert router.proc.stderr is not None
+        router.proc.stderr.close()
+    logs = {n: (tmp_path / f"{n}.log").read_text()[-600:] for n in procs}
+    assert codes == dict.fromkeys(PROCESS_USERS, 0), logs
+    log = read_log(str(tmp_path / "cmp.mcap"))
+    assert [round(t) for t, _ in log.channels["/world/poses"]] == [0, 1, 2, 3]
