@@ -535,6 +535,7 @@ PASSTHROUGH_HELP = (
     ("deploy", "router config with auth and ACL for a scenario"),
     ("health", "healthcheck: is a process's liveliness token seen (containers)"),
     ("export", "a run's log as a ROS 2 bag (MCAP, ros2msg/CDR)"),
+    ("repair", "rewrite a cut MCAP log (a killed recorder) into a complete one; report the loss"),
 )
 
 PASSTHROUGH = {
@@ -544,6 +545,7 @@ PASSTHROUGH = {
     "paper": "formation.paper",
     "sweep": "formation.sweep",
     "export": "formation.export",
+    "repair": "formation.repair",
 }
 
 
