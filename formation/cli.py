@@ -174,6 +174,14 @@ def cmd_run(ns: argparse.Namespace) -> int:
     from formation.ros2cli import check_run
 
     check_run(ns, sc)  # ROS 2 (issue 19)
+    from formation.run import space_problem
+
+    # before any folder is made: a refused run leaves nothing behind
+    short = space_problem(Path(ns.out or RUNS_DIR), sc)
+    if short is not None:
+        if not ns.no_space_check:
+            raise CliError(f"--out {ns.out or RUNS_DIR}: {short} (--no-space-check runs anyway)")
+        log.warning("--out %s: %s (--no-space-check)", ns.out or RUNS_DIR, short)
     ns.out = str(prepare_out(ns.out, sc.name, ns.force))
     print(f"formation run: {sc.name} -> {ns.out}", flush=True)
     from formation.run import launch
@@ -425,6 +433,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=5.0,
         metavar="S",
         help="per-tick command deadline [s wall], > 0",
+    )
+    r.add_argument(
+        "--no-space-check",
+        action="store_true",
+        help="run even when the free space of --out is below the log's estimated size "
+        "(default: refuse)",
     )
     add_override_args(r)
     r.set_defaults(func=cmd_run)

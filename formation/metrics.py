@@ -85,7 +85,7 @@ class RunSummary:
     truncated: bool
     bytes_total: int
     bytes_lost: int
-    seconds_lost: float  # [s] approximate simulated time lost (0 when nothing was)
+    seconds_lost: float  # [s] of the run missing from a cut log, measured (see loss_of)
     messages_read: int
     ticks_missing: int = 0  # control ticks absent from /world/poses between its first and last
     log_gaps: list[tuple[float, float]] = field(default_factory=list)  # [s] missing tick spans
@@ -104,6 +104,12 @@ class RunSummary:
     switches: list[SwitchTransient] = field(default_factory=list)
     worst_recovery: float | None = None  # [s] the longest recovery (inf: one never came back)
     switch_times: list[float] = field(default_factory=list)  # [s] every curvature switch
+    # truthful loss (issue 17): the world's last tick where known and where from, the run's
+    # planned duration, and the part of the world's run the log lacks
+    world_end: float | None = None  # [s] simulated
+    world_end_source: str = ""
+    planned: float | None = None  # [s] the scenario's duration (the run's metadata)
+    seconds_unlogged: float | None = None  # [s] world_end - t_end (None: world_end unknown)
 
     def to_json(self) -> str:
         """The summary as JSON (NaN written as null)."""
@@ -181,8 +187,8 @@ def format_tables(summaries: list[RunSummary]) -> str:
     if any(s.outages for s in summaries):
         rows.append(("outages", [outages_text(s) for s in summaries]))
     rows.append(("log gaps", [gaps_text(s) for s in summaries]))
-    if any(s.truncated for s in summaries):
-        rows.append(("truncated", [_loss(s) for s in summaries]))
+    if any(s.truncated or s.seconds_lost for s in summaries):
+        rows.append(("log lost", [_loss(s) for s in summaries]))
     w0 = max(len(r[0]) for r in rows)
     widths = [max(len(r[1][i]) for r in rows) for i in range(len(summaries))]
     lines = []
@@ -236,9 +242,84 @@ def outages_text(s: RunSummary) -> str:
 
 
 def _loss(s: RunSummary) -> str:
-    if not s.truncated:
+    if not s.truncated and not s.seconds_lost:
         return "no"
-    return f"{s.bytes_lost} B lost, ~{_fmt(s.seconds_lost, digits=1)} s"
+    return f"{s.bytes_lost} B cut; " + loss_text(
+        s.t_end, s.planned, s.seconds_lost, s.world_end, s.world_end_source, s.seconds_unlogged
+    )
+
+
+def loss_text(
+    t_end: float | None,
+    planned: float | None,
+    lost: float,
+    world_end: float | None,
+    source: str,
+    unlogged: float | None,
+) -> str:
+    """How much of the run its log lacks, measured (never estimated from bytes): the log's last
+    tick ``t_end`` [s] against the run's planned duration and the world's last tick where known
+    (the values of :func:`loss_of`)."""
+    if t_end is None:
+        return "the log holds no control tick"
+    parts = [f"log ends t={t_end:.1f} s"]
+    if planned is not None:
+        parts.append(f"{lost:.1f} s of the {planned:g} s run missing")
+    if world_end is not None:
+        parts.append(
+            f"world's last tick t={world_end:.1f} s ({source}): {unlogged or 0.0:.1f} s of it "
+            "unlogged"
+        )
+    else:
+        parts.append("world's last tick unknown")
+    return ", ".join(parts)
+
+
+def loss_of(
+    log: RunLog,
+    t_end: float | None,
+    world_end: tuple[float, str] | None,
+    T: float | None,
+    cut: bool | None = None,
+) -> tuple[float | None, str, float | None, float | None, float]:
+    """(world's last tick [s], its source, planned duration [s], seconds unlogged, seconds
+    lost) of a log whose last control tick is ``t_end``.
+
+    The world's last tick is ``world_end`` (t, source) when the caller knows it (the launcher
+    from the world's pipe, the review from the launcher's summary.json), else the world's
+    ``end`` or ``abort`` event in the log. The loss is measured from them: the planned
+    duration (else the world's last tick) minus the log's last tick, for a log that was cut
+    or ends short of the world's last tick; 0 for a whole log; NaN when nothing is known.
+    ``cut`` says whether the log was cut (default: whether ``log`` is truncated before the end
+    of its data section; a repaired log is whole but its run is not)."""
+    md = log.metadata.get("run", {})
+    try:
+        planned: float | None = float(md["duration"])
+    except (KeyError, TypeError, ValueError):
+        planned = None
+    if planned is not None and not math.isfinite(planned):
+        planned = None
+    if world_end is None:
+        for _, m in reversed(log.channels.get("/world/events", ())):
+            if m.get("kind") in ("end", "abort") and _isnum(m.get("t")):
+                world_end = (float(m["t"]), "its end event in the log")
+                break
+    t_w, source = world_end if world_end is not None else (None, "")
+    unlogged = None if t_w is None or t_end is None else max(0.0, t_w - t_end)
+    half = 0.5 * (T or 0.0)
+    short = unlogged is not None and unlogged > half
+    if cut is None:
+        cut = log.truncated and not log.data_complete
+    if not cut and not short:
+        return t_w, source, planned, unlogged, 0.0
+    ref = planned if planned is not None else t_w
+    if ref is None or t_end is None:
+        return t_w, source, planned, unlogged, math.nan
+    return t_w, source, planned, unlogged, max(0.0, ref - t_end)
+
+
+def _isnum(x: Any) -> bool:
+    return (type(x) is float or type(x) is int) and math.isfinite(x)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -639,9 +720,15 @@ def default_band(log: RunLog) -> float:
     return Gains().e_2
 
 
-def summarize(log: RunLog, band: float | None = None, label: str | None = None) -> RunSummary:
+def summarize(
+    log: RunLog,
+    band: float | None = None,
+    label: str | None = None,
+    world_end: tuple[float, str] | None = None,
+) -> RunSummary:
     """The figures of one run (see :class:`RunSummary`); ``band`` [m] defaults to
-    :func:`default_band`."""
+    :func:`default_band`; ``world_end`` (t [s], where from): the world's last tick, when the
+    caller knows it (see :func:`loss_of`)."""
     check_contract(log)  # messages of a wrong shape are counted invalid, never a crash
     band = default_band(log) if band is None else float(band)
     md = dict(log.metadata.get("run", {}))
@@ -657,7 +744,9 @@ def summarize(log: RunLog, band: float | None = None, label: str | None = None) 
     n_rr = sum(1 for c in contacts if c.get("kind") == "robot-robot")
     n_ro = sum(1 for c in contacts if c.get("kind") == "robot-obstacle")
     dmin, pair, t_min = min_spacing(log)
-    gaps = log_gaps(times, control_period(log, times))
+    T = control_period(log, times)
+    gaps = log_gaps(times, T)
+    w_end, w_src, planned, unlogged, lost = loss_of(log, t_end, world_end, T)
     outs = outages_of(log)
     modes = {f: mode_segments(log, f, t_end, outs) for f in followers}
     incarnations = counters_by_incarnation(log)
@@ -697,7 +786,11 @@ def summarize(log: RunLog, band: float | None = None, label: str | None = None) 
         truncated=log.truncated,
         bytes_total=log.bytes_total,
         bytes_lost=log.bytes_lost if log.truncated else 0,
-        seconds_lost=log.seconds_lost,
+        seconds_lost=lost,
+        world_end=w_end,
+        world_end_source=w_src,
+        planned=planned,
+        seconds_unlogged=unlogged,
         messages_read=log.messages_read,
         ticks_missing=sum(n for _, _, n in gaps),
         log_gaps=[(a, b) for a, b, _ in gaps],

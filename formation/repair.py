@@ -34,7 +34,7 @@ from mcap.exceptions import McapError
 from mcap.records import Attachment, Channel, Chunk, Header, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
-from world.mcaplog import MCAP_MAGIC, METADATA_NAME, NS_PER_S
+from world.mcaplog import MCAP_MAGIC, NS_PER_S
 
 # MCAP opcodes (MCAP specification, "Records")
 OP_HEADER = 0x01
@@ -81,6 +81,9 @@ class Repair:
     world_end: float | None = None  # [s] the world's last tick, where known
     world_end_source: str = ""
     planned: float | None = None  # [s] the run's planned duration (its metadata)
+    t_last_tick: float | None = None  # [s] the last control tick kept (/world/poses)
+    seconds_lost: float = 0.0  # [s] of the run missing from the log (metrics.loss_of)
+    loss: str = ""  # the same in words (metrics.loss_text)
     per_channel: dict[str, int] = field(default_factory=dict)
 
     @property
@@ -109,8 +112,7 @@ class Repair:
             if self.orphans:
                 lost.append(f"{self.orphans} messages of undeclared channels")
             out.append("lost: " + "; ".join(lost))
-        out.append("run: " + loss_text(self.t_last, self.world_end, self.world_end_source,
-                                       self.planned))
+        out.append("run: " + self.loss)
         return out
 
     def to_json(self) -> str:
@@ -119,59 +121,18 @@ class Repair:
         return json.dumps(d, indent=2, allow_nan=False, default=str)
 
 
-def loss_text(
-    t_log: float | None, t_world: float | None, source: str, planned: float | None
-) -> str:
-    """How much of a run its log lacks, in words, measured: the log's last time ``t_log`` [s]
-    against the world's last tick ``t_world`` [s] (from ``source``) and the run's planned
-    duration ``planned`` [s]."""
-    if t_log is None:
-        return "the log holds no message"
-    parts = [f"the log ends at t={t_log:.1f} s"]
-    if t_world is not None:
-        unlogged = max(0.0, t_world - t_log)
-        parts.append(
-            f"the world's last tick t={t_world:.1f} s ({source}): {unlogged:.1f} s of the world's "
-            "run not in the log"
-        )
-    else:
-        parts.append("the world's last tick unknown")
-    if planned is not None:
-        missing = max(0.0, planned - t_log)
-        parts.append(f"{missing:.1f} s of the {planned:g} s run missing")
-    return "; ".join(parts)
-
-
-def world_end(
-    path: str, events: list | None = None, metadata: dict | None = None
-) -> tuple[float | None, str, float | None]:
-    """(the world's last tick [s] or None, where it comes from, the planned duration [s] or
-    None) of the run logged at ``path``.
-
-    The world's ``end`` (or ``abort``) event on ``/world/events`` when the log has it; else
-    ``world_end`` in the launcher's ``summary.json`` beside the log (the launcher reads it from
-    the world's private pipe, so it is known when the recorder died). The planned duration is
-    the run metadata's ``duration``.
-    """
-    planned = None
-    md = (metadata or {}).get(METADATA_NAME, {})
-    try:
-        planned = float(md["duration"])
-        if not math.isfinite(planned):
-            planned = None
-    except (KeyError, TypeError, ValueError):
-        planned = None
-    for _, m in reversed(events or []):
-        if isinstance(m, dict) and m.get("kind") in ("end", "abort") and _finite(m.get("t")):
-            return float(m["t"]), "its end event in the log", planned
+def launcher_world_end(path: str) -> tuple[float, str] | None:
+    """The world's last tick [s] as the launcher heard it from the world's private pipe, from
+    ``world_end`` in the ``summary.json`` beside the log at ``path`` (None: no such file or
+    field). It is known even when the recorder died before the world's end event."""
     beside = Path(path).resolve().parent / SUMMARY_FILE
     try:
         we = json.loads(beside.read_text(encoding="utf-8")).get("world_end")
     except (OSError, ValueError, AttributeError, RecursionError):
-        we = None
+        return None
     if isinstance(we, dict) and _finite(we.get("t")):
-        return float(we["t"]), SUMMARY_FILE, planned
-    return None, "", planned
+        return float(we["t"]), SUMMARY_FILE
+    return None
 
 
 def _finite(x) -> bool:
@@ -415,13 +376,21 @@ def repair(src: str, out: str | None = None, force: bool = False) -> Repair:
         except OSError:
             pass
         raise
-    # the world's last tick: its end event in what was kept, else the launcher's summary
+    # the loss against the world's last tick (its end event in what was kept, else the
+    # launcher's summary.json) and the planned duration, as the review measures it
+    from formation import metrics
     from world.mcaplog import read_log
 
-    kept = read_log(str(out_p))
-    rep.world_end, rep.world_end_source, rep.planned = world_end(
-        str(src_p), kept.channels.get("/world/events", []), kept.metadata
+    kept = read_log(str(out_p), exclude=("/wire/",))
+    times = kept.series(metrics.POSES)[0]
+    t_end = times[-1] if times else kept.t_end
+    T = metrics.control_period(kept, times)
+    w_end, w_src, planned, unlogged, lost = metrics.loss_of(
+        kept, t_end, launcher_world_end(str(src_p)), T, cut=not rep.complete
     )
+    rep.world_end, rep.world_end_source, rep.planned = w_end, w_src, planned
+    rep.t_last_tick, rep.seconds_lost = t_end, lost
+    rep.loss = metrics.loss_text(t_end, planned, lost, w_end, w_src, unlogged)
     return rep
 
 

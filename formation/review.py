@@ -154,10 +154,21 @@ def _near_run(path: str) -> bool:
     return os.path.isfile(os.path.join(os.path.dirname(os.path.abspath(path)), RUN_FILE))
 
 
+def _world_end(rl: RunLog, path: str) -> tuple[float, str] | None:
+    """The world's last tick and its source when the log lacks the world's end event (the
+    recorder died first): the launcher's, from summary.json beside the log."""
+    from formation.repair import launcher_world_end
+
+    if any(m.get("kind") in ("end", "abort") for _, m in rl.channels.get("/world/events", ())):
+        return None  # metrics.loss_of takes it from the log
+    return launcher_world_end(path)
+
+
 def load_run(path: str, label: str | None = None, band: float | None = None) -> RunData:
     """Read a run and derive what the figures need."""
     rl = read_log(path, exclude=_EXCLUDE)
-    summary = metrics.summarize(rl, band=band, label=label)
+    # the world's last tick: its end event in the log, else the launcher's summary.json
+    summary = metrics.summarize(rl, band=band, label=label, world_end=_world_end(rl, path))
     if rl.truncated:
         summary.label = f"{summary.label} (truncated)"
     followers: dict[str, FollowerSeries] = {}
@@ -1346,11 +1357,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     else:
         print(result.format_table())
     for s in result.summaries:
-        if s.truncated:
-            print(
-                f"{s.path}: truncated, {s.bytes_lost} of {s.bytes_total} bytes lost "
-                f"(~{s.seconds_lost:.1f} s of simulated time)"
+        if s.truncated or s.seconds_lost:  # measured: the world's last tick, the planned end
+            loss = metrics.loss_text(
+                s.t_end,
+                s.planned,
+                s.seconds_lost,
+                s.world_end,
+                s.world_end_source,
+                s.seconds_unlogged,
             )
+            cut = f"cut, {s.bytes_lost} of {s.bytes_total} bytes lost" if s.truncated else "short"
+            hint = " (`formation repair` rewrites it whole)" if s.truncated else ""
+            print(f"{s.path}: {cut}; {loss}{hint}")
     for name, path in result.figures.items():
         print(f"{name:9s} {path}")
     for path in movies:

@@ -63,6 +63,46 @@ END_GRACE = 60.0  # [s wall] after the world's end, for the recorder to write th
 STALLED = 30.0  # [s wall] without progress: a recorder that exits then was starved, not broken
 LISTEN_WAIT = 30.0  # [s wall] for the world to say where its router listens
 SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+# The log's size before a run, for the free-space check: robots x ticks x this. Measured on a
+# real log (`formation run paper-triangle --duration 200`: 1,325,469 B for 3 robots x 201
+# ticks = 2,198 B; the wire copies, /world/poses, e(F), statuses and /scene); tests/test_repair.py
+# checks it against the log of a real run.
+LOG_BYTES_PER_ROBOT_TICK = 2200  # [B]
+SPACE_MARGIN = 1.5  # the free space asked for: this x the estimate, plus SPACE_EXTRA
+SPACE_EXTRA = 1 << 20  # [B] the processes' own logs and summary.json
+
+
+def log_estimate(sc) -> int:
+    """The expected size [B] of a run's log: robots x ticks x LOG_BYTES_PER_ROBOT_TICK."""
+    ticks = int(sc.duration / sc.control_period) + 1
+    return len(sc.robots) * ticks * LOG_BYTES_PER_ROBOT_TICK
+
+
+def space_problem(out: Path, sc) -> str | None:
+    """Why the file system of ``out`` (or of its nearest existing parent) has too little free
+    space for the run's log, in one line with the figures (None: it has enough, or its free
+    space cannot be read)."""
+    where = Path(os.path.abspath(out))
+    while not where.exists() and where != where.parent:
+        where = where.parent
+    try:
+        st = os.statvfs(where)
+    except OSError:
+        return None  # the folder's own checks (prepare_out) say why
+    free = st.f_bavail * st.f_frsize
+    need = log_estimate(sc)
+    want = int(SPACE_MARGIN * need) + SPACE_EXTRA
+    if free >= want:
+        return None
+    return (
+        f"{_mib(free)} free on its file system, the log needs ~{_mib(need)} ({len(sc.robots)} "
+        f"robots x {int(sc.duration / sc.control_period) + 1} ticks x "
+        f"{LOG_BYTES_PER_ROBOT_TICK} B) and {_mib(want)} are asked with the margin"
+    )
+
+
+def _mib(n: int) -> str:
+    return f"{n / (1 << 20):.1f} MiB"
 
 
 def free_port() -> int:
@@ -455,6 +495,10 @@ def _watch_run(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, 
     if end is None and reason is None and children["world"].proc.poll() is not None:
         end = next((m for m in status.drain() if "end" in m), None)  # a last look
     late = _finish(fleet, ended=end is not None and reason is None, stop=stop)
+    # the world's last tick, measured: its end line, also when it was stopped (the recorder
+    # died, a signal) and wrote it only during the stop (issue 17: truthful loss)
+    last = end if end is not None else next((m for m in status.drain() if "end" in m), None)
+    world_end = _world_end(last)
     for s in subs:
         s.undeclare()
     if session is not None:
@@ -463,7 +507,7 @@ def _watch_run(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, 
     world_rc = children["world"].proc.returncode
     if reason is None:
         reason = _verdict(children, robots, end, world_rc, late, deaths)
-    summary, why_not = _summarize(mcap_path, sc)
+    summary, why_not = _summarize(mcap_path, sc, world_end)
     if reason is None and summary is None:
         reason = why_not
     if reason is None and summary is not None:
@@ -474,6 +518,7 @@ def _watch_run(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, 
     if summary is not None:  # first to disk: the terminal may be gone (SIGHUP)
         data = json.loads(summary.to_json())
         data.update({"run_id": run, "wall_s": round(wall, 3), "deaths": deaths, "failure": reason})
+        data["world_end"] = None if world_end is None else {"k": last["end"], "t": world_end[0]}
         try:
             (out / "summary.json").write_text(json.dumps(data, indent=2) + "\n")
             written = True
@@ -742,7 +787,14 @@ def _recorder_gone(rec: Child, world: Child, stalled: float, t: float) -> str:
     """Why the run stops when the recorder has exited before the end. A recorder ends by itself
     when nothing has come for its idle timeout: then the run had stopped advancing, and the
     cause is upstream (a world frozen or stuck), not the recorder."""
+    from world.recorder import WRITE_REASONS
+
     rc = rec.proc.returncode
+    if rc in WRITE_REASONS:  # it stopped cleanly: its log could not be written
+        where = rec.argv[rec.argv.index("--out") + 1] if "--out" in rec.argv else "its log"
+        return (
+            f"the recorder could not write {where}: {WRITE_REASONS[rc]} (exit {rc}) at t={t:.1f} s"
+        )
     if stalled > STALLED:
         return (
             f"the run made no progress for {stalled:.0f} s after t={t:.1f} s (the world frozen "
@@ -751,15 +803,25 @@ def _recorder_gone(rec: Child, world: Child, stalled: float, t: float) -> str:
     return f"the recorder died (exit {rc}); see {rec.log_path}"
 
 
-def _summarize(mcap_path: Path, sc):
-    """The run's summary from its log, or None and the one-line reason why there is none."""
+def _world_end(line: dict | None) -> tuple[float, str] | None:
+    """(t [s], source) of the world's last tick from its end line (None: it wrote none)."""
+    if line is None:
+        return None
+    t, k = line.get("t"), line.get("end")
+    ok = type(t) in (int, float) and type(k) is int
+    return (float(t), "the world's end line") if ok else None
+
+
+def _summarize(mcap_path: Path, sc, world_end: tuple[float, str] | None = None):
+    """The run's summary from its log, or None and the one-line reason why there is none;
+    ``world_end`` (t [s], source): the world's last tick, for the log's loss."""
     if not mcap_path.exists():
         return None, f"no log was written ({mcap_path})"
     from formation.metrics import summarize
     from world.mcaplog import read_log
 
     try:
-        return summarize(read_log(str(mcap_path)), band=sc.control.e_2), None
+        return summarize(read_log(str(mcap_path)), band=sc.control.e_2, world_end=world_end), None
     except Exception as e:  # the summary must never hide the run's own failure
         log.error("cannot summarize %s: %s", mcap_path, e)
         text = " ".join(str(e).split())[:200]  # one line, whatever the error says

@@ -7,7 +7,13 @@ time and the publish time of a message are the simulated time in nanoseconds. ``
 
 Durability: chunks are small (4 KiB by default, and closed at least once per simulated
 second) and each closed chunk goes straight to the operating system, so a writer killed with
-SIGKILL loses at most its open chunk. :func:`read_log` reads such a file up to its last
+SIGKILL loses at most its open chunk. The file is also synced to the disk (``fsync``) when a
+chunk closes at least SYNC_PERIOD (1 s wall) after the last sync, and at the close: a power cut
+loses at most the open chunk and the chunks of the last second. A write that fails (a full disk,
+ENOSPC; a file size limit, EFBIG) raises :class:`LogWriteError` once and the writer is failed
+from then on: every later write raises it again at once, and :meth:`LogWriter.close` closes the
+file without its summary (the log is then like a killed writer's; ``formation repair`` makes it
+whole). :func:`read_log` reads such a file up to its last
 complete record, and says how much was lost. The file ends with a summary (indexes,
 statistics) only on a clean :meth:`LogWriter.close`.
 
@@ -23,6 +29,7 @@ import logging
 import math
 import os
 import struct
+import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
@@ -44,6 +51,7 @@ PROFILE = ""  # JSON messages with JSON schemas need no profile
 SCENE_CHANNEL = "/scene"
 LOG_CHANNEL = "/log"
 METADATA_NAME = "run"  # name of the run's metadata record (docs/CONTRACTS.md)
+SYNC_PERIOD = 1.0  # [s wall] at most this long between a closed chunk and its fsync
 
 # MCAP opcodes of the records the reader needs (MCAP specification, "Records")
 _OP_SCHEMA = 0x03
@@ -495,6 +503,13 @@ def scene_update(
 # Writer
 
 
+class LogWriteError(OSError):
+    """The log could not be written (its ``errno``: ENOSPC, EFBIG, EIO, ...); one line."""
+
+    def __str__(self) -> str:
+        return f"cannot write {self.filename}: {self.strerror}"
+
+
 class _UnbufferedFile:
     """A write-only file whose every write reaches the OS at once.
 
@@ -503,16 +518,33 @@ class _UnbufferedFile:
     """
 
     def __init__(self, path: str) -> None:
+        self.path = path
         self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         self._pos = 0
+        self.synced = 0  # the offset up to which the file was synced to the disk
+        self.synced_at = time.monotonic()  # [s wall]
+        self.syncs = 0
 
     def write(self, data: bytes) -> int:
         view = memoryview(data)
-        while view:
-            n = os.write(self._fd, view)
-            view = view[n:]
-            self._pos += n
+        try:
+            while view:
+                n = os.write(self._fd, view)
+                view = view[n:]
+                self._pos += n
+        except OSError as e:
+            raise LogWriteError(e.errno, e.strerror, self.path) from None
         return len(data)
+
+    def sync(self) -> None:
+        """Hand what was written to the disk (fsync)."""
+        try:
+            os.fsync(self._fd)
+        except OSError as e:
+            raise LogWriteError(e.errno, e.strerror, self.path) from None
+        self.synced = self._pos
+        self.synced_at = time.monotonic()
+        self.syncs += 1
 
     def tell(self) -> int:
         return self._pos
@@ -545,7 +577,9 @@ class LogWriter:
     path : str  output file;  metadata : the run's metadata record (``run``), str -> str;
     chunk_size : int  [bytes] a chunk is closed once it holds more than this;
     max_chunk_span : float  [s] of simulated time, a chunk is also closed once it spans this;
-    compression : "lz4", "zstd" or "none";  tee : a LogTee that gets every message too.
+    compression : "lz4", "zstd" or "none";  tee : a LogTee that gets every message too;
+    sync_period : float  [s wall] a closed chunk is synced to the disk once this long has
+    passed since the last sync (None: never synced before the close).
     """
 
     def __init__(
@@ -556,8 +590,11 @@ class LogWriter:
         max_chunk_span: float = 1.0,
         compression: str = "lz4",
         tee: LogTee | None = None,
+        sync_period: float | None = SYNC_PERIOD,
     ) -> None:
         self.path = str(path)
+        self.failed: LogWriteError | None = None  # the write error that stopped the log
+        self._sync_period = sync_period
         self._tee = tee
         self._tee_log: dict[int, Callable[[bytes, int], None]] = {}
         self._tee_t = -1  # [ns] the newest time told to the tee
@@ -566,8 +603,12 @@ class LogWriter:
             compression, CompressionType.NONE
         )
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=comp)  # type: ignore[arg-type]
-        self._writer.start(profile=PROFILE, library="formation-zenoh")
-        self._writer.add_metadata(METADATA_NAME, {str(k): str(v) for k, v in metadata.items()})
+        try:
+            self._writer.start(profile=PROFILE, library="formation-zenoh")
+            self._writer.add_metadata(METADATA_NAME, {str(k): str(v) for k, v in metadata.items()})
+        except LogWriteError as e:
+            self._file.close()
+            raise e from None
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
         self._span_ns = round(max_chunk_span * NS_PER_S)
@@ -608,24 +649,46 @@ class LogWriter:
 
         ``obj`` is a JSON-serialisable mapping, or bytes already holding the JSON payload.
         """
+        if self.failed is not None:
+            raise self.failed
         channel_id = self._channels.get(channel)
         if channel_id is None:
             channel_id = self._register(channel)
         data = obj if isinstance(obj, bytes | bytearray) else _JSON(obj).encode()
         t_ns = round(t * NS_PER_S)
-        self._writer.add_message(channel_id, t_ns, data, t_ns)
-        self.messages_written += 1
+        try:
+            self._writer.add_message(channel_id, t_ns, data, t_ns)
+            self.messages_written += 1
+            t0 = self._chunk_t0
+            if t0 is None:
+                self._chunk_t0 = t_ns
+            elif t_ns - t0 >= self._span_ns:
+                self._writer.flush()  # closes the chunk: at most max_chunk_span of the run open
+                self._chunk_t0 = None
+            self._maybe_sync()
+        except LogWriteError as e:
+            self.failed = e
+            raise
         if self._tee is not None:
             self._tee_log[channel_id](bytes(data), t_ns)
             if t_ns > self._tee_t:
                 self._tee_t = t_ns
                 self._tee.time(t_ns)
-        t0 = self._chunk_t0
-        if t0 is None:
-            self._chunk_t0 = t_ns
-        elif t_ns - t0 >= self._span_ns:
-            self._writer.flush()  # closes the chunk: at most max_chunk_span of the run is open
-            self._chunk_t0 = None
+
+    def _maybe_sync(self) -> None:
+        """fsync the closed chunks once SYNC_PERIOD has passed since the last sync."""
+        f = self._file
+        if (
+            self._sync_period is not None
+            and f.tell() > f.synced
+            and time.monotonic() - f.synced_at >= self._sync_period
+        ):
+            f.sync()
+
+    @property
+    def syncs(self) -> int:
+        """How many times the file was synced to the disk."""
+        return self._file.syncs
 
     def scene(
         self,
@@ -661,16 +724,29 @@ class LogWriter:
 
     def flush(self) -> None:
         """Close the open chunk and hand everything to the OS."""
-        self._writer.flush()
+        if self.failed is not None:
+            raise self.failed
+        try:
+            self._writer.flush()
+        except LogWriteError as e:
+            self.failed = e
+            raise
         self._chunk_t0 = None
 
     def close(self) -> None:
-        """Write the summary and close the file (a clean stop). Idempotent."""
+        """Write the summary, sync and close the file (a clean stop); after a failed write,
+        only close it. Idempotent; raises LogWriteError if the summary cannot be written."""
         if self._closed:
             return
         self._closed = True
         try:
-            self._writer.finish()
+            if self.failed is None:
+                try:
+                    self._writer.finish()
+                    self._file.sync()
+                except LogWriteError as e:
+                    self.failed = e
+                    raise
         finally:
             self._file.close()
 

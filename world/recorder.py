@@ -7,14 +7,18 @@ truth), ``/agents/<id>/status``, ``/world/contacts``, ``/world/events``, ``/faul
 ``/scene`` (foxglove.SceneUpdate) and ``/log`` (foxglove.Log). Log time is simulated time.
 
 Small chunks (LogWriter's default) bound what a killed recorder loses to about the open chunk;
-a clean stop (the world's ``end`` event, SIGINT or SIGTERM) writes the summary.
+a clean stop (the world's ``end`` event, SIGINT or SIGTERM) writes the summary. A log that cannot
+be written (a full disk, a file size limit) stops the recorder at once with a one-line reason
+and an exit code that names it (WRITE_EXIT), the file left as a killed writer leaves it.
 """
 
 from __future__ import annotations
 
+import errno
 import json
 import logging
 import signal
+import sys
 import threading
 import time
 from collections import deque
@@ -56,6 +60,16 @@ BUDGET_PER_TICK = 8
 BUDGET_SLACK = 64
 INPUT_WAIT = 2  # [ticks] e(F) of tick k waits this long for the leader's state of tick k
 INPUT_KEEP = 16  # [ticks] the leader's states kept for a tick whose own state never came
+# the recorder's exit code when its log cannot be written, by errno (the launcher says why from
+# it: the recorder's own log is on the same full disk, maybe unwritable too)
+WRITE_EXIT = {errno.ENOSPC: 4, errno.EFBIG: 5, errno.EDQUOT: 6}
+WRITE_EXIT_OTHER = 7
+WRITE_REASONS = {
+    4: "no space left on the device",
+    5: "the file size limit was reached",
+    6: "the disk quota was exceeded",
+    7: "an I/O error",
+}
 
 
 @dataclass(frozen=True, slots=True)
@@ -555,9 +569,7 @@ def main(cfg: RecorderConfig, session) -> int:
     """Record the run until the world ends it, SIGINT/SIGTERM, or idle_timeout."""
     # The recorder runs at normal priority: a starved recorder does not read its socket, and
     # the router's puts to it then wait (measured: nice 10 made 16 robots 40% slower).
-    import zenoh
-
-    from world.mcaplog import LogWriter
+    from world.mcaplog import LogWriteError
 
     sc = cfg.scenario
     stop = threading.Event()
@@ -581,6 +593,23 @@ def main(cfg: RecorderConfig, session) -> int:
         "scenario_toml": sc.text,
         **{k: str(v) for k, v in cfg.metadata.items()},
     }
+    try:
+        return _record(cfg, session, stop, meta)
+    except LogWriteError as e:
+        rc = WRITE_EXIT.get(e.errno, WRITE_EXIT_OTHER)
+        try:  # one line, no traceback; the launcher reads the reason from the exit code too
+            print(f"recorder: stopped: {e}", file=sys.stderr, flush=True)
+        except OSError:
+            pass  # this process's own log is on the full disk
+        return rc
+
+
+def _record(cfg: RecorderConfig, session, stop: threading.Event, meta: dict) -> int:
+    import zenoh
+
+    from world.mcaplog import LogWriter
+
+    sc = cfg.scenario
     written = 0
     with LogWriter(cfg.out, meta, tee=cfg.live) as writer:  # type: ignore[arg-type]
         derive = Derive(writer, sc, cfg.run_id)
