@@ -510,8 +510,10 @@ def _watch_run(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, 
     summary, why_not = _summarize(mcap_path, sc, world_end)
     if reason is None and summary is None:
         reason = why_not
+    loss_said = False  # the reason is the log's loss already
     if reason is None and summary is not None:
         reason = _log_incomplete(summary, end, children["recorder"], sc.control_period)
+        loss_said = reason is not None
     if reason is None and deaths:
         reason = "; ".join(deaths)
     written = False
@@ -519,13 +521,23 @@ def _watch_run(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, 
         data = json.loads(summary.to_json())
         data.update({"run_id": run, "wall_s": round(wall, 3), "deaths": deaths, "failure": reason})
         data["world_end"] = None if world_end is None else {"k": last["end"], "t": world_end[0]}
+        if reason is not None and not loss_said and (summary.truncated or summary.seconds_lost):
+            # the one-line reason says what the log lost, measured (issue 17)
+            reason = f"{reason}; {_loss_line(summary)}"
+            data["failure"] = reason
         try:
-            (out / "summary.json").write_text(json.dumps(data, indent=2) + "\n")
+            _write_whole(out / "summary.json", json.dumps(data, indent=2) + "\n")
             written = True
         except OSError as e:
+            # no summary.json (not a cut one): the summary goes to stderr
             reason = reason or f"cannot write {out / 'summary.json'}: {e.strerror or e}"
             data["failure"] = reason
             _say(json.dumps(data, indent=2), sys.stderr)
+            _say(
+                f"formation: cannot write {out / 'summary.json'} ({e.strerror or e}): "
+                "the summary above is the run's",
+                sys.stderr,
+            )
     if show:  # the last line from the log itself: the world (the router) may end first
         if summary is not None and summary.t_end is not None:
             with prog.lock:
@@ -543,6 +555,31 @@ def _watch_run(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, 
         _say(f"formation: run failed: {reason}", sys.stderr)
         return _code(stop) if reason == "interrupted" else 1
     return 0
+
+
+def _write_whole(path: Path, text: str) -> None:
+    """Write ``path`` whole or not at all (a full disk leaves no cut file): a temporary file
+    beside it, renamed over it once written."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except OSError:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        raise
+
+
+def _loss_line(summary) -> str:
+    """What a cut log lost, measured (formation.metrics.loss_text)."""
+    from formation.metrics import loss_text
+
+    s = summary
+    return loss_text(
+        s.t_end, s.planned, s.seconds_lost, s.world_end, s.world_end_source, s.seconds_unlogged
+    )
 
 
 def _say(text: str, file=None) -> None:
@@ -792,9 +829,7 @@ def _recorder_gone(rec: Child, world: Child, stalled: float, t: float) -> str:
     rc = rec.proc.returncode
     if rc in WRITE_REASONS:  # it stopped cleanly: its log could not be written
         where = rec.argv[rec.argv.index("--out") + 1] if "--out" in rec.argv else "its log"
-        return (
-            f"the recorder could not write {where}: {WRITE_REASONS[rc]} (exit {rc}) at t={t:.1f} s"
-        )
+        return f"the recorder could not write {where}: {WRITE_REASONS[rc]} (exit {rc})"
     if stalled > STALLED:
         return (
             f"the run made no progress for {stalled:.0f} s after t={t:.1f} s (the world frozen "
