@@ -176,13 +176,19 @@ def cmd_run(ns: argparse.Namespace) -> int:
     check_run(ns, sc)  # ROS 2 (issue 19)
     from formation.run import space_problem
 
-    # before any folder is made: a refused run leaves nothing behind
-    short = space_problem(Path(ns.out or RUNS_DIR), sc)
+    given = ns.out
+    made = given is None or not Path(given).exists()
+    ns.out = str(prepare_out(ns.out, sc.name, ns.force))
+    short = space_problem(Path(ns.out), sc)  # the free space against the log's estimate
     if short is not None:
         if not ns.no_space_check:
-            raise CliError(f"--out {ns.out or RUNS_DIR}: {short} (--no-space-check runs anyway)")
-        log.warning("--out %s: %s (--no-space-check)", ns.out or RUNS_DIR, short)
-    ns.out = str(prepare_out(ns.out, sc.name, ns.force))
+            if made:  # a refused run leaves no folder behind
+                try:
+                    Path(ns.out).rmdir()
+                except OSError:
+                    pass
+            raise CliError(f"--out {given or ns.out}: {short} (--no-space-check runs anyway)")
+        log.warning("--out %s: %s (--no-space-check)", ns.out, short)
     print(f"formation run: {sc.name} -> {ns.out}", flush=True)
     from formation.run import launch
 

@@ -184,10 +184,16 @@ def test_truncated_summary_reports_loss(synthetic, tmp_path):
     cut.write_bytes(data[: len(data) // 2])
     s = metrics.summarize(read_log(str(cut)))
     assert s.truncated and s.bytes_lost > 0
-    assert 0.0 < s.seconds_lost < 2.0
+    # neither the world's last tick nor the plan is known: the loss is unknown, not guessed
+    assert math.isnan(s.seconds_lost) and s.world_end is None
     assert s.t_end < synthetic.duration
-    assert "truncated" in s.format_table()
+    assert "log lost" in s.format_table() and "world's last tick unknown" in s.format_table()
     json.loads(s.to_json())
+    # the world's last tick known (the launcher's): the loss is measured from it
+    s = metrics.summarize(read_log(str(cut)), world_end=(synthetic.duration, "the test"))
+    assert s.seconds_lost == pytest.approx(synthetic.duration - s.t_end)
+    assert s.seconds_unlogged == pytest.approx(synthetic.duration - s.t_end)
+    assert f"world's last tick t={synthetic.duration:.1f} s (the test)" in s.format_table()
 
 
 def _poses(times):
