@@ -259,7 +259,7 @@ def test_a_log_that_ends_before_the_world_is_incomplete():
 def test_a_summary_that_fails_is_one_line_of_reason(tmp_path: Path, monkeypatch) -> None:
     import formation.metrics
 
-    def deep(log, band=None):
+    def deep(log, band=None, world_end=None):
         raise RecursionError("maximum recursion depth exceeded\nwhile decoding a JSON object")
 
     path = tmp_path / "run.mcap"

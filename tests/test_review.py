@@ -4,6 +4,7 @@ spans per kind, drops as a rug, legends and text inside the figure, and the anim
 
 from __future__ import annotations
 
+import math
 import shutil
 from pathlib import Path
 
@@ -140,7 +141,8 @@ def test_truncated_run_still_gives_figures_and_reports_loss(runs, tmp_path):
     cut.write_bytes(data[: int(len(data) * 0.55)])
     res = review.review([str(cut)], str(tmp_path / "out"))
     s = res.summaries[0]
-    assert s.truncated and s.bytes_lost > 0 and 0 < s.seconds_lost < 2.0
+    # no world's end and no planned duration in this log: the loss is unknown, not guessed
+    assert s.truncated and s.bytes_lost > 0 and math.isnan(s.seconds_lost)
     assert s.label.endswith("(truncated)")
     for path in res.figures.values():
         assert Path(path).stat().st_size > 10_000
