@@ -306,8 +306,9 @@ def loss_of(
                 break
     t_w, source = world_end if world_end is not None else (None, "")
     unlogged = None if t_w is None or t_end is None else max(0.0, t_w - t_end)
-    half = 0.5 * (T or 0.0)
-    short = unlogged is not None and unlogged > half
+    # a world stopped early (a signal, its recorder gone) names the tick it stopped at, which
+    # it may not have published: up to one tick beyond the log's last is no loss
+    short = unlogged is not None and unlogged > 1.5 * (T or 0.0)
     if cut is None:
         cut = log.truncated and not log.data_complete
     if not cut and not short:

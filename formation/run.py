@@ -521,7 +521,7 @@ def _watch_run(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, 
         data = json.loads(summary.to_json())
         data.update({"run_id": run, "wall_s": round(wall, 3), "deaths": deaths, "failure": reason})
         data["world_end"] = None if world_end is None else {"k": last["end"], "t": world_end[0]}
-        if reason is not None and not loss_said and (summary.truncated or summary.seconds_lost):
+        if reason is not None and not loss_said and summary.truncated:
             # the one-line reason says what the log lost, measured (issue 17)
             reason = f"{reason}; {_loss_line(summary)}"
             data["failure"] = reason
