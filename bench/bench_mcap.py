@@ -98,7 +98,7 @@ def main(argv: list[str]) -> int:
     print(f"file: {size / n:.0f} B per {len(payload)} B message (LZ4, 4 KiB chunks)")
     print(f"fsync never (only at the close)               {sync_none:10.0f} msg/s")
     print(
-        f"fsync closed chunks every {SYNC_PERIOD:g} s (default)     {sync_default:10.0f} msg/s"
+        f"fsync by its thread every {SYNC_PERIOD:g} s (default)      {sync_default:10.0f} msg/s"
         f"  ({syncs_default} syncs)"
     )
     print(

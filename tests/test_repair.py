@@ -15,6 +15,8 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -363,6 +365,15 @@ def test_the_writer_syncs_closed_chunks(tmp_path) -> None:
             w.write("/x", 0.01 * k, {"t": 0.01 * k, "pad": "x" * 100})
         assert w.syncs == 0
     assert w.syncs == 1
+    # the syncer thread: what was written is synced within its period, the writer not waiting
+    with LogWriter(str(tmp_path / "c.mcap"), {}, sync_period=0.05) as w:
+        for k in range(500):
+            w.write("/x", 0.01 * k, {"t": 0.01 * k, "pad": "x" * 100})
+        deadline = time.monotonic() + 10.0
+        while w.syncs == 0 and time.monotonic() < deadline:
+            threading.Event().wait(0.01)
+        assert w.syncs >= 1 and w._file.synced > 0
+    assert read_log(str(tmp_path / "c.mcap")).messages_read == 500
 
 
 def test_a_failed_write_is_one_error_and_leaves_a_repairable_log(tmp_path) -> None:

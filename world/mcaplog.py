@@ -7,9 +7,10 @@ time and the publish time of a message are the simulated time in nanoseconds. ``
 
 Durability: chunks are small (4 KiB by default, and closed at least once per simulated
 second) and each closed chunk goes straight to the operating system, so a writer killed with
-SIGKILL loses at most its open chunk. The file is also synced to the disk (``fsync``) when a
-chunk closes at least SYNC_PERIOD (1 s wall) after the last sync, and at the close: a power cut
-loses at most the open chunk and the chunks of the last second. A write that fails (a full disk,
+SIGKILL loses at most its open chunk. The file is also synced to the disk (``fsync``) every
+SYNC_PERIOD (1 s wall) while it grows, by a thread of its own (a sync can take a second on a busy
+disk: the writer never waits for it), and at the close: a power cut loses at most the open chunk
+and what was written in the last period and the sync under way. A write that fails (a full disk,
 ENOSPC; a file size limit, EFBIG) raises :class:`LogWriteError` once and the writer is failed
 from then on: every later write raises it again at once, and :meth:`LogWriter.close` closes the
 file without its summary (the log is then like a killed writer's; ``formation repair`` makes it
@@ -29,7 +30,7 @@ import logging
 import math
 import os
 import struct
-import time
+import threading
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
@@ -522,8 +523,11 @@ class _UnbufferedFile:
         self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         self._pos = 0
         self.synced = 0  # the offset up to which the file was synced to the disk
-        self.synced_at = time.monotonic()  # [s wall]
         self.syncs = 0
+        self.sync_error: LogWriteError | None = None  # a failed sync of the syncer thread
+        self._syncer: threading.Thread | None = None
+        self._stop_syncer = threading.Event()
+        self._lock = threading.Lock()  # a sync and the close never overlap (the fd)
 
     def write(self, data: bytes) -> int:
         view = memoryview(data)
@@ -538,13 +542,38 @@ class _UnbufferedFile:
 
     def sync(self) -> None:
         """Hand what was written to the disk (fsync)."""
-        try:
-            os.fsync(self._fd)
-        except OSError as e:
-            raise LogWriteError(e.errno, e.strerror, self.path) from None
-        self.synced = self._pos
-        self.synced_at = time.monotonic()
-        self.syncs += 1
+        with self._lock:
+            if self._fd < 0:
+                return
+            pos = self._pos
+            try:
+                os.fsync(self._fd)
+            except OSError as e:
+                raise LogWriteError(e.errno, e.strerror, self.path) from None
+            self.synced = pos
+            self.syncs += 1
+
+    def start_syncer(self, period: float) -> None:
+        """Sync every ``period`` [s wall] what was written since the last sync, in a thread
+        (os.fsync releases the GIL: the writer goes on meanwhile)."""
+
+        def loop() -> None:
+            while not self._stop_syncer.wait(period):
+                if self._pos > self.synced:
+                    try:
+                        self.sync()
+                    except LogWriteError as e:
+                        self.sync_error = e  # the writer raises it at its next write
+                        return
+
+        self._syncer = threading.Thread(target=loop, name="log-sync", daemon=True)
+        self._syncer.start()
+
+    def stop_syncer(self) -> None:
+        self._stop_syncer.set()
+        if self._syncer is not None:
+            self._syncer.join()
+            self._syncer = None
 
     def tell(self) -> int:
         return self._pos
@@ -553,9 +582,11 @@ class _UnbufferedFile:
         pass
 
     def close(self) -> None:
-        if self._fd >= 0:
-            os.close(self._fd)
-            self._fd = -1
+        self.stop_syncer()
+        with self._lock:
+            if self._fd >= 0:
+                os.close(self._fd)
+                self._fd = -1
 
 
 class LogTee(Protocol):
@@ -578,8 +609,8 @@ class LogWriter:
     chunk_size : int  [bytes] a chunk is closed once it holds more than this;
     max_chunk_span : float  [s] of simulated time, a chunk is also closed once it spans this;
     compression : "lz4", "zstd" or "none";  tee : a LogTee that gets every message too;
-    sync_period : float  [s wall] a closed chunk is synced to the disk once this long has
-    passed since the last sync (None: never synced before the close).
+    sync_period : float  [s wall] the file is synced to the disk this often while it grows, by
+    a thread (0: at every closed chunk, by the writer itself; None: only at the close).
     """
 
     def __init__(
@@ -609,6 +640,8 @@ class LogWriter:
         except LogWriteError as e:
             self._file.close()
             raise e from None
+        if sync_period:
+            self._file.start_syncer(sync_period)
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
         self._span_ns = round(max_chunk_span * NS_PER_S)
@@ -676,13 +709,12 @@ class LogWriter:
                 self._tee.time(t_ns)
 
     def _maybe_sync(self) -> None:
-        """fsync the closed chunks once SYNC_PERIOD has passed since the last sync."""
+        """A failed sync of the syncer thread fails the log; with sync_period 0, fsync each
+        closed chunk now."""
         f = self._file
-        if (
-            self._sync_period is not None
-            and f.tell() > f.synced
-            and time.monotonic() - f.synced_at >= self._sync_period
-        ):
+        if f.sync_error is not None:
+            raise f.sync_error
+        if self._sync_period == 0.0 and f.tell() > f.synced:
             f.sync()
 
     @property
@@ -739,6 +771,7 @@ class LogWriter:
         if self._closed:
             return
         self._closed = True
+        self._file.stop_syncer()  # the close's own sync follows the summary
         try:
             if self.failed is None:
                 try:
