@@ -168,11 +168,7 @@ def _decompress(compression: str, data: bytes, size: int, partial: bool) -> byte
 
         if not partial:
             return lz4.frame.decompress(data)
-        d = lz4.frame.LZ4FrameDecompressor()
-        try:
-            return d.decompress(data)
-        except RuntimeError:
-            return b""
+        return lz4_prefix(data)
     if compression == "zstd":
         import zstandard
 
@@ -183,6 +179,68 @@ def _decompress(compression: str, data: bytes, size: int, partial: bool) -> byte
         except zstandard.ZstdError:
             return b""
     raise McapError(f"unknown chunk compression {compression!r}")
+
+
+def lz4_prefix(src: bytes) -> bytes:
+    """What a cut LZ4 frame decodes to, up to its last whole sequence (the LZ4 frame and block
+    format specifications, lz4.org): lz4's own decoder gives nothing for a cut block, and a
+    4 KiB chunk is one block."""
+    out = bytearray()
+    n = len(src)
+    if n < 7 or int.from_bytes(src[:4], "little") != 0x184D2204:
+        return b""
+    flg = src[4]
+    p = 6 + (8 if flg & 0x08 else 0) + (4 if flg & 0x01 else 0) + 1  # FLG BD size dict HC
+    try:
+        while p + 4 <= n:
+            word = int.from_bytes(src[p : p + 4], "little")
+            p += 4
+            if word == 0:
+                break  # end mark
+            end = min(p + (word & 0x7FFFFFFF), n)
+            if word & 0x80000000:  # an uncompressed block
+                out += src[p:end]
+                p = end
+            else:
+                while p < end:
+                    token = src[p]
+                    p += 1
+                    lit = token >> 4
+                    if lit == 15:
+                        while True:
+                            b = src[p]
+                            p += 1
+                            lit += b
+                            if b != 255:
+                                break
+                    if p + lit > end:
+                        return bytes(out)  # cut inside the literals
+                    out += src[p : p + lit]
+                    p += lit
+                    if p >= end:
+                        break  # the block's last sequence: literals only
+                    if p + 2 > end:
+                        return bytes(out)
+                    offset = src[p] | (src[p + 1] << 8)
+                    p += 2
+                    m = token & 15
+                    if m == 15:
+                        while True:
+                            b = src[p]
+                            p += 1
+                            m += b
+                            if b != 255:
+                                break
+                    m += 4
+                    if offset == 0 or offset > len(out):
+                        return bytes(out)  # not LZ4: stop at what decoded
+                    for _ in range(m):  # a match may overlap its own output
+                        out.append(out[-offset])
+            if flg & 0x10:
+                p += 4  # block checksum
+    except IndexError:  # cut inside a length or an offset
+        pass
+    return bytes(out)
 
 
 class _Copy:

@@ -149,15 +149,18 @@ def test_repair_makes_a_cut_run_readable_by_mcap_and_foxglove(cut_run: Path, tmp
 
     cut = read_log(str(src))
     msgs = mcap_messages(out)
-    assert len(msgs) == cut.messages_read == rep["messages"]
+    from_cut = rep["cut_chunk"]["messages_read"] if rep["cut_chunk"] else 0
+    assert len(msgs) == cut.messages_read + from_cut == rep["messages"]
     counts: dict[str, int] = {}
     for topic, _, _ in msgs:
         counts[topic] = counts.get(topic, 0) + 1
-    assert counts == {t: len(m) for t, m in cut.channels.items() if m}
+    if not from_cut:
+        assert counts == {t: len(m) for t, m in cut.channels.items() if m}
     whole = read_log(str(out))
     assert not whole.truncated and whole.data_complete
     assert whole.metadata == cut.metadata and whole.schemas == cut.schemas
-    assert whole.channels["/world/poses"] == cut.channels["/world/poses"]
+    poses = cut.channels["/world/poses"]
+    assert whole.channels["/world/poses"][: len(poses)] == poses
 
     js = foxglove_read(out)
     assert js["messages"] == len(msgs) and js["channels"] == counts
@@ -200,6 +203,7 @@ def test_repair_keeps_every_whole_record_at_any_cut(tmp_path) -> None:
     original = _synthetic(src)
     data = src.read_bytes()
     offsets = sorted({len(data) * i // 11 + 13 * i for i in range(1, 11)} | {len(data) - 1})
+    salvaged = 0
     for i, off in enumerate(offsets):
         cut = tmp_path / f"cut{i}.mcap"
         cut.write_bytes(data[:off])
@@ -207,11 +211,15 @@ def test_repair_keeps_every_whole_record_at_any_cut(tmp_path) -> None:
         rep = repair_mod.repair(str(cut), str(out))
         got = mcap_messages(out)
         assert got == original[: len(got)], off
-        assert len(got) == read_log(str(cut)).messages_read == rep.messages, off
+        # every whole record, and the messages of a cut chunk as far as its LZ4 data decodes
+        from_cut = rep.cut_chunk["messages_read"] if rep.cut_chunk else 0
+        assert len(got) == read_log(str(cut)).messages_read + from_cut == rep.messages, off
+        salvaged += from_cut
         md = read_log(str(out)).metadata
         if rep.messages:
             assert md["run"]["scenario"] == "synthetic"
         assert rep.complete == (off >= len(data) - 1 and rep.messages == len(original))
+    assert salvaged > 0  # some cuts fall inside a chunk: its first messages are kept
     # the whole file: the attachment is kept, nothing is lost
     rep = repair_mod.repair(str(src), str(tmp_path / "again.mcap"))
     assert rep.complete and rep.attachments == 1 and rep.messages == len(original)
@@ -324,7 +332,9 @@ def test_a_full_disk_mid_run_stops_cleanly_with_the_loss_measured(small_disk) ->
     assert summary["world_end"]["t"] >= t_log
     # the cut log is repaired elsewhere
     rep = repair_mod.repair(str(out / "run.mcap"), str(disk.parent / "whole.mcap"))
-    assert rep.messages == log.messages_read == len(mcap_messages(disk.parent / "whole.mcap"))
+    from_cut = rep.cut_chunk["messages_read"] if rep.cut_chunk else 0
+    assert rep.messages == log.messages_read + from_cut
+    assert rep.messages == len(mcap_messages(disk.parent / "whole.mcap"))
 
 
 def test_the_free_space_check_refuses_a_small_disk(small_disk, tmp_path) -> None:
