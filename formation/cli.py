@@ -186,7 +186,21 @@ def cmd_run(ns: argparse.Namespace) -> int:
     from formation.ros2cli import check_run
 
     check_run(ns, sc)  # ROS 2 (issue 19)
+    from formation.run import space_problem
+
+    given = ns.out
+    made = given is None or not Path(given).exists()
     ns.out = str(prepare_out(ns.out, sc.name, ns.force))
+    short = space_problem(Path(ns.out), sc)  # the free space against the log's estimate
+    if short is not None:
+        if not ns.no_space_check:
+            if made:  # a refused run leaves no folder behind
+                try:
+                    Path(ns.out).rmdir()
+                except OSError:
+                    pass
+            raise CliError(f"--out {given or ns.out}: {short} (--no-space-check runs anyway)")
+        log.warning("--out %s: %s (--no-space-check)", ns.out, short)
     print(f"formation run: {sc.name} -> {ns.out}", flush=True)
     from formation.run import launch
 
@@ -444,6 +458,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="per-tick command deadline [s wall], > 0",
     )
+    r.add_argument(
+        "--no-space-check",
+        action="store_true",
+        help="run even when the free space of --out is below the log's estimated size "
+        "(default: refuse)",
+    )
     add_override_args(r)
     r.set_defaults(func=cmd_run)
 
@@ -553,6 +573,7 @@ PASSTHROUGH_HELP = (
     ("deploy", "router config with auth and ACL for a scenario"),
     ("health", "healthcheck: is a process's liveliness token seen (containers)"),
     ("export", "a run's log as a ROS 2 bag (MCAP, ros2msg/CDR)"),
+    ("repair", "rewrite a cut MCAP log (a killed recorder) into a complete one; report the loss"),
 )
 
 PASSTHROUGH = {
@@ -562,6 +583,7 @@ PASSTHROUGH = {
     "paper": "formation.paper",
     "sweep": "formation.sweep",
     "export": "formation.export",
+    "repair": "formation.repair",
 }
 
 
