@@ -713,7 +713,10 @@ class Agent:
         age = t - lead.t
         est = self._predict(lead, t) if self.faults.compensation else lead
         e_F = self._formation_error(t)
+        # Fig. 2's e(F): the formation's from the leader, or the pair's fallback (None)
+        e_F_source = None
         if self.law == "paper":
+            e_F_source = "pair" if e_F is None else "formation"
             k_before = self._k_held
             out = self._laws.follower_step(
                 ego, est, slot, self.sc.control, self.limits, self.memory, self.T, e_F, k_before
@@ -743,6 +746,7 @@ class Agent:
             "e_F": math.hypot(e_d, e_l) / 2.0,
             "leader_age": age,
             "degraded": level,
+            "e_F_source": e_F_source,
         }
         return twist, status
 

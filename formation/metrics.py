@@ -98,6 +98,9 @@ class RunSummary:
     # send); the agents' own count is messages["rejected"]
     rejected: dict[str, int] = field(default_factory=dict)
     messages_invalid: int = 0  # log records that are not valid JSON of their channel's shape
+    # per follower, the share of its statuses on which Fig. 2 switched on its own pair's e(F)
+    # (the fallback) rather than the formation's from the leader; None: its statuses say neither
+    fig2_fallback: dict[str, float | None] = field(default_factory=dict)
     time_to_converge_strict: float | None = None  # [s] e(F) <= band at every tick from then on
     time_to_converge_measured: float | None = None  # [s] strict, e(F) in the measured frame
     grace: float = SWITCH_GRACE  # [s] the grace window after each switch
@@ -178,6 +181,11 @@ def format_tables(summaries: list[RunSummary]) -> str:
     followers = sorted({f for s in summaries for f in s.followers})
     for f in followers:
         rows.append((f"OTR->SDR {f} [s]", [_fmt(s.handover.get(f), digits=1) for s in summaries]))
+    for f in followers:
+        if any(s.fig2_fallback.get(f) is not None for s in summaries):
+            rows.append(
+                (f"Fig. 2 on pair e(F) {f}", [_share(s.fig2_fallback.get(f)) for s in summaries])
+            )
     if any(s.outages for s in summaries):
         rows.append(("outages", [outages_text(s) for s in summaries]))
     rows.append(("log gaps", [gaps_text(s) for s in summaries]))
@@ -192,6 +200,10 @@ def format_tables(summaries: list[RunSummary]) -> str:
         if i == 0:
             lines.append("-" * len(lines[0]))
     return "\n".join(lines)
+
+
+def _share(x: float | None) -> str:
+    return "-" if x is None else f"{100.0 * x:.0f} % of ticks"
 
 
 def _span(s: RunSummary) -> float | None:
@@ -456,6 +468,16 @@ def status_ids(log: RunLog) -> list[str]:
     return out
 
 
+def fig2_fallback_share(log: RunLog, robot: str) -> float | None:
+    """The share [0, 1] of a follower's statuses whose ``e_F_source`` is "pair" (Fig. 2 on its
+    own pair's e(F): it held no fresh formation e(F) from the leader) among those that say
+    which; None if none says (a baseline law, the leader, or a log from before the field)."""
+    check_contract(log)
+    _, src = log.series(f"{STATUS_PREFIX}{robot}{STATUS_SUFFIX}", "e_F_source")
+    said = [x for x in src if x in ("formation", "pair")]
+    return sum(1 for x in said if x == "pair") / len(said) if said else None
+
+
 def mode_segments(
     log: RunLog,
     robot: str,
@@ -706,6 +728,7 @@ def summarize(log: RunLog, band: float | None = None, label: str | None = None) 
         incarnations=incarnations,
         rejected=rejected_counts(log),
         messages_invalid=log.messages_invalid,
+        fig2_fallback={f: fig2_fallback_share(log, f) for f in followers},
     )
 
 

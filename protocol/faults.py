@@ -20,7 +20,9 @@ from protocol.messages import ID_PATTERN, FaultEvent
 JitterDist = Literal["uniform", "normal", "exponential"]
 JITTER_DISTS = ("uniform", "normal", "exponential")
 # Message kinds a LinkFault can select (the wire kinds of protocol.messages).
-FAULT_KINDS = ("leader", "peer", "cmd", "status", "spec", "tick", "truth", "fault", "event")
+FAULT_KINDS = (
+    "leader", "group", "peer", "cmd", "status", "spec", "tick", "truth", "fault", "event",
+)  # fmt: skip
 PROCESS_FAULTS = ("kill", "freeze")
 
 _ID = re.compile(ID_PATTERN)
@@ -100,7 +102,7 @@ class LinkFault:
     """
 
     links: tuple[str, ...] = ("*",)
-    kinds: tuple[str, ...] = ("*",)  # "leader", "peer", "cmd", "status", "spec" or "*"
+    kinds: tuple[str, ...] = ("*",)  # "leader", "group", "peer", "cmd", "status", "spec" or "*"
     latency: float = 0.0  # [s] fixed one-way delay
     jitter: float = 0.0  # [s] scale of the random extra delay (>= 0)
     jitter_dist: JitterDist = "uniform"

@@ -46,6 +46,9 @@ COUNT_MAX = 2**53  # largest counter
 
 MODES = ("ALIGN", "OTR", "SDR", "STOP", "LEAD", "WAIT", "DESAI", "GRADIENT")
 DEGRADED = ("ok", "stale", "slow", "stop")
+# Which e(F) a follower's Fig. 2 switched on: the formation's, aggregated and published by the
+# leader (GroupStateMsg), or its own pair's share (the fallback while it holds none fresh).
+E_F_SOURCES = ("formation", "pair")
 
 _ID_RE = re.compile(ID_PATTERN)
 _CRC_HEAD = b',"crc":"'
@@ -717,6 +720,7 @@ class AgentStatus(Message):
     compensation: bool = False  # the leader state was predicted forward by its age
     sent: int = 0  # messages the agent published
     rejected: int = 0  # valid messages its key's owner may not send (protocol.wire)
+    e_F_source: str | None = None  # follower: the e(F) Fig. 2 switched on (E_F_SOURCES)
     _CHECKS: ClassVar[dict[str, Check]] = {
         "src": _ident,
         "k": _tick,
@@ -736,6 +740,7 @@ class AgentStatus(Message):
         "compensation": _bool,
         "sent": _count,
         "rejected": _count,
+        "e_F_source": _optional(_choice(E_F_SOURCES)),
     }
 
 
