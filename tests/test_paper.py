@@ -153,12 +153,72 @@ def test_claims_of_failed_runs_are_not_measured() -> None:
 # -- the table from real runs (processes over zenoh, the pymunk world) ------------------------
 
 
+# CI runs every claim in the default (pursuit) form and, in the printed form, the claims of the
+# triangle's two gain runs (variable and constant): two runs more, not six.
+PRINTED_IDS = ("1a", "1b", "1c", "2a", "2b", "4a", "4b", "7a")
+FORM_FLAGS = ("--form", "pursuit", "--form", "printed:" + ",".join(PRINTED_IDS))
+
+
+def test_form_flag_selects_forms_and_claims_and_refuses_bad_input(tmp_path: Path, capsys) -> None:
+    from formation.paper import command
+
+    assert command.parse_forms(None) == {"pursuit": None, "printed": None}
+    forms = command.parse_forms(["pursuit", "printed:1a,7a"])
+    assert forms == {"pursuit": None, "printed": ["1a", "7a"]}
+    assert command.form_runs(forms) == {"pursuit": None, "printed": ["triangle-variable"]}
+    runs = command.form_runs(command.parse_forms(["printed:" + ",".join(PRINTED_IDS)]))
+    assert runs == {"printed": ["triangle-constant", "triangle-variable"]}
+    names = [e.name for e in paper.experiments(forms=command.form_runs(forms))]
+    assert names == [e.name for e in paper.experiments(forms={"pursuit": None})] + [
+        "triangle-variable-printed"
+    ]
+    for bad, word in (("printed:1z", "1z"), ("straight", "straight"), ("pursuit:", None)):
+        if word is None:  # an empty claim list is every claim
+            assert command.parse_forms([bad]) == {"pursuit": None}
+            continue
+        out = tmp_path / bad.replace(":", "_")
+        rc = paper.main(["--out", str(out), "--form", bad])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert rc == 2 and len(err) == 1 and "--form" in err[0] and word in err[0], err
+        assert not out.exists()  # nothing written
+
+
+def test_printed_variant_sets_the_law_form_and_keeps_the_rest(tmp_path: Path) -> None:
+    exps = {e.name: e for e in paper.experiments()}
+    assert {n for n in exps if n.endswith("-printed")} == {
+        f"{e}-printed"
+        for e in ("triangle-variable", "triangle-constant", "triangle-r1to3", "triangle-r8to1")
+        + ("narrow", "wide")
+    }
+    p = paper.write_variants([exps["triangle-constant-printed"]], tmp_path)
+    c = load_scenario(str(p["triangle-constant-printed"])).control
+    assert (c.laws, c.variable_gains, c.k_1, c.k_2) == ("printed", False, 0.02, 0.6)
+    assert load_scenario(paper.TRIANGLE).control.laws == "pursuit"
+
+
+def test_form_claims_have_a_cell_per_form_and_say_what_was_not_run() -> None:
+    rows = paper.build_form_claims({}, {"pursuit": None, "printed": ["7a"]})
+    assert [r.id for r in rows] == CLAIM_IDS
+    for r in rows:
+        assert set(r.forms) == {"pursuit", "printed"}
+        assert r.measured == r.forms["pursuit"].measured  # the row's own: the default form's
+        assert r.forms["pursuit"].runs == r.runs
+        assert all(n.endswith("-printed") for n in r.forms["printed"].runs)
+        p = r.forms["printed"]
+        assert p.verdict == paper.NOT_MEASURED
+        assert p.measured.startswith("run failed" if r.id == "7a" else "not run"), p
+    table = report.format_claims(rows)
+    assert "pursuit form: this system" in table and "printed form: this system" in table
+    assert table.splitlines()[-2].startswith("pursuit form: 0 of")
+    assert table.splitlines()[-1].startswith("printed form: 0 of")
+
+
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory) -> tuple[int, Path]:
     out = tmp_path_factory.mktemp("paper")
     err = io.StringIO()  # the progress lines (formation.paper.command.Progress)
     with contextlib.redirect_stderr(err):
-        rc = paper.main(["--out", str(out), "--quick", "--baselines", "--jobs", "2"])
+        rc = paper.main(["--out", str(out), "--quick", "--baselines", "--jobs", "2", *FORM_FLAGS])
     (out / "stderr.txt").write_text(err.getvalue())
     return rc, out
 
@@ -175,8 +235,11 @@ def test_quick_paper_shows_progress_with_an_eta_through_the_figures(quick_run) -
     ]
     assert all(steps), lines
     n = [int(m.group(1)) for m in steps]
-    runs = len(paper.experiments(True, True))
-    figs = len(report.figure_sets(True, True))
+    from formation.paper import command
+
+    forms = command.parse_forms(FORM_FLAGS[1::2])
+    runs = len(paper.experiments(True, True, command.form_runs(forms)))
+    figs = len(report.figure_sets(True, True, forms))
     assert {int(m.group(2)) for m in steps} == {runs + figs}
     # runs as they finish (1..runs), then each figure set as it starts, then the end
     assert n == [*range(1, runs + 1), *range(runs, runs + figs), runs + figs], lines
@@ -213,7 +276,24 @@ def test_quick_paper_writes_every_claim_with_a_verdict(quick_run) -> None:
     for figs in data["figures"].values():
         for p in figs.values():
             assert Path(p).stat().st_size > 1000
-    assert {"gains", "ratio", "triangle", "passages", "baselines-triangle"} <= set(data["figures"])
+    assert {"gains", "ratio", "triangle", "passages", "baselines-triangle", "forms"} <= set(
+        data["figures"]
+    )
+    # one cell per form for every claim; the printed form's for the claims it ran
+    for r in data["claims"]:
+        cells = r["forms"]
+        assert set(cells) == {"pursuit", "printed"}, r
+        assert (cells["pursuit"]["measured"], cells["pursuit"]["verdict"]) == (
+            r["measured"],
+            r["verdict"],
+        )
+        if r["id"] in PRINTED_IDS:
+            assert not cells["printed"]["measured"].startswith(("run failed", "not run")), r
+            assert all(n.endswith("-printed") for n in cells["printed"]["runs"]), r
+        else:
+            assert cells["printed"]["verdict"] == paper.NOT_MEASURED, r
+    assert set(data["differs_by_form"]) == {"pursuit", "printed"}
+    assert "printed form: this system" in md
 
 
 @pytest.mark.slow
@@ -250,6 +330,59 @@ def test_quick_paper_values_come_from_the_logs(quick_run) -> None:
     b = next(r for r in data["baselines"] if r["law"] == "paper" and r["faults"] == "none")
     assert b["run"] == "triangle-variable"
     assert b["time_to_converge"] == rows["7a"]["values"]["time_to_converge"]
+
+
+@pytest.mark.slow
+@pytest.mark.multiprocess
+def test_quick_paper_printed_column_is_what_its_runs_measured(quick_run) -> None:
+    """The closed loop of each form on the paper's scenario: the printed column's 7a is e(F)
+    recomputed from the printed run's /world/poses alone (so a diverging printed form shows as
+    'differs', a converging one as 'agrees'), and the runs ran the form they are labelled by."""
+    from formation import metrics
+    from world.mcaplog import read_log
+
+    rc, out = quick_run
+    data = json.loads((out / "paper.json").read_text())
+    rows = {r["id"]: r for r in data["claims"]}
+    for form, name in (("pursuit", "triangle-variable"), ("printed", "triangle-variable-printed")):
+        scen = load_scenario(str(out / "scenarios" / f"{name}.toml"))
+        assert scen.control.laws == form
+        rl = read_log(str(out / "runs" / name / "run.mcap"), exclude=("/wire/",))
+        series = metrics.recompute_error(rl)
+        t_eval = data["runs"][name]["t_eval"]
+        switches = [w[0] for w in metrics.curvature_switches(metrics.frame_series(rl))]
+        inside = [(ti, ei) for ti, ei in series if ti <= t_eval + 1e-9]
+        band = scen.control.e_2
+        graced = metrics.time_to_converge_graced(inside, band, switches, metrics.SWITCH_GRACE)
+        cell = rows["7a"]["forms"][form]
+        assert cell["runs"] == [name]
+        got = cell["values"]["time_to_converge"]
+        assert (got is None) == (graced is None), (form, got, graced)
+        if graced is not None:
+            assert got == pytest.approx(graced, abs=1.0)
+        assert cell["verdict"] == (paper.AGREES if graced is not None else paper.DIFFERS)
+
+
+@pytest.mark.slow
+@pytest.mark.multiprocess
+def test_quick_paper_gain_rows_show_the_gains_each_form_ran(quick_run) -> None:
+    """Rows 1a-1c give, per form, the (k_1, k_2) the law applied on its OTR ticks (from the
+    followers' statuses): the constant run's are the constant gains, the variable run's follow
+    e(d) (for the pursuit form also its offset step min(k_2 T, 1))."""
+    rc, out = quick_run
+    data = json.loads((out / "paper.json").read_text())
+    rows = {r["id"]: r for r in data["claims"]}
+    for form in ("pursuit", "printed"):
+        for rid in ("1b", "1c"):
+            v = rows[rid]["forms"][form]["values"]
+            assert v["gains_variable_otr_ticks"] > 0 and v["gains_constant_otr_ticks"] > 0, v
+            assert v["gains_constant_k_1"] == pytest.approx(0.02)
+            assert v["gains_constant_k_2"] == pytest.approx(0.6)
+            assert v["gains_variable_k_2"] != pytest.approx(0.6)  # eq 18's gains differ
+            assert 0.0 < v["gains_variable_k_1"] <= 0.2 and 0.6 <= v["gains_variable_k_2"] <= 2.0
+            text = rows[rid]["forms"][form]["measured"]
+            assert ("min(k_2 T, 1)" in text) == (form == "pursuit"), text
+        assert rows["1b"]["forms"]["pursuit"]["values"]["gains_constant_step"] == pytest.approx(0.6)
 
 
 @pytest.mark.slow

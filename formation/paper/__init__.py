@@ -5,7 +5,7 @@
 Imports ``formation.review``, ``world`` and ``agents``.
 """
 
-from formation.paper.claims import build_claims, first_hold
+from formation.paper.claims import NOT_RUN, build_claims, build_form_claims, first_hold
 from formation.paper.command import main, parser
 from formation.paper.measure import (
     check_run,
@@ -21,7 +21,9 @@ from formation.paper.plan import (
     AGREES,
     BY_CONSTRUCTION,
     CONSTANT_GAINS,
+    DEFAULT_FORM,
     DIFFERS,
+    FORMS,
     LAWS,
     NARROW,
     NOT_MEASURED,
@@ -32,6 +34,7 @@ from formation.paper.plan import (
     VariantError,
     builtin_text,
     experiments,
+    form_name,
     set_table,
     variant_text,
     write_variants,
@@ -41,21 +44,26 @@ __all__ = [
     "AGREES",
     "BY_CONSTRUCTION",
     "CONSTANT_GAINS",
+    "DEFAULT_FORM",
     "DIFFERS",
+    "FORMS",
     "LAWS",
     "NARROW",
     "NOT_MEASURED",
+    "NOT_RUN",
     "QUICK_DURATION",
     "REPORTED",
     "TRIANGLE",
     "Experiment",
     "VariantError",
     "build_claims",
+    "build_form_claims",
     "builtin_text",
     "check_run",
     "experiments",
     "first_hold",
     "first_regulation",
+    "form_name",
     "handovers",
     "leader_arrival",
     "main",

@@ -20,8 +20,10 @@ from formation.paper.measure import (
 from formation.paper.plan import (
     AGREES,
     BY_CONSTRUCTION,
+    DEFAULT_FORM,
     DIFFERS,
     FAULT_TEXT,
+    FORMS,
     LAWS,
     NARROW,
     NOT_MEASURED,
@@ -32,6 +34,8 @@ from formation.paper.plan import (
     TRIANGLE,
     WIDE,
     baseline_name,
+    form_name,
+    paper_experiments,
 )
 
 log = logging.getLogger("formation.paper")
@@ -50,6 +54,19 @@ class Row:
     measured: str
     verdict: str  # AGREES, DIFFERS, BY_CONSTRUCTION, REPORTED or NOT_MEASURED (a run failed)
     criterion: str
+    runs: list[str]
+    values: dict[str, float | int | str | None] = field(default_factory=dict)
+    # one cell per law form (plan.FORMS): the row as measured on that form's runs; the fields
+    # above are the default form's (plan.DEFAULT_FORM). Filled by build_form_claims.
+    forms: dict[str, FormCell] = field(default_factory=dict)
+
+
+@dataclass(slots=True)
+class FormCell:
+    """One claim as measured on the runs of one law form."""
+
+    measured: str
+    verdict: str
     runs: list[str]
     values: dict[str, float | int | str | None] = field(default_factory=dict)
 
@@ -114,6 +131,41 @@ def _reg_final(m: Measured, f: str, what: str) -> float | None:
     return settling_time(m.t, abs_error(x, xq), REG_TOL, m.t_eval)
 
 
+def gains_in_effect(m: Measured, f: str, t_end: float | None) -> dict[str, float | int | None]:
+    """The OTR gains follower ``f``'s law ran until ``t_end`` [s] (None: the leader's arrival):
+    on each sample its status says OTR, (k_1, k_2) = agents.laws.otr_gains at its own e(d)
+    and the run's [control]. Eq 18 (the printed form) uses them as they are; the pursuit form
+    uses k_1 in the polar slip and k_2 only through the offset step min(k_2 T, 1) of its target
+    G (docs/control-extensions.md, X3), so its ``step`` and how often it sits at 1 are given."""
+    from agents.laws import otr_gains
+
+    end = m.t_eval if t_end is None else min(t_end, m.t_eval)
+    modes, e_d = m.law_mode.get(f, []), m.law_e_d.get(f, [])
+    idx = [i for i, ti in enumerate(m.t) if ti <= end + 1e-9 and i < len(modes)]
+    otr = [i for i in idx if modes[i] == "OTR" and math.isfinite(e_d[i])]
+    out: dict[str, float | int | None] = {"ticks": len(idx), "otr_ticks": len(otr)}
+    if m.gains is None or not otr:
+        return {**out, "k_1": None, "k_2": None, "step": None, "step_clipped": None}
+    ks = [otr_gains(e_d[i], m.gains) for i in otr]
+    steps = [min(k2 * m.period, 1.0) for _, k2 in ks]
+    return {
+        **out,
+        "k_1": sum(k1 for k1, _ in ks) / len(ks),
+        "k_2": sum(k2 for _, k2 in ks) / len(ks),
+        "step": sum(steps) / len(steps),
+        "step_clipped": sum(1 for x in steps if x >= 1.0 - 1e-12) / len(steps),
+    }
+
+
+def _gains_text(g: Mapping[str, float | int | None], pursuit: bool) -> str:
+    if not g.get("otr_ticks"):
+        return f"OTR 0/{g.get('ticks', 0)} samples (the gains never acted)"
+    text = f"OTR {g['otr_ticks']}/{g['ticks']}, k_1 {g['k_1']:.3f}, k_2 {g['k_2']:.2f}"
+    if pursuit:
+        text += f", min(k_2 T, 1) {g['step']:.2f} ({100 * g['step_clipped']:.0f} % at 1)"
+    return text
+
+
 def _diff_text(delta: float | None, pos: str, neg: str) -> str:
     if delta is None:
         return "-"
@@ -158,11 +210,17 @@ def claims_gains(ms: Mapping[str, Measured | None]) -> list[Row]:
         _missing(rows[0], f"run failed: {v}")
     else:
         t1v = _reg_time(mv, mv.followers[0], "d")
-        rows[0].measured = f"{_s(t1v)}"
+        gv = gains_in_effect(mv, mv.followers[0], t1v)
+        pursuit = _pursuit(mv)
+        rows[0].measured = (
+            f"{_s(t1v)}; gains {'to then' if t1v is not None else 'over the run'}: "
+            + _gains_text(gv, pursuit)
+        )
         rows[0].verdict = _verdict(_within(t1v, 48.0, 12.0))
         rows[0].values = {
             "t_reg_variable": t1v,
             "t_final_variable": _reg_final(mv, mv.followers[0], "d"),
+            **{f"gains_variable_{k}": v for k, v in gv.items()},
         }
     why = _need(ms, v, c)
     if why:
@@ -170,8 +228,18 @@ def claims_gains(ms: Mapping[str, Measured | None]) -> list[Row]:
     for row, f in ((rows[1], mv.followers[0]), (rows[2], mv.followers[1])):
         tv, tc = _reg_time(mv, f, "d"), _reg_time(mc, f, "d")
         delay = tc - tv if tv is not None and tc is not None else None
+        # the gains each run's law applied until the later of the two regulation times
+        t_g = max((x for x in (tv, tc) if x is not None), default=None)
+        gv, gc = gains_in_effect(mv, f, t_g), gains_in_effect(mc, f, t_g)
+        pursuit = _pursuit(mv)
         row.measured = (
-            _diff_text(delay, "later", "earlier") + f" (variable {_s(tv)}, constant {_s(tc)})"
+            _diff_text(delay, "later", "earlier")
+            + f" (variable {_s(tv)}, constant {_s(tc)}); gains "
+            + (f"to {_s(t_g)}" if t_g is not None else "over the run")
+            + ": variable "
+            + _gains_text(gv, pursuit)
+            + "; constant "
+            + _gains_text(gc, pursuit)
         )
         row.verdict = _verdict(_within(delay, 16.0, 8.0))
         row.values = {
@@ -180,8 +248,14 @@ def claims_gains(ms: Mapping[str, Measured | None]) -> list[Row]:
             "delay": delay,
             "t_final_variable": _reg_final(mv, f, "d"),
             "t_final_constant": _reg_final(mc, f, "d"),
+            **{f"gains_variable_{k}": v for k, v in gv.items()},
+            **{f"gains_constant_{k}": v for k, v in gc.items()},
         }
     return rows
+
+
+def _pursuit(m: Measured) -> bool:
+    return m.gains is None or getattr(m.gains, "laws", DEFAULT_FORM) == "pursuit"
 
 
 def claims_decline(ms: Mapping[str, Measured | None]) -> list[Row]:
@@ -648,6 +722,40 @@ def build_claims(ms: Mapping[str, Measured | None]) -> list[Row]:
         *claims_wide_law(ms),
         *claims_convergence(ms),
     ]
+
+
+NOT_RUN = "not run"  # the measured text of a claim whose runs were not made in a form
+
+
+def build_form_claims(
+    ms: Mapping[str, Measured | None],
+    forms: Mapping[str, Sequence[str] | None] | None = None,
+) -> list[Row]:
+    """Every claim row, with one cell per law form: the claims of :func:`build_claims` judged
+    on each form's runs (plan.form_name). ``forms``: form -> the claim ids measured in it
+    (None: all); a claim not selected in a form says so (verdict NOT_MEASURED). The row's
+    own fields are the default form's cell."""
+    forms = {f: None for f in FORMS} if forms is None else forms
+    names = [e.name for e in paper_experiments()]
+    rows = build_claims({})  # the claims' texts and criteria
+    for form in FORMS:
+        if form not in forms:
+            continue
+        got = build_claims({n: ms.get(form_name(n, form)) for n in names})
+        want = forms[form]
+        for row, cell in zip(rows, got, strict=True):
+            runs = [form_name(n, form) for n in cell.runs]
+            if want is not None and cell.id not in want:
+                row.forms[form] = FormCell(f"{NOT_RUN} (--form {form}:...)", NOT_MEASURED, runs)
+            else:
+                row.forms[form] = FormCell(cell.measured, cell.verdict, runs, cell.values)
+    for row in rows:
+        own = row.forms.get(DEFAULT_FORM)
+        if own is None:  # the default form was not run
+            row.measured, row.verdict, row.values = NOT_RUN, NOT_MEASURED, {}
+        else:
+            row.measured, row.verdict, row.values = own.measured, own.verdict, dict(own.values)
+    return rows
 
 
 @dataclass(slots=True)

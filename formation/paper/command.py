@@ -8,8 +8,11 @@ stored in the code), and each claim of the paper's Sec. 4 (Chen, Zhuang, Wang, "
 Regulation and Scheduling Scheme for Formation Control", Figs 4-10) is printed beside what this
 system measured, with a verdict and the criterion behind it:
 
-    formation paper [--out DIR] [--baselines] [--jobs N] [--quick]
+    formation paper [--out DIR] [--baselines] [--jobs N] [--quick] [--form FORM[:IDS]]
 
+Every claim has a column per form of the follower laws (``[control] laws``: ``pursuit``, the
+default, and ``printed``, eqs 18 and 21 themselves): the paper's runs are made in each form
+(``--form`` selects the forms and, per form, the claims whose runs are made).
 ``--baselines`` adds the Desai l-psi and the gradient follower laws (``agents.baselines``) on
 the triangle and both passages, with and without network faults. Writes ``DIR/paper.md``,
 ``DIR/paper.json``, the figures (``formation.review``) under ``DIR/figures/`` and one run directory
@@ -26,10 +29,11 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from formation.paper.claims import build_baselines, build_claims
+from formation.paper.claims import build_baselines, build_claims, build_form_claims
 from formation.paper.measure import Measured, check_run, measure
 from formation.paper.plan import (
     FAULT_TEXT,
+    FORMS,
     RUN_TIMEOUT,
     Runner,
     RunResult,
@@ -57,7 +61,52 @@ EXAMPLES = """examples:
   formation paper --baselines --jobs 2     and the Desai and gradient laws, with and without faults
   formation paper --quick --out runs/pq    shorter runs (a few minutes)
   formation paper --out runs/paper --force replace an earlier comparison in runs/paper
+  formation paper --form pursuit --form printed:1a,1b,7a
+                                           every claim in the pursuit form, three in the printed
 """
+
+
+def claim_ids() -> list[str]:
+    """The ids of the claims, in order."""
+    return [r.id for r in build_claims({})]
+
+
+def parse_forms(values: Sequence[str] | None) -> dict[str, list[str] | None]:
+    """``--form FORM[:ID,ID...]`` (repeatable) -> form -> the claim ids measured in it (None:
+    all). Default: every form, every claim. Raises argparse.ArgumentTypeError naming the bad
+    part."""
+    if not values:
+        return {f: None for f in FORMS}
+    ids = claim_ids()
+    out: dict[str, list[str] | None] = {}
+    for v in values:
+        form, _, rest = v.partition(":")
+        if form not in FORMS:
+            raise argparse.ArgumentTypeError(
+                f"--form {v}: expected a form of {', '.join(FORMS)}, got {form!r}"
+            )
+        if form in out:
+            raise argparse.ArgumentTypeError(f"--form {v}: form {form!r} given twice")
+        if not rest:
+            out[form] = None
+            continue
+        want = [x.strip() for x in rest.split(",")]
+        bad = [x for x in want if x not in ids]
+        if bad:
+            raise argparse.ArgumentTypeError(
+                f"--form {v}: unknown claim {bad[0]!r} (claims: {', '.join(ids)})"
+            )
+        out[form] = want
+    return out
+
+
+def form_runs(forms: dict[str, list[str] | None]) -> dict[str, list[str] | None]:
+    """form -> the paper's runs its selected claims need (None: all six)."""
+    rows = {r.id: r.runs for r in build_claims({})}
+    return {
+        f: None if want is None else sorted({n for i in want for n in rows[i]})
+        for f, want in forms.items()
+    }
 
 
 def _count(lo: int, what: str):
@@ -115,6 +164,14 @@ def parser() -> argparse.ArgumentParser:
         "--quick",
         action="store_true",
         help="shorter runs, baselines on the triangle only (default: off)",
+    )
+    p.add_argument(
+        "--form",
+        action="append",
+        metavar="FORM[:IDS]",
+        help=f"a law form ({', '.join(FORMS)}) to run the claims in, optionally only the claims "
+        "IDS (comma-separated, e.g. printed:1a,1b,7a); repeatable (default: every form, every "
+        "claim)",
     )
     p.add_argument(
         "--timeout",
@@ -255,6 +312,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = args[1:]
     ns = parser().parse_args(args)
     try:
+        forms = parse_forms(ns.form)
+    except argparse.ArgumentTypeError as e:
+        print(f"formation paper: error: {e}", file=sys.stderr)
+        return 2
+    try:
         prepare_out(Path(ns.out), ns.force)
     except CliError as e:
         print(f"formation paper: error: {e}", file=sys.stderr)
@@ -262,13 +324,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     from world.scenario import ScenarioError, load_scenario
 
     out = Path(ns.out).resolve()
-    exps = experiments(ns.baselines, ns.quick)
+    exps = experiments(ns.baselines, ns.quick, form_runs(forms))
     try:
         scenarios = write_variants(exps, out / "scenarios", ns.quick)
     except (ScenarioError, VariantError) as e:
         print(f"formation paper: error: {e}", file=sys.stderr)
         return 2
-    progress = Progress(len(exps), len(figure_sets(ns.baselines, ns.quick)))
+    progress = Progress(len(exps), len(figure_sets(ns.baselines, ns.quick, forms)))
     print(f"formation paper: {len(exps)} runs, {ns.jobs} at a time -> {out}", flush=True)
     loaded = {e.name: load_scenario(str(scenarios[e.name])) for e in exps}
 
@@ -297,10 +359,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             r.error = f"cannot measure: {err}"
             log.error("%s: %s", e.name, r.error)
             ms[e.name] = None
-    claims = build_claims(ms)
+    claims = build_form_claims(ms, forms)
     base_rows = build_baselines(ms, ns.quick) if ns.baselines else []
     figures = make_figures(
-        results, exps, out / "figures", ns.baselines, ns.quick, progress=progress.figure
+        results, exps, out / "figures", ns.baselines, ns.quick, progress.figure, forms
     )
     progress.figures_done()
     data = to_json(claims, base_rows, results, exps, figures, ms, ns.quick)

@@ -46,6 +46,12 @@ class Measured:
     switches: list[float] = field(default_factory=list)  # [s] the leader's curvature switches
     grace: float = 0.0  # [s] grace window after each switch (formation.metrics.SWITCH_GRACE)
     safety: dict[str, list[float]] = field(default_factory=dict)  # cumulative safety acts
+    # What each follower's law had at each sample (its /agents/<id>/status): its mode and its
+    # own offset error e_d = d - d_q [m] (from its estimate of the leader, not the ground truth)
+    law_mode: dict[str, list[str | None]] = field(default_factory=dict)
+    law_e_d: dict[str, list[float]] = field(default_factory=dict)
+    gains: Any = None  # the run's agents.core.Gains ([control]): its form, k_1, k_2, ...
+    period: float = 1.0  # [s] the control period T
 
 
 def passage_span(obstacles: Sequence[Any]) -> tuple[float, float] | None:
@@ -138,6 +144,16 @@ def measure(result: RunResult, scenario: Any) -> Measured:
         )
         by = dict(zip(st_t, st_n, strict=True))
         safety[f] = [float(by[tt]) if by.get(tt) is not None else math.nan for tt in t]
+    law_mode: dict[str, list[str | None]] = {}
+    law_e_d: dict[str, list[float]] = {}
+    for f in followers:
+        st_t, st_m = r.log.series(f"{metrics.STATUS_PREFIX}{f}{metrics.STATUS_SUFFIX}")
+        by = dict(zip(st_t, st_m, strict=True))
+        law_mode[f] = [by[tt].get("mode") if tt in by else None for tt in t]
+        law_e_d[f] = [
+            float(by[tt]["e_d"]) if tt in by and by[tt].get("e_d") is not None else math.nan
+            for tt in t
+        ]
     s = r.summary
     return Measured(
         name=result.name,
@@ -170,6 +186,10 @@ def measure(result: RunResult, scenario: Any) -> Measured:
         switches=list(s.switch_times),
         grace=s.grace,
         safety=safety,
+        law_mode=law_mode,
+        law_e_d=law_e_d,
+        gains=scenario.control,
+        period=scenario.control_period,
     )
 
 

@@ -16,7 +16,7 @@ import sys
 import threading
 import time
 import tomllib
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from importlib import resources
@@ -32,6 +32,11 @@ NARROW = "narrow-passage"
 WIDE = "wide-passage"
 SHORT = {TRIANGLE: "triangle", NARROW: "narrow", WIDE: "wide"}
 LAWS = ("paper", "desai", "gradient")
+# The two forms of the paper's follower laws (`[control] laws`, agents.laws.follower_step):
+# "pursuit" (the default: the targets of eqs 15-17 and 20 driven by a pursuit arc) and
+# "printed" (the (v, omega) of eqs 18 and 21 themselves). Every claim has a column per form.
+FORMS = ("pursuit", "printed")
+DEFAULT_FORM = "pursuit"
 # Sec. 4, Figs 4-5: the constant gains the variable ones are compared with.
 CONSTANT_GAINS = (("variable_gains", False), ("k_1", 0.02), ("k_2", 0.6))
 # Sec. 4, Figs 6-7: the spacing recursion weights r_1 : r_2 of eq 19.
@@ -68,12 +73,33 @@ class Experiment:
     control: tuple[tuple[str, Any], ...] = ()  # [control] keys set
     law: str | None = None  # every follower's law; None: as in the built-in file
     faults: bool = False  # run with FAULT_FLAGS
+    form: str = DEFAULT_FORM  # the follower law form it runs ([control] laws)
 
 
-def experiments(baselines: bool = False, quick: bool = False) -> list[Experiment]:
-    """The runs of ``formation paper``: the paper's six, then the baselines' (``--quick``: on
-    the triangle only)."""
-    out = [
+def form_name(name: str, form: str) -> str:
+    """The run of the paper's experiment ``name`` in law form ``form`` (the default form's
+    runs keep their names: the baselines' table and the figures refer to them)."""
+    return name if form == DEFAULT_FORM else f"{name}-{form}"
+
+
+def in_form(exp: Experiment, form: str) -> Experiment:
+    """``exp`` run in law form ``form``: ``[control] laws`` set (the default form: unchanged)."""
+    if form == DEFAULT_FORM:
+        return exp
+    return Experiment(
+        form_name(exp.name, form),
+        exp.base,
+        f"{exp.label}, {form} form",
+        control=(*exp.control, ("laws", form)),
+        law=exp.law,
+        faults=exp.faults,
+        form=form,
+    )
+
+
+def paper_experiments() -> list[Experiment]:
+    """The paper's six runs of Sec. 4, in the default form."""
+    return [
         Experiment("triangle-variable", TRIANGLE, "variable gains (Sec. 4)"),
         Experiment(
             "triangle-constant", TRIANGLE, "constant k_1 = 0.02, k_2 = 0.6", control=CONSTANT_GAINS
@@ -83,6 +109,23 @@ def experiments(baselines: bool = False, quick: bool = False) -> list[Experiment
         Experiment("narrow", NARROW, "narrow passage (Fig. 9 left)"),
         Experiment("wide", WIDE, "wide passage (Fig. 9 right)"),
     ]
+
+
+def experiments(
+    baselines: bool = False,
+    quick: bool = False,
+    forms: Mapping[str, Collection[str] | None] | None = None,
+) -> list[Experiment]:
+    """The runs of ``formation paper``: the paper's six in each law form, then the baselines'
+    (``--quick``: on the triangle only; the baselines run the default form). ``forms``: form ->
+    the names of the paper's runs to make in it (None: all six); default: every form, all six."""
+    forms = {f: None for f in FORMS} if forms is None else forms
+    out = []
+    for form in FORMS:
+        if form not in forms:
+            continue
+        want = forms[form]
+        out += [in_form(e, form) for e in paper_experiments() if want is None or e.name in want]
     if baselines:
         for base in (TRIANGLE,) if quick else (TRIANGLE, NARROW, WIDE):
             for law in LAWS:

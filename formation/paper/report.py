@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -16,6 +16,7 @@ from formation.paper.plan import (
     BY_CONSTRUCTION,
     DIFFERS,
     FAULT_TEXT,
+    FORMS,
     LAWS,
     NARROW,
     NOT_MEASURED,
@@ -30,6 +31,7 @@ from formation.paper.plan import (
     Experiment,
     RunResult,
     baseline_name,
+    form_name,
 )
 
 log = logging.getLogger("formation.paper")
@@ -51,21 +53,48 @@ def _md_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
 
 
 def format_claims(rows: Sequence[Row], criteria: bool = False) -> str:
-    """The claims table; with ``criteria``, the criterion of each row as a last column."""
-    header = ["#", "claim (paper Sec. 4)", "paper", "this system", "verdict"]
-    body = [[r.id, r.claim, r.paper, r.measured, r.verdict] for r in rows]
+    """The claims table: one column of measured values and one of verdicts per law form the
+    rows carry (build_form_claims), else the rows' own; with ``criteria``, the criterion of
+    each row as a last column. Below it one line per form: how many claims agree."""
+    forms = [f for f in FORMS if rows and f in rows[0].forms]
+    header = ["#", "claim (paper Sec. 4)", "paper"]
+    if forms:
+        for f in forms:
+            header += [f"{f} form: this system", f"{f}: verdict"]
+        body = [
+            [r.id, r.claim, r.paper, *[x for f in forms for x in (r.forms[f].measured,
+                                                                   r.forms[f].verdict)]]
+            for r in rows
+        ]  # fmt: skip
+    else:
+        header += ["this system", "verdict"]
+        body = [[r.id, r.claim, r.paper, r.measured, r.verdict] for r in rows]
     if criteria:
         header.append("how it is measured")
         for b, r in zip(body, rows, strict=True):
             b.append(r.criterion)
     table = _md_table(header, body)
-    differs = [r.id for r in rows if r.verdict == DIFFERS]
-    missing = [r.id for r in rows if r.verdict == NOT_MEASURED]
-    built = [r.id for r in rows if r.verdict == BY_CONSTRUCTION]
-    reported = [r.id for r in rows if r.verdict == REPORTED]
-    agree = sum(1 for r in rows if r.verdict == AGREES)
-    judged = len(rows) - len(built) - len(reported)
-    tail = f"\n{agree} of {judged} claims judged against the paper agree."
+    if not forms:
+        return table + "\n" + _tally([r.verdict for r in rows], [r.id for r in rows])
+    lines = [
+        f"{f} form: " + _tally([r.forms[f].verdict for r in rows], [r.id for r in rows])
+        for f in forms
+    ]
+    return table + "\n" + "\n".join(lines)
+
+
+def _tally(verdicts: Sequence[str], ids: Sequence[str]) -> str:
+    """'k of n claims judged against the paper agree', then the rows of each other verdict."""
+
+    def of(v: str) -> list[str]:
+        return [i for i, x in zip(ids, verdicts, strict=True) if x == v]
+
+    differs, missing, built, reported = (
+        of(v) for v in (DIFFERS, NOT_MEASURED, BY_CONSTRUCTION, REPORTED)
+    )
+    agree = len(of(AGREES))
+    judged = len(verdicts) - len(built) - len(reported)
+    tail = f"{agree} of {judged} claims judged against the paper agree."
     if differs:
         tail += f" Differs: {', '.join(differs)}."
     if missing:
@@ -75,7 +104,7 @@ def format_claims(rows: Sequence[Row], criteria: bool = False) -> str:
         tail += f"{', '.join(built)}."
     if reported:
         tail += f" Reported (the law's figure, no paper value): {', '.join(reported)}."
-    return table + tail
+    return tail
 
 
 def format_baselines(rows: Sequence[BaselineRow]) -> str:
@@ -145,9 +174,15 @@ FIGURE_SETS: tuple[tuple[str, tuple[str, ...], str], ...] = (
 )
 
 
-def figure_sets(baselines: bool, quick: bool) -> list[tuple[str, tuple[str, ...], str]]:
-    """The figure sets of ``formation paper``: (tag, runs overlaid, what it shows)."""
+def figure_sets(
+    baselines: bool, quick: bool, forms: Collection[str] = FORMS
+) -> list[tuple[str, tuple[str, ...], str]]:
+    """The figure sets of ``formation paper``: (tag, runs overlaid, what it shows); with more
+    than one law form, the triangle in each form overlaid."""
     sets = list(FIGURE_SETS)
+    if len([f for f in FORMS if f in forms]) > 1:
+        names = tuple(form_name("triangle-variable", f) for f in FORMS if f in forms)
+        sets.append(("forms", names, "the triangle in each law form: " + " vs ".join(forms)))
     if baselines:
         for base in (TRIANGLE,) if quick else (TRIANGLE, NARROW, WIDE):
             for faults in (False,) if quick else (False, True):
@@ -164,6 +199,7 @@ def make_figures(
     baselines: bool,
     quick: bool,
     progress: Callable[[str], None] | None = None,
+    forms: Collection[str] = FORMS,
 ) -> dict[str, dict[str, str]]:
     """The review figures of each comparison (``formation.review``), runs overlaid and labelled;
     ``progress(tag)`` is called before each set of :func:`figure_sets` is drawn."""
@@ -171,7 +207,7 @@ def make_figures(
 
     labels = {e.name: e.label for e in exps}
     written: dict[str, dict[str, str]] = {}
-    for tag, names, _ in figure_sets(baselines, quick):
+    for tag, names, _ in figure_sets(baselines, quick, forms):
         if progress is not None:
             progress(tag)
         ok = [n for n in names if n in results and results[n].ok]
@@ -233,6 +269,11 @@ def to_json(
             },
             "claims": [asdict(r) for r in claims],
             "differs": [r.id for r in claims if r.verdict == DIFFERS],
+            "differs_by_form": {
+                f: [r.id for r in claims if f in r.forms and r.forms[f].verdict == DIFFERS]
+                for f in FORMS
+                if claims and f in claims[0].forms
+            },
             "baselines": [asdict(r) for r in base_rows],
             "runs": runs,
             "figures": figures,
