@@ -203,7 +203,7 @@ def format_tables(summaries: list[RunSummary]) -> str:
 
 
 def _share(x: float | None) -> str:
-    return "-" if x is None else f"{100.0 * x:.0f} % of ticks"
+    return "-" if x is None else f"{100.0 * x:.1f} % of ticks"
 
 
 def _span(s: RunSummary) -> float | None:

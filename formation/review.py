@@ -901,8 +901,67 @@ def _snapshot_times(times: list[float], n: int = 8) -> list[int]:
     return sorted({round(i * step) for i in range(n)})
 
 
+def waypoint_path(
+    r: RunData, step: float = 0.5
+) -> tuple[list[tuple[float, float]], list[tuple[float, float]]] | None:
+    """A waypoint path's waypoints [m] and the arcs its leader fitted to them, sampled every
+    ``step`` [m]: the fit of eqs 6-8 (``agents.trajectory.LeaderPlan.from_waypoints``, the
+    leader's own call) of the scenario the run recorded in its metadata. None for a curvature
+    schedule, or when the run recorded no scenario that parses."""
+    from agents.trajectory import LeaderPlan
+    from world.scenario import ScenarioError, parse_scenario
+
+    text = r.log.metadata.get("run", {}).get("scenario_toml", "")
+    if not text:
+        return None
+    try:
+        sc = parse_scenario(text, source=r.log.path)
+    except ScenarioError:
+        return None
+    if not sc.path.waypoints:
+        return None
+    leader = sc.robot(sc.leader or next(x.id for x in sc.robots if x.role == "leader"))
+    try:
+        plan = LeaderPlan.from_waypoints(leader.start, sc.path.waypoints, sc.path.k_max)
+    except ValueError:
+        return None
+    n = max(2, math.ceil(plan.length / step) + 1)
+    poses = [plan.pose_at(plan.length * i / (n - 1)) for i in range(n)]
+    wps = [(float(x), float(y)) for x, y in sc.path.waypoints]
+    return wps, [(q.x, q.y) for q in poses]
+
+
+def _draw_waypoints(ax, r: RunData) -> None:
+    """The waypoints of a waypoint path beside the arcs fitted to them (eqs 6-8)."""
+    wp = waypoint_path(r)
+    if wp is None:
+        return
+    pts, fitted = wp
+    ax.plot(
+        [p[0] for p in fitted],
+        [p[1] for p in fitted],
+        ls=(0, (4, 3)),
+        color="#111111",
+        lw=0.9,
+        zorder=3,  # over the leader's path, which drives on it
+        label="fitted arcs (eqs 6-8)",
+    )
+    ax.plot(
+        [p[0] for p in pts],
+        [p[1] for p in pts],
+        "D",
+        ms=4,
+        mfc="none",
+        mec="#d62728",
+        mew=1.0,
+        zorder=4,
+        label="waypoints (scenario)",
+    )
+
+
 def _draw_paths(ax, r: RunData, snapshots: int, window=None, times_labels: bool = True):
     times, msgs = r.log.series(metrics.POSES)
+    _draw_waypoints(ax, r)
     ids = sorted({rid for m in msgs for rid in m["robots"]})
     leader = r.summary.leader
     if leader in ids:

@@ -66,4 +66,4 @@ def test_a_follower_without_the_leaders_group_state_reports_the_pair_fallback(tm
     assert s.fig2_fallback["f2"] == pytest.approx(first / len(src2))
     assert s.fig2_fallback["f2"] < 0.2
     table = format_tables([s])
-    assert "Fig. 2 on pair e(F) f1" in table and "100 % of ticks" in table
+    assert "Fig. 2 on pair e(F) f1" in table and "100.0 % of ticks" in table
