@@ -21,7 +21,11 @@ Blocks (name: what it holds, the file it is in):
 - ``frames``: the triangle's time to converge in each frame, networked and kinematic
   (docs/paper-comparison.md);
 - ``circles``: wedges of 5 and 9 robots on circles of both signs, closed loop over the
-  network, e(F) with the current frame's and the fixed Q(L) (docs/paper-comparison.md).
+  network, e(F) with the current frame's and the fixed Q(L) (docs/paper-comparison.md);
+- ``forms-builtins``: every built-in in both law forms (``[control] laws``), networked
+  (docs/control-extensions.md);
+- ``leader-slows``: the paper's leader slowing for its formation: a slower follower, a cut
+  of the leader's links, Table 1 (docs/control-extensions.md).
 """
 
 from __future__ import annotations
@@ -41,7 +45,7 @@ from pathlib import Path
 log = logging.getLogger("formation.figures")
 
 ROOT = Path(__file__).resolve().parents[1]
-FILES = ("README.md", "docs/paper-comparison.md")
+FILES = ("README.md", "docs/paper-comparison.md", "docs/control-extensions.md")
 _BLOCK = re.compile(r"(<!-- figures:([a-z0-9-]+) -->\n)(.*?)(<!-- /figures -->)", re.S)
 _OPEN = re.compile(r"<!-- figures:([a-z0-9-]+) -->")
 
@@ -335,6 +339,104 @@ def circle_scenario(name: str, slots: Mapping, k: float, e_2: float) -> str:
     return "\n".join(out) + "\n"
 
 
+# --- docs/control-extensions.md: the law forms on every built-in, the leader of the paper ---
+
+BUILTINS = ("paper-triangle", "s-curve", "wedge-9", "narrow-passage", "wide-passage", "waypoints")
+FORMS_FIRST_ARC = (30.0, 50.0)  # [s] paper-triangle's first arc, after the start's transient
+
+
+def _variant_run(work: Path, tag: str, text: str, *flags: str) -> dict:
+    """A ``formation run`` of scenario ``text`` into ``work/tag`` (cleared first: runs are
+    never overwritten); its summary.json."""
+    import json
+
+    (work / "scenarios").mkdir(parents=True, exist_ok=True)
+    path = work / "scenarios" / f"{tag}.toml"
+    path.write_text(text, encoding="utf-8")
+    shutil.rmtree(work / tag, ignore_errors=True)
+    _cli(["run", str(path), "--out", tag, "--quiet", *flags], work)
+    return json.loads((work / tag / "summary.json").read_text(encoding="utf-8"))
+
+
+def _form_text(name: str, form: str) -> str:
+    from formation.paper.plan import builtin_text, set_table
+
+    return set_table(builtin_text(name), "control", {"laws": form}, f"figures: {form} form")
+
+
+def block_forms_builtins(work: Path) -> str:
+    """Every built-in in both law forms over the network: final and largest e(F), the time to
+    converge (graced; strict in brackets), collisions."""
+    from formation.paper.plan import FORMS
+
+    rows = [
+        "| scenario | form | final e(F) | max e(F) | in band for good from (strict) | "
+        "collisions r-r / r-o |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    out = work / "forms"
+    for name in BUILTINS:
+        for form in FORMS:
+            s = _variant_run(out, f"{name}-{form}", _form_text(name, form))
+            rows.append(
+                f"| {name} | {form} | {_m(s['final_e_F'])} | {_m(s['max_e_F'])} | "
+                f"{_t(s['time_to_converge'])} ({_t(s['time_to_converge_strict'])}) | "
+                f"{s['collisions_robot_robot']} / {s['collisions_robot_obstacle']} |"
+            )
+    return "\n".join(rows) + "\n"
+
+
+def _m(v: float | None) -> str:
+    return "-" if v is None or not math.isfinite(v) else f"{v:.3f} m"
+
+
+def block_leader_slows(work: Path) -> str:
+    """The leader of the paper (eqs 4-5, slowing for its formation) on paper-triangle: f2 with
+    v_wheel_max = 0.8 m/s, a 15 s cut of the leader's links, and Table 1 as it is."""
+    from formation.paper.plan import builtin_text
+    from world.mcaplog import read_log
+
+    base = builtin_text("paper-triangle")
+    slow = base.replace(
+        'id = "f2"\nrole = "follower"\n',
+        'id = "f2"\nrole = "follower"\nlimits = { v_wheel_max = 0.8 }  # figures: slower f2\n',
+    )
+    if slow == base:
+        raise FiguresError("paper-triangle: the f2 robot table is not where it was")
+    runs = (
+        ("f2 `v_wheel_max = 0.8`", "slow-f2", slow, ()),
+        ("`--partition leader@60-75`", "cut", base, ("--partition", "leader@60-75")),
+        ("Table 1", "table1", base, ()),
+    )
+    rows = [
+        "| paper-triangle | in band for good from (strict) | max e(F) after 30 s | "
+        "leader speed on the first arc (30-50 s) | the leader's reasons (ticks) |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    out = work / "leader"
+    for label, tag, text, flags in runs:
+        s = _variant_run(out, tag, text, *flags)
+        rl = read_log(str(out / tag / "run.mcap"))
+        err = [float(m["e_F"]) for t, m in rl.channels.get("/formation/error", []) if t >= 30.0]
+        a, b = FORMS_FIRST_ARC
+        v = [
+            float(m["robots"]["leader"]["v"])
+            for t, m in rl.channels.get("/world/poses", [])
+            if a <= t <= b and "leader" in m["robots"]
+        ]
+        reasons: dict[str, int] = {}
+        for _, m in rl.channels.get("/wire/leader/group", []):
+            reasons[str(m.get("reason"))] = reasons.get(str(m.get("reason")), 0) + 1
+        why = ", ".join(f"{k} {n}" for k, n in sorted(reasons.items(), key=lambda x: -x[1]))
+        rows.append(
+            f"| {label} | {_t(s['time_to_converge'])} ({_t(s['time_to_converge_strict'])}) | "
+            f"{_m(max(err) if err else None)} | "
+            + (f"{sum(v) / len(v):.3f} m/s" if v else "-")
+            + f" | {why or '-'} |"
+        )
+    return "\n".join(rows) + "\n"
+
+
 @dataclass(frozen=True, slots=True)
 class Block:
     name: str
@@ -351,6 +453,8 @@ BLOCKS = {
         Block("paper-claims", block_paper_claims),
         Block("paper-baselines", block_paper_baselines),
         Block("sweep", block_sweep),
+        Block("forms-builtins", block_forms_builtins),
+        Block("leader-slows", block_leader_slows),
     )
 }
 
