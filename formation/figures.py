@@ -25,7 +25,9 @@ Blocks (name: what it holds, the file it is in):
 - ``forms-builtins``: every built-in in both law forms (``[control] laws``), networked
   (docs/control-extensions.md);
 - ``leader-slows``: the paper's leader slowing for its formation: a slower follower, a cut
-  of the leader's links, Table 1 (docs/control-extensions.md).
+  of the leader's links, Table 1 (docs/control-extensions.md);
+- ``table1-loops``: the triangle's claims on the kinematic loop (same tick, one period late)
+  and over the network, judged by ``formation paper``'s criteria (docs/control-extensions.md).
 """
 
 from __future__ import annotations
@@ -437,6 +439,120 @@ def block_leader_slows(work: Path) -> str:
     return "\n".join(rows) + "\n"
 
 
+TABLE1_CLAIMS = ("1a", "1b", "1c", "2a", "2b", "3a", "3b", "4a", "4b", "7a")
+TABLE1_RUNS = ("triangle-variable", "triangle-constant", "triangle-r1to3", "triangle-r8to1")
+
+
+def kinematic_measured(name: str, delayed: bool):
+    """The paper's experiment ``name`` (formation.paper.plan) on the kinematic loop
+    (agents.kinematic, the leader slowing for its formation as in the processes; followers one
+    period late when ``delayed``), as a formation.paper Measured: the claims of ``formation
+    paper`` judge it by the same criteria as the networked runs."""
+    import dataclasses
+
+    from agents.core import Limits
+    from agents.kinematic import paper_triangle_starts, simulate
+    from agents.trajectory import ArcSegment, GroupParams, LeaderPlan
+    from formation import metrics
+    from formation.paper.measure import Measured, leader_arrival
+    from formation.paper.plan import paper_experiments
+    from world.scenario import load_scenario
+
+    exp = next(e for e in paper_experiments() if e.name == name)
+    sc = load_scenario(exp.base)
+    gains = dataclasses.replace(sc.control, **dict(exp.control))
+    st = paper_triangle_starts()
+    plan = LeaderPlan.from_schedule(
+        st["leader"], [ArcSegment(a.length, a.k) for a in sc.path.schedule]
+    )
+    slots = dict(sc.formation.followers)
+    fs = [r.id for r in sc.robots if r.role == "follower"]
+    run = simulate(
+        plan, {f: st[f] for f in fs}, slots, gains, Limits(), sc.control_period, sc.duration,
+        delayed=delayed, group=GroupParams(e_2=gains.e_2),
+    )  # fmt: skip
+    t = [float(x) for x in run.t]
+    v = run.twists["leader"][:, 0]
+    w = run.twists["leader"][:, 1]
+    frames = [(ti, float(o / u) if u > 1e-9 else 0.0) for ti, u, o in zip(t, v, w, strict=True)]
+    arrival = leader_arrival(t, [float(u) for u in v])
+    segs = {}
+    for f in fs:
+        out: list[tuple[float, float, str]] = []
+        for ti, mode in zip(t, run.modes[f], strict=True):
+            if out and out[-1][2] == mode:
+                out[-1] = (out[-1][0], ti, mode)
+            else:
+                out.append((ti, ti, str(mode)))
+        segs[f] = out
+    e_d = {f: [abs(float(x) - slots[f].d_q) for x in run.d[f]] for f in fs}
+    return Measured(
+        name=name,
+        label=name,
+        band=gains.e_2,
+        followers=fs,
+        t=t,
+        e_F=[float(x) for x in run.e_F],
+        d={f: [float(x) for x in run.d[f]] for f in fs},
+        l={f: [float(x) for x in run.l[f]] for f in fs},
+        d_q={f: [slots[f].d_q] * len(t) for f in fs},
+        l_q={f: [slots[f].l_q] * len(t) for f in fs},
+        x={f: [float(p[0]) for p in run.poses[f]] for f in fs},
+        spec_times=[0.0],
+        modes=segs,
+        collisions_rr=0,
+        collisions_ro=0,
+        min_spacing=float(min(run.min_distance)),
+        t_eval=t[-1] if arrival is None else min(t[-1], arrival),
+        passage=None,
+        switches=[x[0] for x in metrics.curvature_switches(frames)],
+        grace=metrics.SWITCH_GRACE,
+        law_mode={f: [str(m) for m in run.modes[f]] for f in fs},
+        law_e_d=e_d,
+        gains=gains,
+        period=sc.control_period,
+    )
+
+
+def block_table1_loops(work: Path) -> str:
+    """The claims of the triangle (Table 1) on the kinematic loop (same tick / one period late)
+    and over the network (the runs of ``formation paper``), pursuit form, judged alike."""
+    from formation.paper.claims import build_claims
+    from formation.paper.measure import measure
+    from formation.paper.plan import RunResult
+    from world.scenario import load_scenario
+
+    _paper(work)
+    loops: dict[str, dict] = {}
+    for tag, delayed in (("kinematic", False), ("kinematic, delayed", True)):
+        loops[tag] = {n: kinematic_measured(n, delayed) for n in TABLE1_RUNS}
+    net = {}
+    for n in TABLE1_RUNS:
+        rd = work / "paper" / "runs" / n
+        res = RunResult(n, str(work / "paper" / "scenarios" / f"{n}.toml"), str(rd),
+                        str(rd / "run.mcap"), 0, 0.0)  # fmt: skip
+        net[n] = measure(res, load_scenario(res.scenario))
+    loops["networked (pymunk, zenoh)"] = net
+    cols = {tag: {r.id: r for r in build_claims(ms)} for tag, ms in loops.items()}
+    first = next(iter(cols.values()))
+    rows = [
+        "| # | claim | paper | " + " | ".join(cols) + " |",
+        "|---|---|---|" + "---|" * len(cols),
+    ]
+    for cid in TABLE1_CLAIMS:
+        r = first[cid]
+        # the gains each law applied are in formation paper's table; here the times only
+        cells = [f"{c[cid].measured.split('; gains')[0]} ({c[cid].verdict})" for c in cols.values()]
+        rows.append(f"| {cid} | {r.claim} | {r.paper} | " + " | ".join(cells) + " |")
+    spacing = [
+        "-" if ms["triangle-variable"].min_spacing is None
+        else f"{ms['triangle-variable'].min_spacing:.2f} m"
+        for ms in loops.values()
+    ]  # fmt: skip
+    rows.append("| - | min distance between robots | > 0 | " + " | ".join(spacing) + " |")
+    return "\n".join(rows) + "\n"
+
+
 @dataclass(frozen=True, slots=True)
 class Block:
     name: str
@@ -455,6 +571,7 @@ BLOCKS = {
         Block("sweep", block_sweep),
         Block("forms-builtins", block_forms_builtins),
         Block("leader-slows", block_leader_slows),
+        Block("table1-loops", block_table1_loops),
     )
 }
 

@@ -88,3 +88,20 @@ def test_deterministic_blocks_match_a_fresh_run(tmp_path, capsys):
     assert "stale: README.md:run-sample" in capsys.readouterr().out
     assert figures.main(args) == 0
     assert readme.read_text() == (REPO / "README.md").read_text()
+
+
+def test_kinematic_loop_is_judged_like_the_networked_runs():
+    """The table1-loops block's kinematic column: the experiment's own gains run in the loop,
+    and the claims of ``formation paper`` read its series (7a: e(F)'s graced time to converge,
+    recomputed here from the loop's e(F) and the leader's switches)."""
+    from formation import metrics
+    from formation.paper.claims import claims_convergence, gains_in_effect
+
+    m = figures.kinematic_measured("triangle-constant", delayed=True)
+    assert (m.gains.variable_gains, m.gains.k_1, m.gains.k_2) == (False, 0.02, 0.6)
+    g = gains_in_effect(m, m.followers[0], None)
+    assert g["otr_ticks"] > 0 and g["k_1"] == pytest.approx(0.02) and g["k_2"] == pytest.approx(0.6)
+    row = claims_convergence({"triangle-variable": m})[0]
+    inside = [(t, e) for t, e in zip(m.t, m.e_F, strict=True) if t <= m.t_eval + 1e-9]
+    want = metrics.time_to_converge_graced(inside, m.band, m.switches, metrics.SWITCH_GRACE)
+    assert row.values["time_to_converge"] == want and want is not None
