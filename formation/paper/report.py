@@ -14,6 +14,7 @@ from formation.paper.measure import Measured
 from formation.paper.plan import (
     AGREES,
     BY_CONSTRUCTION,
+    DEFAULT_FORM,
     DIFFERS,
     FAULT_TEXT,
     FORMS,
@@ -217,7 +218,7 @@ def make_figures(
             res = review(
                 [results[n].mcap for n in ok],
                 str(out / tag),
-                labels=[labels[n] for n in ok],
+                labels=[_set_label(tag, labels, n) for n in ok],
                 dpi=110 if quick else 130,
             )
         except (OSError, ValueError) as e:
@@ -225,6 +226,14 @@ def make_figures(
             continue
         written[tag] = res.figures
     return written
+
+
+def _set_label(tag: str, labels: Mapping[str, str], name: str) -> str:
+    """A run's label in a figure set: in the forms set, the law form it runs."""
+    if tag == "forms":
+        form = next((f for f in FORMS if f != DEFAULT_FORM and name.endswith(f"-{f}")), None)
+        return f"{form or DEFAULT_FORM} form: {labels[name].split(',')[0]}"
+    return labels[name]
 
 
 def to_json(
