@@ -121,7 +121,7 @@ def _paper(work: Path) -> str:
 
 def _table_after(md: str, start: str) -> list[str]:
     """The lines of the first Markdown table at or after the line that starts with ``start``
-    (and the text line that follows the table, if any)."""
+    (and the text lines that follow the table up to a blank line, if any)."""
     lines = md.splitlines()
     i = next(j for j, ln in enumerate(lines) if ln.startswith(start))
     while not lines[i].startswith("|"):
@@ -130,8 +130,9 @@ def _table_after(md: str, start: str) -> list[str]:
     while i < len(lines) and lines[i].startswith("|"):
         out.append(lines[i])
         i += 1
-    if i < len(lines) and lines[i].strip():
+    while i < len(lines) and lines[i].strip():  # the text right below it (one line per form)
         out.append(lines[i])
+        i += 1
     return out
 
 
@@ -141,8 +142,10 @@ def block_paper_claims(work: Path) -> str:
     from formation.paper.report import _md_table
 
     lines = _table_after(_paper(work), "| #")
-    rows = [[c.strip() for c in ln.strip().strip("|").split("|")][:-1] for ln in lines[:-1]]
-    return _fence([*_md_table(rows[0], rows[2:]).splitlines(), lines[-1]])
+    table = [ln for ln in lines if ln.startswith("|")]
+    tail = [ln for ln in lines if not ln.startswith("|")]
+    rows = [[c.strip() for c in ln.strip().strip("|").split("|")][:-1] for ln in table]
+    return _fence([*_md_table(rows[0], rows[2:]).splitlines(), *tail])
 
 
 def block_paper_baselines(work: Path) -> str:
