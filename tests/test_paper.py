@@ -172,6 +172,9 @@ def test_form_flag_selects_forms_and_claims_and_refuses_bad_input(tmp_path: Path
     assert names == [e.name for e in paper.experiments(forms={"pursuit": None})] + [
         "triangle-variable-printed"
     ]
+    # the baselines' own paper-law row is the default form's run, made even without that form
+    only = [e.name for e in paper.experiments(True, True, {"printed": ["triangle-variable"]})]
+    assert only[:2] == ["triangle-variable-printed", "triangle-variable"]
     for bad, word in (("printed:1z", "1z"), ("straight", "straight"), ("pursuit:", None)):
         if word is None:  # an empty claim list is every claim
             assert command.parse_forms([bad]) == {"pursuit": None}

@@ -127,6 +127,13 @@ def experiments(
         want = forms[form]
         out += [in_form(e, form) for e in paper_experiments() if want is None or e.name in want]
     if baselines:
+        # the paper law's own rows of the baselines are the default form's runs: made even
+        # where --form left them out
+        have = {e.name for e in out}
+        for base in (TRIANGLE,) if quick else (TRIANGLE, NARROW, WIDE):
+            own = baseline_name(base, "paper", False)
+            if own not in have:
+                out.append(next(e for e in paper_experiments() if e.name == own))
         for base in (TRIANGLE,) if quick else (TRIANGLE, NARROW, WIDE):
             for law in LAWS:
                 for faults in (False, True):
