@@ -21,7 +21,13 @@ Blocks (name: what it holds, the file it is in):
 - ``frames``: the triangle's time to converge in each frame, networked and kinematic
   (docs/paper-comparison.md);
 - ``circles``: wedges of 5 and 9 robots on circles of both signs, closed loop over the
-  network, e(F) with the current frame's and the fixed Q(L) (docs/paper-comparison.md).
+  network, e(F) with the current frame's and the fixed Q(L) (docs/paper-comparison.md);
+- ``forms-builtins``: every built-in in both law forms (``[control] laws``), networked
+  (docs/control-extensions.md);
+- ``leader-slows``: the paper's leader slowing for its formation: a slower follower, a cut
+  of the leader's links, Table 1 (docs/control-extensions.md);
+- ``table1-loops``: the triangle's claims on the kinematic loop (same tick, one period late)
+  and over the network, judged by ``formation paper``'s criteria (docs/control-extensions.md).
 """
 
 from __future__ import annotations
@@ -41,7 +47,7 @@ from pathlib import Path
 log = logging.getLogger("formation.figures")
 
 ROOT = Path(__file__).resolve().parents[1]
-FILES = ("README.md", "docs/paper-comparison.md")
+FILES = ("README.md", "docs/paper-comparison.md", "docs/control-extensions.md")
 _BLOCK = re.compile(r"(<!-- figures:([a-z0-9-]+) -->\n)(.*?)(<!-- /figures -->)", re.S)
 _OPEN = re.compile(r"<!-- figures:([a-z0-9-]+) -->")
 
@@ -115,7 +121,7 @@ def _paper(work: Path) -> str:
 
 def _table_after(md: str, start: str) -> list[str]:
     """The lines of the first Markdown table at or after the line that starts with ``start``
-    (and the text line that follows the table, if any)."""
+    (and the text lines that follow the table up to a blank line, if any)."""
     lines = md.splitlines()
     i = next(j for j, ln in enumerate(lines) if ln.startswith(start))
     while not lines[i].startswith("|"):
@@ -124,8 +130,9 @@ def _table_after(md: str, start: str) -> list[str]:
     while i < len(lines) and lines[i].startswith("|"):
         out.append(lines[i])
         i += 1
-    if i < len(lines) and lines[i].strip():
+    while i < len(lines) and lines[i].strip():  # the text right below it (one line per form)
         out.append(lines[i])
+        i += 1
     return out
 
 
@@ -135,8 +142,10 @@ def block_paper_claims(work: Path) -> str:
     from formation.paper.report import _md_table
 
     lines = _table_after(_paper(work), "| #")
-    rows = [[c.strip() for c in ln.strip().strip("|").split("|")][:-1] for ln in lines[:-1]]
-    return _fence([*_md_table(rows[0], rows[2:]).splitlines(), lines[-1]])
+    table = [ln for ln in lines if ln.startswith("|")]
+    tail = [ln for ln in lines if not ln.startswith("|")]
+    rows = [[c.strip() for c in ln.strip().strip("|").split("|")][:-1] for ln in table]
+    return _fence([*_md_table(rows[0], rows[2:]).splitlines(), *tail])
 
 
 def block_paper_baselines(work: Path) -> str:
@@ -335,6 +344,218 @@ def circle_scenario(name: str, slots: Mapping, k: float, e_2: float) -> str:
     return "\n".join(out) + "\n"
 
 
+# --- docs/control-extensions.md: the law forms on every built-in, the leader of the paper ---
+
+BUILTINS = ("paper-triangle", "s-curve", "wedge-9", "narrow-passage", "wide-passage", "waypoints")
+FORMS_FIRST_ARC = (30.0, 50.0)  # [s] paper-triangle's first arc, after the start's transient
+
+
+def _variant_run(work: Path, tag: str, text: str, *flags: str) -> dict:
+    """A ``formation run`` of scenario ``text`` into ``work/tag`` (cleared first: runs are
+    never overwritten); its summary.json."""
+    import json
+
+    (work / "scenarios").mkdir(parents=True, exist_ok=True)
+    path = work / "scenarios" / f"{tag}.toml"
+    path.write_text(text, encoding="utf-8")
+    shutil.rmtree(work / tag, ignore_errors=True)
+    _cli(["run", str(path), "--out", tag, "--quiet", *flags], work)
+    return json.loads((work / tag / "summary.json").read_text(encoding="utf-8"))
+
+
+def _form_text(name: str, form: str) -> str:
+    from formation.paper.plan import builtin_text, set_table
+
+    return set_table(builtin_text(name), "control", {"laws": form}, f"figures: {form} form")
+
+
+def block_forms_builtins(work: Path) -> str:
+    """Every built-in in both law forms over the network: final and largest e(F), the time to
+    converge (graced; strict in brackets), collisions."""
+    from formation.paper.plan import FORMS
+
+    rows = [
+        "| scenario | form | final e(F) | max e(F) | in band for good from (strict) | "
+        "collisions r-r / r-o |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    out = work / "forms"
+    for name in BUILTINS:
+        for form in FORMS:
+            s = _variant_run(out, f"{name}-{form}", _form_text(name, form))
+            rows.append(
+                f"| {name} | {form} | {_m(s['final_e_F'])} | {_m(s['max_e_F'])} | "
+                f"{_t(s['time_to_converge'])} ({_t(s['time_to_converge_strict'])}) | "
+                f"{s['collisions_robot_robot']} / {s['collisions_robot_obstacle']} |"
+            )
+    return "\n".join(rows) + "\n"
+
+
+def _m(v: float | None) -> str:
+    return "-" if v is None or not math.isfinite(v) else f"{v:.3f} m"
+
+
+def block_leader_slows(work: Path) -> str:
+    """The leader of the paper (eqs 4-5, slowing for its formation) on paper-triangle: f2 with
+    v_wheel_max = 0.8 m/s, a 15 s cut of the leader's links, and Table 1 as it is."""
+    from formation.paper.plan import builtin_text
+    from world.mcaplog import read_log
+
+    base = builtin_text("paper-triangle")
+    slow = base.replace(
+        'id = "f2"\nrole = "follower"\n',
+        'id = "f2"\nrole = "follower"\nlimits = { v_wheel_max = 0.8 }  # figures: slower f2\n',
+    )
+    if slow == base:
+        raise FiguresError("paper-triangle: the f2 robot table is not where it was")
+    runs = (
+        ("f2 `v_wheel_max = 0.8`", "slow-f2", slow, ()),
+        ("`--partition leader@60-75`", "cut", base, ("--partition", "leader@60-75")),
+        ("Table 1", "table1", base, ()),
+    )
+    rows = [
+        "| paper-triangle | in band for good from (strict) | max e(F) after 30 s | "
+        "leader speed on the first arc (30-50 s) | the leader's reasons (ticks) |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    out = work / "leader"
+    for label, tag, text, flags in runs:
+        s = _variant_run(out, tag, text, *flags)
+        rl = read_log(str(out / tag / "run.mcap"))
+        err = [float(m["e_F"]) for t, m in rl.channels.get("/formation/error", []) if t >= 30.0]
+        a, b = FORMS_FIRST_ARC
+        v = [
+            float(m["robots"]["leader"]["v"])
+            for t, m in rl.channels.get("/world/poses", [])
+            if a <= t <= b and "leader" in m["robots"]
+        ]
+        reasons: dict[str, int] = {}
+        for _, m in rl.channels.get("/wire/leader/group", []):
+            reasons[str(m.get("reason"))] = reasons.get(str(m.get("reason")), 0) + 1
+        why = ", ".join(f"{k} {n}" for k, n in sorted(reasons.items(), key=lambda x: -x[1]))
+        rows.append(
+            f"| {label} | {_t(s['time_to_converge'])} ({_t(s['time_to_converge_strict'])}) | "
+            f"{_m(max(err) if err else None)} | "
+            + (f"{sum(v) / len(v):.3f} m/s" if v else "-")
+            + f" | {why or '-'} |"
+        )
+    return "\n".join(rows) + "\n"
+
+
+TABLE1_CLAIMS = ("1a", "1b", "1c", "2a", "2b", "3a", "3b", "4a", "4b", "7a")
+TABLE1_RUNS = ("triangle-variable", "triangle-constant", "triangle-r1to3", "triangle-r8to1")
+
+
+def kinematic_measured(name: str, delayed: bool):
+    """The paper's experiment ``name`` (formation.paper.plan) on the kinematic loop
+    (agents.kinematic, the leader slowing for its formation as in the processes; followers one
+    period late when ``delayed``), as a formation.paper Measured: the claims of ``formation
+    paper`` judge it by the same criteria as the networked runs."""
+    import dataclasses
+
+    from agents.core import Limits
+    from agents.kinematic import paper_triangle_starts, simulate
+    from agents.trajectory import ArcSegment, GroupParams, LeaderPlan
+    from formation import metrics
+    from formation.paper.measure import Measured, leader_arrival
+    from formation.paper.plan import paper_experiments
+    from world.scenario import load_scenario
+
+    exp = next(e for e in paper_experiments() if e.name == name)
+    sc = load_scenario(exp.base)
+    gains = dataclasses.replace(sc.control, **dict(exp.control))
+    st = paper_triangle_starts()
+    plan = LeaderPlan.from_schedule(
+        st["leader"], [ArcSegment(a.length, a.k) for a in sc.path.schedule]
+    )
+    slots = dict(sc.formation.followers)
+    fs = [r.id for r in sc.robots if r.role == "follower"]
+    run = simulate(
+        plan, {f: st[f] for f in fs}, slots, gains, Limits(), sc.control_period, sc.duration,
+        delayed=delayed, group=GroupParams(e_2=gains.e_2),
+    )  # fmt: skip
+    t = [float(x) for x in run.t]
+    v = run.twists["leader"][:, 0]
+    w = run.twists["leader"][:, 1]
+    frames = [(ti, float(o / u) if u > 1e-9 else 0.0) for ti, u, o in zip(t, v, w, strict=True)]
+    arrival = leader_arrival(t, [float(u) for u in v])
+    segs = {}
+    for f in fs:
+        out: list[tuple[float, float, str]] = []
+        for ti, mode in zip(t, run.modes[f], strict=True):
+            if out and out[-1][2] == mode:
+                out[-1] = (out[-1][0], ti, mode)
+            else:
+                out.append((ti, ti, str(mode)))
+        segs[f] = out
+    e_d = {f: [abs(float(x) - slots[f].d_q) for x in run.d[f]] for f in fs}
+    return Measured(
+        name=name,
+        label=name,
+        band=gains.e_2,
+        followers=fs,
+        t=t,
+        e_F=[float(x) for x in run.e_F],
+        d={f: [float(x) for x in run.d[f]] for f in fs},
+        l={f: [float(x) for x in run.l[f]] for f in fs},
+        d_q={f: [slots[f].d_q] * len(t) for f in fs},
+        l_q={f: [slots[f].l_q] * len(t) for f in fs},
+        x={f: [float(p[0]) for p in run.poses[f]] for f in fs},
+        spec_times=[0.0],
+        modes=segs,
+        collisions_rr=0,
+        collisions_ro=0,
+        min_spacing=float(min(run.min_distance)),
+        t_eval=t[-1] if arrival is None else min(t[-1], arrival),
+        passage=None,
+        switches=[x[0] for x in metrics.curvature_switches(frames)],
+        grace=metrics.SWITCH_GRACE,
+        law_mode={f: [str(m) for m in run.modes[f]] for f in fs},
+        law_e_d=e_d,
+        gains=gains,
+        period=sc.control_period,
+    )
+
+
+def block_table1_loops(work: Path) -> str:
+    """The claims of the triangle (Table 1) on the kinematic loop (same tick / one period late)
+    and over the network (the runs of ``formation paper``), pursuit form, judged alike."""
+    from formation.paper.claims import build_claims
+    from formation.paper.measure import measure
+    from formation.paper.plan import RunResult
+    from world.scenario import load_scenario
+
+    _paper(work)
+    loops: dict[str, dict] = {}
+    for tag, delayed in (("kinematic", False), ("kinematic, delayed", True)):
+        loops[tag] = {n: kinematic_measured(n, delayed) for n in TABLE1_RUNS}
+    net = {}
+    for n in TABLE1_RUNS:
+        rd = work / "paper" / "runs" / n
+        res = RunResult(n, str(work / "paper" / "scenarios" / f"{n}.toml"), str(rd),
+                        str(rd / "run.mcap"), 0, 0.0)  # fmt: skip
+        net[n] = measure(res, load_scenario(res.scenario))
+    loops["networked (pymunk, zenoh)"] = net
+    cols = {tag: {r.id: r for r in build_claims(ms)} for tag, ms in loops.items()}
+    first = next(iter(cols.values()))
+    rows = [
+        "| # | claim | paper | " + " | ".join(cols) + " |",
+        "|---|---|---|" + "---|" * len(cols),
+    ]
+    for cid in TABLE1_CLAIMS:
+        r = first[cid]
+        # the gains each law applied are in formation paper's table; here the times only
+        cells = [f"{c[cid].measured.split('; gains')[0]} ({c[cid].verdict})" for c in cols.values()]
+        rows.append(f"| {cid} | {r.claim} | {r.paper} | " + " | ".join(cells) + " |")
+    spacing = [
+        "-" if ms["triangle-variable"].min_spacing is None
+        else f"{ms['triangle-variable'].min_spacing:.2f} m"
+        for ms in loops.values()
+    ]  # fmt: skip
+    rows.append("| - | min distance between robots | > 0 | " + " | ".join(spacing) + " |")
+    return "\n".join(rows) + "\n"
+
+
 @dataclass(frozen=True, slots=True)
 class Block:
     name: str
@@ -351,6 +572,9 @@ BLOCKS = {
         Block("paper-claims", block_paper_claims),
         Block("paper-baselines", block_paper_baselines),
         Block("sweep", block_sweep),
+        Block("forms-builtins", block_forms_builtins),
+        Block("leader-slows", block_leader_slows),
+        Block("table1-loops", block_table1_loops),
     )
 }
 
