@@ -98,10 +98,15 @@ class Runner:
         self.failed: BaseException | None = None
         self.stopped = threading.Event()
         self.held: messages.Tick | None = None  # the newest tick out of the window (resync)
+        self.scan_in: messages.Scan | None = None  # the newest scan taken from the world
 
     # -- zenoh callbacks (each catches everything: an exception would be lost in zenoh) ----
     def on_tick(self, sample) -> None:
         self._guarded(self._tick, sample.payload.to_bytes())
+
+    def on_scan(self, sample) -> None:
+        """The world's scan for this robot, on its own scan key (protocol.keys.scan)."""
+        self._guarded(self._scan, sample.payload.to_bytes())
 
     def on_output(self, sample, src: str) -> None:
         """A listened peer's output (protocol.bundle) on ``output(run, src)``."""
@@ -145,6 +150,31 @@ class Runner:
                     self.held = m
                 return None
             return self._take(m, now)
+
+    def _scan(self, raw: bytes):
+        """Take a scan: valid, this robot's and its scanner's (protocol.wire.scan_verdict),
+        newer than the last and of a tick of the run; else counted and never used."""
+        a = self.agent
+        try:
+            m = messages.Scan.decode(raw)
+        except messages.ProtocolError:
+            with self.lock:
+                a.counters.invalid += 1
+            return None
+        with self.lock:
+            why = wire.scan_verdict(m, a.id, a.spec.scanner)
+            if why is None and not (
+                m.k <= a.ticks.K
+                and wire.tick_time_ok(m.k, m.t, a.T)
+                and (self.scan_in is None or m.k > self.scan_in.k)
+            ):
+                why = wire.TICK
+            if why is not None:
+                a.counters.rejected += 1
+                return None
+            self.scan_in = m
+            # a tick that came first waits for its scan: it may go now
+            return self._step(force=False) if self.tick is not None else None
 
     def _take(self, m: messages.Tick, now: float):
         """Take tick ``m`` (locked): a newer tick replaces one still waiting (the newest
@@ -205,6 +235,14 @@ class Runner:
             self.last_k = tick.k
             return None
         first = self.last_k < 0
+        scan = self.scan_in
+        if scan is not None and scan.k != tick.k:
+            scan = None
+        if scan is None and a.spec.scanner is not None:
+            if not force:
+                return None  # its scan comes just before the tick (world.server): wait for it
+            a.counters.late += 1
+            log.warning("%s: tick %d: no scan", a.id, tick.k)
         missing = a.missing(tick.k, tick.t, first, self.gone)
         if missing:
             if not force:
@@ -219,6 +257,9 @@ class Runner:
             )
         self.tick = None
         self.last_k = tick.k
+        a.scan = scan
+        if scan is not None:
+            a.scans += 1
         a.take_due(tick.t, tick.k)
         return self.publish(tick, Pose(rec.x, rec.y, rec.yaw))
 
@@ -399,6 +440,10 @@ class Agent:
         self.T = sc.control_period
         self.faults: FaultsConfig = sc.faults
         self.counters = Counters()
+        # this tick's range scan from the world (protocol.messages.Scan); None without a
+        # scanner, or when the scan of this tick did not come
+        self.scan: messages.Scan | None = None
+        self.scans = 0  # ticks answered with their scan
         self.robots = frozenset(r.id for r in sc.robots)
         self.ticks = wire.Ticks(T=self.T, K=wire.last_tick(sc.duration, self.T))
         self.know = Knowledge(slots=dict(sc.formation.followers))
@@ -1002,6 +1047,8 @@ def main(cfg: AgentConfig, session) -> int:
         with heard_cond:
             heard_cond.wait_for(lambda: set(agent.listen) <= heard, HELLO_PERIOD)
     pub_hello.put(request)  # the recorder and the world may still be listening for it
+    if agent.spec.scanner is not None:  # before the clock: a tick's scan comes before it
+        subs.append(session.declare_subscriber(keys.scan(run, me), direct(runner.on_scan)))
     subs.append(session.declare_subscriber(keys.clock(run), direct(runner.on_tick)))
     token = session.liveliness().declare_token(keys.alive(run, "agent", me))
     log.info("agent %s (%s) ready in run %s", me, agent.spec.role, run)
@@ -1027,6 +1074,8 @@ def main(cfg: AgentConfig, session) -> int:
         log.error("%s: stopped by %r", me, runner.failed)
         return 1
     log.info("agent %s done at tick %d", me, runner.last_k)
+    if agent.spec.scanner is not None:
+        log.info("%s: answered %d ticks with their scan", me, agent.scans)
     if not agent.is_leader:
         n, worst = agent.carried
         log.info(

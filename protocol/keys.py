@@ -25,6 +25,7 @@ FAULT_EVENT = "fault_event"
 ALIVE = "alive"
 HELLO = "hello"
 PROGRESS = "progress"
+SCAN = "scan"
 
 KINDS = (
     CLOCK,
@@ -35,6 +36,7 @@ KINDS = (
     ALIVE,
     HELLO,
     PROGRESS,
+    SCAN,
 )
 
 
@@ -73,6 +75,11 @@ def world_truth(run: str) -> str:
 def world_event(run: str) -> str:
     """World events (WorldEvent): contacts, unresponsive robots, ..."""
     return f"{_base(run)}/world/event"
+
+
+def scan(run: str, robot: str) -> str:
+    """Robot ``robot``'s range scan of each tick (Scan), from the world to that robot."""
+    return f"{_base(run)}/world/scan/{check_id(robot, 'robot id')}"
 
 
 def output(run: str, robot: str) -> str:
@@ -134,7 +141,7 @@ _ROBOT = {"out": OUTPUT}
 def parse(key: str) -> tuple[str, str, str | None]:
     """Split a concrete key of a run into ``(run, kind, robot)``.
 
-    ``robot`` is the robot id for output keys, the process id for liveliness
+    ``robot`` is the robot id for output and scan keys, the process id for liveliness
     keys (use :func:`parse_alive` for the role too), and None otherwise.
     Raises KeyExprError for any key this module does not build.
     """
@@ -150,6 +157,8 @@ def parse(key: str) -> tuple[str, str, str | None]:
         return run, kind, None
     if len(rest) == 3 and rest[0] == "robot" and rest[2] in _ROBOT:
         return run, _ROBOT[rest[2]], check_id(rest[1], "robot id")
+    if len(rest) == 3 and rest[:2] == ("world", "scan"):
+        return run, SCAN, check_id(rest[2], "robot id")
     if len(rest) == 2 and rest[0] == "hello":
         return run, HELLO, check_id(rest[1], "id")
     if len(rest) == 3 and rest[0] == "alive":

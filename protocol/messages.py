@@ -835,4 +835,64 @@ class Progress(Message):
     }
 
 
+SCAN_BEAMS_MAX = 1024  # most ranges in one Scan
+
+
+def _ranges(x: Any, name: str) -> tuple[float, ...]:
+    """1 to SCAN_BEAMS_MAX finite ranges >= 0 [m] (each <= range_max: checked by Scan)."""
+    if type(x) is not list and type(x) is not tuple:
+        raise ValidationError(f"{name} must be an array of ranges")
+    n = len(x)
+    if not 0 < n <= SCAN_BEAMS_MAX:
+        raise ValidationError(f"{name} holds {n} ranges, not 1 to {SCAN_BEAMS_MAX}")
+    hi = DIST_MAX
+    for r in x:
+        t = type(r)
+        if not ((t is float or t is int) and 0.0 <= r <= hi):
+            raise ValidationError(f"{name} holds {r!r}, not a finite range in [0, {hi:g}]")
+    return tuple(float(r) for r in x)
+
+
+@_register
+@dataclass(frozen=True, slots=True)
+class Scan(Message):
+    """World -> robot ``robot``, each control tick: its planar range scan (world.physics.scan).
+
+    Beam i points at bearing ``angle_min + i * angle_increment`` [rad] in the robot frame
+    (0 = heading, CCW +) and reads ``ranges[i]`` [m] from the robot's centre, in [0,
+    range_max]; a beam with no return reads ``range_max``. A receiver checks the count and
+    the angles against the robot's scanner in the scenario (protocol.wire.scan_verdict).
+    """
+
+    KIND: ClassVar[str] = "scan"
+    robot: str
+    k: int  # tick index of the tick it was measured at
+    t: float  # [s] simulated time of that tick
+    angle_min: float  # [rad] bearing of the first beam, robot frame
+    angle_increment: float  # [rad] bearing step between beams
+    range_max: float  # [m] reach; no return = range_max
+    ranges: tuple[float, ...]  # [m] one per beam, each in [0, range_max]
+    _CHECKS: ClassVar[dict[str, Check]] = {
+        "robot": _ident,
+        "k": _tick,
+        "t": _time,
+        "angle_min": _real(-math.pi - 1e-9, math.pi),
+        "angle_increment": _real(0.0, 2.0 * math.pi),
+        "range_max": _real(math.ulp(0.0), DIST_MAX),
+        "ranges": _ranges,
+    }
+    _OUT: ClassVar[dict[str, Callable[[Any], Any]]] = {"ranges": list}
+
+
+def _scan_from_obj(obj: dict[str, Any], _fields=Scan._from_obj) -> Scan:
+    """Scan's compiled field checks, then what joins fields: every range <= range_max."""
+    m = _fields(obj)
+    if max(m.ranges) > m.range_max:
+        raise ValidationError(f"a range is larger than range_max={m.range_max!r}")
+    return m
+
+
+Scan._from_obj = staticmethod(_scan_from_obj)  # type: ignore[method-assign, assignment]
+
+
 MESSAGE_TYPES: tuple[type[Message], ...] = tuple(_REGISTRY.values())

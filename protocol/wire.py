@@ -1,7 +1,7 @@
 """What a consumer accepts from a key: only what that key's owner may send (issue 17).
 
-A key of a run has one owner: the clock, the ground truth, the world's events and the process
-faults are the world's; ``robot/<id>/out`` is robot ``<id>``'s; ``hello/<id>`` is process
+A key of a run has one owner: the clock, the ground truth, the world's events, the process
+faults and the robots' scans (``world/scan/<id>``, to robot ``<id>``) are the world's; ``robot/<id>/out`` is robot ``<id>``'s; ``hello/<id>`` is process
 ``<id>``'s. A message that decodes and validates may still be one its key's owner may not send:
 a Tick or a WorldEvent inside a robot's output, a status that claims another robot, a tick far
 ahead of the run. Such a message is **rejected**: counted per reason (:class:`Rejections`), never
@@ -37,6 +37,15 @@ ROBOT_FRAMES = frozenset(("peer", "cmd", "status", "fault"))
 LEADER_FRAMES = ROBOT_FRAMES | {"leader", "spec", "group"}  # group: GroupStateMsg (Fig. 2)
 # The world's process faults on the fault key: the only kinds it announces there.
 PROCESS_FAULTS = frozenset(("kill", "restart", "freeze", "resume"))
+
+# The message kind each key of the world carries: the only kind the world sends on it.
+WORLD_KINDS = {
+    "clock": "tick",
+    "world_truth": "truth",
+    "world_event": "event",
+    "fault_event": "fault",
+    "scan": "scan",
+}
 
 HELLO_MAX = 256  # [bytes] a Hello is ~70 bytes
 TICK_SLACK = 1e-6  # [s] |t - k T| tolerated, relative to max(1, t): the world sends t = k T
@@ -141,3 +150,24 @@ class Budget:
             return False
         self._used[key] = (s, n + 1)
         return True
+
+
+def scan_verdict(scan, robot: str, scanner) -> str | None:
+    """None to take ``scan`` (a valid protocol.messages.Scan) from robot ``robot``'s scan key,
+    else the reason to reject it: SENDER for a scan of another robot or of a robot with no
+    scanner (``scanner`` None), SIZE for a count of ranges that is not the scanner's beams,
+    KIND for angles or a reach that are not the scanner's (world.scenario.Scanner)."""
+    if scanner is None or scan.robot != robot:
+        return SENDER
+    if len(scan.ranges) != scanner.beams:
+        return SIZE
+    if (
+        abs(scan.angle_min - scanner.angle_min) > ANGLE_SLACK
+        or abs(scan.angle_increment - scanner.angle_increment) > ANGLE_SLACK
+        or scan.range_max != scanner.range_max
+    ):
+        return KIND
+    return None
+
+
+ANGLE_SLACK = 1e-9  # [rad] the world sends the scanner's own angles

@@ -41,6 +41,7 @@ TRACTION = 0.8  # tyre-ground friction coefficient: bounds the driving force to 
 CONTACT_FRICTION = 0.5  # friction between a robot and another robot or an obstacle
 COLLISION_SLOP = 0.005  # [m] allowed overlap of shapes (pymunk's default is for pixels)
 SOLVER_ITERATIONS = 5  # the drive joints converge in one; contacts need a few
+SCAN_RESOLUTION = 1e-4  # [m] a scanner's range resolution (ranges are rounded to it)
 BATCH_THRESHOLD = 16  # robots; from here on the batch API sets velocities (measured crossover)
 
 _ROBOT = 1  # collision types
@@ -87,6 +88,8 @@ class _Robot:
         "omega",
         "ramping",
         "enabled",
+        "scanner_spec",
+        "scan_filter",
     )
 
     def __init__(self, rid: str, index: int) -> None:
@@ -100,6 +103,8 @@ class _Robot:
         self.omega = 0.0
         self.ramping = False  # the wheels have not reached their targets yet
         self.enabled = True
+        self.scanner_spec = None  # world.scenario.Scanner, or None
+        self.scan_filter = None  # pymunk.ShapeFilter of its scanner's queries
 
     def ramp(self) -> None:
         """One substep of the wheel acceleration limit toward the targets."""
@@ -144,6 +149,12 @@ class World:
         self._begun: list[tuple[pymunk.Shape, pymunk.Shape]] = []  # this substep's contact begins
         self._ramping: dict[_Robot, None] = {}  # robots whose wheels are still accelerating
         self._noise = random.Random(f"{scenario.seed}:pose-noise")
+        # one stream per scanning robot: a robot's noise never depends on another's beams
+        self._scan_noise = {
+            spec.id: random.Random(f"{scenario.seed}:scan:{spec.id}")
+            for spec in scenario.robots
+            if spec.scanner is not None
+        }
 
         space = pymunk.Space()
         space.gravity = (0.0, 0.0)
@@ -194,7 +205,8 @@ class World:
         shape.friction = CONTACT_FRICTION
         shape.elasticity = 0.0
         shape.collision_type = _ROBOT
-        shape.filter = pymunk.ShapeFilter(categories=_CAT_ROBOT)
+        # its own group (distinct groups still collide): its scanner's queries skip this shape
+        shape.filter = pymunk.ShapeFilter(group=index + 1, categories=_CAT_ROBOT)
         control = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
         control.position = body.position
         control.angle = body.angle
@@ -207,6 +219,9 @@ class World:
         gear.max_force = traction * 0.5 * lim.wheel_base  # [N m] friction torque of two wheels
         self.space.add(body, shape, control, pivot, gear)
         r.body, r.control, r.shape = body, control, shape
+        r.scanner_spec = spec.scanner
+        # its scanner sees obstacles, walls and robots, but not its own body (same group)
+        r.scan_filter = pymunk.ShapeFilter(group=index + 1, mask=_CAT_ROBOT | _CAT_OBSTACLE)
         r.wheel_base = lim.wheel_base
         r.v_wheel_max = lim.v_wheel_max
         r.dv_step = lim.a_wheel_max * self._h  # [m/s] largest wheel-speed change per substep
@@ -422,6 +437,11 @@ class World:
     # -- state and sensing --------------------------------------------------------------------
 
     @property
+    def scanners(self) -> tuple[str, ...]:
+        """Ids of the robots that carry a range scanner, in scenario order."""
+        return tuple(r.id for r in self._robots if r.scanner_spec is not None)
+
+    @property
     def ids(self) -> tuple[str, ...]:
         """Robot ids in scenario order."""
         return tuple(r.id for r in self._robots)
@@ -456,6 +476,45 @@ class World:
             rid: Pose(p.x + g(0.0, sxy), p.y + g(0.0, sxy), wrap_angle(p.yaw + g(0.0, syaw)))
             for rid, p in truth.items()
         }
+
+    def scan(self, robot_id: str) -> tuple[float, ...]:
+        """The ranges [m] of robot ``robot_id``'s planar range scanner (``[robots.scanner]``).
+
+        Beam i points at bearing ``angle_min + i * angle_increment`` [rad] from the heading
+        (CCW +; :class:`world.scenario.Scanner`), from the robot's centre. Each beam is a pymunk
+        segment query against obstacles, arena walls and every other robot's body (never the
+        robot's own, by its shape filter group); its range is the distance to the first hit,
+        plus seeded Gaussian noise of ``noise`` [m], clipped to [0, range_max] and rounded to
+        SCAN_RESOLUTION. A beam that hits nothing reads ``range_max`` exactly (no noise: there
+        is no return to be noisy).
+        One call per control tick: each draws the next noise values of the robot's stream.
+        """
+        r = self._by_id[robot_id]
+        sc = r.scanner_spec
+        if sc is None:
+            raise ValueError(f"robot {robot_id} has no scanner")
+        p = r.body.position
+        px, py = p.x, p.y
+        yaw = r.body.angle
+        reach = sc.range_max
+        a0, da = yaw + sc.angle_min, sc.angle_increment
+        query = self.space.segment_query_first
+        flt = r.scan_filter
+        sigma = sc.noise
+        gauss = self._scan_noise[robot_id].gauss if sigma > 0.0 else None
+        cos, sin = math.cos, math.sin
+        out = []
+        for i in range(sc.beams):
+            a = a0 + i * da
+            hit = query(p, (px + reach * cos(a), py + reach * sin(a)), 0.0, flt)
+            if hit is None:
+                out.append(reach)
+                continue
+            rng = hit.alpha * reach
+            if gauss is not None:
+                rng += gauss(0.0, sigma)
+            out.append(min(max(round(rng, 4), 0.0), reach))
+        return tuple(out)
 
     def sense_obstacles(self, robot_id: str) -> list[tuple[float, float]]:
         """Range/bearing obstacle sensor: ``sensor_beams`` rays over a full turn.

@@ -49,7 +49,9 @@ __all__ = [
     "PathSpec",
     "RobotSpec",
     "Scenario",
+    "SCAN_BEAMS_MAX",
     "ScenarioError",
+    "Scanner",
     "Sensing",
     "builtin_scenarios",
     "builtin_toml",
@@ -91,6 +93,38 @@ class _Bad(Exception):
 # (docs/scenario-reference.md) is generated from these classes and those they contain.
 
 
+SCAN_BEAMS_MAX = 1024  # most beams of one scanner (protocol.messages.SCAN_BEAMS_MAX)
+
+
+@dataclass(frozen=True, slots=True)
+class Scanner:
+    """A planar range scanner on a robot: ``[robots.scanner]`` (measured at every control tick)."""
+
+    beams: int = 64  # number of beams (at most 1024), evenly spread over the field of view
+    fov: float = 2.0 * math.pi  # [rad] field of view, centred on the heading; 2 pi: a full turn
+    range_max: float = 10.0  # [m] reach; a beam that hits nothing within it reads range_max
+    noise: float = 0.0  # [m] standard deviation of the range noise (seeded Gaussian, per robot)
+
+    @property
+    def full_turn(self) -> bool:
+        """Whether the beams cover a full turn (then none repeats the first at +pi)."""
+        return self.fov >= 2.0 * math.pi - 1e-9
+
+    @property
+    def angle_min(self) -> float:
+        """[rad] bearing of the first beam in the robot frame (0 = heading, CCW +)."""
+        if self.beams == 1:
+            return 0.0
+        return -math.pi if self.full_turn else -0.5 * self.fov
+
+    @property
+    def angle_increment(self) -> float:
+        """[rad] bearing step between neighbouring beams (0 for a single beam)."""
+        if self.beams == 1:
+            return 0.0
+        return self.fov / (self.beams if self.full_turn else self.beams - 1)
+
+
 @dataclass(frozen=True, slots=True)
 class RobotSpec:
     """One robot: ``[[robots]]``."""
@@ -101,6 +135,7 @@ class RobotSpec:
     limits: Limits = Limits()  # wheel base, wheel speed and acceleration limits, footprint radius
     mass: float = 10.0  # [kg] body mass
     law: Law = "paper"  # follower law: the paper's OTR/SDR scheme, or a baseline
+    scanner: Scanner | None = None  # a planar range scanner ([robots.scanner]); none: no scan
 
 
 @dataclass(frozen=True, slots=True)
@@ -285,6 +320,10 @@ _RANGES: dict[tuple[type, str], _Range] = {
     (Sensing, "pose_noise_yaw"): _NON_NEGATIVE,
     (Sensing, "sensor_range"): _POSITIVE,
     (Sensing, "sensor_beams"): _AT_LEAST_ONE,
+    (Scanner, "beams"): _Range(lo=1.0, hi=float(SCAN_BEAMS_MAX)),
+    (Scanner, "fov"): _Range(lo=0.0, lo_open=True, hi=2.0 * math.pi),
+    (Scanner, "range_max"): _Range(lo=0.0, lo_open=True, hi=DIST_MAX),
+    (Scanner, "noise"): _NON_NEGATIVE,
     (Gains, "k_1"): _NON_NEGATIVE,
     (Gains, "k_2"): _NON_NEGATIVE,
     (Gains, "k_l"): _NON_NEGATIVE,
@@ -1102,6 +1141,7 @@ _SECTIONS: tuple[tuple[str, type, str], ...] = (
     ("top level", Scenario, ""),
     ("[[robots]]", RobotSpec, "robots[i]"),
     ("[robots.limits]", Limits, "robots[i].limits (agents.core.Limits)"),
+    ("[robots.scanner]", Scanner, "robots[i].scanner"),
     ("[path]", PathSpec, "path"),
     ("[[path.schedule]]", ArcSpec, "path.schedule[i]"),
     ("[formation]", FormationSpec, "formation"),

@@ -1,7 +1,8 @@
 """The world process: clock authority, sensing, commands, physics stepping.
 
-Lockstep (the default): at each control tick k the world publishes the tick with every robot's
-measured pose and the ground truth, waits for the tick-k command of every robot that is alive
+Lockstep (the default): at each control tick k the world publishes the range scan of every
+robot that carries a scanner (on that robot's scan key, just before the tick), the tick with
+every robot's measured pose and the ground truth, waits for the tick-k command of every robot that is alive
 (liveliness) and not scheduled down, applies them as wheel speeds within the limits, and steps
 pymunk with substeps. A robot that does not answer within a generous wall-clock deadline is
 declared unresponsive (a logged event) and no longer waited for until it answers again, so a
@@ -300,6 +301,13 @@ def main(cfg: ServerConfig, session) -> int:
     pub_truth = session.declare_publisher(keys.world_truth(run), **lossless())
     pub_event = session.declare_publisher(keys.world_event(run), **lossless())
     pub_fault = session.declare_publisher(keys.fault_event(run), **lossless())
+    # each scanning robot's scan, on a key of its own (protocol.keys.scan): only that robot
+    # and the recorder take it
+    pub_scan = {
+        r.id: (session.declare_publisher(keys.scan(run, r.id), **lossless()), r.scanner)
+        for r in sc.robots
+        if r.scanner is not None
+    }
     token = session.liveliness().declare_token(keys.alive(run, "world", "world"))
     ros2 = None
     if cfg.ros2 is not None:
@@ -399,6 +407,21 @@ def main(cfg: ServerConfig, session) -> int:
         else:
             measured = records
         box.open(k)
+        # the scans of tick k go before the tick: on the one link to each robot, in order, so
+        # an agent holds its scan when the tick comes (it waits, bounded, if not)
+        for rid, (pub, sc_r) in pub_scan.items():
+            if rid in down:
+                continue
+            scan = messages.Scan(
+                robot=rid,
+                k=k,
+                t=t,
+                angle_min=sc_r.angle_min,
+                angle_increment=sc_r.angle_increment,
+                range_max=sc_r.range_max,
+                ranges=world.scan(rid),
+            )
+            pub.put(scan.encode(check=False))
         pub_tick.put(messages.Tick(k=k, t=t, poses=measured).encode(check=False))
         if noisy:  # without noise the tick is the ground truth: the recorder takes it
             pub_truth.put(messages.GroundTruth(k=k, t=t, robots=records).encode(check=False))
