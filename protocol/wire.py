@@ -1,12 +1,13 @@
 """What a consumer accepts from a key: only what that key's owner may send (issue 17).
 
 A key of a run has one owner: the clock, the ground truth, the world's events, the process
-faults and the robots' scans (``world/scan/<id>``, to robot ``<id>``) are the world's; ``robot/<id>/out`` is robot ``<id>``'s; ``hello/<id>`` is process
-``<id>``'s. A message that decodes and validates may still be one its key's owner may not send:
-a Tick or a WorldEvent inside a robot's output, a status that claims another robot, a tick far
-ahead of the run. Such a message is **rejected**: counted per reason (:class:`Rejections`), never
-acted on, never logged on a real channel. Decode failures stay ``invalid`` and the fault model's
-losses stay ``dropped``: three separate counters.
+faults and the robots' scans (``world/scan/<id>``, to robot ``<id>``) are the world's;
+``robot/<id>/out`` is robot ``<id>``'s; ``hello/<id>`` is process ``<id>``'s. A message that
+decodes and validates may still be one its key's owner may not send: a Tick or a WorldEvent
+inside a robot's output, a status that claims another robot, a tick far ahead of the run. Such a
+message is **rejected**: counted per reason (:class:`Rejections`), never acted on, never logged
+on a real channel. Decode failures stay ``invalid`` and the fault model's losses stay
+``dropped``: three separate counters.
 
 The rules here are what every consumer shares (world, agents, recorder); the windows of tick
 indices are each consumer's, as each knows what it has seen. ACLs (``formation deploy``) decide

@@ -40,6 +40,7 @@ SAMPLES: dict[str, m.Message] = {
     "event": m.WorldEvent(12.5, "contact", "f1-f2 impulse 0.3"),
     "hello": m.Hello("f1", True),
     "progress": m.Progress(42.0, 0.0123, {"f1": "OTR", "f2": "SDR"}),
+    "scan": m.Scan("f1", 42, 4.2, -1.5, 0.75, 8.0, (1.2345, 8.0, 0.0, 7.5, 3.25)),
 }
 
 
@@ -165,6 +166,19 @@ def test_json_that_is_not_an_object() -> None:
         ("fault", "detail", "x" * (m.TEXT_MAX_LEN + 1)),
         ("fault", "event", 3),
         ("event", "event", "a b"),
+        ("scan", "ranges", [1.0, math.nan, 2.0]),
+        ("scan", "ranges", [1.0, math.inf]),
+        ("scan", "ranges", [1.0, -0.5]),
+        ("scan", "ranges", [1.0, 8.5]),  # beyond the scan's own range_max
+        ("scan", "ranges", []),
+        ("scan", "ranges", [1.0] * (m.SCAN_BEAMS_MAX + 1)),
+        ("scan", "ranges", [1.0, "2.0"]),
+        ("scan", "ranges", {"0": 1.0}),
+        ("scan", "range_max", 0.0),
+        ("scan", "range_max", math.nan),
+        ("scan", "angle_min", 4.0),
+        ("scan", "angle_increment", -0.1),
+        ("scan", "robot", "f/1"),
     ],
 )
 def test_invalid_fields_raise_validation_error(kind: str, field: str, value: object) -> None:
@@ -176,6 +190,8 @@ def test_invalid_fields_raise_validation_error(kind: str, field: str, value: obj
 
 
 def _finite(value: object) -> bool:
+    if isinstance(value, list):
+        return all(_finite(v) for v in value)
     return not (isinstance(value, float) and not math.isfinite(value))
 
 
@@ -343,6 +359,7 @@ def test_compiled_codec_matches_the_reference_definitions(kind: str) -> None:
     cls = type(msg)
     assert msg.to_obj() == m.Message.to_obj(msg)
     reference = m.Message._from_obj.__func__  # type: ignore[attr-defined]
+    joint = getattr(cls, "_JOINT", lambda got: got)  # a kind's check across its fields
 
     def outcome(fn, obj: dict) -> tuple:
         try:
@@ -356,7 +373,7 @@ def test_compiled_codec_matches_the_reference_definitions(kind: str) -> None:
     for wire in base:
         cases += [{**base, wire: value} for value in HOSTILE]
     for obj in cases:
-        assert outcome(cls._from_obj, obj) == outcome(lambda o: reference(cls, o), obj), obj
+        assert outcome(cls._from_obj, obj) == outcome(lambda o: joint(reference(cls, o)), obj), obj
 
 
 POSE_BOUNDS = {

@@ -37,7 +37,7 @@ from typing import Any, Literal
 
 from agents.core import Gains, Limits, Pose, Slot, wrap_angle
 from protocol.faults import FaultsConfig, GilbertElliott, LinkFault, Partition, ProcessFault
-from protocol.messages import COUNT_MAX, DIST_MAX, POS_MAX, TICK_MAX, TIME_MAX
+from protocol.messages import COUNT_MAX, DIST_MAX, POS_MAX, SCAN_BEAMS_MAX, TICK_MAX, TIME_MAX
 from protocol.session import ZenohSettings
 
 __all__ = [
@@ -93,14 +93,12 @@ class _Bad(Exception):
 # (docs/scenario-reference.md) is generated from these classes and those they contain.
 
 
-SCAN_BEAMS_MAX = 1024  # most beams of one scanner (protocol.messages.SCAN_BEAMS_MAX)
-
-
 @dataclass(frozen=True, slots=True)
 class Scanner:
     """A planar range scanner on a robot: ``[robots.scanner]`` (measured at every control tick)."""
 
     beams: int = 64  # number of beams (at most 1024), evenly spread over the field of view
+    # (a full turn: from -pi in steps of 2 pi / beams; less: from -fov/2 to +fov/2 inclusive)
     fov: float = 2.0 * math.pi  # [rad] field of view, centred on the heading; 2 pi: a full turn
     range_max: float = 10.0  # [m] reach; a beam that hits nothing within it reads range_max
     noise: float = 0.0  # [m] standard deviation of the range noise (seeded Gaussian, per robot)

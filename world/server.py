@@ -1,11 +1,11 @@
 """The world process: clock authority, sensing, commands, physics stepping.
 
-Lockstep (the default): at each control tick k the world publishes the range scan of every
-robot that carries a scanner (on that robot's scan key, just before the tick), the tick with
-every robot's measured pose and the ground truth, waits for the tick-k command of every robot that is alive
-(liveliness) and not scheduled down, applies them as wheel speeds within the limits, and steps
-pymunk with substeps. A robot that does not answer within a generous wall-clock deadline is
-declared unresponsive (a logged event) and no longer waited for until it answers again, so a
+Lockstep (the default): at each control tick k the world publishes the range scan of every robot
+that carries a scanner (on that robot's scan key, just before the tick), the tick with every
+robot's measured pose and the ground truth, waits for the tick-k command of every robot that is
+alive (liveliness) and not scheduled down, applies them as wheel speeds within the limits, and
+steps pymunk with substeps. A robot that does not answer within a generous wall-clock deadline
+is declared unresponsive (a logged event) and no longer waited for until it answers again, so a
 dead or frozen robot cannot hang the run; whenever no deadline fires, the run is deterministic.
 A robot whose last command is older than ``faults.command_timeout`` (simulated) is stopped: the
 motor controller's watchdog.
