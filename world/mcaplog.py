@@ -3,7 +3,9 @@
 Every message is JSON with a JSON schema (``docs/CONTRACTS.md``, "MCAP channels"); the log
 time and the publish time of a message are the simulated time in nanoseconds. ``/scene`` is a
 ``foxglove.SceneUpdate`` and ``/log`` a ``foxglove.Log`` with Foxglove's official schemas
-(``world/foxglove/schemas/``), so a run opens in Foxglove as it is.
+(``world/foxglove/schemas/``), so a run opens in Foxglove as it is; a robot's range scan is a
+``foxglove.LaserScan`` on ``/agents/<id>/scan`` in the robot's frame ``<id>``, which
+``/tf`` (``foxglove.FrameTransforms``) places in ``world`` (the scene's frame) every tick.
 
 Durability: chunks are small (4 KiB by default, and closed at least once per simulated
 second) and each closed chunk goes straight to the operating system, so a writer killed with
@@ -43,6 +45,8 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 PROFILE = ""  # JSON messages with JSON schemas need no profile
 SCENE_CHANNEL = "/scene"
 LOG_CHANNEL = "/log"
+TF_CHANNEL = "/tf"  # foxglove.FrameTransforms: world -> <id> of every robot with a scanner
+WORLD_FRAME = "world"  # the frame of /scene
 METADATA_NAME = "run"  # name of the run's metadata record (docs/CONTRACTS.md)
 
 # MCAP opcodes of the records the reader needs (MCAP specification, "Records")
@@ -303,8 +307,12 @@ def channel_schema(channel: str) -> tuple[str, dict[str, Any]]:
         return "foxglove.SceneUpdate", _foxglove_schema("SceneUpdate")
     if channel == LOG_CHANNEL:
         return "foxglove.Log", _foxglove_schema("Log")
+    if channel == TF_CHANNEL:
+        return "foxglove.FrameTransforms", _foxglove_schema("FrameTransforms")
     if channel in _SCHEMAS:
         return _SCHEMAS[channel]
+    if channel.startswith("/agents/") and channel.endswith("/scan"):
+        return "foxglove.LaserScan", _foxglove_schema("LaserScan")
     if channel.startswith("/agents/") and channel.endswith("/status"):
         return _STATUS_SCHEMA
     return _ANY_SCHEMA
@@ -340,7 +348,7 @@ def _entity(t_ns: int, entity_id: str, **primitives: list[Any]) -> dict[str, Any
     """A foxglove.SceneEntity with every required field (empty lists where unused)."""
     return {
         "timestamp": _stamp(t_ns),
-        "frame_id": "world",
+        "frame_id": WORLD_FRAME,
         "id": entity_id,
         "lifetime": _ZERO_DURATION,
         "frame_locked": False,
@@ -428,6 +436,40 @@ def _arena_corners(arena: Any) -> list[tuple[float, float]]:
         x0, y0 = float(_field(arena, "xmin", "x_min")), float(_field(arena, "ymin", "y_min"))
         x1, y1 = float(_field(arena, "xmax", "x_max")), float(_field(arena, "ymax", "y_max"))
     return [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
+
+
+def laser_scan(t: float, scan: Any) -> dict[str, Any]:
+    """A foxglove.LaserScan of ``scan`` (a protocol.messages.Scan) in the robot's frame: the
+    scanner at the frame's origin, beam i at ``start_angle + i (end - start) / (n - 1)``."""
+    n = len(scan.ranges)
+    return {
+        "timestamp": _stamp(round(t * NS_PER_S)),
+        "frame_id": scan.robot,
+        "pose": _pose(0.0, 0.0),
+        "start_angle": scan.angle_min,
+        "end_angle": scan.angle_min + (n - 1) * scan.angle_increment,
+        "ranges": list(scan.ranges),
+        "intensities": [],
+    }
+
+
+def frame_transforms(t: float, robots: Mapping[str, Any]) -> dict[str, Any]:
+    """A foxglove.FrameTransforms placing each robot's frame ``<id>`` (x forward, y left) in
+    ``world`` at its pose (anything with x [m], y [m], yaw [rad])."""
+    stamp = _stamp(round(t * NS_PER_S))
+    out = []
+    for rid, p in robots.items():
+        pose = _pose(p.x, p.y, 0.0, p.yaw)
+        out.append(
+            {
+                "timestamp": stamp,
+                "parent_frame_id": WORLD_FRAME,
+                "child_frame_id": rid,
+                "translation": pose["position"],
+                "rotation": pose["orientation"],
+            }
+        )
+    return {"transforms": out}
 
 
 def scene_update(

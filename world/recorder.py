@@ -4,7 +4,9 @@ It subscribes to ``formation/<run>/**`` and writes each wire message as it came 
 plus the derived channels that docs/CONTRACTS.md and the README specify: ``/world/poses`` and
 ``/formation/spec`` (the public contract), ``/formation/error`` (D, L, e(F) from the ground
 truth), ``/agents/<id>/status``, ``/world/contacts``, ``/world/events``, ``/faults/events``,
-``/scene`` (foxglove.SceneUpdate) and ``/log`` (foxglove.Log). Log time is simulated time.
+``/scene`` (foxglove.SceneUpdate), ``/log`` (foxglove.Log) and, for a robot with a range
+scanner, ``/agents/<id>/scan`` (foxglove.LaserScan) with its frame on ``/tf``
+(foxglove.FrameTransforms). Log time is simulated time.
 
 Small chunks (LogWriter's default) bound what a killed recorder loses to about the open chunk;
 a clean stop (the world's ``end`` event, SIGINT or SIGTERM) writes the summary.
@@ -86,7 +88,13 @@ class Derive:
 
     def __init__(self, writer, scenario, run_id: str | None = None) -> None:
         from agents.geometry import formation_error
+        from world.mcaplog import TF_CHANNEL, frame_transforms, laser_scan
 
+        self.tf_channel, self.frame_transforms, self.laser_scan = (
+            TF_CHANNEL,
+            frame_transforms,
+            laser_scan,
+        )
         self.w = writer
         self.sc = scenario
         self.formation_error = formation_error
@@ -107,6 +115,8 @@ class Derive:
         self.run_id = run_id  # None: any run's keys (a log of one run's messages)
         T = scenario.control_period
         self.robots = frozenset(r.id for r in scenario.robots)
+        self.scanners = {r.id: r.scanner for r in scenario.robots if r.scanner is not None}
+        self.scan_k: dict[str, int] = {}  # robot -> newest tick of its scan logged
         self.ticks = wire.Ticks(T=T, K=wire.last_tick(scenario.duration, T), first=0)
         self.truth_k = -1
         self.spec_t = -1.0
@@ -151,6 +161,7 @@ class Derive:
         keys.WORLD_TRUTH: messages.GroundTruth,
         keys.WORLD_EVENT: messages.WorldEvent,
         keys.FAULT_EVENT: messages.FaultEvent,
+        keys.SCAN: messages.Scan,
     }
 
     def _key(self, key: str) -> tuple:
@@ -167,6 +178,8 @@ class Derive:
         if run != self.run_id and self.run_id is not None:
             return (None, None, None)
         if kind == keys.OUTPUT and rid not in self.robots:
+            return (None, None, None)
+        if kind == keys.SCAN and rid not in self.scanners:
             return (None, None, None)
         if kind == keys.HELLO and rid not in self.robots and rid != "recorder":
             return (None, None, None)
@@ -200,7 +213,7 @@ class Derive:
             self.reject(key, wire.RATE, raw)
             return
         if kind != keys.OUTPUT:
-            self.on_world(key, kind, topic, raw)
+            self.on_world(key, kind, topic, raw, rid)
             return
         try:
             frames = bundle.unpack(raw)
@@ -231,7 +244,7 @@ class Derive:
         else:
             self.unlogged = True
 
-    def on_world(self, key: str, kind: str, topic: str, raw: bytes) -> None:
+    def on_world(self, key: str, kind: str, topic: str, raw: bytes, rid: str | None) -> None:
         try:
             msg = self.WORLD_KEYS[kind].decode(raw)
         except KeyError:
@@ -248,7 +261,9 @@ class Derive:
             if not robots.keys() <= self.robots:
                 self.reject(key, wire.KEY, raw)
                 return
-        if kind == keys.CLOCK:
+        if kind == keys.SCAN:
+            self.on_scan(key, topic, raw, rid, msg)
+        elif kind == keys.CLOCK:
             why = self.ticks.verdict(msg.k, msg.t, time.monotonic())
             if why is not None:
                 self.reject(key, why, raw)
@@ -279,6 +294,27 @@ class Derive:
                 return
             self.w.write(topic, msg.t, raw)
             self.on_world_event(msg)
+
+    def on_scan(self, key: str, topic: str, raw: bytes, rid: str, msg: messages.Scan) -> None:
+        """A robot's scan from the world: its scanner's (protocol.wire.scan_verdict), of a tick
+        of the run newer than its last one and near the newest tick (it comes just before its
+        tick); logged as it came and as a foxglove.LaserScan on ``/agents/<id>/scan``."""
+        why = wire.scan_verdict(msg, rid, self.scanners.get(rid))
+        if why is None:
+            if msg.k <= self.scan_k.get(rid, -1):
+                why = wire.REPEAT
+            elif (
+                msg.k > self.k + WINDOW
+                or msg.k > self.ticks.K
+                or not wire.tick_time_ok(msg.k, msg.t, self.sc.control_period)
+            ):
+                why = wire.TICK
+        if why is not None:
+            self.reject(key, why, raw)
+            return
+        self.scan_k[rid] = msg.k
+        self.w.write(topic, msg.t, raw)
+        self.w.write(f"/agents/{rid}/scan", msg.t, self.laser_scan(msg.t, msg))
 
     def time_ok(self, t: float) -> bool:
         """A simulated time near the run's: at most WINDOW ticks ahead of the newest tick."""
@@ -424,6 +460,9 @@ class Derive:
             for r, p in records.items()
         }
         self.w.write("/world/poses", t, {"t": t, "robots": robots})
+        if self.scanners:  # the frames the scans are drawn in
+            frames = {r: records[r] for r in self.scanners if r in records}
+            self.w.write(self.tf_channel, t, self.frame_transforms(t, frames))
         poses = {r: Pose(p.x, p.y, p.yaw) for r, p in records.items()}
         slots = {f: s for f, s in self.slots.items() if f in poses}
         if self.sc.leader in records and slots:
