@@ -341,34 +341,28 @@ def test_a_run_delivers_each_tick_its_scan_and_logs_valid_laser_scans(tmp_path: 
     assert "control_period = 0.1" in text and "noise = 0.02" in text
     sc_file = tmp_path / "scan.toml"
     sc_file.write_text(text)
-    ranges = []
-    for i in range(2):
-        out = tmp_path / f"run{i}"
-        r = run(out, sc_file)
-        assert r.returncode == 0, r.stdout + r.stderr
-        logs = {p.stem: p.read_text() for p in (out / "logs").glob("*.log")}
-        ticks = 31  # 3 s at T = 0.1 s, ticks 0..30
-        for rid in ("leader", "f1"):
-            assert f"{rid}: answered {ticks} ticks with their scan" in logs[rid], logs[rid]
-            assert "no scan" not in logs[rid]
-        assert "with their scan" not in logs["f2"]
-        log = read_log(str(out / "run.mcap"))
-        assert log.schemas["/agents/leader/scan"] == "foxglove.LaserScan"
-        assert log.schemas["/tf"] == "foxglove.FrameTransforms"
-        for rid, beams in (("leader", 64), ("f1", 16)):
-            scans = log.channels[f"/agents/{rid}/scan"]
-            assert len(scans) == ticks
-            for t, m in scans:
-                assert check_schema(m, official("LaserScan")) == []
-                assert m["frame_id"] == rid and len(m["ranges"]) == beams
-                stamp = m["timestamp"]
-                assert stamp["sec"] + 1e-9 * stamp["nsec"] == pytest.approx(t)
-        assert all(
-            check_schema(m, official("FrameTransforms")) == [] for _, m in log.channels["/tf"]
-        )
-        assert "/agents/f2/scan" not in log.channels
-        assert not log.channels.get("/wire/rejected")
-        ranges.append([m["ranges"] for _, m in log.channels["/agents/leader/scan"]])
-    # f1 is in range of the leader's 8 m: some beam returns, and the noise is the seed's
-    assert any(r < 8.0 for scan in ranges[0] for r in scan)
-    assert ranges[0] == ranges[1]
+    out = tmp_path / "run"
+    r = run(out, sc_file)
+    assert r.returncode == 0, r.stdout + r.stderr
+    logs = {p.stem: p.read_text() for p in (out / "logs").glob("*.log")}
+    ticks = 31  # 3 s at T = 0.1 s, ticks 0..30
+    for rid in ("leader", "f1"):
+        assert f"{rid}: answered {ticks} ticks with their scan" in logs[rid], logs[rid]
+        assert "no scan" not in logs[rid]
+    assert "with their scan" not in logs["f2"]
+    log = read_log(str(out / "run.mcap"))
+    assert log.schemas["/agents/leader/scan"] == "foxglove.LaserScan"
+    assert log.schemas["/tf"] == "foxglove.FrameTransforms"
+    for rid, beams in (("leader", 64), ("f1", 16)):
+        scans = log.channels[f"/agents/{rid}/scan"]
+        assert len(scans) == ticks
+        for t, m in scans:
+            assert check_schema(m, official("LaserScan")) == []
+            assert m["frame_id"] == rid and len(m["ranges"]) == beams
+            stamp = m["timestamp"]
+            assert stamp["sec"] + 1e-9 * stamp["nsec"] == pytest.approx(t)
+    assert all(check_schema(m, official("FrameTransforms")) == [] for _, m in log.channels["/tf"])
+    assert "/agents/f2/scan" not in log.channels
+    assert not log.channels.get("/wire/rejected")
+    # f1 is within the leader's 8 m: some beams return (seeded noise: tested on the World)
+    assert any(r < 8.0 for _, m in log.channels["/agents/leader/scan"] for r in m["ranges"])
