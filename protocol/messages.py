@@ -884,15 +884,20 @@ class Scan(Message):
     _OUT: ClassVar[dict[str, Callable[[Any], Any]]] = {"ranges": list}
 
 
-def _scan_from_obj(obj: dict[str, Any], _fields=Scan._from_obj) -> Scan:
-    """Scan's compiled field checks, then what joins fields: every range <= range_max."""
-    m = _fields(obj)
+def _scan_joint(m: Scan) -> Scan:
+    """What joins Scan's fields, checked after each field's own: every range <= range_max."""
     if max(m.ranges) > m.range_max:
         raise ValidationError(f"a range is larger than range_max={m.range_max!r}")
     return m
 
 
+def _scan_from_obj(obj: dict[str, Any], _fields=Scan._from_obj) -> Scan:
+    """Scan's compiled field checks, then its joint check (:func:`_scan_joint`)."""
+    return _scan_joint(_fields(obj))
+
+
 Scan._from_obj = staticmethod(_scan_from_obj)  # type: ignore[method-assign, assignment]
+Scan._JOINT = staticmethod(_scan_joint)  # type: ignore[attr-defined]
 
 
 MESSAGE_TYPES: tuple[type[Message], ...] = tuple(_REGISTRY.values())
