@@ -18,11 +18,17 @@ For N = 3, 8, 16, 32 robots at 10 Hz control and 100 Hz physics, lockstep:
 - peak RSS per kind of process (world, recorder, agent) and in all.
 Then ``formation run paper-triangle`` end to end (200 s at T = 1 s), process start included.
 
+With ``--scanner BEAMS``: the system run only, each N with every robot's range scanner off
+and on (``[robots.scanner] beams = BEAMS``, alternating, ``--repeat`` times each): ticks per
+second, the world loop's cost of the scans per tick, and what the scans add to the MCAP log
+per robot and tick; ``--json`` prints the rows as JSON too.
+
 Every part runs on one zenoh transport (``--transport``, the project's default: batched), with
 no publisher express, as in the system (protocol/session.py).
 
     python bench/bench_lockstep.py [--n 3 8 16 32] [--ticks 1000] [--repeat 1]
                                    [--transport batched|low-latency]
+    python bench/bench_lockstep.py --scanner 64 [--n 3] [--repeat 3] [--json]
 """
 
 from __future__ import annotations
@@ -30,8 +36,10 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import json
+import math
 import os
 import re
+import shutil
 import statistics
 import subprocess
 import sys
@@ -48,10 +56,13 @@ from formation.run import free_port  # noqa: E402
 PY = sys.executable
 TRANSPORTS = ("batched", "low-latency")
 LOW_LATENCY = False  # the zenoh transport of every part is the low-latency one; set in main()
+SCANS = ("", 0)  # the wire floor's scan delivery ("own" key, "bundle" with the tick) and beams
 
 
-def wedge_scenario(n: int, ticks: int) -> str:
-    """A leader and n-1 followers in a wedge, T = 0.1 s, 100 Hz physics."""
+def wedge_scenario(n: int, ticks: int, beams: int = 0) -> str:
+    """A leader and n-1 followers in a wedge, T = 0.1 s, 100 Hz physics; with ``beams``, each
+    robot carries a full-turn range scanner of that many beams (10 m reach)."""
+    scanner = [f"scanner = {{ beams = {beams}, range_max = 10.0 }}"] if beams else []
     lines = [
         f'name = "bench-{n}"',
         f'description = "lockstep benchmark with {n} robots"',
@@ -64,6 +75,7 @@ def wedge_scenario(n: int, ticks: int) -> str:
         'id = "leader"',
         'role = "leader"',
         "start = { x = 0.0, y = 0.0, yaw = 0.0 }",
+        *scanner,
     ]
     slots = []
     for i in range(1, n):
@@ -75,6 +87,7 @@ def wedge_scenario(n: int, ticks: int) -> str:
             f'id = "f{i}"',
             'role = "follower"',
             f"start = {{ x = {-back - 0.5:.2f}, y = {-d:.2f}, yaw = 0.0 }}",
+            *scanner,
         ]
         slots.append(f"f{i} = {{ d_q = {d:.1f}, l_q = {(d * d + back * back) ** 0.5:.4f} }}")
     lines += [
@@ -112,10 +125,14 @@ def peak_rss_mb(log_text: str) -> float | None:
     return float(m[-1]) if m else None
 
 
-def bench_system(n: int, ticks: int, tmp: Path) -> dict:
+def bench_system(n: int, ticks: int, tmp: Path, beams: int = 0) -> dict:
     sc = tmp / f"bench-{n}.toml"
-    sc.write_text(wedge_scenario(n, ticks) + f"[zenoh]\nlow_latency = {str(LOW_LATENCY).lower()}\n")
-    out = tmp / f"run-{n}"
+    sc.write_text(
+        wedge_scenario(n, ticks, beams) + f"[zenoh]\nlow_latency = {str(LOW_LATENCY).lower()}\n"
+    )
+    out = tmp / f"run-{n}-{beams}"
+    if out.exists():
+        shutil.rmtree(out)
     t0 = time.monotonic()
     r = subprocess.run(
         [PY, "-m", "formation.cli", "run", str(sc), "--out", str(out), "--quiet"],
@@ -146,7 +163,117 @@ def bench_system(n: int, ticks: int, tmp: Path) -> dict:
         "wall_total_s": total,
         "recorder_lag_s": recorder_lag(world_log, recorder_log),
         "rss_mb": rss,
+        "log_bytes": (out / "run.mcap").stat().st_size,
     }
+
+
+def world_scan_us(n: int, beams: int, repeat: int = 200) -> float:
+    """[us] the world's own work for the scans of one tick, in this process: World.scan and
+    Scan.encode for each of the wedge's n robots (what any delivery pays)."""
+    from protocol import messages
+    from world.physics import World
+    from world.scenario import parse_scenario
+
+    sc = parse_scenario(wedge_scenario(n, 10, beams))
+    world = World(sc)
+    best = math.inf
+    for _ in range(5):
+        t0 = time.perf_counter()
+        for k in range(repeat):
+            for r in sc.robots:
+                s = r.scanner
+                messages.Scan(
+                    robot=r.id,
+                    k=k,
+                    t=k * 0.1,
+                    angle_min=s.angle_min,
+                    angle_increment=s.angle_increment,
+                    range_max=s.range_max,
+                    ranges=world.scan(r.id),
+                ).encode(check=False)
+        best = min(best, (time.perf_counter() - t0) / repeat)
+    return 1e6 * best
+
+
+def bench_scanner(ns, listen_of) -> int:
+    """The system run with every robot's scanner off and on: ticks/s, the scans' cost per
+    tick and their log bytes per robot and tick; the world's own work for them; and the wire
+    floor (with the recorder) delivering them on each robot's own key or in the tick's bundle
+    (medians over --repeat)."""
+    global SCANS
+    print(
+        f"lockstep, 10 Hz control, 100 Hz physics, {ns.ticks} ticks; {os.cpu_count()} cores; "
+        f"{ns.transport} transport; scanner: {ns.scanner} beams, full turn, 10 m, on every "
+        f"robot; medians of {ns.repeat}; load average {os.getloadavg()[0]:.1f} at the start"
+    )
+    print(
+        "system: formation run, scanner off / on; world scan: World.scan + Scan.encode of "
+        "every robot, one tick, in-process; floor: the wire floor (peers, recorder) with no "
+        "scan / each robot's on its own key / all in the tick's bundle"
+    )
+    print(
+        f"{'N':>3} {'off ticks/s':>12} {'on ticks/s':>11} {'cost/tick':>10} "
+        f"{'world scan':>11} {'B/robot-tick':>13} {'floor none':>11} {'own key':>8} "
+        f"{'bundle':>7} {'own cost':>9} {'bundle cost':>12}"
+    )
+    rows = []
+    with tempfile.TemporaryDirectory() as td:
+        for n in ns.n:
+            off, on = [], []
+            floors: dict[str, list[float]] = {"": [], "own": [], "bundle": []}
+            listen = listen_of(n, ns.ticks, Path(td))
+            for _ in range(ns.repeat):
+                for beams, into in ((0, off), (ns.scanner, on)):
+                    res = bench_system(n, ns.ticks, Path(td), beams)
+                    if "error" in res:
+                        print(f"{n:>3} scanner {beams} beams failed: {res['error']}")
+                        return 1
+                    into.append(res)
+                for mode, into_f in floors.items():
+                    if mode == "bundle" and n + 1 > 16:  # protocol.bundle.MAX_FRAMES
+                        continue
+                    SCANS = (mode, ns.scanner)
+                    res = bench_floor(n, ns.ticks, listen)
+                    SCANS = ("", 0)
+                    if "error" in res:
+                        print(f"{n:>3} floor {mode or 'none'} failed: {res['error']}")
+                        return 1
+                    into_f.append(res["ticks_per_s"])
+            med = statistics.median
+            tps_off = med(r["ticks_per_s"] for r in off)
+            tps_on = med(r["ticks_per_s"] for r in on)
+            log_off = med(r["log_bytes"] for r in off)
+            log_on = med(r["log_bytes"] for r in on)
+            f = {m: med(v) if v else math.nan for m, v in floors.items()}
+            ticks = ns.ticks + 1  # ticks 0..K, each with its scans
+            row = {
+                "n": n,
+                "beams": ns.scanner,
+                "repeat": ns.repeat,
+                "ticks_per_s_off": tps_off,
+                "ticks_per_s_on": tps_on,
+                "cost_per_tick_us": 1e6 * (1.0 / tps_on - 1.0 / tps_off),
+                "world_scan_us": world_scan_us(n, ns.scanner),
+                "log_bytes_off": log_off,
+                "log_bytes_on": log_on,
+                "log_bytes_per_robot_tick": (log_on - log_off) / (n * ticks),
+                "floor_ticks_per_s": {m or "none": v for m, v in f.items()},
+                "floor_own_cost_us": 1e6 * (1.0 / f["own"] - 1.0 / f[""]),
+                "floor_bundle_cost_us": 1e6 * (1.0 / f["bundle"] - 1.0 / f[""]),
+                "runs_off": [r["ticks_per_s"] for r in off],
+                "runs_on": [r["ticks_per_s"] for r in on],
+            }
+            rows.append(row)
+            print(
+                f"{n:>3} {tps_off:>12.0f} {tps_on:>11.0f} {row['cost_per_tick_us']:>8.0f}us "
+                f"{row['world_scan_us']:>9.0f}us {row['log_bytes_per_robot_tick']:>13.0f} "
+                f"{f['']:>11.0f} {f['own']:>8.0f} {f['bundle']:>7.0f} "
+                f"{row['floor_own_cost_us']:>7.0f}us {row['floor_bundle_cost_us']:>10.0f}us",
+                flush=True,
+            )
+    if ns.json:
+        print(json.dumps({"bench": "lockstep-scanner", "rows": rows}, indent=2))
+    return 0
 
 
 # -- the bare floor: a world that publishes ticks and waits, trivial agents that answer ---------
@@ -196,12 +323,20 @@ def floor_world(n: int, ticks: int, port: int, wire: bool) -> None:
 
         sub = s.declare_subscriber(keys.outputs_all(run), direct(on_output))
         pub = s.declare_publisher(keys.clock(run))
+        delivery, beams = SCANS
+        pub_scan = [s.declare_publisher(keys.scan(run, r)) for r in ids(n)]
         poses = {r: messages.PoseRecord(float(i), 0.0, 0.0, 0.0, 0.0) for i, r in enumerate(ids(n))}
         t0 = time.monotonic()
         for k in range(ticks):
             with cond:
                 state["k"], state["got"] = k, 0
-            pub.put(messages.Tick(k=k, t=k * 0.1, poses=poses).encode(check=False))
+            tick = messages.Tick(k=k, t=k * 0.1, poses=poses).encode(check=False)
+            if delivery == "own":  # each robot's scan on its own key, just before the tick
+                for p, scan in zip(pub_scan, floor_scans(n, k, beams), strict=True):
+                    p.put(scan)
+            elif delivery == "bundle":  # the tick and every robot's scan in one put
+                tick = bundle.pack([tick, *floor_scans(n, k, beams)])
+            pub.put(tick)
             with cond:
                 if not cond.wait_for(lambda: state["got"] == n, 10.0):
                     print(json.dumps({"error": f"tick {k}: {state['got']}/{n} commands"}))
@@ -287,7 +422,30 @@ def collect(world: subprocess.Popen, procs: list[subprocess.Popen]) -> dict:
 def part(*argv: str) -> list[str]:
     """The command line of a floor's process: this script, in this run's transport."""
     transport = "low-latency" if LOW_LATENCY else "batched"
-    return [PY, str(Path(__file__).resolve()), *argv, "--transport", transport]
+    extra = ["--scan-delivery", f"{SCANS[0]}:{SCANS[1]}"] if SCANS[0] else []
+    return [PY, str(Path(__file__).resolve()), *argv, "--transport", transport, *extra]
+
+
+def floor_scans(n: int, k: int, beams: int) -> list[bytes]:
+    """The scans of tick k of the wire floor's robots: what the world encodes in the system
+    (a few returns among range_max, at the sensor's 0.1 mm resolution)."""
+    from protocol import messages
+
+    ranges = tuple(
+        3.0 + 0.0001 * ((7 * i + k) % 9973) if i % 8 == 0 else 10.0 for i in range(beams)
+    )
+    return [
+        messages.Scan(
+            robot=r,
+            k=k,
+            t=k * 0.1,
+            angle_min=-math.pi,
+            angle_increment=2 * math.pi / beams,
+            range_max=10.0,
+            ranges=ranges,
+        ).encode(check=False)
+        for r in ids(n)
+    ]
 
 
 def bench_raw(n: int, ticks: int) -> dict:
@@ -349,11 +507,23 @@ def floor_agent(ident: str, n: int, port: int, ticks: int, listen: tuple[str, ..
             cmd = messages.Command(src=ident, k=tick.k, t=tick.t, v=0.1, omega=0.0)
             return bundle.pack([state.encode(check=False), cmd.encode(check=False)])
 
+        delivery = SCANS[0]
+        index = ids(n).index(ident)
+        scan_k = [-1]  # the tick of the newest scan held
+
         def ready(k: int) -> bool:
+            if delivery == "own" and k < ticks and scan_k[0] != k:
+                return False
             return k == 0 or all(v >= k - 1 for v in newest.values())
 
         def on_tick(smp) -> None:
-            tick = messages.Tick.decode(smp.payload.to_bytes())
+            raw = smp.payload.to_bytes()
+            if delivery == "bundle" and raw[:3] == bundle.MAGIC:
+                frames = bundle.unpack(raw)
+                raw = frames[0]
+                scan = messages.Scan.decode(frames[1 + index])  # its own, by its index
+                assert scan.robot == ident
+            tick = messages.Tick.decode(raw)
             if tick.k >= ticks:
                 done.set()
                 return
@@ -362,6 +532,16 @@ def floor_agent(ident: str, n: int, port: int, ticks: int, listen: tuple[str, ..
                     waiting[:] = [tick]
                     return
             pub.put(answer(tick))
+
+        def on_scan(smp) -> None:
+            scan = messages.Scan.decode(smp.payload.to_bytes())
+            with lock:
+                scan_k[0] = scan.k
+                tick = waiting[0] if waiting and ready(waiting[0].k) else None
+                if tick is not None:
+                    waiting.clear()
+            if tick is not None:
+                pub.put(answer(tick))
 
         def on_peer(smp, src: str) -> None:
             k = -1
@@ -384,6 +564,8 @@ def floor_agent(ident: str, n: int, port: int, ticks: int, listen: tuple[str, ..
             )
             for src in listen
         ]
+        if delivery == "own":
+            subs.append(s.declare_subscriber(keys.scan(run, ident), direct(on_scan)))
         subs.append(s.declare_subscriber(keys.clock(run), direct(on_tick)))
         tok = s.liveliness().declare_token(keys.alive(run, "agent", ident))
         done.wait(120)
@@ -483,14 +665,29 @@ def main() -> int:
         default=TRANSPORTS[0],
         help="zenoh transport of the system and the floors (default: the project's, batched)",
     )
+    ap.add_argument(
+        "--scanner",
+        type=int,
+        default=0,
+        metavar="BEAMS",
+        help="compare the system run with every robot's scanner of BEAMS beams off and on",
+    )
+    ap.add_argument("--json", action="store_true", help="with --scanner: the rows as JSON too")
+    ap.add_argument("--scan-delivery", default=":0", help=argparse.SUPPRESS)
     ap.add_argument("--floor-world", nargs=4, help=argparse.SUPPRESS)
     ap.add_argument("--floor-agent", nargs=5, help=argparse.SUPPRESS)
     ap.add_argument("--floor-recorder", nargs=2, help=argparse.SUPPRESS)
     ap.add_argument("--raw-world", nargs=3, help=argparse.SUPPRESS)
     ap.add_argument("--raw-agent", nargs=4, help=argparse.SUPPRESS)
     ns = ap.parse_args()
-    global LOW_LATENCY
+    global LOW_LATENCY, SCANS
     LOW_LATENCY = ns.transport == "low-latency"
+    mode, _, beams = ns.scan_delivery.partition(":")
+    SCANS = (mode, int(beams))
+    if not 0 <= ns.scanner <= 1024:
+        ap.error(f"--scanner: expected 1 to 1024 beams, got {ns.scanner}")
+    if ns.scanner:
+        return bench_scanner(ns, listened)
     if ns.floor_world:
         n, ticks, port, wire = (int(x) for x in ns.floor_world)
         floor_world(n, ticks, port, bool(wire))
