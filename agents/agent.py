@@ -45,6 +45,7 @@ SAFETY_SLOW = 2.0  # [m] centre distance under which closing speed is scaled dow
 NEIGHBOURS = 3  # followers whose state a follower listens to (nearest slots)
 HELLO_PERIOD = 0.05  # [s wall] between two hello requests (and answers) of one agent
 PENDING_MAX = 20_000  # peer messages held for later ticks, at most (a hostile peer's bound)
+SCAN_HOLD = 4  # scans held for ticks not yet answered, at most (the next tick's is one)
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,7 +99,8 @@ class Runner:
         self.failed: BaseException | None = None
         self.stopped = threading.Event()
         self.held: messages.Tick | None = None  # the newest tick out of the window (resync)
-        self.scan_in: messages.Scan | None = None  # the newest scan taken from the world
+        # the scans taken from the world for ticks not yet answered, by tick (SCAN_HOLD at most)
+        self.scans_in: dict[int, messages.Scan] = {}
 
     # -- zenoh callbacks (each catches everything: an exception would be lost in zenoh) ----
     def on_tick(self, sample) -> None:
@@ -153,7 +155,9 @@ class Runner:
 
     def _scan(self, raw: bytes):
         """Take a scan: valid, this robot's and its scanner's (protocol.wire.scan_verdict),
-        newer than the last and of a tick of the run; else counted and never used."""
+        of a tick of the run not yet answered and not already held; else counted and never
+        used. At most SCAN_HOLD are held: a flood of scans for later ticks cannot push out
+        the one of the next tick (the lowest ticks are kept)."""
         a = self.agent
         try:
             m = messages.Scan.decode(raw)
@@ -162,17 +166,24 @@ class Runner:
                 a.counters.invalid += 1
             return None
         with self.lock:
+            held = self.scans_in
             why = wire.scan_verdict(m, a.id, a.spec.scanner)
-            if why is None and not (
-                m.k <= a.ticks.K
-                and wire.tick_time_ok(m.k, m.t, a.T)
-                and (self.scan_in is None or m.k > self.scan_in.k)
-            ):
-                why = wire.TICK
+            if why is None:
+                if m.k <= self.last_k or m.k in held:
+                    why = wire.REPEAT
+                elif m.k > a.ticks.K or not wire.tick_time_ok(m.k, m.t, a.T):
+                    why = wire.TICK
+                elif len(held) >= SCAN_HOLD:
+                    latest = max(held)
+                    if m.k > latest:
+                        why = wire.TICK
+                    else:
+                        del held[latest]
+                        a.counters.rejected += 1  # the one it replaces
             if why is not None:
                 a.counters.rejected += 1
                 return None
-            self.scan_in = m
+            held[m.k] = m
             # a tick that came first waits for its scan: it may go now
             return self._step(force=False) if self.tick is not None else None
 
@@ -235,9 +246,7 @@ class Runner:
             self.last_k = tick.k
             return None
         first = self.last_k < 0
-        scan = self.scan_in
-        if scan is not None and scan.k != tick.k:
-            scan = None
+        scan = self.scans_in.get(tick.k)
         if scan is None and a.spec.scanner is not None:
             if not force:
                 return None  # its scan comes just before the tick (world.server): wait for it
@@ -257,6 +266,8 @@ class Runner:
             )
         self.tick = None
         self.last_k = tick.k
+        for k in [j for j in self.scans_in if j <= tick.k]:
+            del self.scans_in[k]
         a.scan = scan
         if scan is not None:
             a.scans += 1

@@ -262,8 +262,14 @@ def test_the_agent_takes_its_own_scan_of_the_tick_and_nothing_else() -> None:
     runner.tick_wall -= 10.0
     runner.run_expired(2.0)
     assert len(sent) == 2 and seen == [good, None] and a.counters.late == 1
-    # the next scan comes first, then its tick: taken at once
+    # a flood of scans for later ticks (valid, as a foreign client could put) is held at most
+    # SCAN_HOLD deep and never pushes out the next tick's, which then comes, then its tick
+    for k in range(10, 20):
+        runner.on_scan(Smp(scan_of(sc, "f1", k).encode()))
+    assert len(runner.scans_in) == agent_mod.SCAN_HOLD
     runner.on_scan(Smp(scan_of(sc, "f1", 2).encode()))
+    assert 2 in runner.scans_in and len(runner.scans_in) == agent_mod.SCAN_HOLD
+    assert a.counters.rejected == 5 + 10 - agent_mod.SCAN_HOLD + 1
     runner.on_tick(Smp(tick(sc, 2)))
     assert len(sent) == 3 and seen[-1] == scan_of(sc, "f1", 2)
 
@@ -297,6 +303,8 @@ def test_the_recorder_logs_valid_scans_only_and_counts_the_rest() -> None:
         wire.KEY: 1,
     }
     assert w.on("/agents/f1/scan") == [] and w.on("/wire/world/scan/f1") == []
+    d.on(keys.scan(RUN, "f1"), scan_of(sc, "f1", 50).encode())  # not the next tick's
+    assert d.rejected.by_reason[wire.TICK] == 1
     good = scan_of(sc, "f1", 1)
     d.on(keys.scan(RUN, "f1"), good.encode())  # tick 1's scan comes before tick 1
     d.on(keys.scan(RUN, "f1"), good.encode())  # a repeat

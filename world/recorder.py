@@ -296,15 +296,15 @@ class Derive:
             self.on_world_event(msg)
 
     def on_scan(self, key: str, topic: str, raw: bytes, rid: str, msg: messages.Scan) -> None:
-        """A robot's scan from the world: its scanner's (protocol.wire.scan_verdict), of a tick
-        of the run newer than its last one and near the newest tick (it comes just before its
-        tick); logged as it came and as a foxglove.LaserScan on ``/agents/<id>/scan``."""
+        """A robot's scan from the world: its scanner's (protocol.wire.scan_verdict), one per
+        tick, of the tick after the newest (the world puts it just before its tick, on the same
+        link); logged as it came and as a foxglove.LaserScan on ``/agents/<id>/scan``."""
         why = wire.scan_verdict(msg, rid, self.scanners.get(rid))
         if why is None:
             if msg.k <= self.scan_k.get(rid, -1):
                 why = wire.REPEAT
             elif (
-                msg.k > self.k + WINDOW
+                msg.k != self.k + 1
                 or msg.k > self.ticks.K
                 or not wire.tick_time_ok(msg.k, msg.t, self.sc.control_period)
             ):
