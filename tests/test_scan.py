@@ -138,6 +138,58 @@ def test_noise_is_seeded_per_robot_bounded_and_never_on_an_empty_beam() -> None:
                 assert r == 6.0
 
 
+def brute_force(w: World, rid: str) -> tuple[float, ...]:
+    """Every beam cast (what World.scan's culling must equal), noise-free."""
+    r = w._by_id[rid]
+    s, p = r.scanner_spec, r.body.position
+    out = []
+    for i in range(s.beams):
+        a = r.body.angle + s.angle_min + i * s.angle_increment
+        end = (p.x + s.range_max * math.cos(a), p.y + s.range_max * math.sin(a))
+        hit = w.space.segment_query_first(p, end, 0.0, r.scan_filter)
+        out.append(s.range_max if hit is None else round(hit.alpha * s.range_max, 4))
+    return tuple(out)
+
+
+@pytest.mark.parametrize(
+    "scanner",
+    [
+        Scanner(beams=64, range_max=6.0),
+        Scanner(beams=17, fov=1.5, range_max=9.0),
+        Scanner(beams=50, fov=6.0, range_max=7.0),  # a gap behind: spans across the first beam
+        Scanner(beams=1, range_max=9.0),
+    ],
+)
+def test_casting_only_the_beams_that_can_hit_equals_casting_every_beam(scanner) -> None:
+    import random
+
+    rng = random.Random(23)
+    checked = hits = 0
+    for _ in range(40):
+        robots = [
+            robot(f"r{i}", rng.uniform(-8, 8), rng.uniform(-8, 8), rng.uniform(-4, 4), scanner)
+            for i in range(5)
+        ]
+        robots[0] = dataclasses.replace(robots[0], role="leader")
+        obstacles = [
+            box(x, y, x + rng.uniform(0.1, 3), y + rng.uniform(0.1, 3))
+            for x, y in ((rng.uniform(-9, 9), rng.uniform(-9, 9)) for _ in range(3))
+        ]
+        obstacles.append(
+            Obstacle(kind="circle", centre=(rng.uniform(-9, 9), rng.uniform(-9, 9)), radius=0.7)
+        )
+        obstacles.append(
+            Obstacle(kind="segment", points=((rng.uniform(-9, 9), -9.0), (rng.uniform(-9, 9), 9.0)))
+        )
+        w = world_of(robots, obstacles, Arena(xmin=-10.0, ymin=-10.0, xmax=10.0, ymax=10.0))
+        for r in robots:
+            got = w.scan(r.id)
+            assert got == brute_force(w, r.id)
+            checked += 1
+            hits += sum(x < scanner.range_max for x in got)
+    assert checked == 200 and hits > 50  # the scenes do put shapes in the beams
+
+
 @pytest.mark.parametrize(
     ("field", "value", "path"),
     [

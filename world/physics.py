@@ -42,6 +42,7 @@ CONTACT_FRICTION = 0.5  # friction between a robot and another robot or an obsta
 COLLISION_SLOP = 0.005  # [m] allowed overlap of shapes (pymunk's default is for pixels)
 SOLVER_ITERATIONS = 5  # the drive joints converge in one; contacts need a few
 SCAN_RESOLUTION = 1e-4  # [m] a scanner's range resolution (ranges are rounded to it)
+SPAN_SLACK = 1e-6  # [rad] a shape's angular span is widened by this: a grazing beam is cast
 BATCH_THRESHOLD = 16  # robots; from here on the batch API sets velocities (measured crossover)
 
 _ROBOT = 1  # collision types
@@ -486,35 +487,79 @@ class World:
         robot's own, by its shape filter group); its range is the distance to the first hit,
         plus seeded Gaussian noise of ``noise`` [m], clipped to [0, range_max] and rounded to
         SCAN_RESOLUTION. A beam that hits nothing reads ``range_max`` exactly (no noise: there
-        is no return to be noisy).
-        One call per control tick: each draws the next noise values of the robot's stream.
+        is no return to be noisy). One call per control tick: each draws the next noise
+        values of the robot's stream.
+
+        Only the beams that can hit are cast: those whose bearing lies within the angle that
+        the bounding box of a shape within reach subtends (:meth:`_beams_to_cast`); any other
+        beam's query would find nothing, so the ranges are those of casting every beam.
         """
         r = self._by_id[robot_id]
         sc = r.scanner_spec
         if sc is None:
             raise ValueError(f"robot {robot_id} has no scanner")
-        p = r.body.position
-        px, py = p.x, p.y
-        yaw = r.body.angle
         reach = sc.range_max
-        a0, da = yaw + sc.angle_min, sc.angle_increment
-        query = self.space.segment_query_first
+        out = [reach] * sc.beams
+        p = r.body.position
         flt = r.scan_filter
+        near = self.space.point_query(p, reach, flt)
+        if not near:
+            return tuple(out)
+        px, py = p.x, p.y
+        a0, da = r.body.angle + sc.angle_min, sc.angle_increment
+        query = self.space.segment_query_first
         sigma = sc.noise
         gauss = self._scan_noise[robot_id].gauss if sigma > 0.0 else None
         cos, sin = math.cos, math.sin
-        out = []
-        for i in range(sc.beams):
+        for i in self._beams_to_cast(px, py, a0, da, sc.beams, near):
             a = a0 + i * da
             hit = query(p, (px + reach * cos(a), py + reach * sin(a)), 0.0, flt)
             if hit is None:
-                out.append(reach)
                 continue
             rng = hit.alpha * reach
             if gauss is not None:
                 rng += gauss(0.0, sigma)
-            out.append(min(max(round(rng, 4), 0.0), reach))
+            out[i] = min(max(round(rng, 4), 0.0), reach)
         return tuple(out)
+
+    @staticmethod
+    def _beams_to_cast(
+        px: float, py: float, a0: float, da: float, beams: int, near: list
+    ) -> list[int]:
+        """Indices, ascending, of the beams from (px, py) [m] at angles ``a0 + i da`` [rad]
+        that pass through the bounding box of a shape in ``near`` (pymunk PointQueryInfo):
+        every beam when the point is inside a box, else the beams within the box's angular
+        span seen from the point (under pi), widened by SPAN_SLACK against rounding."""
+        if da == 0.0:
+            return [0]
+        two_pi = 2.0 * math.pi
+        full_turn = beams * da >= two_pi - 1e-9
+        cast: set[int] = set()
+        for info in near:
+            bb = info.shape.bb
+            if bb.left <= px <= bb.right and bb.bottom <= py <= bb.top:
+                return list(range(beams))
+            c = math.atan2(0.5 * (bb.bottom + bb.top) - py, 0.5 * (bb.left + bb.right) - px)
+            offsets = [
+                wrap_angle(math.atan2(y - py, x - px) - c)
+                for x, y in (
+                    (bb.left, bb.bottom),
+                    (bb.right, bb.bottom),
+                    (bb.left, bb.top),
+                    (bb.right, bb.top),
+                )
+            ]
+            lo = (c + min(offsets) - SPAN_SLACK - a0) % two_pi  # [rad] from the first beam
+            width = max(offsets) - min(offsets) + 2.0 * SPAN_SLACK
+            if full_turn:
+                for j in range(math.ceil(lo / da), math.floor((lo + width) / da) + 1):
+                    cast.add(j % beams)
+                continue
+            for start in (lo, lo - two_pi):  # a span across the first beam's bearing
+                first = max(math.ceil(start / da), 0)
+                last = min(math.floor((start + width) / da), beams - 1)
+                cast.update(range(first, last + 1))
+        return sorted(cast)
 
     def sense_obstacles(self, robot_id: str) -> list[tuple[float, float]]:
         """Range/bearing obstacle sensor: ``sensor_beams`` rays over a full turn.
