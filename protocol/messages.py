@@ -846,6 +846,11 @@ def _ranges(x: Any, name: str) -> tuple[float, ...]:
     if not 0 < n <= SCAN_BEAMS_MAX:
         raise ValidationError(f"{name} holds {n} ranges, not 1 to {SCAN_BEAMS_MAX}")
     hi = DIST_MAX
+    # the common case in C loops: all floats, within bounds, and finite (a NaN escapes min and
+    # max but not the sum); anything else is looked at element by element
+    if all(type(r) is float for r in x) and 0.0 <= min(x) and max(x) <= hi:
+        if math.isfinite(sum(x)):
+            return tuple(x)
     for r in x:
         t = type(r)
         if not ((t is float or t is int) and 0.0 <= r <= hi):
