@@ -247,16 +247,16 @@ class Runner:
             return None
         first = self.last_k < 0
         scan = self.scans_in.get(tick.k)
-        if scan is None and a.spec.scanner is not None:
-            if not force:
-                return None  # its scan comes just before the tick (world.server): wait for it
-            a.counters.late += 1
-            log.warning("%s: tick %d: no scan", a.id, tick.k)
+        # its scan comes just before the tick (world.server): waited for like a peer's message
+        no_scan = scan is None and a.spec.scanner is not None
         missing = a.missing(tick.k, tick.t, first, self.gone)
-        if missing:
+        if missing or no_scan:
             if not force:
                 return None
             a.counters.late += 1
+        if no_scan:
+            log.warning("%s: tick %d: no scan", a.id, tick.k)
+        if missing:
             log.warning(
                 "%s: tick %d: no tick-%d message from %s",
                 a.id,
