@@ -302,7 +302,10 @@ def main(cfg: ServerConfig, session) -> int:
     pub_event = session.declare_publisher(keys.world_event(run), **lossless())
     pub_fault = session.declare_publisher(keys.fault_event(run), **lossless())
     # each scanning robot's scan, on a key of its own (protocol.keys.scan): only that robot
-    # and the recorder take it
+    # and the recorder take it. Not in a bundle with the tick: that would send every robot's
+    # scans to every robot, hold at most bundle.MAX_FRAMES - 1 of them within MAX_PAYLOAD, and
+    # change what every consumer of the clock decodes; the cost of both ways is measured by
+    # bench/bench_lockstep.py --scanner 64 (its wire floor "own key" and "bundle")
     pub_scan = {
         r.id: (session.declare_publisher(keys.scan(run, r.id), **lossless()), r.scanner)
         for r in sc.robots
