@@ -45,6 +45,7 @@ SAFETY_SLOW = 2.0  # [m] centre distance under which closing speed is scaled dow
 NEIGHBOURS = 3  # followers whose state a follower listens to (nearest slots)
 HELLO_PERIOD = 0.05  # [s wall] between two hello requests (and answers) of one agent
 PENDING_MAX = 20_000  # peer messages held for later ticks, at most (a hostile peer's bound)
+SCAN_HOLD = 4  # scans held for ticks not yet answered, at most (the next tick's is one)
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,10 +99,16 @@ class Runner:
         self.failed: BaseException | None = None
         self.stopped = threading.Event()
         self.held: messages.Tick | None = None  # the newest tick out of the window (resync)
+        # the scans taken from the world for ticks not yet answered, by tick (SCAN_HOLD at most)
+        self.scans_in: dict[int, messages.Scan] = {}
 
     # -- zenoh callbacks (each catches everything: an exception would be lost in zenoh) ----
     def on_tick(self, sample) -> None:
         self._guarded(self._tick, sample.payload.to_bytes())
+
+    def on_scan(self, sample) -> None:
+        """The world's scan for this robot, on its own scan key (protocol.keys.scan)."""
+        self._guarded(self._scan, sample.payload.to_bytes())
 
     def on_output(self, sample, src: str) -> None:
         """A listened peer's output (protocol.bundle) on ``output(run, src)``."""
@@ -145,6 +152,40 @@ class Runner:
                     self.held = m
                 return None
             return self._take(m, now)
+
+    def _scan(self, raw: bytes):
+        """Take a scan: valid, this robot's and its scanner's (protocol.wire.scan_verdict),
+        of a tick of the run not yet answered and not already held; else counted and never
+        used. At most SCAN_HOLD are held: a flood of scans for later ticks cannot push out
+        the one of the next tick (the lowest ticks are kept)."""
+        a = self.agent
+        try:
+            m = messages.Scan.decode(raw)
+        except messages.ProtocolError:
+            with self.lock:
+                a.counters.invalid += 1
+            return None
+        with self.lock:
+            held = self.scans_in
+            why = wire.scan_verdict(m, a.id, a.spec.scanner)
+            if why is None:
+                if m.k <= self.last_k or m.k in held:
+                    why = wire.REPEAT
+                elif m.k > a.ticks.K or not wire.tick_time_ok(m.k, m.t, a.T):
+                    why = wire.TICK
+                elif len(held) >= SCAN_HOLD:
+                    latest = max(held)
+                    if m.k > latest:
+                        why = wire.TICK
+                    else:
+                        del held[latest]
+                        a.counters.rejected += 1  # the one it replaces
+            if why is not None:
+                a.counters.rejected += 1
+                return None
+            held[m.k] = m
+            # a tick that came first waits for its scan: it may go now
+            return self._step(force=False) if self.tick is not None else None
 
     def _take(self, m: messages.Tick, now: float):
         """Take tick ``m`` (locked): a newer tick replaces one still waiting (the newest
@@ -205,11 +246,17 @@ class Runner:
             self.last_k = tick.k
             return None
         first = self.last_k < 0
+        scan = self.scans_in.get(tick.k)
+        # its scan comes just before the tick (world.server): waited for like a peer's message
+        no_scan = scan is None and a.spec.scanner is not None
         missing = a.missing(tick.k, tick.t, first, self.gone)
-        if missing:
+        if missing or no_scan:
             if not force:
                 return None
             a.counters.late += 1
+        if no_scan:
+            log.warning("%s: tick %d: no scan", a.id, tick.k)
+        if missing:
             log.warning(
                 "%s: tick %d: no tick-%d message from %s",
                 a.id,
@@ -219,6 +266,11 @@ class Runner:
             )
         self.tick = None
         self.last_k = tick.k
+        for k in [j for j in self.scans_in if j <= tick.k]:
+            del self.scans_in[k]
+        a.scan = scan
+        if scan is not None:
+            a.scans += 1
         a.take_due(tick.t, tick.k)
         return self.publish(tick, Pose(rec.x, rec.y, rec.yaw))
 
@@ -399,6 +451,10 @@ class Agent:
         self.T = sc.control_period
         self.faults: FaultsConfig = sc.faults
         self.counters = Counters()
+        # this tick's range scan from the world (protocol.messages.Scan); None without a
+        # scanner, or when the scan of this tick did not come
+        self.scan: messages.Scan | None = None
+        self.scans = 0  # ticks answered with their scan
         self.robots = frozenset(r.id for r in sc.robots)
         self.ticks = wire.Ticks(T=self.T, K=wire.last_tick(sc.duration, self.T))
         self.know = Knowledge(slots=dict(sc.formation.followers))
@@ -1006,6 +1062,8 @@ def main(cfg: AgentConfig, session) -> int:
         with heard_cond:
             heard_cond.wait_for(lambda: set(agent.listen) <= heard, HELLO_PERIOD)
     pub_hello.put(request)  # the recorder and the world may still be listening for it
+    if agent.spec.scanner is not None:  # before the clock: a tick's scan comes before it
+        subs.append(session.declare_subscriber(keys.scan(run, me), direct(runner.on_scan)))
     subs.append(session.declare_subscriber(keys.clock(run), direct(runner.on_tick)))
     token = session.liveliness().declare_token(keys.alive(run, "agent", me))
     log.info("agent %s (%s) ready in run %s", me, agent.spec.role, run)
@@ -1031,6 +1089,8 @@ def main(cfg: AgentConfig, session) -> int:
         log.error("%s: stopped by %r", me, runner.failed)
         return 1
     log.info("agent %s done at tick %d", me, runner.last_k)
+    if agent.spec.scanner is not None:
+        log.info("%s: answered %d ticks with their scan", me, agent.scans)
     if not agent.is_leader:
         n, worst = agent.carried
         log.info(

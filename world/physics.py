@@ -41,6 +41,8 @@ TRACTION = 0.8  # tyre-ground friction coefficient: bounds the driving force to 
 CONTACT_FRICTION = 0.5  # friction between a robot and another robot or an obstacle
 COLLISION_SLOP = 0.005  # [m] allowed overlap of shapes (pymunk's default is for pixels)
 SOLVER_ITERATIONS = 5  # the drive joints converge in one; contacts need a few
+SCAN_RESOLUTION = 1e-4  # [m] a scanner's range resolution (ranges are rounded to it)
+SPAN_SLACK = 1e-6  # [rad] a shape's angular span is widened by this: a grazing beam is cast
 BATCH_THRESHOLD = 16  # robots; from here on the batch API sets velocities (measured crossover)
 
 _ROBOT = 1  # collision types
@@ -87,6 +89,8 @@ class _Robot:
         "omega",
         "ramping",
         "enabled",
+        "scanner_spec",
+        "scan_filter",
     )
 
     def __init__(self, rid: str, index: int) -> None:
@@ -100,6 +104,8 @@ class _Robot:
         self.omega = 0.0
         self.ramping = False  # the wheels have not reached their targets yet
         self.enabled = True
+        self.scanner_spec = None  # world.scenario.Scanner, or None
+        self.scan_filter = None  # pymunk.ShapeFilter of its scanner's queries
 
     def ramp(self) -> None:
         """One substep of the wheel acceleration limit toward the targets."""
@@ -144,6 +150,12 @@ class World:
         self._begun: list[tuple[pymunk.Shape, pymunk.Shape]] = []  # this substep's contact begins
         self._ramping: dict[_Robot, None] = {}  # robots whose wheels are still accelerating
         self._noise = random.Random(f"{scenario.seed}:pose-noise")
+        # one stream per scanning robot: a robot's noise never depends on another's beams
+        self._scan_noise = {
+            spec.id: random.Random(f"{scenario.seed}:scan:{spec.id}")
+            for spec in scenario.robots
+            if spec.scanner is not None
+        }
 
         space = pymunk.Space()
         space.gravity = (0.0, 0.0)
@@ -194,7 +206,8 @@ class World:
         shape.friction = CONTACT_FRICTION
         shape.elasticity = 0.0
         shape.collision_type = _ROBOT
-        shape.filter = pymunk.ShapeFilter(categories=_CAT_ROBOT)
+        # its own group (distinct groups still collide): its scanner's queries skip this shape
+        shape.filter = pymunk.ShapeFilter(group=index + 1, categories=_CAT_ROBOT)
         control = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
         control.position = body.position
         control.angle = body.angle
@@ -207,6 +220,9 @@ class World:
         gear.max_force = traction * 0.5 * lim.wheel_base  # [N m] friction torque of two wheels
         self.space.add(body, shape, control, pivot, gear)
         r.body, r.control, r.shape = body, control, shape
+        r.scanner_spec = spec.scanner
+        # its scanner sees obstacles, walls and robots, but not its own body (same group)
+        r.scan_filter = pymunk.ShapeFilter(group=index + 1, mask=_CAT_ROBOT | _CAT_OBSTACLE)
         r.wheel_base = lim.wheel_base
         r.v_wheel_max = lim.v_wheel_max
         r.dv_step = lim.a_wheel_max * self._h  # [m/s] largest wheel-speed change per substep
@@ -422,6 +438,11 @@ class World:
     # -- state and sensing --------------------------------------------------------------------
 
     @property
+    def scanners(self) -> tuple[str, ...]:
+        """Ids of the robots that carry a range scanner, in scenario order."""
+        return tuple(r.id for r in self._robots if r.scanner_spec is not None)
+
+    @property
     def ids(self) -> tuple[str, ...]:
         """Robot ids in scenario order."""
         return tuple(r.id for r in self._robots)
@@ -456,6 +477,89 @@ class World:
             rid: Pose(p.x + g(0.0, sxy), p.y + g(0.0, sxy), wrap_angle(p.yaw + g(0.0, syaw)))
             for rid, p in truth.items()
         }
+
+    def scan(self, robot_id: str) -> tuple[float, ...]:
+        """The ranges [m] of robot ``robot_id``'s planar range scanner (``[robots.scanner]``).
+
+        Beam i points at bearing ``angle_min + i * angle_increment`` [rad] from the heading
+        (CCW +; :class:`world.scenario.Scanner`), from the robot's centre. Each beam is a pymunk
+        segment query against obstacles, arena walls and every other robot's body (never the
+        robot's own, by its shape filter group); its range is the distance to the first hit,
+        plus seeded Gaussian noise of ``noise`` [m], clipped to [0, range_max] and rounded to
+        SCAN_RESOLUTION. A beam that hits nothing reads ``range_max`` exactly (no noise: there
+        is no return to be noisy). One call per control tick: each draws the next noise
+        values of the robot's stream.
+
+        Only the beams that can hit are cast: those whose bearing lies within the angle that
+        the bounding box of a shape within reach subtends (:meth:`_beams_to_cast`); any other
+        beam's query would find nothing, so the ranges are those of casting every beam.
+        """
+        r = self._by_id[robot_id]
+        sc = r.scanner_spec
+        if sc is None:
+            raise ValueError(f"robot {robot_id} has no scanner")
+        reach = sc.range_max
+        out = [reach] * sc.beams
+        p = r.body.position
+        flt = r.scan_filter
+        near = self.space.point_query(p, reach, flt)
+        if not near:
+            return tuple(out)
+        px, py = p.x, p.y
+        a0, da = r.body.angle + sc.angle_min, sc.angle_increment
+        query = self.space.segment_query_first
+        sigma = sc.noise
+        gauss = self._scan_noise[robot_id].gauss if sigma > 0.0 else None
+        cos, sin = math.cos, math.sin
+        for i in self._beams_to_cast(px, py, a0, da, sc.beams, near):
+            a = a0 + i * da
+            hit = query(p, (px + reach * cos(a), py + reach * sin(a)), 0.0, flt)
+            if hit is None:
+                continue
+            rng = hit.alpha * reach
+            if gauss is not None:
+                rng += gauss(0.0, sigma)
+            out[i] = min(max(round(rng, 4), 0.0), reach)
+        return tuple(out)
+
+    @staticmethod
+    def _beams_to_cast(
+        px: float, py: float, a0: float, da: float, beams: int, near: list
+    ) -> list[int]:
+        """Indices, ascending, of the beams from (px, py) [m] at angles ``a0 + i da`` [rad]
+        that pass through the bounding box of a shape in ``near`` (pymunk PointQueryInfo):
+        every beam when the point is inside a box, else the beams within the box's angular
+        span seen from the point (under pi), widened by SPAN_SLACK against rounding."""
+        if da == 0.0:
+            return [0]
+        two_pi = 2.0 * math.pi
+        full_turn = beams * da >= two_pi - 1e-9
+        cast: set[int] = set()
+        for info in near:
+            bb = info.shape.bb
+            if bb.left <= px <= bb.right and bb.bottom <= py <= bb.top:
+                return list(range(beams))
+            c = math.atan2(0.5 * (bb.bottom + bb.top) - py, 0.5 * (bb.left + bb.right) - px)
+            offsets = [
+                wrap_angle(math.atan2(y - py, x - px) - c)
+                for x, y in (
+                    (bb.left, bb.bottom),
+                    (bb.right, bb.bottom),
+                    (bb.left, bb.top),
+                    (bb.right, bb.top),
+                )
+            ]
+            lo = (c + min(offsets) - SPAN_SLACK - a0) % two_pi  # [rad] from the first beam
+            width = max(offsets) - min(offsets) + 2.0 * SPAN_SLACK
+            if full_turn:
+                for j in range(math.ceil(lo / da), math.floor((lo + width) / da) + 1):
+                    cast.add(j % beams)
+                continue
+            for start in (lo, lo - two_pi):  # a span across the first beam's bearing
+                first = max(math.ceil(start / da), 0)
+                last = min(math.floor((start + width) / da), beams - 1)
+                cast.update(range(first, last + 1))
+        return sorted(cast)
 
     def sense_obstacles(self, robot_id: str) -> list[tuple[float, float]]:
         """Range/bearing obstacle sensor: ``sensor_beams`` rays over a full turn.
