@@ -257,6 +257,13 @@ def degrade(twist: Twist, age: float, faults: FaultsConfig) -> tuple[Twist, str]
     return Twist(twist.v * scale, twist.omega * scale), level
 
 
+def hold_time(T: float, command_timeout: float) -> float:
+    """The longest time [s] the world may apply one command: the control period T [s] and, when
+    the next command does not come (a dropped or late tick, a killed robot), each further period
+    until the command is older than ``command_timeout`` [s] (world.server's watchdog)."""
+    return T * (math.floor(command_timeout / T + 1e-9) + 1)
+
+
 def safety_filter(
     ego: Pose,
     twist: Twist,
@@ -264,19 +271,36 @@ def safety_filter(
     radius: float = SAFETY_RADIUS,
     T: float | None = None,
     motion: Mapping[str, tuple[float, float]] | None = None,
+    own: tuple[float, float] | None = None,
+    hold: float | None = None,
 ) -> tuple[Twist, bool]:
     """Short-range collision avoidance: never close in on a peer nearer than ``radius`` [m].
 
     Only the forward speed is limited (the heading law keeps its intent); a peer behind the
-    robot never stops it. Two stages:
+    robot never stops it. Every robot runs it, the leader too, each on its own pose and its
+    peers' poses predicted to now. Three stages:
 
     1. within SAFETY_SLOW of a peer ahead, the speed is scaled down linearly to 0 at ``radius``;
-    2. with the control period ``T`` [s]: the command is held for T, so the speed is further
-       cut to the largest fraction (in steps of 1/SAFETY_STEPS) whose arc keeps the distance
-       to every peer, sampled SAFETY_SAMPLES times over the period, at or above
-       min(radius, its distance now), whether a peer goes on along its ``motion`` (v [m/s],
-       omega [rad/s]) or stands. Without this stage a robot at 1.3 m moving
-       at 1 m/s for T = 1 s ends inside the radius.
+    2. with the control period ``T`` [s] (the command is held for T), reciprocal: of the room
+       d0 - floor to each peer (d0 their distance now, floor = min(radius, d0)) the robot takes
+       a share and its arc held for T approaches the peer by no more than that share, the
+       largest such speed in closed form (:func:`_approach`). The peer takes the rest likewise,
+       so whatever the two decide for the period their distance stays at floor or more. The
+       shares are agreed without a word: both compute them from the same numbers, each robot's
+       last motion (``own`` for this one, ``motion`` for the peer) as the approach it would
+       make in T (:func:`_shares`; half each without ``own``), so a robot that follows a peer
+       driving away gets nearly all the room. Standing keeps within any share: the stage
+       always has an answer;
+    3. a peer that misses a tick drives its last command on (the world applies it for up to
+       ``hold`` [s], :func:`hold_time`; T without it) and cannot take its share anew: the speed
+       is further cut (in steps of 1/SAFETY_STEPS) until the arc held for ``hold`` keeps floor
+       or more, sampled SAFETY_SAMPLES times, to the peer going on along its last ``motion``
+       (v [m/s], omega [rad/s]). A robot's own command held across its own missed tick is not
+       covered (against a peer that stands then, only stage 1 and the last share hold).
+
+    Without stages 2-3 a robot at 1.3 m moving at 1 m/s for T = 1 s ends inside the radius;
+    without the reciprocity of stage 2 two robots that both change course within the period
+    (neither can foresee the other's new command) close in on each other.
 
     Returns the filtered command and whether the layer acted.
     """
@@ -299,7 +323,9 @@ def safety_filter(
             v = math.copysign(v_allowed, v)
             acted = True
     if T is not None and v != 0.0 and others:
-        v_held = _held_speed(ego, v, twist.omega, others, radius, T, motion or {})
+        v_side = _side_speed(ego, v, twist.omega, others, radius, T, motion or {}, own)
+        held_for = T if hold is None else max(T, hold)
+        v_held = _held_speed(ego, v_side, twist.omega, others, radius, held_for, motion or {})
         if v_held != v:
             v, acted = v_held, True
     if not acted:
@@ -308,7 +334,79 @@ def safety_filter(
 
 
 SAFETY_STEPS = 16  # fractions of the speed tried by the held-command stage
-SAFETY_SAMPLES = 8  # samples of the distance over one period
+SAFETY_SAMPLES = 16  # samples of the distance over the hold time
+
+
+def _approach(yaw: float, s: float, omega: float, phi: float, T: float) -> float:
+    """How far [m] the arc of unit speed s (+1 forward, -1 backward) and turn rate omega
+    [rad/s] from heading ``yaw`` [rad] gets towards the direction ``phi`` [rad] within [0, T]:
+    max(0, max over t of (a(t) - a(0)) . (cos phi, sin phi)).
+
+    The projection is s (sin(psi + omega t) - sin psi) / omega, psi = wrap(yaw - phi) (s t cos
+    psi on a straight); its extremes lie at t = T or where the heading is perpendicular to phi
+    (psi + omega t = pi/2 + m pi).
+    """
+    psi = wrap_angle(yaw - phi)
+    if abs(omega) < 1e-9:
+        return max(0.0, s * T * math.cos(psi))
+    ts = [T]
+    lo, hi = sorted((psi, psi + omega * T))
+    m = math.ceil((lo - math.pi / 2) / math.pi)
+    while math.pi / 2 + m * math.pi <= hi:
+        ts.append((math.pi / 2 + m * math.pi - psi) / omega)
+        m += 1
+    return max(0.0, *(s * (math.sin(psi + omega * t) - math.sin(psi)) / omega for t in ts))
+
+
+SAFETY_SHARE_FLOOR = 0.05  # [m/s] approach rate every robot's share is computed with at least
+
+
+def _shares(
+    ego: Pose, own: tuple[float, float], peer: Pose, theirs: tuple[float, float], T: float
+) -> float:
+    """Ego's share in [0, 1] of the room to a peer: the approach towards the peer its last
+    motion ``own`` (v [m/s], omega [rad/s]) would make in T [s], over the sum of that and the
+    peer's along its last motion ``theirs`` towards ego, each with SAFETY_SHARE_FLOOR T at
+    least. The peer computes 1 - this from the same numbers (its own last motion is what ego
+    holds of it)."""
+    phi = math.atan2(peer.y - ego.y, peer.x - ego.x)
+    floor = SAFETY_SHARE_FLOOR * T
+    mine = floor + abs(own[0]) * _approach(ego.yaw, math.copysign(1.0, own[0]), own[1], phi, T)
+    back = phi + math.pi
+    yours = floor + abs(theirs[0]) * _approach(
+        peer.yaw, math.copysign(1.0, theirs[0]), theirs[1], back, T
+    )
+    return mine / (mine + yours)
+
+
+def _side_speed(
+    ego: Pose,
+    v: float,
+    omega: float,
+    others: Mapping[str, Pose],
+    radius: float,
+    T: float,
+    motion: Mapping[str, tuple[float, float]],
+    own: tuple[float, float] | None,
+) -> float:
+    """Stage 2 of :func:`safety_filter`: the largest speed of v's sign, at most |v| [m/s],
+    whose arc held for T [s] approaches every peer by at most its share of the room
+    (d0 - floor, d0 the distance now, floor = min(radius, d0)). The approach is linear in the
+    speed at a fixed omega."""
+    s = math.copysign(1.0, v)
+    speed = abs(v)
+    for pid, p in others.items():
+        d0 = math.hypot(p.x - ego.x, p.y - ego.y)
+        if d0 == 0.0:
+            continue
+        room = d0 - min(radius, d0)
+        share = 0.5 if own is None else _shares(ego, own, p, motion.get(pid, (0.0, 0.0)), T)
+        if share * room >= speed * T:  # out of reach within the period
+            continue
+        g = _approach(ego.yaw, s, omega, math.atan2(p.y - ego.y, p.x - ego.x), T)
+        if g * speed > share * room:
+            speed = share * room / g
+    return s * speed
 
 
 def _held_speed(
@@ -320,24 +418,28 @@ def _held_speed(
     T: float,
     motion: Mapping[str, tuple[float, float]],
 ) -> float:
-    """A speed of (v, v (n-1)/n, ..., 0), found by bisection, whose arc, held for T, keeps each
-    peer at min(radius, its distance now) or more (stage 2 of :func:`safety_filter`); 0 if
-    only standing does (standing is taken to keep: a peer that drives into a standing robot
-    is that peer's layer's to stop)."""
+    """A speed of (v, v (n-1)/n, ..., 0), found by bisection, whose arc, held for T [s] (the
+    hold time), keeps each moving peer, going on along its last motion, at min(radius, its
+    distance now) or more (stage 3 of :func:`safety_filter`); 0 if only standing does
+    (standing is taken to keep: a peer whose command is renewed stops for a standing robot by
+    its own layer)."""
+    if v == 0.0:
+        return v
     near = []
     for pid, p in others.items():
-        pv, _ = motion.get(pid, (0.0, 0.0))
+        pv, pw = motion.get(pid, (0.0, 0.0))
+        if pv == 0.0:  # a standing peer: stage 2 keeps it
+            continue
         d0 = math.hypot(p.x - ego.x, p.y - ego.y)
-        if d0 < radius + (abs(v) + abs(pv)) * T:  # reachable within the period
-            near.append((p, motion.get(pid, (0.0, 0.0)), min(radius, d0)))
+        if d0 < radius + (abs(v) + abs(pv)) * T:  # reachable within the hold time
+            near.append((p, pv, pw, min(radius, d0)))
     if not near:
         return v
     times = [T * j / SAFETY_SAMPLES for j in range(1, SAFETY_SAMPLES + 1)]
-    # the peer along its last motion, and the peer stopping (it may have changed its mind)
     tracks = [
         ([integrate_unicycle(p, pv, pw, tau)[:2] for tau in times], floor)
-        for p, (pv, pw), floor in near
-    ] + [([(p.x, p.y)] * len(times), floor) for p, m, floor in near if m != (0.0, 0.0)]
+        for p, pv, pw, floor in near
+    ]
 
     def keeps(i: int) -> bool:
         mine = [integrate_unicycle(ego, v * i / SAFETY_STEPS, omega, tau)[:2] for tau in times]
@@ -398,6 +500,8 @@ class Agent:
         self.limits: Limits = self.spec.limits
         self.T = sc.control_period
         self.faults: FaultsConfig = sc.faults
+        self.hold = hold_time(self.T, self.faults.command_timeout)  # [s] the safety layer's
+        self._last_twist = (0.0, 0.0)  # the last command (v, omega), as its state tells peers
         self.counters = Counters()
         self.robots = frozenset(r.id for r in sc.robots)
         self.ticks = wire.Ticks(T=self.T, K=wire.last_tick(sc.duration, self.T))
@@ -659,7 +763,9 @@ class Agent:
             "leader_age": 0.0,
             "degraded": "ok",
         }
-        return out.twist, status
+        # the leader yields too: the safety layer's reciprocity needs both of a pair to keep to
+        # their side (its plan's speed, eq 5's memory, is the plan's, not the layer's)
+        return self._safe(t, ego, out.twist), status
 
     def _members(self, t: float, ego: Pose):
         """What the leader holds of each follower (agents.trajectory.MemberView) and e(F) of
@@ -729,11 +835,7 @@ class Agent:
         twist, level = degrade(twist, age, self.faults)
         if level == "stop":
             mode = "STOP"
-        others = self.others_now(t)
-        motion = {pid: (pv.v, pv.omega) for pid, pv in self.know.peers.items() if pid in others}
-        twist, acted = safety_filter(ego, twist, others, T=self.T, motion=motion)
-        if acted:
-            self.counters.safety_acts += 1
+        twist = self._safe(t, ego, twist)
         status = {
             "mode": mode,
             "d": d,
@@ -745,6 +847,20 @@ class Agent:
             "degraded": level,
         }
         return twist, status
+
+    def _safe(self, t: float, ego: Pose, twist: Twist) -> Twist:
+        """The command through the safety layer (:func:`safety_filter`: the period T, a held
+        command's hold time, this robot's last command for the shares), every action counted."""
+        others = self.others_now(t)
+        motion = {pid: (pv.v, pv.omega) for pid, pv in self.know.peers.items() if pid in others}
+        twist, acted = safety_filter(
+            ego, twist, others, T=self.T, motion=motion, own=self._last_twist, hold=self.hold
+        )
+        if acted:
+            self.counters.safety_acts += 1
+        finite = math.isfinite(twist.v) and math.isfinite(twist.omega)  # else outputs() stops
+        self._last_twist = (twist.v, twist.omega) if finite else (0.0, 0.0)  # as peers hold it
+        return twist
 
     def _check_carried(self, d_carried: float, ego: Pose, est: LeaderState) -> None:
         """Eqs 9-13 in the loop: the offset carried across the switch against the poses."""
