@@ -24,7 +24,8 @@ SPEC = "/formation/spec"
 ERROR = "/formation/error"
 FRAME = "/formation/frame"
 CONTACTS = "/world/contacts"
-FAULTS = "/faults/events"
+FAULTS = "/faults/events"  # injected: the run's own fault model only (world.faultlog)
+FAULT_REPORTS = "/faults/reports"  # what robots say was injected on their links: reports
 STATUS_PREFIX = "/agents/"
 STATUS_SUFFIX = "/status"
 REJECTED = "/wire/rejected"
@@ -80,7 +81,7 @@ class RunSummary:
     messages: dict[str, int]  # counters of the last status of every agent, summed
     modes: dict[str, list[Segment]]  # per follower
     handover: dict[str, float | None]  # [s] first OTR -> SDR switch per follower
-    faults: int
+    faults: int  # injected, from the run's own fault model (/faults/events)
     faults_by_kind: dict[str, int]
     truncated: bool
     bytes_total: int
@@ -104,6 +105,10 @@ class RunSummary:
     switches: list[SwitchTransient] = field(default_factory=list)
     worst_recovery: float | None = None  # [s] the longest recovery (inf: one never came back)
     switch_times: list[float] = field(default_factory=list)  # [s] every curvature switch
+    # faults the robots reported on their incoming links (/faults/reports): what they say,
+    # shown beside the injected ones, never counted as injected
+    fault_reports: int = 0
+    fault_reports_by_kind: dict[str, int] = field(default_factory=dict)
 
     def to_json(self) -> str:
         """The summary as JSON (NaN written as null)."""
@@ -175,6 +180,8 @@ def format_tables(summaries: list[RunSummary]) -> str:
         ("safety acts", [str(s.messages.get("safety_acts", 0)) for s in summaries]),
         ("faults injected", [str(s.faults) for s in summaries]),
     ]
+    if any(s.fault_reports or s.faults for s in summaries):  # what robots say, apart
+        rows.append(("faults reported by robots", [str(s.fault_reports) for s in summaries]))
     followers = sorted({f for s in summaries for f in s.followers})
     for f in followers:
         rows.append((f"OTR->SDR {f} [s]", [_fmt(s.handover.get(f), digits=1) for s in summaries]))
@@ -662,9 +669,8 @@ def summarize(log: RunLog, band: float | None = None, label: str | None = None) 
     modes = {f: mode_segments(log, f, t_end, outs) for f in followers}
     incarnations = counters_by_incarnation(log)
     faults = [m for _, m in log.channels.get(FAULTS, ())]
-    by_kind: dict[str, int] = {}
-    for f in faults:
-        by_kind[str(f.get("kind"))] = by_kind.get(str(f.get("kind")), 0) + 1
+    by_kind = _by_kind(faults)
+    reports = [m for _, m in log.channels.get(FAULT_REPORTS, ())]
     return RunSummary(
         label=label or md.get("label") or md.get("scenario") or log.path,
         path=log.path,
@@ -694,6 +700,8 @@ def summarize(log: RunLog, band: float | None = None, label: str | None = None) 
         handover={f: handover_time(s) for f, s in modes.items()},
         faults=len(faults),
         faults_by_kind=by_kind,
+        fault_reports=len(reports),
+        fault_reports_by_kind=_by_kind(reports),
         truncated=log.truncated,
         bytes_total=log.bytes_total,
         bytes_lost=log.bytes_lost if log.truncated else 0,
@@ -707,6 +715,13 @@ def summarize(log: RunLog, band: float | None = None, label: str | None = None) 
         rejected=rejected_counts(log),
         messages_invalid=log.messages_invalid,
     )
+
+
+def _by_kind(events: list) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for f in events:
+        out[str(f.get("kind"))] = out.get(str(f.get("kind")), 0) + 1
+    return out
 
 
 def fault_windows(log: RunLog) -> list[tuple[float, float | None, str]]:

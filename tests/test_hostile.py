@@ -189,10 +189,12 @@ def test_only_the_worlds_process_faults_count_from_the_fault_key() -> None:
         keys.fault_event(RUN),
         messages.FaultEvent(t=0.0, kind="kill", src="f1", dst="world").encode(),
     )
-    # a robot's own link faults come in its output, with dst = itself
+    # a robot's own link faults come in its output, with dst = itself: a report, logged apart
+    # and never an injected fault (the run's own fault model says what was: world.faultlog)
     fault = messages.FaultEvent(t=0.0, kind="drop", src="leader", dst="f1").encode()
     d.on(keys.output(RUN, "f1"), bundle.pack([fault]))
-    assert [f["kind"] for f in w.on("/faults/events")] == ["kill", "drop"]
+    assert [f["kind"] for f in w.on("/faults/events")] == ["kill"]
+    assert [f["kind"] for f in w.on("/faults/reports")] == ["drop"]
     assert d.rejected.as_dict() == {"sender": 10}
 
 
@@ -548,3 +550,95 @@ def test_a_robots_own_credentials_on_a_secured_deployment_believed_by_nobody(
     # f1 may not put on the clock, the world's events or the fault key (ACL): those never came
     assert rejected.get("tick", 0) == 0
     print(f"robot f1's credentials: {info['rounds']} rounds, rejected {rejected}")
+
+
+# ------------------------------------ a lying robot's fake faults (issue 17, the faults part)
+#
+# A robot may send FaultEvents about its own incoming links (dst = itself) in its output: they
+# are what it says, logged on /faults/reports, and the injected faults come from the run's own
+# fault model only (world.faultlog replays every receiver's model on what it takes).
+
+LOSSY = ("--seed", "7", "--duration", "30", "--loss", "0.1")
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def lockstep_run(tmp: Path, run: str, liar: str | None = None) -> Path:
+    """paper-triangle with loss as processes on loopback (world, recorder, three agents),
+    lockstep; robot ``liar`` runs tests.lying_agent (the real agent adding fake faults)."""
+    from tests.test_router import free_port
+
+    port = free_port()
+    common = ["paper-triangle", "--run-id", run, *LOSSY]
+    listen = ["--mode", "peer", "--listen", f"tcp/127.0.0.1:{port}"]
+    connect = ["--mode", "peer", "--connect", f"tcp/127.0.0.1:{port}"]
+    mcap = tmp / "run.mcap"
+    cmds = {
+        "world": [*CLI, "world", *common, *listen],
+        "recorder": [*CLI, "recorder", *common, "--out", str(mcap), *connect],
+    }
+    for rid in ("leader", "f1", "f2"):
+        exe = [sys.executable, "-m", "tests.lying_agent"] if rid == liar else CLI
+        cmds[rid] = [*exe, "agent", *common, "--robot", rid, *connect]
+    procs = {}
+    try:
+        for name, cmd in cmds.items():
+            with open(tmp / f"{name}.log", "wb") as fh:
+                procs[name] = subprocess.Popen(
+                    cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=ROOT
+                )
+        codes = {name: p.wait(timeout=120) for name, p in procs.items()}
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p in procs.values():
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+    logs = {n: (tmp / f"{n}.log").read_text(errors="replace")[-2000:] for n in procs}
+    assert codes == dict.fromkeys(procs, 0), logs
+    return mcap
+
+
+def fault_record(log, channel: str) -> list[tuple]:
+    return sorted(
+        (m["t"], m["kind"], m["src"], m["dst"], str(m["detail"]))
+        for _, m in log.channels.get(channel, ())
+    )
+
+
+@multiprocess
+def test_a_lying_robots_fake_faults_are_reports_never_injected_faults(tmp_path: Path) -> None:
+    from formation.metrics import format_tables
+    from formation.review import load_run
+    from tests.lying_agent import LIES_PER_TICK
+
+    (tmp_path / "clean").mkdir()
+    (tmp_path / "lying").mkdir()
+    clean_mcap = lockstep_run(tmp_path / "clean", "faults-clean")
+    lying_mcap = lockstep_run(tmp_path / "lying", "faults-lying", liar="f1")
+    clean, lying = read_log(str(clean_mcap)), read_log(str(lying_mcap))
+    assert wire_poses(lying_mcap) == wire_poses(clean_mcap)  # the lies changed nothing real
+    sc, sl = summarize(clean), summarize(lying)
+    # the injected faults: the very same, drawn by the run's own fault model
+    assert sc.faults > 10 and set(sc.faults_by_kind) == {"drop"}
+    assert fault_record(lying, "/faults/events") == fault_record(clean, "/faults/events")
+    assert (sl.faults, sl.faults_by_kind) == (sc.faults, sc.faults_by_kind)
+    assert sl.outages == [] and "kill" not in sl.faults_by_kind
+    # honest robots report exactly what the model drew; the liar's reports are shown apart
+    assert fault_record(clean, "/faults/reports") == fault_record(clean, "/faults/events")
+    ticks = len(clean.channels["/world/poses"])
+    assert sl.fault_reports == sc.fault_reports + LIES_PER_TICK * ticks
+    assert {"partition", "corrupt", "kill"} <= set(sl.fault_reports_by_kind)
+    table = format_tables([sl])
+    assert f"faults injected {sc.faults}" in " ".join(table.split())
+    assert f"faults reported by robots {sl.fault_reports}" in " ".join(table.split())
+    # the review draws the injected faults only
+    rc, rl = load_run(str(clean_mcap)), load_run(str(lying_mcap))
+    assert rl.drops == rc.drops and rl.faults == rc.faults and len(rc.drops) == sc.faults
+    print(
+        f"injected {sl.faults} (clean {sc.faults}); reported {sl.fault_reports} "
+        f"(clean {sc.fault_reports})"
+    )

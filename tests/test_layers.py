@@ -45,4 +45,5 @@ def test_the_world_holds_only_the_world_and_its_log() -> None:
         "recorder",
         "mcaplog",
         "ros2server",
+        "faultlog",  # the recorder's replay of the run's own fault model (issue 17)
     }

@@ -138,6 +138,7 @@ _CONTRACT_CHECKS = {
     "/formation/error": _error_ok,
     "/world/contacts": _event_ok,
     "/faults/events": _event_ok,
+    "/faults/reports": _event_ok,
     "/world/events": _event_ok,
 }
 
@@ -256,6 +257,14 @@ _SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
         },
     ),
     "/faults/events": (
+        "formation.FaultEvent",
+        {
+            "type": "object",
+            "properties": {"t": _NUM, "kind": _STR, "src": _STR, "dst": _STR, "detail": {}},
+            "required": ["t", "kind"],
+        },
+    ),
+    "/faults/reports": (
         "formation.FaultEvent",
         {
             "type": "object",

@@ -46,6 +46,7 @@ LIVE_CHANNELS = (  # declared at the start of a live run (the rest appear with t
 )
 WINDOW = 100  # [ticks] how far ahead of the newest tick a robot's message may be stamped
 REJECTED = "/wire/rejected"  # the record of rejected messages (protocol.wire)
+FAULT_REPORTS = "/faults/reports"  # the faults robots say were injected on their links
 REJECTS_PER_S = 20  # records of rejections per simulated second, at most
 REJECTS_MAX = 2000  # records of rejections in one log, at most (~0.4 MB)
 KEY_SHOWN = 128  # characters of a rejected key kept in its record
@@ -84,8 +85,11 @@ def package_versions() -> dict[str, str]:
 class Derive:
     """Derived channels from the wire messages, written through a LogWriter."""
 
-    def __init__(self, writer, scenario, run_id: str | None = None) -> None:
+    def __init__(
+        self, writer, scenario, run_id: str | None = None, external: tuple[str, ...] = ()
+    ) -> None:
         from agents.geometry import formation_error
+        from world.faultlog import FaultLog
 
         self.w = writer
         self.sc = scenario
@@ -121,6 +125,9 @@ class Derive:
         self.accepted = 0  # messages taken whole (a flood of rejected ones keeps no log open)
         self.unlogged = False  # the message in hand was valid but not logged (a repeat hello)
         self.world_ended = False  # the world's end event came (on the world's key)
+        # the injected link faults: the receivers' fault models replayed on what they take
+        # (world.faultlog), never what a robot reports (those go on FAULT_REPORTS)
+        self.faultlog = FaultLog(scenario, external)
         self.write_spec(0.0, scenario.leader, self.slots)
 
     def write_spec(self, t: float, leader: str, slots: dict[str, Slot]) -> None:
@@ -321,8 +328,10 @@ class Derive:
                 self.spec_t = msg.t
             self.w.write(topic, msg.t, frame)
             if fk == "fault":
-                self.write_fault(msg)
+                self.write_fault(msg, FAULT_REPORTS)
             else:
+                k = int(round(msg.t / self.sc.control_period))  # the tick of its time
+                self.faultlog.take(rid, fk, k, msg.t, frame)
                 slots = {f: Slot(float(d), float(l)) for f, (d, l) in msg.followers.items()}
                 if slots != self.slots:
                     self.slots = slots
@@ -339,6 +348,7 @@ class Derive:
             return
         self.newest[(rid, fk)] = k
         self.w.write(topic, msg.t, frame)
+        self.faultlog.take(rid, fk, k, msg.t, frame)
         if fk == "status":
             self.w.write(f"/agents/{rid}/status", msg.t, frame)
             if msg.mode != "LEAD":
@@ -366,7 +376,10 @@ class Derive:
         }
 
     def close(self) -> None:
-        """The rejections' totals, once at the end (beyond the records' caps)."""
+        """The replayed faults not yet written, and the rejections' totals, once at the end
+        (beyond the records' caps)."""
+        for ev in self.faultlog.finish():
+            self.write_fault(ev)
         if self.rejected.total:
             self.w.write(
                 REJECTED,
@@ -393,9 +406,11 @@ class Derive:
             {"key": key[:KEY_SHOWN], "error": str(error)[:200], "size": len(raw)},
         )
 
-    def write_fault(self, msg) -> None:
+    def write_fault(self, msg, channel: str = "/faults/events") -> None:
+        """A fault event: an injected one on /faults/events (the world's process faults, the
+        replayed link faults), or a robot's report of one on FAULT_REPORTS."""
         self.w.write(
-            "/faults/events",
+            channel,
             msg.t,
             {"t": msg.t, "kind": msg.kind, "src": msg.src, "dst": msg.dst, "detail": msg.detail},
         )
@@ -414,6 +429,8 @@ class Derive:
         self.ticks.take(msg.k, now)
         self.k = msg.k
         self.t = msg.t
+        for ev in self.faultlog.tick(msg.k):
+            self.write_fault(ev)
         if not self.has_truth:  # without sensor noise the world sends no separate truth
             self.on_truth(msg.k, msg.t, msg.poses)
 
@@ -583,7 +600,7 @@ def main(cfg: RecorderConfig, session) -> int:
     }
     written = 0
     with LogWriter(cfg.out, meta, tee=cfg.live) as writer:  # type: ignore[arg-type]
-        derive = Derive(writer, sc, cfg.run_id)
+        derive = Derive(writer, sc, cfg.run_id, cfg.external)
         if cfg.live is not None:
             writer.declare(LIVE_CHANNELS + tuple(f"/agents/{r.id}/status" for r in sc.robots))
         run = cfg.run_id
