@@ -175,6 +175,35 @@ def test_the_shares_of_a_pair_add_up_and_a_follower_gets_the_room() -> None:
     assert w.v == 0.0
 
 
+def test_a_peer_that_may_miss_a_tick_is_kept_clear_of_over_the_hold_time() -> None:
+    """Stage 3: a peer crossing ahead may drive its last command on for the hold time (2 T by
+    default); the arc held for that long keeps clear of it (to sampling: a few cm)."""
+    ego, peer = Pose(0.0, 0.0, 0.0), Pose(2.0, -2.0, math.pi / 2)  # both at (2, 0) at 2 s
+    hold = hold_time(1.0, 1.0)
+    d0 = math.dist((ego.x, ego.y), (peer.x, peer.y))
+    w, acted = safety_filter(
+        ego,
+        Twist(1.0, 0.0),
+        {"p": peer},
+        T=1.0,
+        motion={"p": (1.0, 0.0)},
+        own=(1.0, 0.0),
+        hold=hold,
+    )
+    on = min(
+        math.dist(a, b)
+        for a, b in zip(_track(ego, w, hold), _track(peer, Twist(1.0, 0.0), hold), strict=True)
+    )
+    full = min(
+        math.dist(a, b)
+        for a, b in zip(
+            _track(ego, Twist(1.0, 0.0), hold), _track(peer, Twist(1.0, 0.0), hold), strict=True
+        )
+    )
+    assert full < 0.5  # unfiltered, the two meet
+    assert acted and 0.0 < w.v < 1.0 and on >= min(SAFETY_RADIUS, d0) - 0.05, (w, on)
+
+
 def test_a_command_may_be_held_to_the_watchdog() -> None:
     assert hold_time(1.0, 1.0) == 2.0  # the world applies a command of age T <= timeout
     assert hold_time(0.5, 1.2) == 1.5
