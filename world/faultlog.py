@@ -17,6 +17,11 @@ what that receiver takes and derives the injected faults itself, as the agents w
   on; a frozen one takes all it missed at its resume tick;
 - nothing of the last tick is taken (the run ends with it).
 
+After a freeze the resumed process takes its backlog in batches that depend on timing, so the
+"#n" in an event's detail (the message's number from its sender) may differ from the agent's
+own; the fates, their times and links do not (measured: kill/restart and freeze runs with loss
+give the robots' counts).
+
 Offers wait DELAY ticks so that arrival races between a robot's output and the world's next
 tick never change a batch. The record is exact while the messages a receiver took are the ones
 logged (an honest run: tested against the agents' own reports); where a robot sent frames the
