@@ -39,6 +39,7 @@ import json
 import math
 import os
 import re
+import resource
 import shutil
 import statistics
 import subprocess
@@ -167,6 +168,14 @@ def bench_system(n: int, ticks: int, tmp: Path, beams: int = 0) -> dict:
     }
 
 
+def children_cpu_s() -> float:
+    """[s] CPU time (user + system) of this process's children that have ended and been
+    waited for, with theirs: around a part, what all its processes spent, which on a loaded
+    machine says more than its wall-clock rate."""
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
 def world_scan_us(n: int, beams: int, repeat: int = 200) -> float:
     """[us] the world's own work for the scans of one tick, in this process: World.scan and
     Scan.encode for each of the wedge's n robots (what any delivery pays)."""
@@ -224,7 +233,9 @@ def bench_scanner(ns, listen_of) -> int:
             listen = listen_of(n, ns.ticks, Path(td))
             for _ in range(ns.repeat):
                 for beams, into in ((0, off), (ns.scanner, on)):
+                    cpu = children_cpu_s()
                     res = bench_system(n, ns.ticks, Path(td), beams)
+                    res["cpu_s"] = children_cpu_s() - cpu
                     if "error" in res:
                         print(f"{n:>3} scanner {beams} beams failed: {res['error']}")
                         return 1
@@ -233,18 +244,27 @@ def bench_scanner(ns, listen_of) -> int:
                     if mode == "bundle" and n + 1 > 16:  # protocol.bundle.MAX_FRAMES
                         continue
                     SCANS = (mode, ns.scanner)
+                    cpu = children_cpu_s()
                     res = bench_floor(n, ns.ticks, listen)
+                    res["cpu_s"] = children_cpu_s() - cpu
                     SCANS = ("", 0)
                     if "error" in res:
                         print(f"{n:>3} floor {mode or 'none'} failed: {res['error']}")
                         return 1
-                    into_f.append(res["ticks_per_s"])
+                    into_f.append((res["ticks_per_s"], res["cpu_s"]))
             med = statistics.median
             tps_off = med(r["ticks_per_s"] for r in off)
             tps_on = med(r["ticks_per_s"] for r in on)
             log_off = med(r["log_bytes"] for r in off)
             log_on = med(r["log_bytes"] for r in on)
-            f = {m: med(v) if v else math.nan for m, v in floors.items()}
+            f = {m: med(x for x, _ in v) if v else math.nan for m, v in floors.items()}
+            # [us] CPU of all the part's processes per tick (process start included in each)
+            fc = {
+                m: 1e6 * med(c for _, c in v) / ns.ticks if v else math.nan
+                for m, v in floors.items()
+            }
+            cpu_off = 1e6 * med(r["cpu_s"] for r in off) / ns.ticks
+            cpu_on = 1e6 * med(r["cpu_s"] for r in on) / ns.ticks
             ticks = ns.ticks + 1  # ticks 0..K, each with its scans
             row = {
                 "n": n,
@@ -260,6 +280,9 @@ def bench_scanner(ns, listen_of) -> int:
                 "floor_ticks_per_s": {m or "none": v for m, v in f.items()},
                 "floor_own_cost_us": 1e6 * (1.0 / f["own"] - 1.0 / f[""]),
                 "floor_bundle_cost_us": 1e6 * (1.0 / f["bundle"] - 1.0 / f[""]),
+                "cpu_per_tick_us_off": cpu_off,
+                "cpu_per_tick_us_on": cpu_on,
+                "floor_cpu_per_tick_us": {m or "none": v for m, v in fc.items()},
                 "runs_off": [r["ticks_per_s"] for r in off],
                 "runs_on": [r["ticks_per_s"] for r in on],
             }
@@ -269,6 +292,14 @@ def bench_scanner(ns, listen_of) -> int:
                 f"{row['world_scan_us']:>9.0f}us {row['log_bytes_per_robot_tick']:>13.0f} "
                 f"{f['']:>11.0f} {f['own']:>8.0f} {f['bundle']:>7.0f} "
                 f"{row['floor_own_cost_us']:>7.0f}us {row['floor_bundle_cost_us']:>10.0f}us",
+                flush=True,
+            )
+            print(
+                f"    CPU of all processes per tick (process start included): system "
+                f"off {cpu_off:.0f}us, on {cpu_on:.0f}us (+{cpu_on - cpu_off:.0f}us); floor "
+                f"none {fc['']:.0f}us, own key {fc['own']:.0f}us "
+                f"(+{fc['own'] - fc['']:.0f}us), bundle {fc['bundle']:.0f}us "
+                f"(+{fc['bundle'] - fc['']:.0f}us)",
                 flush=True,
             )
     if ns.json:
