@@ -22,6 +22,8 @@ import math
 from collections import Counter
 from dataclasses import dataclass
 
+from protocol import keys
+
 # Reasons of a rejection (the keys of the counters and of /wire/rejected records).
 KEY = "key"  # not a key of the run, or a robot that is not in the scenario
 KIND = "kind"  # a message kind the key's owner may not send on it
@@ -39,13 +41,14 @@ LEADER_FRAMES = ROBOT_FRAMES | {"leader", "spec", "group"}  # group: GroupStateM
 # The world's process faults on the fault key: the only kinds it announces there.
 PROCESS_FAULTS = frozenset(("kill", "restart", "freeze", "resume"))
 
-# The message kind each key of the world carries: the only kind the world sends on it.
+# The message kind each key of the world carries (by protocol.keys kind): the only kind the
+# world sends on it; no robot may send a tick, a truth, a world event or a scan.
 WORLD_KINDS = {
-    "clock": "tick",
-    "world_truth": "truth",
-    "world_event": "event",
-    "fault_event": "fault",
-    "scan": "scan",
+    keys.CLOCK: "tick",
+    keys.WORLD_TRUTH: "truth",
+    keys.WORLD_EVENT: "event",
+    keys.FAULT_EVENT: "fault",
+    keys.SCAN: "scan",
 }
 
 HELLO_MAX = 256  # [bytes] a Hello is ~70 bytes

@@ -373,7 +373,9 @@ def test_the_recorder_logs_valid_scans_only_and_counts_the_rest() -> None:
 
 def test_scan_keys_are_the_worlds() -> None:
     assert keys.parse(keys.scan("r", "f1")) == ("r", keys.SCAN, "f1")
+    assert wire.WORLD_KINDS[keys.SCAN] == "scan"
     assert "scan" not in wire.LEADER_FRAMES  # no robot may send one
+    assert Derive.WORLD_KEYS[keys.SCAN] is messages.Scan
     with pytest.raises(keys.KeyExprError):
         keys.scan("r", "f/1")
 

@@ -157,11 +157,8 @@ class Derive:
     }
     # what each key of the world carries (protocol.wire: the key's owner's kinds)
     WORLD_KEYS = {
-        keys.CLOCK: messages.Tick,
-        keys.WORLD_TRUTH: messages.GroundTruth,
-        keys.WORLD_EVENT: messages.WorldEvent,
-        keys.FAULT_EVENT: messages.FaultEvent,
-        keys.SCAN: messages.Scan,
+        key: next(cls for cls in messages.MESSAGE_TYPES if cls.KIND == kind)
+        for key, kind in wire.WORLD_KINDS.items()
     }
 
     def _key(self, key: str) -> tuple:
