@@ -428,3 +428,74 @@ def test_a_run_delivers_each_tick_its_scan_and_logs_valid_laser_scans(tmp_path: 
     assert not log.channels.get("/wire/rejected")
     # f1 is within the leader's 8 m: some beams return (seeded noise: tested on the World)
     assert any(r < 8.0 for _, m in log.channels["/agents/leader/scan"] for r in m["ranges"])
+
+
+@pytest.mark.multiprocess
+def test_hostile_scans_over_real_zenoh_are_believed_by_nobody(tmp_path: Path) -> None:
+    """A foreign client on the run's router puts, while it runs, scans the rules must catch
+    on f1's scan key (NaN, wrong length, oversize, the leader's, wrong angles) and a scan in
+    f1's output (not the world's key): every tick's own scan is still taken, the log holds
+    only the world's, and the agents and the recorder count what they refused."""
+    import threading
+
+    from protocol.session import open_session
+    from tests.test_multiprocess import _outputs, _run_of
+
+    text = scanning(
+        builtin_toml("paper-triangle").replace("control_period = 1.0", "control_period = 0.1")
+    )
+    sc = parse_scenario(text)
+    sc_file = tmp_path / "scan.toml"
+    sc_file.write_text(text)
+    out = tmp_path / "attacked"
+    p = subprocess.Popen(
+        [sys.executable, "-m", "formation.cli", "run", str(sc_file), "--duration", "3"]
+        + ["--realtime", "1", "--out", str(out), "--quiet"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        stdin=subprocess.DEVNULL,
+        bufsize=0,
+    )
+    stop, rounds = threading.Event(), [0]
+
+    def attack(session, run: str) -> None:
+        while not stop.is_set():
+            k = rounds[0] % 30
+            for payload in hostile_scans(sc, "f1", k).values():
+                session.put(keys.scan(run, "f1"), payload)
+            session.put(keys.output(run, "f1"), bundle.pack([scan_of(sc, "f1", k).encode()]))
+            rounds[0] += 1
+            # 100 a second on f1's scan key: within the recorder's budget of a key (a flood
+            # beyond it costs the key's real messages too, counted as "rate")
+            stop.wait(0.05)
+
+    try:
+        settings, run_id = _run_of(p)
+        with open_session(settings) as s:
+            thread = threading.Thread(target=attack, args=(s, run_id))
+            thread.start()
+            _, stderr = _outputs(p, 120)
+            stop.set()
+            thread.join(10)
+    finally:
+        stop.set()
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 0, stderr
+    assert rounds[0] > 10
+    logs = {q.stem: q.read_text() for q in (out / "logs").glob("*.log")}
+    for rid in ("leader", "f1"):
+        assert f"{rid}: answered 31 ticks with their scan" in logs[rid], logs[rid]
+    log = read_log(str(out / "run.mcap"))
+    for rid, beams in (("leader", 64), ("f1", 16)):
+        scans = [m for _, m in log.channels[f"/agents/{rid}/scan"]]
+        assert len(scans) == 31 and all(len(m["ranges"]) == beams for m in scans)
+        assert all(0.0 <= r <= sc.robot(rid).scanner.range_max for m in scans for r in m["ranges"])
+        wire_scans = [m for _, m in log.channels[f"/wire/world/scan/{rid}"]]
+        assert [m["k"] for m in wire_scans] == list(range(31))
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["messages"]["invalid"] > 0  # NaN and oversize, at f1
+    assert summary["messages"]["rejected"] > 0  # the rest, and the scan in f1's output
+    for reason in ("size", "sender", "kind"):
+        assert summary["rejected"].get(reason, 0) > 0, summary["rejected"]
