@@ -12,6 +12,10 @@ Stepping is fixed-step with ``physics_rate`` substeps per second, and determinis
 scenario and seed give bit-identical poses. Past ``BATCH_THRESHOLD`` robots the per-substep
 velocity update goes through ``pymunk.batch`` and numpy (below it plain attributes are faster).
 
+A robot may carry a planar range scanner (``[robots.scanner]``): :meth:`World.scan` casts its
+beams as pymunk segment queries against obstacles, arena walls and the other robots, once per
+control tick (the world server calls it), with seeded per-robot range noise.
+
 Units: SI throughout (m, s, rad, kg, N, N s). Yaw leaves the world wrapped by
 :func:`agents.core.wrap_angle`.
 """
