@@ -84,3 +84,81 @@ def test_a_certificate_is_bound_to_its_user(tmp_path: Path) -> None:
             forged = [m for k in (clock, f1_out) for m in heard.get(k) if m.startswith(b"forged")]
             assert forged == [], f"{cert_of}'s certificate with {password_of}'s password: {forged}"
             assert overheard.get(clock) == [], "a crossed pair heard the clock"
+
+
+# --- a local run's auth files (formation run) ------------------------------------------------
+
+
+def test_a_local_runs_auth_files_are_private_and_hold_only_their_own_secret(
+    tmp_path: Path,
+) -> None:
+    import os
+    import stat
+
+    from protocol.session import ZenohSettings, auth_sections, zenoh_config
+
+    old = os.umask(0o000)  # a permissive umask changes nothing
+    try:
+        auth = deploy.local_run("r1", ROBOTS, "leader", tmp_path / deploy.LOCAL_DIR)
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(auth.directory.stat().st_mode) == 0o700
+    files = list(auth.directory.iterdir())
+    assert {stat.S_IMODE(f.stat().st_mode) for f in files} == {0o600}
+    assert set(auth.clients) == {*USERS, deploy.LAUNCHER_USER}
+    passwords = dict(line.split(":", 1) for line in auth.credentials.read_text().splitlines())
+    for user, path in auth.clients.items():
+        usrpwd = auth_sections(str(path))["transport/auth/usrpwd"]
+        assert usrpwd == {"user": user, "password": passwords[user]}
+        others = [pw for u, pw in passwords.items() if u != user]
+        assert not any(pw in path.read_text() for pw in others), user
+    router = auth_sections(str(auth.router))
+    assert router["transport/auth/usrpwd"] == {"dictionary_file": str(auth.credentials.resolve())}
+    assert not any(pw in auth.router.read_text() for pw in passwords.values())
+    # the launcher may hear the progress summary and nothing else; it may put nothing
+    acl = router["access_control"]
+    assert acl["default_permission"] == "deny"
+    mine = [r for r in acl["rules"] if r["id"].startswith(f"{deploy.LAUNCHER_USER}:")]
+    heard = {k for r in mine if r["messages"] == ["put"] for k in r["key_exprs"]}
+    assert heard == {keys.progress("r1")}
+    assert not [r for r in mine if r["flows"] == ["ingress"] and r["messages"] == ["put"]]
+    # set over the project's defaults: the transport settings stay the scenario's
+    cfg = zenoh_config(ZenohSettings(mode="client", connect=("tcp/127.0.0.1:1",), lease_ms=1500))
+    with_auth = zenoh_config(
+        ZenohSettings(mode="client", connect=("tcp/127.0.0.1:1",), lease_ms=1500),
+        str(auth.clients["f1"]),
+    )
+    assert with_auth.get_json("transport/link/tx/lease") == cfg.get_json("transport/link/tx/lease")
+    assert json.loads(with_auth.get_json("transport/auth/usrpwd/user")) == "f1"
+    deploy.remove_local_run(auth)
+    assert not auth.directory.exists()
+
+
+def test_an_auth_file_sets_only_authentication_and_access_control(tmp_path: Path) -> None:
+    from protocol.session import auth_sections
+
+    sneaky = tmp_path / "a.json"
+    sneaky.write_text(json.dumps({"transport/unicast/lowlatency": True}))
+    with pytest.raises(ValueError, match="lowlatency"):
+        auth_sections(str(sneaky))
+    sneaky.write_text("[1, 2]")
+    with pytest.raises(ValueError, match="JSON object"):
+        auth_sections(str(sneaky))
+
+
+def test_a_bad_auth_flag_is_one_line_exit_2(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    missing = tmp_path / "nope.json"
+    p = subprocess.run(
+        [sys.executable, "-m", "formation.cli", "agent", "paper-triangle", "--robot", "f1"]
+        + ["--run-id", "x", "--mode", "client", "--connect", "tcp/127.0.0.1:1"]
+        + ["--auth", str(missing)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    lines = p.stderr.strip().splitlines()
+    assert p.returncode == 2, p.stderr
+    assert len(lines) == 1 and "--auth" in lines[0] and "Traceback" not in p.stderr, lines
