@@ -244,7 +244,8 @@ def outages_text(s: RunSummary) -> str:
 def _loss(s: RunSummary) -> str:
     if not s.truncated and not s.seconds_lost:
         return "no"
-    return f"{s.bytes_lost} B cut; " + loss_text(
+    cut = f"{s.bytes_lost} B of a cut record" if s.bytes_lost else "no summary section"
+    return f"{cut}; " + loss_text(
         s.t_end, s.planned, s.seconds_lost, s.world_end, s.world_end_source, s.seconds_unlogged
     )
 
@@ -262,7 +263,7 @@ def loss_text(
     (the values of :func:`loss_of`)."""
     if t_end is None:
         return "the log holds no control tick"
-    parts = [f"log ends t={t_end:.1f} s"]
+    parts = [f"the log's last tick t={t_end:.1f} s"]
     if planned is not None:
         parts.append(f"{lost:.1f} s of the {planned:g} s run missing")
     if world_end is not None:

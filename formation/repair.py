@@ -100,7 +100,11 @@ class Repair:
         if self.complete:
             out.append("lost: nothing (the data section was whole; indexes rewritten)")
         else:
-            lost = [f"{self.bytes_lost} of {self.bytes_total} B after byte {self.bytes_kept}"]
+            lost = [
+                f"{self.bytes_lost} of {self.bytes_total} B after byte {self.bytes_kept}"
+                if self.bytes_lost
+                else "the summary section (the file ends at a record's end)"
+            ]
             c = self.cut_chunk
             if c is not None:
                 lost.append(

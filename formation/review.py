@@ -1366,7 +1366,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                 s.world_end_source,
                 s.seconds_unlogged,
             )
-            cut = f"cut, {s.bytes_lost} of {s.bytes_total} bytes lost" if s.truncated else "short"
+            if not s.truncated:
+                cut = "short of the world's run"
+            elif s.bytes_lost:
+                cut = f"cut, {s.bytes_lost} of {s.bytes_total} bytes of a cut record lost"
+            else:
+                cut = "cut at a record's end, without its summary section"
             hint = " (`formation repair` rewrites it whole)" if s.truncated else ""
             print(f"{s.path}: {cut}; {loss}{hint}")
     for name, path in result.figures.items():
