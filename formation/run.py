@@ -63,10 +63,11 @@ END_GRACE = 60.0  # [s wall] after the world's end, for the recorder to write th
 STALLED = 30.0  # [s wall] without progress: a recorder that exits then was starved, not broken
 LISTEN_WAIT = 30.0  # [s wall] for the world to say where its router listens
 SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
-# The log's size before a run, for the free-space check: robots x ticks x this. Measured on a
-# real log (`formation run paper-triangle --duration 200`: 1,325,469 B for 3 robots x 201
-# ticks = 2,198 B; the wire copies, /world/poses, e(F), statuses and /scene); tests/test_repair.py
-# checks it against the log of a real run.
+# The log's size before a run, for the free-space check: robots x ticks x this. Measured on
+# real logs (the file's size / (robots x ticks of /world/poses)): paper-triangle 200 s at
+# T = 1 s 2,198 B (1,325,469 B; its /scene paths grow to 100 s of trail), the same at T = 0.1 s
+# for 60 s 1,130 B, wedge-9 60 s 1,199 B; the largest is taken, so the check errs on the safe
+# side. tests/test_repair.py checks it against the log of a real run.
 LOG_BYTES_PER_ROBOT_TICK = 2200  # [B]
 SPACE_MARGIN = 1.5  # the free space asked for: this x the estimate, plus SPACE_EXTRA
 SPACE_EXTRA = 1 << 20  # [B] the processes' own logs and summary.json
