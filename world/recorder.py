@@ -18,7 +18,6 @@ import errno
 import json
 import logging
 import signal
-import sys
 import threading
 import time
 from collections import deque
@@ -597,10 +596,9 @@ def main(cfg: RecorderConfig, session) -> int:
         return _record(cfg, session, stop, meta)
     except LogWriteError as e:
         rc = WRITE_EXIT.get(e.errno, WRITE_EXIT_OTHER)
-        try:  # one line, no traceback; the launcher reads the reason from the exit code too
-            print(f"recorder: stopped: {e}", file=sys.stderr, flush=True)
-        except OSError:
-            pass  # this process's own log is on the full disk
+        # one line, no traceback; the launcher reads the reason from the exit code too, since
+        # this process's own log may be on the same full disk (logging then drops the line)
+        log.error("recorder: stopped: %s", e)
         return rc
 
 
