@@ -305,13 +305,19 @@ def loss_of(
             if m.get("kind") in ("end", "abort") and _isnum(m.get("t")):
                 world_end = (float(m["t"]), "its end event in the log")
                 break
+    repaired = log.metadata.get("repair", {})  # a log rewritten by formation repair
+    if world_end is None and repaired.get("world_end"):
+        try:
+            world_end = (float(repaired["world_end"]), repaired.get("world_end_source", ""))
+        except ValueError:
+            world_end = None
     t_w, source = world_end if world_end is not None else (None, "")
     unlogged = None if t_w is None or t_end is None else max(0.0, t_w - t_end)
     # a world stopped early (a signal, its recorder gone) names the tick it stopped at, which
     # it may not have published: up to one tick beyond the log's last is no loss
     short = unlogged is not None and unlogged > 1.5 * (T or 0.0)
     if cut is None:
-        cut = log.truncated and not log.data_complete
+        cut = (log.truncated and not log.data_complete) or repaired.get("cut") == "true"
     if not cut and not short:
         return t_w, source, planned, unlogged, 0.0
     ref = planned if planned is not None else t_w

@@ -50,6 +50,7 @@ _PREFIX = struct.Struct("<BQ")  # opcode u8, length u64
 # a chunk's fixed fields before its compression string: start, end [ns], uncompressed size,
 # uncompressed CRC
 _CHUNK_HEAD = struct.Struct("<QQQI")
+REPAIR_METADATA = "repair"  # the metadata record a repaired log gets (docs/CONTRACTS.md)
 SUMMARY_FILE = "summary.json"  # the launcher's summary beside a run's log (formation run)
 CHUNK_SIZE = 4096  # [bytes] chunks of the repaired file, as the recorder writes them
 
@@ -428,7 +429,21 @@ def repair(src: str, out: str | None = None, force: bool = False) -> Repair:
 
             copy = _Copy(rep, writer_for)
             scan(buf, copy)
-            copy.writer().finish()
+            # what the repair knew, for a later review of OUT wherever it is (metrics.loss_of)
+            w = copy.writer()
+            known = launcher_world_end(str(src_p))
+            w.add_metadata(
+                REPAIR_METADATA,
+                {
+                    "source": str(src_p),
+                    "cut": "false" if rep.complete else "true",
+                    "bytes_total": str(rep.bytes_total),
+                    "bytes_kept": str(rep.bytes_kept),
+                    "world_end": "" if known is None else repr(known[0]),
+                    "world_end_source": "" if known is None else known[1],
+                },
+            )
+            w.finish()
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, out_p)

@@ -158,13 +158,15 @@ def test_repair_makes_a_cut_run_readable_by_mcap_and_foxglove(cut_run: Path, tmp
         assert counts == {t: len(m) for t, m in cut.channels.items() if m}
     whole = read_log(str(out))
     assert not whole.truncated and whole.data_complete
-    assert whole.metadata == cut.metadata and whole.schemas == cut.schemas
+    assert whole.schemas == cut.schemas
+    assert {k: v for k, v in whole.metadata.items() if k != "repair"} == cut.metadata
+    assert whole.metadata["repair"]["cut"] == "true"
     poses = cut.channels["/world/poses"]
     assert whole.channels["/world/poses"][: len(poses)] == poses
 
     js = foxglove_read(out)
     assert js["messages"] == len(msgs) and js["channels"] == counts
-    assert js["metadata"] == ["run"]
+    assert js["metadata"] == ["run", "repair"]
     assert int(js["last"]) == max(t for _, t, _ in msgs)
 
     # the loss, against the launcher's world end and the planned duration
@@ -172,6 +174,10 @@ def test_repair_makes_a_cut_run_readable_by_mcap_and_foxglove(cut_run: Path, tmp
     assert rep["world_end_source"] == "summary.json"
     assert rep["seconds_lost"] == pytest.approx(DURATION - t_log)
     assert rep["bytes_lost"] == cut.bytes_lost
+    # reviewed away from its run's folder, the repaired log still says what the run lacks
+    s = review.review([str(out)], str(tmp_path / "rev"), figures=False).summaries[0]
+    assert s.seconds_lost == pytest.approx(DURATION - t_log)
+    assert s.world_end == rep["world_end"] and s.world_end_source == "summary.json"
 
 
 @pytest.mark.multiprocess
