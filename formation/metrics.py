@@ -263,7 +263,8 @@ def outages_text(s: RunSummary) -> str:
 def _loss(s: RunSummary) -> str:
     if not s.truncated and not s.seconds_lost:
         return "no"
-    return f"{s.bytes_lost} B cut; " + loss_text(
+    cut = f"{s.bytes_lost} B of a cut record" if s.bytes_lost else "no summary section"
+    return f"{cut}; " + loss_text(
         s.t_end, s.planned, s.seconds_lost, s.world_end, s.world_end_source, s.seconds_unlogged
     )
 
@@ -281,7 +282,7 @@ def loss_text(
     (the values of :func:`loss_of`)."""
     if t_end is None:
         return "the log holds no control tick"
-    parts = [f"log ends t={t_end:.1f} s"]
+    parts = [f"the log's last tick t={t_end:.1f} s"]
     if planned is not None:
         parts.append(f"{lost:.1f} s of the {planned:g} s run missing")
     if world_end is not None:
@@ -323,13 +324,19 @@ def loss_of(
             if m.get("kind") in ("end", "abort") and _isnum(m.get("t")):
                 world_end = (float(m["t"]), "its end event in the log")
                 break
+    repaired = log.metadata.get("repair", {})  # a log rewritten by formation repair
+    if world_end is None and repaired.get("world_end"):
+        try:
+            world_end = (float(repaired["world_end"]), repaired.get("world_end_source", ""))
+        except ValueError:
+            world_end = None
     t_w, source = world_end if world_end is not None else (None, "")
     unlogged = None if t_w is None or t_end is None else max(0.0, t_w - t_end)
     # a world stopped early (a signal, its recorder gone) names the tick it stopped at, which
     # it may not have published: up to one tick beyond the log's last is no loss
     short = unlogged is not None and unlogged > 1.5 * (T or 0.0)
     if cut is None:
-        cut = log.truncated and not log.data_complete
+        cut = (log.truncated and not log.data_complete) or repaired.get("cut") == "true"
     if not cut and not short:
         return t_w, source, planned, unlogged, 0.0
     ref = planned if planned is not None else t_w
