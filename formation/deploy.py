@@ -118,6 +118,8 @@ def principals(run_id: str, robots: Sequence[str], leader: str) -> list[Principa
             keys.world_event(run_id),
             keys.fault_event(run_id),
             keys.hello(run_id, WORLD_USER),
+            # each robot's range scan goes to that robot alone (world/scan/<id>)
+            *(keys.scan(run_id, robot) for robot in robots),
         ),
         subscribes=(
             keys.hello_all(run_id),
@@ -149,6 +151,7 @@ def principals(run_id: str, robots: Sequence[str], leader: str) -> list[Principa
             keys.world_event(run_id),
             keys.outputs_all(run_id),
             keys.hello_all(run_id),
+            keys.scan(run_id, robot),  # its own range scan, no other robot's
         )
         out.append(
             Principal(

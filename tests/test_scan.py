@@ -432,7 +432,8 @@ def test_a_run_delivers_each_tick_its_scan_and_logs_valid_laser_scans(tmp_path: 
 
 @pytest.mark.multiprocess
 def test_hostile_scans_over_real_zenoh_are_believed_by_nobody(tmp_path: Path) -> None:
-    """A foreign client on the run's router puts, while it runs, scans the rules must catch
+    """A foreign client on the run's open router (``--insecure``: a default run's router lets no
+    foreign process in, tests/test_hostile.py) puts, while it runs, scans the rules must catch
     on f1's scan key (NaN, wrong length, oversize, the leader's, wrong angles) and a scan in
     f1's output (not the world's key): every tick's own scan is still taken, the log holds
     only the world's, and the agents and the recorder count what they refused."""
@@ -450,7 +451,7 @@ def test_hostile_scans_over_real_zenoh_are_believed_by_nobody(tmp_path: Path) ->
     out = tmp_path / "attacked"
     p = subprocess.Popen(
         [sys.executable, "-m", "formation.cli", "run", str(sc_file), "--duration", "3"]
-        + ["--realtime", "1", "--out", str(out), "--quiet"],
+        + ["--realtime", "1", "--out", str(out), "--quiet", "--insecure"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         stdin=subprocess.DEVNULL,
