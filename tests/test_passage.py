@@ -1,0 +1,221 @@
+"""The leader's sensed passage (agents.passage) on synthetic scans: rays cast against boxes and
+discs, the paper's two passages (Sec. 4, Fig. 9) on a straight plan."""
+
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass
+from itertools import pairwise
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from agents.core import Pose, Slot
+from agents.geometry import path_point
+from agents.passage import (
+    PassageMemory,
+    PassageParams,
+    allowed_offset,
+    path_points,
+    scaled_slots,
+    select_offset,
+    sense_passage,
+)
+from agents.trajectory import ArcSegment, LeaderPlan
+
+LINE = {"f1": Slot(5.0, 5.0)}  # the paper's line formation: the follower abreast, 5 m right
+PARAMS = PassageParams(d_min=1.0, d_max=5.0, margin=1.0, radius=0.25, look_ahead=15.0)
+BEAMS = 360
+RANGE_MAX = 25.0
+X0 = 60.0  # [m] where the passage's blocks begin (they end at X0 + 10)
+
+
+@dataclass(frozen=True)
+class FakeScan:
+    angle_min: float
+    angle_increment: float
+    range_max: float
+    ranges: tuple[float, ...]
+
+
+def _ray_box(p, u, box) -> float:
+    (x0, y0), (x1, y1) = box
+    t_lo, t_hi = 0.0, math.inf
+    for pi, ui, lo, hi in ((p[0], u[0], x0, x1), (p[1], u[1], y0, y1)):
+        if abs(ui) < 1e-12:
+            if not lo <= pi <= hi:
+                return math.inf
+            continue
+        a, b = (lo - pi) / ui, (hi - pi) / ui
+        t_lo, t_hi = max(t_lo, min(a, b)), min(t_hi, max(a, b))
+    return t_lo if t_lo <= t_hi else math.inf
+
+
+def _ray_disc(p, u, c, r) -> float:
+    dx, dy = p[0] - c[0], p[1] - c[1]
+    b = dx * u[0] + dy * u[1]
+    disc = b * b - (dx * dx + dy * dy - r * r)
+    if disc < 0.0:
+        return math.inf
+    t = -b - math.sqrt(disc)
+    return t if t >= 0.0 else math.inf
+
+
+def cast(pose: Pose, boxes=(), discs=(), noise=0.0, rng=None, spurious=0) -> FakeScan:
+    """A full-turn scan of BEAMS beams from ``pose``: Gaussian range noise [m] and
+    ``spurious`` beams that return short at random (dust, a reflection)."""
+    inc = 2.0 * math.pi / BEAMS
+    out = []
+    for i in range(BEAMS):
+        a = pose.yaw - math.pi + i * inc
+        u = (math.cos(a), math.sin(a))
+        r = min(
+            [_ray_box((pose.x, pose.y), u, b) for b in boxes]
+            + [_ray_disc((pose.x, pose.y), u, c, rad) for c, rad in discs]
+            + [math.inf]
+        )
+        if math.isfinite(r) and noise > 0.0:
+            r += rng.gauss(0.0, noise)
+        out.append(min(max(r, 0.0), RANGE_MAX))
+    for i in rng.sample(range(BEAMS), spurious) if spurious else ():
+        out[i] = rng.uniform(0.5, 5.0)
+    return FakeScan(-math.pi, inc, RANGE_MAX, tuple(out))
+
+
+def passage(lo: float, hi: float):
+    """The two blocks of a passage whose gap spans y in [lo, hi] (lo < 0 < hi)."""
+    return (((X0, hi), (X0 + 10.0, hi + 6.0)), ((X0, lo - 8.0), (X0 + 10.0, lo)))
+
+
+NARROW = passage(-2.25, 1.25)  # the built-in narrow passage's gap: 3.5 m
+WIDE = passage(-6.75, 1.5)  # the built-in wide passage's gap: 8.25 m
+PLAN = LeaderPlan.from_schedule(Pose(0.0, 0.0, 0.0), [ArcSegment(200.0, 0.0)])
+
+
+def drive(boxes, x_end=100.0, step=1.0, params=PARAMS, **noise):
+    """The leader along the straight plan, one scan per metre: [(x, output)]."""
+    rng = random.Random(noise.pop("seed", 0))
+    mem = PassageMemory.initial(params)
+    out = []
+    x = 0.0
+    while x <= x_end:
+        pose = Pose(x, 0.0, 0.0)
+        o = sense_passage(cast(pose, boxes, rng=rng, **noise), pose, PLAN, x, LINE, params, mem)
+        mem = o.memory
+        out.append((x, o))
+        x += step
+    return out
+
+
+def test_narrow_passage_detected_at_the_look_ahead_distance() -> None:
+    run = drive(NARROW)
+    first = next(x for x, o in run if o.offset < PARAMS.d_max)
+    # the blocks' faces enter the window [s - rear, s + look_ahead] at X0 - look_ahead
+    assert X0 - PARAMS.look_ahead <= first <= X0 - PARAMS.look_ahead + 1.0
+    inside = [o for x, o in run if X0 <= x <= X0 + 10.0]
+    assert all(o.offset == pytest.approx(1.0) for o in inside)  # 2.25 - 0.25 - 1 m
+    assert all(o.width == pytest.approx(3.5, abs=0.05) for o in inside)
+    # the shape reaches 1 m before the leader reaches the passage
+    assert next(x for x, o in run if o.offset == pytest.approx(1.0)) < X0 - 5.0
+
+
+def test_narrow_passage_recovers_after_it_with_the_hold() -> None:
+    run = drive(NARROW)
+    back = next(x for x, o in run if x > X0 and o.offset == PARAMS.d_max)
+    rear = PARAMS.rear
+    # the blocks leave the window at X0 + 10 + rear; then the way must stay wide for hold
+    assert X0 + 10.0 + rear + PARAMS.hold - 1.0 <= back <= X0 + 10.0 + rear + PARAMS.hold + 1.0
+    assert all(o.offset <= 1.0 + 1e-9 for x, o in run if X0 - 5.0 <= x < back)
+
+
+def test_wide_passage_keeps_the_rigid_shape() -> None:
+    run = drive(WIDE)
+    assert all(o.offset == PARAMS.d_max and not o.changed for _, o in run)
+    inside = [o for x, o in run if X0 <= x <= X0 + 10.0]
+    assert all(o.width == pytest.approx(8.25, abs=0.05) for o in inside)
+    assert min(o.right for o in inside) == pytest.approx(6.75, abs=0.05)
+
+
+def test_open_plane_reports_the_scanner_range() -> None:
+    run = drive((), x_end=10.0)
+    assert all(o.width == RANGE_MAX * 2 and o.offset == PARAMS.d_max for _, o in run)
+
+
+def _dips_once(offsets: list[float]) -> bool:
+    """Non-increasing to its minimum, then non-decreasing: no flapping."""
+    i = offsets.index(min(offsets))
+    down, up = offsets[: i + 1], offsets[i:]
+    return all(a >= b for a, b in pairwise(down)) and all(a <= b for a, b in pairwise(up))
+
+
+@settings(max_examples=5, deadline=None, derandomize=True)
+@given(seed=st.integers(0, 2**16), noise=st.floats(0.0, 0.1), spurious=st.integers(0, 2))
+def test_noise_does_not_flap_the_shape(seed: int, noise: float, spurious: int) -> None:
+    offsets = [o.offset for _, o in drive(NARROW, noise=noise, seed=seed, spurious=spurious)]
+    assert _dips_once(offsets)
+    assert min(offsets) == pytest.approx(1.0)
+    assert offsets[0] == offsets[-1] == PARAMS.d_max
+    changes = sum(1 for a, b in pairwise(offsets) if a != b)
+    assert changes <= 4  # a few steps down as the passage comes into view, one back up
+    wide = [o.offset for _, o in drive(WIDE, noise=noise, seed=seed, spurious=spurious)]
+    assert set(wide) == {PARAMS.d_max}
+
+
+def test_width_at_the_threshold_does_not_flap() -> None:
+    """A way that allows D = 4.5 on one tick and 5 on the next: narrowed once, held."""
+    mem = PassageMemory.initial(PARAMS)
+    offsets = []
+    for i in range(40):
+        lo = -(4.5 + 1.25 + (0.3 if i % 2 else 0.0))  # right clearance 5.75 / 6.05 m
+        boxes = (((-50.0, lo - 5.0), (250.0, lo)),)
+        pose = Pose(float(i), 0.0, 0.0)
+        o = sense_passage(cast(pose, boxes, rng=random.Random(i)), pose, PLAN, i, LINE, PARAMS, mem)
+        mem = o.memory
+        offsets.append(o.offset)
+    assert offsets[-1] == pytest.approx(4.5)
+    assert sum(1 for a, b in pairwise(offsets) if a != b) <= 1
+
+
+def test_the_follower_is_not_an_obstacle() -> None:
+    """The follower abreast (d = 5 m) returns beams; known as a peer it narrows nothing."""
+    follower = ((0.0, -5.0), 0.25)
+    mem = PassageMemory.initial(PARAMS)
+    pose = Pose(0.0, 0.0, 0.0)
+    params = PassageParams(**{**_fields(PARAMS), "confirm": 1})
+    scan = cast(pose, discs=[follower], rng=random.Random(1))
+    seen = sense_passage(scan, pose, PLAN, 0.0, LINE, params, mem, peers=[(0.0, -5.0)])
+    assert seen.offset == PARAMS.d_max and seen.right == RANGE_MAX
+    blind = sense_passage(scan, pose, PLAN, 0.0, LINE, params, mem)  # without the peer
+    assert blind.right == pytest.approx(4.75, abs=0.02) and blind.offset < PARAMS.d_max
+
+
+def _fields(p: PassageParams) -> dict:
+    return {f: getattr(p, f) for f in p.__slots__}
+
+
+@settings(max_examples=50, deadline=None, derandomize=True)
+@given(sigma=st.floats(1.0, 59.0), d=st.floats(-4.0, 4.0))
+def test_path_points_invert_path_point_on_a_curved_plan(sigma: float, d: float) -> None:
+    plan = LeaderPlan.from_schedule(
+        Pose(1.0, 2.0, 0.4), [ArcSegment(20.0, 0.0), ArcSegment(20.0, 0.1), ArcSegment(20.0, -0.05)]
+    )
+    i, s0, start = plan.locate(sigma)
+    x, y = path_point(start, plan.segments[i].k, sigma - s0, d)
+    [(got_sigma, got_d)] = path_points(plan, [(x, y)], 0.0, 60.0) or [(None, None)]
+    assert got_sigma == pytest.approx(sigma, abs=1e-6)
+    assert got_d == pytest.approx(d, abs=1e-6)
+
+
+def test_shape_is_scaled_and_bounded_on_both_sides() -> None:
+    wedge = {"a": Slot(2.0, 4.0), "b": Slot(-4.0, 6.0)}
+    scaled = scaled_slots(wedge, 2.0)
+    assert scaled == {"a": Slot(1.0, 2.0), "b": Slot(-2.0, 3.0)}
+    p = PassageParams(d_min=1.0, d_max=4.0, margin=0.5, radius=0.5)
+    # the left follower binds: (3.0 - 1.0) / 4 * 4 = 2 m; the right alone would allow 4 m
+    assert allowed_offset(wedge, left=3.0, right=10.0, params=p) == pytest.approx(2.0)
+    assert allowed_offset(wedge, left=10.0, right=2.0, params=p) == pytest.approx(2.0)
+    assert select_offset(2.2, 4.0, PassageParams(d_min=1.0, d_max=4.0, step=0.5)) == 2.0
+    assert select_offset(0.3, 4.0, PassageParams(d_min=1.0, d_max=4.0)) == 1.0
+    assert select_offset(9.0, 1.0, PassageParams(d_min=1.0, d_max=4.0)) == 4.0
