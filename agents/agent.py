@@ -467,6 +467,7 @@ class Agent:
             )
             self._e_F_prev: float | None = None
             self._group_msg: messages.GroupStateMsg | None = None
+            self._init_passage(sc)
         else:
             self.memory = laws.FollowerMemory.initial()
             self._k_held: float | None = None  # curvature of the leader state used last
@@ -841,14 +842,78 @@ class Agent:
         l = math.hypot(ego.x - lead.pose.x, ego.y - lead.pose.y)
         return twist, self.law.upper(), d, l, abs(d - slot.d_q), abs(l - slot.l_q)
 
-    def spec_due(self, t: float) -> dict[str, Slot] | None:
-        """The leader's scheduled shape change that takes effect at t, if any."""
+    def _init_passage(self, sc) -> None:
+        """The sensed shape ([formation.sensed], agents.passage): its parameters and memory,
+        and the shape in force at the start (the written one scaled to d_max)."""
+        from agents import passage
+
+        self.passage_out = None
+        sensed = sc.formation.sensed
+        if sensed is None:
+            self.passage = None
+            return
+        self._passage = passage
+        self.base_slots = dict(sc.formation.followers)
+        params = passage.PassageParams(
+            d_min=sensed.d_min,
+            d_max=sensed.d_max,
+            margin=sensed.margin,
+            radius=max(r.limits.radius for r in sc.robots),
+            look_ahead=sensed.look_ahead,
+            step=sensed.step,
+            widen=sensed.widen,
+            hold=sensed.hold,
+            cell=sensed.cell,
+            confirm=sensed.confirm,
+        )
+        rear = passage.rear_extent(self.base_slots, params)
+        self.passage = passage.PassageParams(**{**_fields(params), "rear": rear})
+        self.passage_mem = passage.PassageMemory.initial(self.passage)
+        self.know.slots = passage.scaled_slots(self.base_slots, self.passage.d_max)
+
+    def _sensed_due(self, t: float, ego: Pose) -> dict[str, Slot] | None:
+        """The leader's sensed shape change at t (agents.passage), from this tick's scan."""
+        p = self._passage
+        peers = [(q.x, q.y) for q in self.others_now(t).values()]
+        out = p.sense_passage(
+            self.scan,
+            ego,
+            self.plan,
+            self.memory.s,
+            self.base_slots,
+            self.passage,
+            self.passage_mem,
+            peers,
+        )
+        self.passage_mem, self.passage_out = out.memory, out
+        if not out.changed:
+            return None
+        log.info(
+            "%s: t=%.1f sensed width %.2f m (left %.2f, right %.2f): outer offset %.2f m",
+            self.id,
+            t,
+            out.width,
+            out.left,
+            out.right,
+            out.offset,
+        )
+        return p.scaled_slots(self.base_slots, out.offset)
+
+    def spec_due(self, t: float, ego: Pose | None = None) -> dict[str, Slot] | None:
+        """The leader's shape change that takes effect at t, if any: sensed from this tick's
+        scan where the scenario says so (ego: the leader's measured pose), else scheduled."""
+        if self.passage is not None and ego is not None:
+            return self._sensed_due(t, ego)
         changes = self.sc.formation.changes
         new = None
         while self.next_change < len(changes) and changes[self.next_change].t <= t + 1e-9:
             new = dict(changes[self.next_change].followers)
             self.next_change += 1
         return new
+
+
+def _fields(obj) -> dict:
+    return {f: getattr(obj, f) for f in obj.__slots__}
 
 
 def plan_from_path(trajectory, path, start: Pose):
@@ -875,7 +940,7 @@ def outputs(agent: Agent, pubs: dict, tick: messages.Tick, ego: Pose) -> list:
     me, k, t = agent.id, tick.k, tick.t
     frames = []
     if agent.is_leader:
-        change = agent.spec_due(t)
+        change = agent.spec_due(t, ego)
         if k == 0 or change is not None:
             if change is not None:
                 agent.know.slots = change
@@ -900,6 +965,18 @@ def outputs(agent: Agent, pubs: dict, tick: messages.Tick, ego: Pose) -> list:
         frames.append(leader.encode(check=False))
         if agent._group_msg is not None:
             frames.append(agent._group_msg.encode())
+        out = agent.passage_out
+        if out is not None and math.isfinite(out.width):
+            passage = messages.PassageMsg(
+                src=me,
+                k=k,
+                t=t,
+                width=out.width,
+                left=out.left,
+                right=out.right,
+                offset=out.offset,
+            )
+            frames.append(passage.encode())
     frames.append(messages.PeerState(**moving).encode(check=False))
     cmd = messages.Command(src=me, k=k, t=t, v=twist.v, omega=twist.omega)
     frames.append(cmd.encode(check=False))

@@ -152,17 +152,17 @@ def path_points(
 ) -> list[tuple[float, float]]:
     """Path coordinates (sigma, d) [m] (eq 14: d > 0 right) of world points on the plan,
     kept where lo <= sigma <= hi. A point is taken on the segment whose arc it projects
-    within (the nearest such by |d|); the first and last segments extend beyond the plan's
-    ends. A point that projects within no segment's span (outside a corner) is dropped."""
+    within (the nearest such by |d|); the first segment extends behind the plan's start. A
+    point that projects within no segment's span (outside a corner) or beyond the plan's end
+    (a wall where the path ends is not across it) is dropped."""
     every = _segment_starts(plan)
     segs = [sg for sg in every if sg[0] <= hi and sg[0] + sg[2] >= lo] or every[-1:]
-    end = plan.length
     out = []
     for x, y in points:
         best = None
         for s0, pose, length, k in segs:
             sigma, d = path_coords(pose, k, x, y)
-            if (sigma < 0.0 and s0 > 0.0) or (sigma > length and s0 + length < end - 1e-9):
+            if (sigma < 0.0 and s0 > 0.0) or sigma > length:
                 continue
             if best is None or abs(d) < abs(best[1]):
                 best = (s0 + sigma, d)

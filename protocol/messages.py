@@ -900,4 +900,34 @@ Scan._from_obj = staticmethod(_scan_from_obj)  # type: ignore[method-assign, ass
 Scan._JOINT = staticmethod(_scan_joint)  # type: ignore[attr-defined]
 
 
+@_register
+@dataclass(frozen=True, slots=True)
+class PassageMsg(Message):
+    """Leader -> log, each control tick of a sensed shape: the free width it senses across its
+    path ahead and the shape's outer offset it holds for it (agents.passage, issue 23).
+
+    ``left`` and ``right`` are the clearances either side of the path (right: the d > 0 side,
+    eq 14), each capped at the scanner's range; ``width`` = left + right; ``offset`` the
+    largest |d_q| of the shape in force.
+    """
+
+    KIND: ClassVar[str] = "passage"
+    src: str
+    k: int
+    t: float  # [s]
+    width: float  # [m]
+    left: float  # [m]
+    right: float  # [m]
+    offset: float  # [m]
+    _CHECKS: ClassVar[dict[str, Check]] = {
+        "src": _ident,
+        "k": _tick,
+        "t": _time,
+        "width": _real(0.0, DIST_MAX),
+        "left": _real(0.0, DIST_MAX),
+        "right": _real(0.0, DIST_MAX),
+        "offset": _real(0.0, DIST_MAX),
+    }
+
+
 MESSAGE_TYPES: tuple[type[Message], ...] = tuple(_REGISTRY.values())

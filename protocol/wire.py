@@ -35,7 +35,8 @@ REASONS = (KEY, KIND, SENDER, TICK, TIME, REPEAT, RATE, SIZE)
 
 # Frame kinds of a robot's output (protocol.bundle), by role.
 ROBOT_FRAMES = frozenset(("peer", "cmd", "status", "fault"))
-LEADER_FRAMES = ROBOT_FRAMES | {"leader", "spec", "group"}  # group: GroupStateMsg (Fig. 2)
+# group: GroupStateMsg (Fig. 2); passage: PassageMsg (the sensed width, agents.passage)
+LEADER_FRAMES = ROBOT_FRAMES | {"leader", "spec", "group", "passage"}
 # The world's process faults on the fault key: the only kinds it announces there.
 PROCESS_FAULTS = frozenset(("kill", "restart", "freeze", "resume"))
 

@@ -377,7 +377,10 @@ def test_paper_out_refuses_a_comparison_and_force_clears_only_its_own(tmp_path: 
     ("args", "wanted"),
     [
         (["--duration", "2e9"], ["--duration 2e+09: ", "<= 1e+09 s (the wire's time limit)"]),
-        (["narrow-passage", "--duration", "50"], ["--duration 50: ", "formation.changes[0].t"]),
+        (
+            ["narrow-passage-scheduled", "--duration", "50"],
+            ["--duration 50: ", "formation.changes[0].t"],
+        ),
     ],
 )
 def test_a_duration_the_scenario_cannot_take_names_the_flag_first(

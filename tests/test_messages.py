@@ -32,6 +32,7 @@ SAMPLES: dict[str, m.Message] = {
     "peer": m.PeerState("f2", 42, 4.2, 12.3456, -3.21, 1.234, 0.734, -0.0312),
     "leader": m.LeaderStateMsg("leader", 42, 4.2, 1.0, 2.0, 0.5, 0.8, 0.08, 0.1),
     "group": m.GroupStateMsg("leader", 42, 4.2, 0.75, 0.54, 0.43, "lagging", 0.56, 2),
+    "passage": m.PassageMsg("leader", 42, 42.0, 3.5, 1.25, 2.25, 1.0),
     "status": m.AgentStatus(
         "f1", 42, 4.2, "SDR", 1.01, 2.02, 0.01, 0.02, 0.0224, 0.1, "stale", 99, 3, 1, 2, True
     ),

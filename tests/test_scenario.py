@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -423,7 +424,7 @@ def lane_clearance(s: Scenario, d: float, x_range: tuple[float, float]) -> float
 
 
 def test_narrow_passage_needs_the_shape_change() -> None:
-    s = load_scenario("narrow-passage")
+    s = load_scenario("narrow-passage-scheduled")
     passage = (90.0, 110.0)
     assert lane_clearance(s, 0.0, passage) > 0.5  # the leader passes
     assert lane_clearance(s, 1.0, passage) > 0.5  # with d_q = 1 the follower passes
@@ -431,6 +432,70 @@ def test_narrow_passage_needs_the_shape_change() -> None:
     assert s.slots_at(0.0)["f1"] == Slot(5.0, 5.0)
     assert s.slots_at(100.0)["f1"] == Slot(1.0, 1.0)  # narrowed before the passage (s >= 96 m)
     assert s.slots_at(s.duration)["f1"] == Slot(5.0, 5.0)  # restored after it
+
+
+@pytest.mark.parametrize("name", ["narrow-passage", "wide-passage"])
+def test_builtin_passages_are_sensed_with_no_shape_change_written(name: str) -> None:
+    s = load_scenario(name)
+    sched = load_scenario(f"{name}-scheduled")
+    assert s.formation.changes == () and s.formation.sensed is not None
+    assert s.formation.sensed.d_min == 1.0 and s.formation.sensed.d_max == 5.0  # d_max: written
+    assert s.robot(s.leader).scanner is not None
+    assert s.formation.sensed.look_ahead <= s.robot(s.leader).scanner.range_max
+    assert sched.formation.sensed is None and sched.robot(sched.leader).scanner is None
+    # the same world and path: only how the shape changes differs
+    assert (s.obstacles, s.path, s.formation.followers) == (
+        sched.obstacles,
+        sched.path,
+        sched.formation.followers,
+    )
+
+
+SENSED = """
+[formation.sensed]
+d_min = 1.0
+"""
+
+
+@pytest.mark.parametrize(
+    ("edit", "where", "expected"),
+    [
+        (lambda t: t + SENSED + "d_max = 6.0\n", "formation.sensed.d_max", "largest |d_q| (5 m)"),
+        (lambda t: t + SENSED.replace("1.0", "5.5"), "formation.sensed.d_min", "<= d_max (5 m)"),
+        (lambda t: t + SENSED.replace("1.0", "-1.0"), "formation.sensed.d_min", "> 0"),
+        (lambda t: t + SENSED + "look_ahead = 30.0\n", "formation.sensed.look_ahead", "25 m"),
+        (lambda t: t + SENSED + "confirm = 0\n", "formation.sensed.confirm", ">= 1"),
+        (lambda t: t + SENSED + "hold = -1.0\n", "formation.sensed.hold", ">= 0"),
+        (lambda t: t + SENSED + "lookahead = 3.0\n", "formation.sensed", "look_ahead"),
+        (lambda t: t.replace("[robots.scanner]", "[robots.scannerx]"), "robots[0]", "scanner"),
+    ],
+)
+def test_sensed_shape_fields_are_validated(tmp_path: Path, edit, where: str, expected: str):
+    from world.scenario import builtin_toml
+
+    base = builtin_toml("wide-passage")
+    i = base.index("\n[formation.sensed]\n")
+    j = base.index("# District a")
+    text = edit(base[:i] + base[j:])  # the table moved to the end, where edits append to it
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(write(tmp_path, text))
+    assert info.value.path.startswith(where), str(info.value)
+    assert expected in str(info.value), str(info.value)
+
+
+def test_sensed_shape_excludes_a_schedule_and_needs_the_leaders_scanner(tmp_path: Path):
+    from world.scenario import builtin_toml
+
+    text = builtin_toml("narrow-passage")
+    sched = "\n[[formation.changes]]\nt = 70.0\nfollowers = { f1 = { d_q = 1.0, l_q = 1.0 } }\n"
+    i = text.index("# District a")
+    with pytest.raises(ScenarioError, match="formation.sensed: expected either a sensed shape"):
+        load_scenario(write(tmp_path, text[:i] + sched + text[i:]))
+    no_scanner = re.sub(r"\n\[robots.scanner\]\n(.+\n)*", "\n", text, count=1)
+    with pytest.raises(
+        ScenarioError, match=r"robots\[0\].scanner: expected a scanner on the leader"
+    ):
+        load_scenario(write(tmp_path, no_scanner))
 
 
 def test_wide_passage_passes_rigidly() -> None:

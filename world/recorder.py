@@ -151,6 +151,7 @@ class Derive:
         "peer": "/wire/robot/{rid}/state",
         "leader": "/wire/leader/state",
         "group": "/wire/leader/group",  # GroupStateMsg: the formation's e(F), the slow-down
+        "passage": "/wire/leader/passage",  # PassageMsg: the sensed width, the outer offset
         "status": "/wire/robot/{rid}/status",
         "spec": "/wire/formation/spec",
         "fault": "/wire/robot/{rid}/fault",

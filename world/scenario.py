@@ -51,6 +51,7 @@ __all__ = [
     "Scenario",
     "SCAN_BEAMS_MAX",
     "ScenarioError",
+    "SensedShape",
     "Scanner",
     "Sensing",
     "builtin_scenarios",
@@ -165,6 +166,28 @@ class FormationChange:
 
 
 @dataclass(frozen=True, slots=True)
+class SensedShape:
+    """The shape sensed, not scheduled: ``[formation.sensed]`` (agents.passage).
+
+    The leader measures with its scanner the free width across its path ahead and scales the
+    written shape (every d_q and l_q by one factor) so that the outermost slot on each side
+    keeps a robot's radius plus ``margin`` from that side's obstacles; its outer offset D (the
+    largest |d_q|) stays in [d_min, d_max]. Each change is announced on /formation/spec as a
+    scheduled one would be. Needs a scanner on the leader; excludes [[formation.changes]].
+    """
+
+    d_min: float  # [m] smallest outer offset D (largest |d_q|) the shape may shrink to
+    d_max: float | None = None  # [m] D when the way is wide; default: the written shape's
+    margin: float = 1.0  # [m] clearance kept beyond a robot's radius on each side of the path
+    look_ahead: float = 20.0  # [m] path ahead of the leader over which the width is taken
+    step: float = 0.5  # [m] D is d_min plus a whole number of steps (or d_max)
+    widen: float = 0.5  # [m] width hysteresis: the way must allow D + widen before widening
+    hold: float = 5.0  # [m] distance hysteresis: ... all along this much of the leader's travel
+    cell: float = 0.25  # [m] cell side in path coordinates in which returns are counted
+    confirm: int = 3  # returns in one cell (over beams and ticks) that make it an obstacle
+
+
+@dataclass(frozen=True, slots=True)
 class FormationSpec:
     """The desired formation: ``[formation]``."""
 
@@ -181,6 +204,7 @@ class FormationSpec:
     )
     offset: float = 2.0  # [m] with shape: lateral step between neighbouring slots
     spacing: float = 4.0  # [m] with shape: spacing step between neighbouring slots
+    sensed: SensedShape | None = None  # the leader scales the shape to the sensed width
 
 
 @dataclass(frozen=True, slots=True)
@@ -311,6 +335,15 @@ _RANGES: dict[tuple[type, str], _Range] = {
     (Slot, "l_q"): _POSITIVE,
     (FormationChange, "t"): _NON_NEGATIVE,
     (FormationSpec, "spacing"): _POSITIVE,
+    (SensedShape, "d_min"): _POSITIVE,
+    (SensedShape, "d_max"): _POSITIVE,
+    (SensedShape, "margin"): _NON_NEGATIVE,
+    (SensedShape, "look_ahead"): _POSITIVE,
+    (SensedShape, "step"): _POSITIVE,
+    (SensedShape, "widen"): _NON_NEGATIVE,
+    (SensedShape, "hold"): _NON_NEGATIVE,
+    (SensedShape, "cell"): _POSITIVE,
+    (SensedShape, "confirm"): _AT_LEAST_ONE,
     (Obstacle, "radius"): _NON_NEGATIVE,
     (Obstacle, "thickness"): _NON_NEGATIVE,
     (Arena, "thickness"): _POSITIVE,
@@ -839,6 +872,9 @@ def _validate(s: Scenario) -> Scenario:
                     repr(fid),
                 )
 
+    if f.sensed is not None:
+        s = _validate_sensed(s)
+
     # Obstacles and arena.
     for i, ob in enumerate(s.obstacles):
         where = f"obstacles[{i}]"
@@ -928,6 +964,44 @@ def _validate(s: Scenario) -> Scenario:
             f"{fc.stale_after:g}, {fc.slow_after:g}, {fc.stop_after:g}",
         )
     return s
+
+
+def _validate_sensed(s: Scenario) -> Scenario:
+    """``[formation.sensed]``: a scanner on the leader that reaches the look-ahead, no
+    schedule beside it, d_min <= d_max <= the written shape's outer offset (d_max resolved)."""
+    f, sensed = s.formation, s.formation.sensed
+    if f.changes:
+        raise _Bad(
+            "formation.sensed",
+            "either a sensed shape or scheduled [[formation.changes]]",
+            f"both ({len(f.changes)} changes)",
+        )
+    i = next(i for i, r in enumerate(s.robots) if r.id == s.leader)
+    scanner = s.robots[i].scanner
+    if scanner is None:
+        raise _Bad(f"robots[{i}].scanner", "a scanner on the leader (formation.sensed)", "none")
+    if sensed.look_ahead > scanner.range_max:
+        raise _Bad(
+            "formation.sensed.look_ahead",
+            f"a distance <= the leader's scanner range_max ({scanner.range_max:g} m)",
+            _show(sensed.look_ahead),
+        )
+    outer = max((abs(sl.d_q) for sl in f.followers.values()), default=0.0)
+    if outer <= 0.0:
+        raise _Bad("formation.sensed", "a shape with a slot off the path (some d_q != 0)", "none")
+    d_max = outer if sensed.d_max is None else sensed.d_max
+    if d_max > outer + 1e-9:
+        raise _Bad(
+            "formation.sensed.d_max",
+            f"a number <= the written shape's largest |d_q| ({outer:g} m)",
+            _show(d_max),
+        )
+    if sensed.d_min > d_max:
+        raise _Bad(
+            "formation.sensed.d_min", f"a number <= d_max ({d_max:g} m)", _show(sensed.d_min)
+        )
+    sensed = dataclasses.replace(sensed, d_max=d_max)
+    return dataclasses.replace(s, formation=dataclasses.replace(f, sensed=sensed))
 
 
 def _shape_slots(f: FormationSpec, followers: tuple[str, ...]) -> dict[str, Slot]:
@@ -1145,6 +1219,7 @@ _SECTIONS: tuple[tuple[str, type, str], ...] = (
     ("[formation]", FormationSpec, "formation"),
     ("[formation.followers.<id>]", Slot, "a slot (agents.core.Slot)"),
     ("[[formation.changes]]", FormationChange, "formation.changes[i]"),
+    ("[formation.sensed]", SensedShape, "formation.sensed"),
     ("[control]", Gains, "control (agents.core.Gains)"),
     ("[[obstacles]]", Obstacle, "obstacles[i]"),
     ("[arena]", Arena, "arena"),
