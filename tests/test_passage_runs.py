@@ -1,0 +1,163 @@
+"""Sensed passages in closed loop (issue 23): real `formation run`s (world, recorder and one
+process per robot over zenoh, pymunk, the scanner), read back from their MCAP logs.
+
+No shape change is written in these scenarios: the leader senses the passage with its scanner
+and changes the shape itself (agents.passage), announcing it on /formation/spec."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from world.mcaplog import read_log
+from world.scenario import load_scenario
+
+pytestmark = pytest.mark.multiprocess
+
+CLI = [sys.executable, "-m", "formation.cli"]
+
+
+def run(scenario: str, out: Path, *args: str):
+    r = subprocess.run(
+        [*CLI, "run", scenario, "--out", str(out), "--quiet", *args],
+        capture_output=True,
+        text=True,
+        timeout=180,
+        stdin=subprocess.DEVNULL,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    log = read_log(str(out / "run.mcap"))
+    assert not log.truncated
+    return log, json.loads((out / "summary.json").read_text())
+
+
+def specs(log) -> list[tuple[float, float]]:
+    """(t, d_q of f1) of every /formation/spec."""
+    return [(t, m["followers"]["f1"]["d_q"]) for t, m in log.channels["/formation/spec"]]
+
+
+def pose_at(log, t: float, rid: str) -> dict:
+    return next(m["robots"][rid] for tt, m in log.channels["/world/poses"] if tt >= t - 1e-9)
+
+
+def passage_of(sc) -> tuple[float, float, float, float]:
+    """(x0, x1, y_lo, y_hi): the x-span of the two blocks and the gap between them."""
+    blocks = [ob for ob in sc.obstacles if ob.kind == "polygon"]
+    xs = [p[0] for p in blocks[0].points]
+    tops = sorted((max(p[1] for p in b.points), min(p[1] for p in b.points)) for b in blocks)
+    return min(xs), max(xs), tops[0][0], tops[1][1]
+
+
+def widths_while(log, x0: float, x1: float) -> list[float]:
+    """The sensed widths of the ticks at which the leader is between x0 and x1."""
+    xs = {round(t, 6): m["robots"]["leader"]["x"] for t, m in log.channels["/world/poses"]}
+    return [
+        m["width"]
+        for t, m in log.channels["/wire/leader/passage"]
+        if x0 <= xs.get(round(t, 6), -math.inf) <= x1
+    ]
+
+
+def test_narrow_passage_sensed_shrinks_to_what_fits_and_recovers(tmp_path: Path) -> None:
+    sc = load_scenario("narrow-passage")
+    x0, x1, y_lo, y_hi = passage_of(sc)
+    log, summary = run("narrow-passage", tmp_path, "--duration", "185")
+    got = specs(log)
+    assert got[0] == (0.0, 5.0)
+    # the offset drops to what fits: 2.25 m on the right - radius 0.25 - margin 1 = 1 m ...
+    t_in, d_in = got[1]
+    assert d_in == pytest.approx(1.0)
+    follower = pose_at(log, t_in, "f1")
+    assert follower["x"] < x0 - 10.0  # ... announced well before the follower reaches it
+    # ... and back to the rigid shape once the formation is through, in one step each way
+    t_out, d_out = got[2]
+    assert d_out == pytest.approx(5.0) and len(got) == 3
+    assert pose_at(log, t_out, "f1")["x"] > x1
+    # in the passage: the follower held between the blocks, the width measured as built
+    for t, m in log.channels["/world/poses"]:
+        f = m["robots"]["f1"]
+        if x0 - 0.25 <= f["x"] <= x1 + 0.25:
+            assert y_lo + 0.25 < f["y"] < y_hi - 0.25, (t, f)
+    inside = widths_while(log, x0, x1)
+    assert inside and all(w == pytest.approx(y_hi - y_lo, abs=0.15) for w in inside)
+    assert summary["collisions"] == 0
+    # after the passage the follower regulates its 5 m offset again
+    assert pose_at(log, 184.0, "f1")["y"] == pytest.approx(-5.0, abs=0.5)
+
+
+def test_wide_passage_sensed_keeps_the_rigid_shape(tmp_path: Path) -> None:
+    sc = load_scenario("wide-passage")
+    x0, x1, y_lo, y_hi = passage_of(sc)
+    log, summary = run("wide-passage", tmp_path, "--duration", "160")
+    assert specs(log) == [(0.0, 5.0)]  # never changed
+    inside = widths_while(log, x0, x1)
+    assert inside and all(w == pytest.approx(y_hi - y_lo, abs=0.15) for w in inside)
+    assert summary["collisions"] == 0
+
+
+UNFORESEEN = """
+name = "unforeseen"
+duration = 75.0
+control_period = 1.0
+physics_rate = 50.0
+
+[[robots]]
+id = "leader"
+role = "leader"
+start = {{ x = 0.0, y = 0.0, yaw = 0.0 }}
+
+[robots.scanner]
+beams = 180
+range_max = 15.0
+
+[[robots]]
+id = "f1"
+role = "follower"
+start = {{ x = 0.0, y = -4.0, yaw = 0.0 }}
+
+[[path.schedule]]
+length = 70.0
+k = 0.0
+
+[formation.followers]
+f1 = {{ d_q = 4.0, l_q = 4.0 }}
+
+[formation.sensed]
+d_min = 1.0
+margin = 0.5
+look_ahead = 12.0
+
+{obstacles}
+"""
+
+
+def test_a_passage_the_scenario_does_not_mention_is_handled(tmp_path: Path) -> None:
+    """Two blocks placed here, a 4 m gap (y from -2.5 to 1.5) at x 30-36: the 4 m line does
+    not fit, the shape does at D = 2.5 - 0.25 - 0.5 = 1.75 -> 1.5 m (steps of 0.5 m)."""
+    blocks = "\n".join(
+        f"[[obstacles]]\nkind = 'polygon'\npoints = {pts}\n"
+        for pts in (
+            [[30.0, 1.5], [36.0, 1.5], [36.0, 6.0], [30.0, 6.0]],
+            [[30.0, -9.0], [36.0, -9.0], [36.0, -2.5], [30.0, -2.5]],
+        )
+    )
+    path = tmp_path / "unforeseen.toml"
+    path.write_text(UNFORESEEN.format(obstacles=blocks))
+    log, summary = run(str(path), tmp_path / "run")
+    got = specs(log)
+    assert got[0] == (0.0, 4.0)
+    narrowest = min(d for _, d in got)
+    assert narrowest == pytest.approx(1.5)
+    t_narrow = next(t for t, d in got if d == narrowest)
+    assert pose_at(log, t_narrow, "f1")["x"] < 30.0 - 5.0
+    assert got[-1][1] == pytest.approx(4.0) and pose_at(log, got[-1][0], "f1")["x"] > 36.0
+    assert summary["collisions"] == 0
+    for _, m in log.channels["/world/poses"]:
+        f = m["robots"]["f1"]
+        if 29.75 <= f["x"] <= 36.25:
+            assert -2.25 < f["y"] < 1.25
