@@ -597,6 +597,32 @@ def _run_label(runs: Sequence[RunData], j: int, single: str) -> str:
     return single if len(runs) == 1 else runs[j].label
 
 
+PASSAGE_SUFFIX = "/passage"  # /agents/<leader>/passage: the sensed width (agents.passage)
+
+
+def sensed_width(r: RunData) -> tuple[list[float], list[float]]:
+    """(t [s], width [m]) the leader sensed across its path ahead; empty if not sensed."""
+    for topic, msgs in r.log.channels.items():
+        if topic.startswith("/agents/") and topic.endswith(PASSAGE_SUFFIX):
+            return [t for t, _ in msgs], [float(m["width"]) for _, m in msgs]
+    return [], []
+
+
+def _plot_width(ax, runs: Sequence[RunData], colors) -> bool:
+    """The sensed width on a right-hand axis of ``ax`` (dotted), beside d_q; whether any."""
+    twin = None
+    for j, r in enumerate(runs):
+        ts, ws = sensed_width(r)
+        if not ts:
+            continue
+        twin = twin or ax.twinx()
+        twin.plot(ts, ws, color=colors[j], lw=1.0, ls=":", alpha=0.9)
+    if twin is not None:
+        twin.set_ylabel("sensed width [m]", fontsize=8)
+        twin.set_ylim(bottom=0.0)
+    return twin is not None
+
+
 def _per_follower(runs: Sequence[RunData], what: str):
     from matplotlib.lines import Line2D
 
@@ -608,6 +634,7 @@ def _per_follower(runs: Sequence[RunData], what: str):
     n = max(1, len(fids))
     fig, axes = _figure(n, 1, height=3.0 if n <= 3 else 2.0, sharex=True)
     colors = _colors(len(runs))
+    widths = False
     for i, fid in enumerate(fids or ["-"]):
         ax = axes[i][0]
         for j, r in enumerate(runs):
@@ -630,18 +657,25 @@ def _per_follower(runs: Sequence[RunData], what: str):
                 )
         _mark_events(ax, runs, to=fid)  # the rug: messages dropped on their way to fid
         _mark_switches(ax, runs, set())
+        if what == "d" and _plot_width(ax, runs, colors):
+            widths = True
         ax.set_ylabel(f"${sym}_{{{i + 1}}}$ [m]")
         ax.set_title(f"follower {fid}", fontsize=9, loc="left")
         ax.grid(True, alpha=0.3)
     axes[-1][0].set_xlabel("time t [s]")
     sym_q = desired.replace("_", "_{") + "}"
     want = Line2D([], [], color="black", lw=1.1, ls="--", label=f"desired ${sym_q}$")
+    if widths:  # beside d_q: the free width the leader sensed ahead (right axis)
+        sensed = Line2D([], [], color="black", lw=1.0, ls=":", label="sensed width (right axis)")
+        want = [want, sensed]
+    else:
+        want = [want]
     runs_h = [
         Line2D([], [], color=colors[j], lw=1.6, label=_run_label(runs, j, "measured"))
         for j in range(len(runs))
     ]
     # the measured lines keep their names ("$d_1$ (f1)"), but the legend shows each run once
-    _fig_legend(fig, [a[0] for a in axes], extra=[*runs_h, want], skip=lambda lab: "$" in lab)
+    _fig_legend(fig, [a[0] for a in axes], extra=[*runs_h, *want], skip=lambda lab: "$" in lab)
     fig.suptitle(title + paper_figure(runs, "offsets" if what == "d" else "spacings"))
     return fig
 

@@ -380,6 +380,8 @@ class Derive:
             self.w.write(f"/agents/{rid}/status", msg.t, frame)
             if msg.mode != "LEAD":
                 self.modes[rid] = msg.mode
+        elif fk == "passage":  # the leader's sensed width (agents.passage), for review
+            self.w.write(f"/agents/{rid}/passage", msg.t, frame)
         elif fk == "leader":  # the leader's own key (checked above): its input, e(F)'s frame
             self.on_leader(msg)
 
