@@ -56,15 +56,26 @@ def test_variants_load_and_differ_as_intended(tmp_path: Path) -> None:
 
 
 def test_quick_variants_shorten_and_drop_late_shape_changes(tmp_path: Path) -> None:
-    exps = [e for e in paper.experiments() if e.base == paper.NARROW]
-    v = load_scenario(str(paper.write_variants(exps, tmp_path, quick=True)["narrow"]))
-    base = load_scenario(paper.NARROW)
+    """On the scheduled form of the narrow passage (the built-in one senses its changes)."""
+    name = "narrow-passage-scheduled"
+    exp = paper.Experiment("narrow", name, "x")
     duration = paper.QUICK_DURATION[paper.NARROW]
+    path = tmp_path / "v.toml"
+    path.write_text(paper.variant_text(paper.builtin_text(name), exp, duration))
+    v = load_scenario(str(path))
+    base = load_scenario(name)
     kept = tuple(c for c in base.formation.changes if c.t < duration)
     assert 0 < len(kept) < len(base.formation.changes)
     _same_but(
         v, base, duration=duration, formation=dataclasses.replace(base.formation, changes=kept)
     )
+
+
+def test_the_paper_runs_the_sensed_passages() -> None:
+    for exp in paper.experiments():
+        if exp.base in (paper.NARROW, paper.WIDE):
+            sc = load_scenario(exp.base)
+            assert sc.formation.sensed is not None and sc.formation.changes == ()
 
 
 def test_variant_keeps_the_file_text_and_says_what_changed() -> None:
@@ -141,6 +152,51 @@ def test_leader_arrival_and_passage_span() -> None:
     assert paper.leader_arrival([0, 1], [0.0, 0.0]) is None
     assert paper.passage_span(load_scenario(paper.NARROW).obstacles) == (95.0, 105.0)
     assert paper.passage_span(load_scenario(paper.TRIANGLE).obstacles) is None
+
+
+def _passage_run(name: str, d_passage: float, sensed: bool, changes: list[float]):
+    """A synthetic measured passage run: d_1 = 5 m, d_passage [m] while the follower's x is
+    in 95-105 m (the leader at x = t), 5 m again after; the spec changes at ``changes``."""
+    t = [float(i) for i in range(200)]
+    x = [ti - 1.0 for ti in t]
+    d = [d_passage if 90.0 <= xi <= 110.0 else 5.0 for xi in x]
+    dq = [d_passage if changes and changes[0] <= ti < changes[-1] else 5.0 for ti in t]
+    modes = [(0.0, 100.0, "SDR"), (100.0, 110.0, "OTR"), (110.0, 120.0, "SDR")]
+    modes += [(120.0, 125.0, "OTR"), (125.0, 200.0, "SDR")]
+    return paper.Measured(
+        name=name, label=name, band=0.5, followers=["f1"], t=t, e_F=[0.1] * 200,
+        d={"f1": d}, l={"f1": d}, d_q={"f1": dq}, l_q={"f1": dq}, x={"f1": x},
+        spec_times=[0.0, *changes], modes={"f1": modes}, collisions_rr=0, collisions_ro=0,
+        min_spacing=1.5, t_eval=199.0, passage=(95.0, 105.0), sensed=sensed,
+        width=[3.5 if 80.0 <= xi <= 106.0 else 40.0 for xi in x],
+    )  # fmt: skip
+
+
+def test_passage_rows_judge_the_sensed_run_and_say_so() -> None:
+    from formation.paper.claims import claims_narrow, claims_wide
+
+    rows = {
+        r.id: r for r in claims_narrow({"narrow": _passage_run("narrow", 1.0, True, [80, 115])})
+    }
+    for i in ("5a", "5b", "5d", "5e"):
+        assert rows[i].verdict == paper.AGREES, rows[i]
+        assert rows[i].criterion.startswith("the sensed run"), rows[i]
+    assert "sensed width >= 3.50 m" in rows["5b"].measured
+    # a sensed run that keeps 3 m in the passage differs: nothing holds by construction
+    wrong = {
+        r.id: r for r in claims_narrow({"narrow": _passage_run("narrow", 3.0, True, [80, 115])})
+    }
+    assert wrong["5b"].verdict == paper.DIFFERS
+    # the scheduled form's rows say they hold by construction
+    sched = {
+        r.id: r for r in claims_narrow({"narrow": _passage_run("narrow", 1.0, False, [80, 115])})
+    }
+    assert sched["5b"].verdict == paper.BY_CONSTRUCTION
+    assert sched["5b"].criterion.startswith("by construction")
+    [wide, _] = claims_wide({"wide": _passage_run("wide", 5.0, True, [])})
+    assert wide.verdict == paper.AGREES and wide.criterion.startswith("the sensed run")
+    [changed, _] = claims_wide({"wide": _passage_run("wide", 1.0, True, [80, 115])})
+    assert changed.verdict == paper.DIFFERS  # the leader changed the shape: not rigid
 
 
 def test_claims_of_failed_runs_are_not_measured() -> None:
@@ -255,16 +311,20 @@ def test_quick_paper_values_come_from_the_logs(quick_run) -> None:
 @pytest.mark.slow
 @pytest.mark.multiprocess
 def test_quick_paper_marks_what_each_row_proves(quick_run) -> None:
-    """Rows that hold because the scenario schedules them are marked 'by construction'; the
-    rows that measure the law beside them are reported; the baselines state the floor a rigid
-    formation has on the triangle's R = 12 m arc (0.583 m: agents.geometry.rigid_floor)."""
+    """Rows that hold because the scenario sets them are marked 'by construction'; the
+    passages' rows measure the sensed run and say so; the rows that measure the law beside
+    them are reported; the baselines state the floor a rigid formation has on the triangle's
+    R = 12 m arc (0.583 m: agents.geometry.rigid_floor)."""
     rc, out = quick_run
     data = json.loads((out / "paper.json").read_text())
     rows = {r["id"]: r for r in data["claims"]}
-    for i in ("2a", "2b", "5a", "5b", "5d", "5e", "6a"):
+    for i in ("2a", "2b"):
         assert rows[i]["criterion"].startswith("by construction"), rows[i]
-        if i != "5e":  # --quick ends before the recovery at 170 s: 5e is not measured
-            assert rows[i]["verdict"] == paper.BY_CONSTRUCTION, rows[i]
+        assert rows[i]["verdict"] == paper.BY_CONSTRUCTION, rows[i]
+    for i in ("5a", "5b", "5d", "5e", "6a"):
+        assert rows[i]["criterion"].startswith("the sensed run"), rows[i]
+        if i != "5e":  # --quick ends about the sensed recovery: 5e may not be measured
+            assert rows[i]["verdict"] in (paper.AGREES, paper.DIFFERS), rows[i]
     for i in ("5f", "5g", "6c"):
         assert rows[i]["verdict"] == paper.REPORTED, rows[i]
     assert rows["5g"]["values"]["l_min"] > 0.0

@@ -8,6 +8,7 @@ Imports ``formation.review``, ``world`` and ``agents``.
 from formation.paper.claims import build_claims, first_hold
 from formation.paper.command import main, parser
 from formation.paper.measure import (
+    Measured,
     check_run,
     first_regulation,
     handovers,
@@ -28,6 +29,7 @@ from formation.paper.plan import (
     QUICK_DURATION,
     REPORTED,
     TRIANGLE,
+    WIDE,
     Experiment,
     VariantError,
     builtin_text,
@@ -48,7 +50,9 @@ __all__ = [
     "QUICK_DURATION",
     "REPORTED",
     "TRIANGLE",
+    "WIDE",
     "Experiment",
+    "Measured",
     "VariantError",
     "build_claims",
     "builtin_text",

@@ -343,8 +343,29 @@ def _collision_text(m: Measured) -> str:
     )
 
 
+PAPER_D = 5.0  # [m] Sec. 4: the line formation's offset before and after the passage
+PAPER_D_PASSAGE = 1.0  # [m] Sec. 4: the offset in district b
+
+
+def _width_in(m: Measured, idx: list[int]) -> float | None:
+    """The smallest sensed width [m] at the samples idx (None: not sensed)."""
+    ws = [m.width[i] for i in idx if i < len(m.width) and math.isfinite(m.width[i])]
+    return min(ws) if ws else None
+
+
+def _judged(m: Measured, ok: bool) -> str:
+    """A sensed run's rows are judged; a scheduled one's hold by construction."""
+    return _verdict(ok) if m.sensed else BY_CONSTRUCTION
+
+
+SENSED_NOTE = (
+    "the sensed run: no shape change is written in the scenario; the leader changes the shape "
+    "from the free width its scanner senses ahead (agents.passage)"
+)
+
+
 def claims_narrow(ms: Mapping[str, Measured | None]) -> list[Row]:
-    """Fig. 9 left and Fig. 10 upper: the narrow passage (rows 5a-5e)."""
+    """Fig. 9 left and Fig. 10 upper: the narrow passage (rows 5a-5e), sensed."""
     n = "narrow"
     rows = [
         Row(
@@ -353,8 +374,8 @@ def claims_narrow(ms: Mapping[str, Measured | None]) -> list[Row]:
             "5 m",
             "",
             "",
-            f"by construction (d_q = 5 m is the scenario's): mean d_1 over the "
-            f"{STEADY_WINDOW:g} s before the first shape change; the law's part: row 5f",
+            f"{SENSED_NOTE}: mean d_1 over the {STEADY_WINDOW:g} s before the leader's first "
+            f"change; agrees if within {REG_TOL:g} m of 5 m",
             [n],
         ),
         Row(
@@ -363,9 +384,10 @@ def claims_narrow(ms: Mapping[str, Measured | None]) -> list[Row]:
             "1 m",
             "",
             "",
-            "by construction (d_q = 1 m is scheduled in [[formation.changes]]): mean d_1 while "
-            "the follower is between the passage's blocks (their shared x-span); the law's "
-            "part: rows 5f and 5g",
+            f"{SENSED_NOTE} (to fit the width with a robot radius and the scenario's margin "
+            "each side): mean d_1 while the follower is between the passage's blocks (their "
+            f"shared x-span), beside the width sensed then; agrees if within {REG_TOL:g} m of "
+            "1 m; the law's part: rows 5f and 5g",
             [n],
         ),
         Row(
@@ -383,8 +405,8 @@ def claims_narrow(ms: Mapping[str, Measured | None]) -> list[Row]:
             "alternate (100 s < t < 138 s)",
             "",
             "",
-            "by construction (the scheduled shape change makes e(d) jump): OTR <-> SDR switches "
-            "from the shape change to its recovery (or the leader's arrival)",
+            f"{SENSED_NOTE}: OTR <-> SDR switches from the first sensed change to the recovery "
+            "(or the leader's arrival); agrees if >= 2",
             [n],
         ),
         Row(
@@ -393,22 +415,30 @@ def claims_narrow(ms: Mapping[str, Measured | None]) -> list[Row]:
             "back to 5 m",
             "",
             "",
-            f"by construction (the recovery to 5 m is scheduled): mean d_1 over the last "
-            f"{STEADY_WINDOW:g} s before the leader arrives; the law's part: row 5f",
+            f"{SENSED_NOTE}: mean d_1 over the last {STEADY_WINDOW:g} s before the leader "
+            f"arrives, after the sensed recovery; agrees if within {REG_TOL:g} m of 5 m; the "
+            "law's part: row 5f",
             [n],
         ),
     ]
     m = ms.get(n)
     if m is None:
         return [_missing(r, f"run failed: {n}") for r in rows]
+    if not m.sensed:  # the scheduled form (narrow-passage-scheduled): it holds by construction
+        for r in (rows[0], rows[1], rows[3], rows[4]):
+            r.criterion = (
+                "by construction (the scenario schedules the shape change): "
+                + (r.criterion.split(": ", 1)[1])
+            )
+    how = "sensed" if m.sensed else "scheduled"
     f = m.followers[0]
     d0 = m.d_q[f][0] if m.d_q[f] else math.nan
     changes = [t for t in m.spec_times if t > 0.0]
     if changes:
         t_c = changes[0]
         before = window_mean(m.t, m.d[f], t_c - STEADY_WINDOW, t_c)
-        rows[0].measured = f"{_m(before)} (d_q {d0:g} m until {t_c:g} s)"
-        rows[0].verdict = BY_CONSTRUCTION
+        rows[0].measured = f"{_m(before)} (d_q {d0:g} m until the {how} change at {t_c:g} s)"
+        rows[0].verdict = _judged(m, _within(before, PAPER_D, REG_TOL))
         rows[0].values = {"d_before": before, "t_change": t_c}
     else:
         _missing(rows[0], "no shape change in the run")
@@ -416,10 +446,21 @@ def claims_narrow(ms: Mapping[str, Measured | None]) -> list[Row]:
     if idx:
         vals = [m.d[f][i] for i in idx]
         mean = sum(vals) / len(vals)
+        width = _width_in(m, idx)
         span = f"t {m.t[idx[0]]:.0f}-{m.t[idx[-1]]:.0f} s"
-        rows[1].measured = f"{_m(mean)} ({min(vals):.2f}-{max(vals):.2f} m, {span})"
-        rows[1].verdict = BY_CONSTRUCTION
-        rows[1].values = {"d_passage": mean, "d_min": min(vals), "d_max": max(vals)}
+        seen = f", sensed width >= {_m(width)}" if width is not None else ""
+        rows[1].measured = (
+            f"{_m(mean)} ({min(vals):.2f}-{max(vals):.2f} m, {span}; d_q "
+            f"{m.d_q[f][idx[0]]:g} m{seen})"
+        )
+        rows[1].verdict = _judged(m, _within(mean, PAPER_D_PASSAGE, REG_TOL))
+        rows[1].values = {
+            "d_passage": mean,
+            "d_min": min(vals),
+            "d_max": max(vals),
+            "d_q": m.d_q[f][idx[0]],
+            "width": width,
+        }
     else:
         _missing(rows[1], "the follower did not reach the passage")
     rows[2].measured = _collision_text(m)
@@ -428,24 +469,24 @@ def claims_narrow(ms: Mapping[str, Measured | None]) -> list[Row]:
     if changes:
         t1 = changes[1] if len(changes) > 1 else m.t_eval
         k = mode_switches(m.modes[f], changes[0], t1)
-        rows[3].measured = f"{k} switches in {changes[0]:g}-{t1:g} s"
-        rows[3].verdict = BY_CONSTRUCTION
+        rows[3].measured = f"{k} switches in {changes[0]:g}-{t1:g} s ({how} changes)"
+        rows[3].verdict = _judged(m, k >= 2)
         rows[3].values = {"switches": k, "t0": changes[0], "t1": t1}
     else:
         _missing(rows[3], "no shape change in the run")
     if len(changes) > 1 and changes[1] < m.t_eval:
         t0 = max(changes[1], m.t_eval - STEADY_WINDOW)
         after = window_mean(m.t, m.d[f], t0, m.t_eval)
-        rows[4].measured = f"{_m(after)} (recovery at {changes[1]:g} s)"
-        rows[4].verdict = BY_CONSTRUCTION
-        rows[4].values = {"d_after": after}
+        rows[4].measured = f"{_m(after)} ({how} recovery at {changes[1]:g} s)"
+        rows[4].verdict = _judged(m, _within(after, PAPER_D, REG_TOL))
+        rows[4].values = {"d_after": after, "t_recovery": changes[1]}
     else:
         _missing(rows[4], "no recovery within the run (shortened?)")
     return rows
 
 
 def claims_wide(ms: Mapping[str, Measured | None]) -> list[Row]:
-    """Fig. 9 right: the wide passage with a rigid shape (rows 6a-6b)."""
+    """Fig. 9 right: the wide passage with a rigid shape (rows 6a-6b), sensed."""
     w = "wide"
     rows = [
         Row(
@@ -454,8 +495,10 @@ def claims_wide(ms: Mapping[str, Measured | None]) -> list[Row]:
             "shape kept (5 m)",
             "",
             "",
-            "by construction (the scenario schedules no shape change, d_q = 5 m): mean d_1 and "
-            "max |d_1 - d_q| while the follower is in the passage; the law's part: row 6c",
+            f"{SENSED_NOTE}: the leader's shape changes, the sensed width, and mean d_1 and "
+            "max |d_1 - d_q| while the follower is in the passage; agrees if the leader kept "
+            f"the shape (no change) and mean d_1 is within {REG_TOL:g} m of 5 m; the law's "
+            "part: row 6c",
             [w],
         ),
         Row(
@@ -471,18 +514,30 @@ def claims_wide(ms: Mapping[str, Measured | None]) -> list[Row]:
     m = ms.get(w)
     if m is None:
         return [_missing(r, f"run failed: {w}") for r in rows]
+    if not m.sensed:
+        rows[0].criterion = (
+            "by construction (the scenario schedules no shape change): "
+            + (rows[0].criterion.split(": ", 1)[1])
+        )
     f = m.followers[0]
     idx = _in_passage(m, f)
     changes = [t for t in m.spec_times if t > 0.0]
     if idx:
         err = max(abs(m.d[f][i] - m.d_q[f][i]) for i in idx)
         mean = sum(m.d[f][i] for i in idx) / len(idx)
+        width = _width_in(m, idx)
+        seen = f", sensed width >= {_m(width)}" if width is not None else ""
         rows[0].measured = (
             f"d_1 {_m(mean)} in the passage, max |d_1 - d_q| {_m(err)}; "
-            f"{len(changes)} shape changes"
+            f"{len(changes)} shape changes{seen}"
         )
-        rows[0].verdict = BY_CONSTRUCTION
-        rows[0].values = {"d_passage": mean, "max_error": err, "changes": len(changes)}
+        rows[0].verdict = _judged(m, not changes and _within(mean, PAPER_D, REG_TOL))
+        rows[0].values = {
+            "d_passage": mean,
+            "max_error": err,
+            "changes": len(changes),
+            "width": width,
+        }
     else:
         _missing(rows[0], "the follower did not reach the passage")
     rows[1].measured = _collision_text(m)
@@ -542,11 +597,11 @@ def _passage_row(rid: str, name: str, what: str, m: Measured | None) -> Row:
 
 
 def claims_narrow_law(ms: Mapping[str, Measured | None]) -> list[Row]:
-    """What the law does in the narrow passage beside the scheduled offsets (rows 5f-5g)."""
+    """What the law does in the narrow passage beside the offsets the leader sets (5f-5g)."""
     n = "narrow"
     row = Row(
         "5f",
-        "narrow passage: the follower regulates each offset the scenario schedules",
+        "narrow passage: the follower regulates each offset the leader sets",
         "rapidly (district b and after)",
         "",
         "",

@@ -46,6 +46,8 @@ class Measured:
     switches: list[float] = field(default_factory=list)  # [s] the leader's curvature switches
     grace: float = 0.0  # [s] grace window after each switch (formation.metrics.SWITCH_GRACE)
     safety: dict[str, list[float]] = field(default_factory=dict)  # cumulative safety acts
+    sensed: bool = False  # the shape is sensed by the leader ([formation.sensed]), not scheduled
+    width: list[float] = field(default_factory=list)  # [m] sensed width at each sample (NaN: none)
 
 
 def passage_span(obstacles: Sequence[Any]) -> tuple[float, float] | None:
@@ -138,6 +140,10 @@ def measure(result: RunResult, scenario: Any) -> Measured:
         )
         by = dict(zip(st_t, st_n, strict=True))
         safety[f] = [float(by[tt]) if by.get(tt) is not None else math.nan for tt in t]
+    from formation.review import sensed_width
+
+    wt, ws = sensed_width(r)
+    by_w = dict(zip(wt, ws, strict=True))
     s = r.summary
     return Measured(
         name=result.name,
@@ -170,6 +176,8 @@ def measure(result: RunResult, scenario: Any) -> Measured:
         switches=list(s.switch_times),
         grace=s.grace,
         safety=safety,
+        sensed=scenario.formation.sensed is not None,
+        width=[by_w.get(tt, math.nan) for tt in t],
     )
 
 
