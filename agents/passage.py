@@ -14,8 +14,9 @@ scan instead of a schedule:
    eq 14) and counted in cells of ``cell`` [m] of that frame, remembered (bounded) so that a
    passage stays known while the formation is in it even where a forward scanner no longer
    sees it;
-3. a cell is an obstacle once ``confirm`` returns (over beams and ticks) fell in it: a static
-   obstacle is hit again and again, a spurious return (noise, dust) scatters; the clearance on
+3. a cell is an obstacle once ``confirm`` scans returned in it: a static obstacle is hit
+   scan after scan, a spurious return (noise, dust) scatters and a moving robot (a peer the
+   leader does not know well enough to leave out) passes through; the clearance on
    each side is the smallest |d| over the obstacle cells whose sigma lies in the window
    [s - rear, s + look_ahead] around the leader's arc length s;
 4. the shape: the written slots scaled by one factor (the shape kept, its size changed) so
@@ -79,7 +80,7 @@ class PassageParams:
     widen: float = 0.5  # [m] width hysteresis: the way must allow D + widen to widen
     hold: float = 5.0  # [m] distance hysteresis: ... over this much of the leader's travel
     cell: float = 0.25  # [m] side of the cells of (sigma, d) in which returns are counted
-    confirm: int = 3  # returns in a cell that make it an obstacle
+    confirm: int = 3  # scans returning in a cell that make it an obstacle
     peer_clear: float = 0.6  # [m] points this near a known peer's centre are the peer's
 
 
@@ -88,7 +89,7 @@ class PassageMemory:
     """What the selector carries between ticks."""
 
     offset: float  # [m] the outer offset D in force
-    # remembered cells: (i, j) = (floor(sigma / cell), floor(d / cell)) -> (returns, min |d|)
+    # remembered cells: (i, j) = (floor(sigma / cell), floor(d / cell)) -> (scans, min |d|)
     cells: Mapping[tuple[int, int], tuple[int, float]] = field(default_factory=dict)
     wide_since: float | None = None  # [m] arc length from which the way has allowed widening
     range_max: float = math.inf  # [m] the newest scan's range (the clearance of an open side)
@@ -176,12 +177,17 @@ def count_cells(
     hits: Iterable[tuple[float, float]],
     cell: float,
 ) -> dict[tuple[int, int], tuple[int, float]]:
-    """``cells`` with the points (sigma, d) [m] counted in: (returns, smallest |d|) per cell."""
+    """``cells`` with one scan's points (sigma, d) [m] counted in: per cell, (scans that
+    returned in it, smallest |d|); a cell counts once per scan however many beams hit it, so
+    a robot moving past (in a cell for one scan) never adds up as a static obstacle does."""
     out = dict(cells)
+    near: dict[tuple[int, int], float] = {}
     for sigma, d in hits:
         key = (math.floor(sigma / cell), math.floor(d / cell))
-        n, near = out.get(key, (0, math.inf))
-        out[key] = (n + 1, min(near, abs(d)))
+        near[key] = min(near.get(key, math.inf), abs(d))
+    for key, a in near.items():
+        n, was = out.get(key, (0, math.inf))
+        out[key] = (n + 1, min(was, a))
     return out
 
 
@@ -194,7 +200,7 @@ def clearances(
     cap: float,
 ) -> tuple[float, float]:
     """(left, right) free clearance [m] of the path over lo <= sigma <= hi: the smallest |d|
-    of the cells with at least ``confirm`` returns each side (d > 0: right), capped at
+    of the cells with at least ``confirm`` scans each side (d > 0: right), capped at
     ``cap`` [m]."""
     left = right = cap
     for (i, j), (n, near) in cells.items():

@@ -112,8 +112,9 @@ def drive(boxes, x_end=100.0, step=1.0, params=PARAMS, **noise):
 def test_narrow_passage_detected_at_the_look_ahead_distance() -> None:
     run = drive(NARROW)
     first = next(x for x, o in run if o.offset < PARAMS.d_max)
-    # the blocks' faces enter the window [s - rear, s + look_ahead] at X0 - look_ahead
-    assert X0 - PARAMS.look_ahead <= first <= X0 - PARAMS.look_ahead + 1.0
+    # the blocks' faces enter the window [s - rear, s + look_ahead] at X0 - look_ahead, and
+    # count as obstacles once `confirm` scans (one per metre here) returned from them
+    assert X0 - PARAMS.look_ahead <= first <= X0 - PARAMS.look_ahead + PARAMS.confirm - 1
     inside = [o for x, o in run if X0 <= x <= X0 + 10.0]
     assert all(o.offset == pytest.approx(1.0) for o in inside)  # 2.25 - 0.25 - 1 m
     assert all(o.width == pytest.approx(3.5, abs=0.05) for o in inside)
@@ -191,6 +192,28 @@ def test_the_follower_is_not_an_obstacle() -> None:
     assert blind.right == pytest.approx(4.75, abs=0.02) and blind.offset < PARAMS.d_max
 
 
+def test_a_robot_moving_along_is_no_obstacle_a_standing_one_is() -> None:
+    """Unknown as a peer (its state lost or late), a follower abreast that moves with the
+    leader returns in each cell for one scan only; a robot standing beside the path, scan
+    after scan."""
+    mem = PassageMemory.initial(PARAMS)
+    for i in range(20):
+        pose = Pose(float(i), 0.0, 0.0)
+        scan = cast(pose, discs=[((float(i), -4.6), 0.25)], rng=random.Random(i))
+        o = sense_passage(scan, pose, PLAN, float(i), LINE, PARAMS, mem)
+        mem = o.memory
+        assert o.offset == PARAMS.d_max, i
+    mem = PassageMemory.initial(PARAMS)
+    offsets = []
+    for i in range(20):
+        pose = Pose(float(i), 0.0, 0.0)
+        scan = cast(pose, discs=[((12.0, -4.6), 0.25)], rng=random.Random(i))
+        o = sense_passage(scan, pose, PLAN, float(i), LINE, PARAMS, mem)
+        mem = o.memory
+        offsets.append(o.offset)
+    assert min(offsets) == pytest.approx(3.0)  # 4.35 - 1.25 m -> 3 m (steps of 0.5 m)
+
+
 def _fields(p: PassageParams) -> dict:
     return {f: getattr(p, f) for f in p.__slots__}
 
@@ -219,3 +242,36 @@ def test_shape_is_scaled_and_bounded_on_both_sides() -> None:
     assert select_offset(2.2, 4.0, PassageParams(d_min=1.0, d_max=4.0, step=0.5)) == 2.0
     assert select_offset(0.3, 4.0, PassageParams(d_min=1.0, d_max=4.0)) == 1.0
     assert select_offset(9.0, 1.0, PassageParams(d_min=1.0, d_max=4.0)) == 4.0
+
+
+# -- on the wire: the leader's PassageMsg, believed only from the leader's own key ------------
+
+
+def test_the_recorder_takes_the_sensed_width_only_from_the_leader() -> None:
+    from protocol import bundle, keys, messages
+    from tests.test_hostile import Kept, tick
+    from world.recorder import Derive
+    from world.scenario import load_scenario
+
+    sc = load_scenario("narrow-passage")
+    w = Kept()
+    d = Derive(w, sc, "p")
+    d.on(keys.clock("p"), tick(sc, 0))
+
+    def passage(src: str, width: float = 3.5) -> bytes:
+        return messages.PassageMsg(src, 0, 0.0, width, 1.25, width - 1.25, 1.0).encode()
+
+    d.on(keys.output("p", "f1"), bundle.pack([passage("f1"), passage("leader")]))
+    assert d.rejected.as_dict() == {"kind": 2}  # a follower may send no width, its own or not
+    nan = messages.seal(
+        b'{"v":1,"kind":"passage","src":"leader","k":0,"t":0.0,"width":NaN,"left":1.0,'
+        b'"right":1.0,"offset":1.0}'
+    )
+    d.on(keys.output("p", "leader"), bundle.pack([nan]))
+    assert d.invalid == 1
+    assert w.on("/agents/leader/passage") == [] and w.on("/wire/leader/passage") == []
+    d.on(keys.output("p", "leader"), bundle.pack([passage("leader")]))
+    [got] = w.on("/agents/leader/passage")
+    assert messages.PassageMsg.decode(got).width == 3.5
+    with pytest.raises(messages.EncodeError):
+        messages.PassageMsg("leader", 0, 0.0, -1.0, 0.0, 0.0, 1.0).encode()

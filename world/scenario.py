@@ -184,7 +184,7 @@ class SensedShape:
     widen: float = 0.5  # [m] width hysteresis: the way must allow D + widen before widening
     hold: float = 5.0  # [m] distance hysteresis: ... all along this much of the leader's travel
     cell: float = 0.25  # [m] cell side in path coordinates in which returns are counted
-    confirm: int = 3  # returns in one cell (over beams and ticks) that make it an obstacle
+    confirm: int = 3  # scans that returned in one cell that make it an obstacle (not a robot)
 
 
 @dataclass(frozen=True, slots=True)

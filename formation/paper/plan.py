@@ -54,7 +54,7 @@ STOP_GRACE = 15.0  # [s wall] for a timed-out run to stop after SIGINT
 AGREES = "agrees"
 DIFFERS = "differs"
 NOT_MEASURED = "not measured"
-BY_CONSTRUCTION = "by construction"  # holds because the scenario schedules it, not the law
+BY_CONSTRUCTION = "by construction"  # holds because the scenario sets it, not the law
 REPORTED = "reported"  # a figure of the law with no paper value to judge it by
 
 

@@ -71,7 +71,7 @@ def format_claims(rows: Sequence[Row], criteria: bool = False) -> str:
     if missing:
         tail += f" Not measured: {', '.join(missing)}."
     if built:
-        tail += " By construction (the scenario schedules it; proves nothing of the law): "
+        tail += " By construction (the scenario sets it; proves nothing of the law): "
         tail += f"{', '.join(built)}."
     if reported:
         tail += f" Reported (the law's figure, no paper value): {', '.join(reported)}."
