@@ -88,6 +88,17 @@ def test_narrow_passage_sensed_shrinks_to_what_fits_and_recovers(tmp_path: Path)
     assert summary["collisions"] == 0
     # after the passage the follower regulates its 5 m offset again
     assert pose_at(log, 184.0, "f1")["y"] == pytest.approx(-5.0, abs=0.5)
+    # review's offsets figure draws the sensed width beside d_q (a right-hand axis)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from formation.review import load_run, plot_offsets
+
+    fig = plot_offsets([load_run(str(tmp_path / "run.mcap"))])
+    [ax, twin] = fig.axes[:2]
+    assert twin.get_ylabel() == "sensed width [m]"
+    [line] = twin.get_lines()
+    assert min(line.get_ydata()) == pytest.approx(y_hi - y_lo, abs=0.15)
 
 
 def test_wide_passage_sensed_keeps_the_rigid_shape(tmp_path: Path) -> None:
