@@ -59,7 +59,7 @@ def test_quick_variants_shorten_and_drop_late_shape_changes(tmp_path: Path) -> N
     """On the scheduled form of the narrow passage (the built-in one senses its changes)."""
     name = "narrow-passage-scheduled"
     exp = paper.Experiment("narrow", name, "x")
-    duration = paper.QUICK_DURATION[paper.NARROW]
+    duration = 160.0  # between its two changes (70 s and 170 s)
     path = tmp_path / "v.toml"
     path.write_text(paper.variant_text(paper.builtin_text(name), exp, duration))
     v = load_scenario(str(path))
@@ -323,8 +323,7 @@ def test_quick_paper_marks_what_each_row_proves(quick_run) -> None:
         assert rows[i]["verdict"] == paper.BY_CONSTRUCTION, rows[i]
     for i in ("5a", "5b", "5d", "5e", "6a"):
         assert rows[i]["criterion"].startswith("the sensed run"), rows[i]
-        if i != "5e":  # --quick ends about the sensed recovery: 5e may not be measured
-            assert rows[i]["verdict"] in (paper.AGREES, paper.DIFFERS), rows[i]
+        assert rows[i]["verdict"] in (paper.AGREES, paper.DIFFERS), rows[i]
     for i in ("5f", "5g", "6c"):
         assert rows[i]["verdict"] == paper.REPORTED, rows[i]
     assert rows["5g"]["values"]["l_min"] > 0.0

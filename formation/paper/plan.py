@@ -46,8 +46,9 @@ REG_TOL = 0.5  # [m] "regulated": |x - x_q| <= REG_TOL ...
 REG_HOLD = 20.0  # [s] ... for at least REG_HOLD from then on (docs/paper-comparison.md)
 STEADY_WINDOW = 20.0  # [s] steady values: mean over the last 20 s before the leader arrives
 V_MOVING = 0.05  # [m/s] the leader has arrived once its speed stays below this
-# --quick: shorter runs [s] (the narrow passage's sensed recovery, ~160 s, falls outside: 5e)
-QUICK_DURATION = {TRIANGLE: 100.0, NARROW: 160.0, WIDE: 160.0}
+# --quick: shorter runs [s]; the narrow passage's runs long enough for the sensed recovery (the
+# leader is through the passage at x = 105 m at about 150 s) and 20 s of the offset after it
+QUICK_DURATION = {TRIANGLE: 100.0, NARROW: 190.0, WIDE: 160.0}
 RUN_TIMEOUT = 900.0  # [s wall] per run
 STOP_GRACE = 15.0  # [s wall] for a timed-out run to stop after SIGINT
 
