@@ -138,6 +138,58 @@ def test_noise_is_seeded_per_robot_bounded_and_never_on_an_empty_beam() -> None:
                 assert r == 6.0
 
 
+def brute_force(w: World, rid: str) -> tuple[float, ...]:
+    """Every beam cast (what World.scan's culling must equal), noise-free."""
+    r = w._by_id[rid]
+    s, p = r.scanner_spec, r.body.position
+    out = []
+    for i in range(s.beams):
+        a = r.body.angle + s.angle_min + i * s.angle_increment
+        end = (p.x + s.range_max * math.cos(a), p.y + s.range_max * math.sin(a))
+        hit = w.space.segment_query_first(p, end, 0.0, r.scan_filter)
+        out.append(s.range_max if hit is None else round(hit.alpha * s.range_max, 4))
+    return tuple(out)
+
+
+@pytest.mark.parametrize(
+    "scanner",
+    [
+        Scanner(beams=64, range_max=6.0),
+        Scanner(beams=17, fov=1.5, range_max=9.0),
+        Scanner(beams=50, fov=6.0, range_max=7.0),  # a gap behind: spans across the first beam
+        Scanner(beams=1, range_max=9.0),
+    ],
+)
+def test_casting_only_the_beams_that_can_hit_equals_casting_every_beam(scanner) -> None:
+    import random
+
+    rng = random.Random(23)
+    checked = hits = 0
+    for _ in range(40):
+        robots = [
+            robot(f"r{i}", rng.uniform(-8, 8), rng.uniform(-8, 8), rng.uniform(-4, 4), scanner)
+            for i in range(5)
+        ]
+        robots[0] = dataclasses.replace(robots[0], role="leader")
+        obstacles = [
+            box(x, y, x + rng.uniform(0.1, 3), y + rng.uniform(0.1, 3))
+            for x, y in ((rng.uniform(-9, 9), rng.uniform(-9, 9)) for _ in range(3))
+        ]
+        obstacles.append(
+            Obstacle(kind="circle", centre=(rng.uniform(-9, 9), rng.uniform(-9, 9)), radius=0.7)
+        )
+        obstacles.append(
+            Obstacle(kind="segment", points=((rng.uniform(-9, 9), -9.0), (rng.uniform(-9, 9), 9.0)))
+        )
+        w = world_of(robots, obstacles, Arena(xmin=-10.0, ymin=-10.0, xmax=10.0, ymax=10.0))
+        for r in robots:
+            got = w.scan(r.id)
+            assert got == brute_force(w, r.id)
+            checked += 1
+            hits += sum(x < scanner.range_max for x in got)
+    assert checked == 200 and hits > 50  # the scenes do put shapes in the beams
+
+
 @pytest.mark.parametrize(
     ("field", "value", "path"),
     [
@@ -262,8 +314,14 @@ def test_the_agent_takes_its_own_scan_of_the_tick_and_nothing_else() -> None:
     runner.tick_wall -= 10.0
     runner.run_expired(2.0)
     assert len(sent) == 2 and seen == [good, None] and a.counters.late == 1
-    # the next scan comes first, then its tick: taken at once
+    # a flood of scans for later ticks (valid, as a foreign client could put) is held at most
+    # SCAN_HOLD deep and never pushes out the next tick's, which then comes, then its tick
+    for k in range(10, 20):
+        runner.on_scan(Smp(scan_of(sc, "f1", k).encode()))
+    assert len(runner.scans_in) == agent_mod.SCAN_HOLD
     runner.on_scan(Smp(scan_of(sc, "f1", 2).encode()))
+    assert 2 in runner.scans_in and len(runner.scans_in) == agent_mod.SCAN_HOLD
+    assert a.counters.rejected == 5 + 10 - agent_mod.SCAN_HOLD + 1
     runner.on_tick(Smp(tick(sc, 2)))
     assert len(sent) == 3 and seen[-1] == scan_of(sc, "f1", 2)
 
@@ -297,6 +355,8 @@ def test_the_recorder_logs_valid_scans_only_and_counts_the_rest() -> None:
         wire.KEY: 1,
     }
     assert w.on("/agents/f1/scan") == [] and w.on("/wire/world/scan/f1") == []
+    d.on(keys.scan(RUN, "f1"), scan_of(sc, "f1", 50).encode())  # not the next tick's
+    assert d.rejected.by_reason[wire.TICK] == 1
     good = scan_of(sc, "f1", 1)
     d.on(keys.scan(RUN, "f1"), good.encode())  # tick 1's scan comes before tick 1
     d.on(keys.scan(RUN, "f1"), good.encode())  # a repeat
@@ -313,7 +373,9 @@ def test_the_recorder_logs_valid_scans_only_and_counts_the_rest() -> None:
 
 def test_scan_keys_are_the_worlds() -> None:
     assert keys.parse(keys.scan("r", "f1")) == ("r", keys.SCAN, "f1")
+    assert wire.WORLD_KINDS[keys.SCAN] == "scan"
     assert "scan" not in wire.LEADER_FRAMES  # no robot may send one
+    assert Derive.WORLD_KEYS[keys.SCAN] is messages.Scan
     with pytest.raises(keys.KeyExprError):
         keys.scan("r", "f/1")
 
@@ -366,3 +428,74 @@ def test_a_run_delivers_each_tick_its_scan_and_logs_valid_laser_scans(tmp_path: 
     assert not log.channels.get("/wire/rejected")
     # f1 is within the leader's 8 m: some beams return (seeded noise: tested on the World)
     assert any(r < 8.0 for _, m in log.channels["/agents/leader/scan"] for r in m["ranges"])
+
+
+@pytest.mark.multiprocess
+def test_hostile_scans_over_real_zenoh_are_believed_by_nobody(tmp_path: Path) -> None:
+    """A foreign client on the run's router puts, while it runs, scans the rules must catch
+    on f1's scan key (NaN, wrong length, oversize, the leader's, wrong angles) and a scan in
+    f1's output (not the world's key): every tick's own scan is still taken, the log holds
+    only the world's, and the agents and the recorder count what they refused."""
+    import threading
+
+    from protocol.session import open_session
+    from tests.test_multiprocess import _outputs, _run_of
+
+    text = scanning(
+        builtin_toml("paper-triangle").replace("control_period = 1.0", "control_period = 0.1")
+    )
+    sc = parse_scenario(text)
+    sc_file = tmp_path / "scan.toml"
+    sc_file.write_text(text)
+    out = tmp_path / "attacked"
+    p = subprocess.Popen(
+        [sys.executable, "-m", "formation.cli", "run", str(sc_file), "--duration", "3"]
+        + ["--realtime", "1", "--out", str(out), "--quiet"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        stdin=subprocess.DEVNULL,
+        bufsize=0,
+    )
+    stop, rounds = threading.Event(), [0]
+
+    def attack(session, run: str) -> None:
+        while not stop.is_set():
+            k = rounds[0] % 30
+            for payload in hostile_scans(sc, "f1", k).values():
+                session.put(keys.scan(run, "f1"), payload)
+            session.put(keys.output(run, "f1"), bundle.pack([scan_of(sc, "f1", k).encode()]))
+            rounds[0] += 1
+            # 100 a second on f1's scan key: within the recorder's budget of a key (a flood
+            # beyond it costs the key's real messages too, counted as "rate")
+            stop.wait(0.05)
+
+    try:
+        settings, run_id = _run_of(p)
+        with open_session(settings) as s:
+            thread = threading.Thread(target=attack, args=(s, run_id))
+            thread.start()
+            _, stderr = _outputs(p, 120)
+            stop.set()
+            thread.join(10)
+    finally:
+        stop.set()
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 0, stderr
+    assert rounds[0] > 10
+    logs = {q.stem: q.read_text() for q in (out / "logs").glob("*.log")}
+    for rid in ("leader", "f1"):
+        assert f"{rid}: answered 31 ticks with their scan" in logs[rid], logs[rid]
+    log = read_log(str(out / "run.mcap"))
+    for rid, beams in (("leader", 64), ("f1", 16)):
+        scans = [m for _, m in log.channels[f"/agents/{rid}/scan"]]
+        assert len(scans) == 31 and all(len(m["ranges"]) == beams for m in scans)
+        assert all(0.0 <= r <= sc.robot(rid).scanner.range_max for m in scans for r in m["ranges"])
+        wire_scans = [m for _, m in log.channels[f"/wire/world/scan/{rid}"]]
+        assert [m["k"] for m in wire_scans] == list(range(31))
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["messages"]["invalid"] > 0  # NaN and oversize, at f1
+    assert summary["messages"]["rejected"] > 0  # the rest, and the scan in f1's output
+    for reason in ("size", "sender", "kind"):
+        assert summary["rejected"].get(reason, 0) > 0, summary["rejected"]
