@@ -245,7 +245,7 @@ def allowed_offset(
     return outer * scale if math.isfinite(scale) else math.inf
 
 
-def select_offset(allowed: float, current: float, params: PassageParams) -> float:
+def select_offset(allowed: float, params: PassageParams) -> float:
     """The D [m] the clearances call for: d_max if they allow it, else the largest d_min +
     n step <= allowed (at least d_min: the narrowest shape is the best there is)."""
     if allowed >= params.d_max:
@@ -289,7 +289,7 @@ def sense_passage(
         cells = dict(sorted(cells.items())[-CELLS_MAX:])
     left, right = clearances(cells, lo, hi, c, params.confirm, cap)
     allowed = allowed_offset(slots, left, right, params)
-    want = select_offset(allowed, memory.offset, params)
+    want = select_offset(allowed, params)
     offset, wide_since = memory.offset, memory.wide_since
     if want < offset - 1e-9:
         offset, wide_since = want, None  # narrowing is never delayed

@@ -239,9 +239,9 @@ def test_shape_is_scaled_and_bounded_on_both_sides() -> None:
     # the left follower binds: (3.0 - 1.0) / 4 * 4 = 2 m; the right alone would allow 4 m
     assert allowed_offset(wedge, left=3.0, right=10.0, params=p) == pytest.approx(2.0)
     assert allowed_offset(wedge, left=10.0, right=2.0, params=p) == pytest.approx(2.0)
-    assert select_offset(2.2, 4.0, PassageParams(d_min=1.0, d_max=4.0, step=0.5)) == 2.0
-    assert select_offset(0.3, 4.0, PassageParams(d_min=1.0, d_max=4.0)) == 1.0
-    assert select_offset(9.0, 1.0, PassageParams(d_min=1.0, d_max=4.0)) == 4.0
+    assert select_offset(2.2, PassageParams(d_min=1.0, d_max=4.0, step=0.5)) == 2.0
+    assert select_offset(0.3, PassageParams(d_min=1.0, d_max=4.0)) == 1.0
+    assert select_offset(9.0, PassageParams(d_min=1.0, d_max=4.0)) == 4.0
 
 
 # -- on the wire: the leader's PassageMsg, believed only from the leader's own key ------------
