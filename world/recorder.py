@@ -171,6 +171,7 @@ class Derive:
         "peer": "/wire/robot/{rid}/state",
         "leader": "/wire/leader/state",
         "group": "/wire/leader/group",  # GroupStateMsg: the formation's e(F), the slow-down
+        "passage": "/wire/leader/passage",  # PassageMsg: the sensed width, the outer offset
         "status": "/wire/robot/{rid}/status",
         "spec": "/wire/formation/spec",
         "fault": "/wire/robot/{rid}/fault",
@@ -399,6 +400,8 @@ class Derive:
             self.w.write(f"/agents/{rid}/status", msg.t, frame)
             if msg.mode != "LEAD":
                 self.modes[rid] = msg.mode
+        elif fk == "passage":  # the leader's sensed width (agents.passage), for review
+            self.w.write(f"/agents/{rid}/passage", msg.t, frame)
         elif fk == "leader":  # the leader's own key (checked above): its input, e(F)'s frame
             self.on_leader(msg)
 

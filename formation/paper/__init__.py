@@ -8,6 +8,7 @@ Imports ``formation.review``, ``world`` and ``agents``.
 from formation.paper.claims import NOT_RUN, build_claims, build_form_claims, first_hold
 from formation.paper.command import main, parser
 from formation.paper.measure import (
+    Measured,
     check_run,
     first_regulation,
     handovers,
@@ -30,6 +31,7 @@ from formation.paper.plan import (
     QUICK_DURATION,
     REPORTED,
     TRIANGLE,
+    WIDE,
     Experiment,
     VariantError,
     builtin_text,
@@ -54,7 +56,9 @@ __all__ = [
     "QUICK_DURATION",
     "REPORTED",
     "TRIANGLE",
+    "WIDE",
     "Experiment",
+    "Measured",
     "VariantError",
     "build_claims",
     "build_form_claims",

@@ -52,6 +52,8 @@ class Measured:
     law_e_d: dict[str, list[float]] = field(default_factory=dict)
     gains: Any = None  # the run's agents.core.Gains ([control]): its form, k_1, k_2, ...
     period: float = 1.0  # [s] the control period T
+    sensed: bool = False  # the shape is sensed by the leader ([formation.sensed]), not scheduled
+    width: list[float] = field(default_factory=list)  # [m] sensed width at each sample (NaN: none)
 
 
 def passage_span(obstacles: Sequence[Any]) -> tuple[float, float] | None:
@@ -154,6 +156,10 @@ def measure(result: RunResult, scenario: Any) -> Measured:
             float(by[tt]["e_d"]) if tt in by and by[tt].get("e_d") is not None else math.nan
             for tt in t
         ]
+    from formation.review import sensed_width
+
+    wt, ws = sensed_width(r)
+    by_w = dict(zip(wt, ws, strict=True))
     s = r.summary
     return Measured(
         name=result.name,
@@ -190,6 +196,8 @@ def measure(result: RunResult, scenario: Any) -> Measured:
         law_e_d=law_e_d,
         gains=scenario.control,
         period=scenario.control_period,
+        sensed=scenario.formation.sensed is not None,
+        width=[by_w.get(tt, math.nan) for tt in t],
     )
 
 

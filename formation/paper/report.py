@@ -101,7 +101,7 @@ def _tally(verdicts: Sequence[str], ids: Sequence[str]) -> str:
     if missing:
         tail += f" Not measured: {', '.join(missing)}."
     if built:
-        tail += " By construction (the scenario schedules it; proves nothing of the law): "
+        tail += " By construction (the scenario sets it; proves nothing of the law): "
         tail += f"{', '.join(built)}."
     if reported:
         tail += f" Reported (the law's figure, no paper value): {', '.join(reported)}."
