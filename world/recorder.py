@@ -137,6 +137,9 @@ class Derive:
         self.ticks = wire.Ticks(T=T, K=wire.last_tick(scenario.duration, T), first=0)
         self.truth_k = -1
         self.spec_t = -1.0
+        # every shape in force and from when [s]: e(F) of tick k takes the one in force at its
+        # time, whichever of tick k's poses and the leader's spec of tick k came first
+        self.shapes: list[tuple[float, dict[str, Slot]]] = [(0.0, dict(self.slots))]
         self.newest: dict[tuple[str, str], int] = {}  # (robot, frame kind) -> newest k logged
         self.hellos: dict[tuple[str, bool], int] = {}
         self._topics: dict[tuple[str, str], str] = {}  # (robot, frame kind) -> channel
@@ -382,6 +385,7 @@ class Derive:
                 slots = {f: Slot(float(d), float(l)) for f, (d, l) in msg.followers.items()}
                 if slots != self.slots:
                     self.slots = slots
+                    self.shapes.append((msg.t, slots))
                     self.write_spec(msg.t, msg.leader, slots)
             return
         # tick-stamped: one per tick and kind, newer than the last, near the run's newest tick
@@ -535,6 +539,8 @@ class Derive:
         current frame) in the frame of the leader's input, with e_F_fixed (the straight
         segment's Q(L)) and e_F_measured (the frame of the leader's measured v, omega)."""
         t, records, slots = self.pending.pop(k)
+        in_force = next(sl for t0, sl in reversed(self.shapes) if t0 <= t + 1e-9)
+        slots = {f: s for f, s in in_force.items() if f in records}
         msg = self.inputs.get(k)
         before = [j for j in self.inputs if j < k]
         lead = records[self.sc.leader]
