@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from protocol import codec
 from protocol.messages import MAX_PAYLOAD, MalformedError, OversizeError
 
 MAGIC = b"FZB"
@@ -73,6 +74,8 @@ def unpack(data: bytes) -> list[bytes]:
 def kind_of(frame: bytes) -> str | None:
     """The kind a frame says it is, read from its first bytes without decoding it (a hint for
     routing frames; the decode of that kind validates it). None if it does not say."""
+    if frame[:2] == codec.MAGIC:  # a binary frame: its header's kind code
+        return codec.kind_of(frame)
     if not frame.startswith(_KIND_AT):
         return None
     start = len(_KIND_AT)

@@ -23,7 +23,7 @@ import json
 import math
 import re
 import zlib
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields
 from typing import Any, ClassVar, Self
 
@@ -357,8 +357,8 @@ def seal(body: bytes) -> bytes:
     return _SEALED % (prefix, zlib.crc32(prefix))
 
 
-def _unseal(data: Any) -> dict[str, Any]:
-    """Check size and integrity and parse the JSON object; the ``crc`` member is removed."""
+def _bytes(data: Any) -> bytes:
+    """``data`` as bytes (bytes, bytearray, memoryview or zenoh.ZBytes), its size checked."""
     if type(data) is not bytes:
         if isinstance(data, bytearray | memoryview):
             data = bytes(data)
@@ -368,9 +368,15 @@ def _unseal(data: Any) -> dict[str, Any]:
                 raise MalformedError("payload is not bytes")
         else:
             raise MalformedError(f"payload must be bytes, got {type(data).__name__}")
+    if len(data) > MAX_PAYLOAD:
+        raise OversizeError(f"payload of {len(data)} bytes is larger than {MAX_PAYLOAD}")
+    return data
+
+
+def _unseal(data: Any) -> dict[str, Any]:
+    """Check size and integrity and parse the JSON object; the ``crc`` member is removed."""
+    data = _bytes(data)
     n = len(data)
-    if n > MAX_PAYLOAD:
-        raise OversizeError(f"payload of {n} bytes is larger than {MAX_PAYLOAD}")
     if n < _TRAILER_LEN + 1 or not data.endswith(_CRC_TAIL):
         raise MalformedError("payload is truncated or has no integrity trailer")
     cut = n - _TRAILER_LEN
@@ -424,6 +430,10 @@ class Message:
     _OUT: ClassVar[dict[str, Callable[[Any], Any]]] = {}
     _KEYS: ClassVar[frozenset[str]]
     _WIRE: ClassVar[tuple[tuple[str, str, Check], ...]]  # (field, wire name, check)
+    # the binary layout's, set by protocol.codec.layout (None: the kind travels as JSON)
+    _BIN_ENCODE: ClassVar[Callable[[Any], bytes] | None] = None
+    _BIN_DECODE: ClassVar[Callable[[bytes, int], Any] | None] = None
+    _BIN_CODE: ClassVar[int | None] = None
 
     def to_obj(self) -> dict[str, Any]:
         """The wire object without the integrity trailer (``{"v", "kind", fields...}``)."""
@@ -436,11 +446,25 @@ class Message:
         return obj
 
     def encode(self, check: bool = True) -> bytes:
-        """Compact JSON bytes with the CRC trailer. EncodeError if a field is invalid.
+        """The wire bytes: the kind's binary layout (:mod:`protocol.codec`) if it has one, else
+        the JSON layout (:meth:`encode_json`). EncodeError if a field is invalid.
 
         ``check=False`` skips the validation (the per-tick path of a sender whose fields are
         finite by construction); a receiver validates every message anyway.
         """
+        enc = self._BIN_ENCODE
+        if enc is None:
+            return self.encode_json(check)
+        if check:
+            try:
+                self._from_obj(self.to_obj())  # the exact types and bounds of every field
+            except ValidationError as exc:
+                raise EncodeError(f"{self.KIND}: {exc}") from None
+        return enc(self)
+
+    def encode_json(self, check: bool = True) -> bytes:
+        """Compact JSON bytes with the CRC trailer (the documented layout, SCHEMA_VERSION): what
+        the MCAP log holds for every wire message. EncodeError if a field is invalid."""
         obj = self.to_obj()
         if check:
             try:
@@ -460,7 +484,11 @@ class Message:
 
     @classmethod
     def decode(cls, data: bytes) -> Self:
-        """Decode and validate ``data`` as this kind; a DecodeError subclass on any failure."""
+        """Decode and validate ``data`` (either layout) as this kind; a DecodeError subclass on
+        any failure."""
+        data = _bytes(data)
+        if data[:2] == _BIN_MAGIC:
+            return _codec.decode(data, cls)  # type: ignore[return-value]
         obj = _unseal(data)
         found = _kind_of(obj)
         if found is not cls:
@@ -541,8 +569,18 @@ def _register(cls: type[Message]) -> type[Message]:
     return cls
 
 
+def json_form(data: bytes, msg: Message) -> bytes:
+    """The documented JSON layout of ``msg``, decoded from ``data``: ``data`` itself if it came
+    as JSON, else its transcoding (what the recorder logs for a binary frame)."""
+    return data if data[:1] == b"{" else msg.encode_json(check=False)
+
+
 def decode(data: bytes) -> Message:
-    """Decode any message, dispatching on its kind; a DecodeError subclass on any failure."""
+    """Decode any message (either layout), dispatching on its kind; a DecodeError subclass on
+    any failure."""
+    data = _bytes(data)
+    if data[:2] == _BIN_MAGIC:
+        return _codec.decode(data)
     obj = _unseal(data)
     return _kind_of(obj)._from_obj(obj)
 
@@ -558,7 +596,7 @@ class Tick(Message):
     KIND: ClassVar[str] = "tick"
     k: int  # tick index
     t: float  # [s] simulated time
-    poses: dict[str, PoseRecord]  # measured (possibly noisy) poses by robot id
+    poses: Mapping[str, PoseRecord]  # measured (possibly noisy) poses by robot id
     _CHECKS: ClassVar[dict[str, Check]] = {"k": _tick, "t": _time, "poses": _poses}
     _OUT: ClassVar[dict[str, Callable[[Any], Any]]] = {"poses": _poses_out}
 
@@ -571,7 +609,7 @@ class GroundTruth(Message):
     KIND: ClassVar[str] = "truth"
     k: int
     t: float  # [s]
-    robots: dict[str, PoseRecord]
+    robots: Mapping[str, PoseRecord]
     _CHECKS: ClassVar[dict[str, Check]] = {"k": _tick, "t": _time, "robots": _poses}
     _OUT: ClassVar[dict[str, Callable[[Any], Any]]] = {"robots": _poses_out}
 
@@ -836,3 +874,8 @@ class Progress(Message):
 
 
 MESSAGE_TYPES: tuple[type[Message], ...] = tuple(_REGISTRY.values())
+
+# The binary layouts (protocol.codec) of the kinds above; a kind without one travels as JSON.
+from protocol import codec as _codec  # noqa: E402  (it reads the classes above)
+
+_BIN_MAGIC = _codec.MAGIC

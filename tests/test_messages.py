@@ -1,8 +1,11 @@
 """The wire codec: round trips, golden byte vectors, and bad input raising the typed errors.
 
-Golden vectors live in tests/data/<kind>.json (one payload per file, the exact bytes). They
-are written once by ``python -m tests.test_messages --write-golden``; a change of the wire
-layout must change SCHEMA_VERSION and the vectors together.
+Every kind has two layouts: the binary one (``encode``, protocol/codec.py) and the documented
+JSON one (``encode_json``, what the log holds); ``decode`` takes either. Golden vectors live in
+tests/data/<kind>.json and <kind>.bin (one payload per file, the exact bytes). They are written
+once by ``python -m tests.test_messages --write-golden``; a change of a wire layout must change
+SCHEMA_VERSION (JSON) or codec.BINARY_VERSION and the vectors together. The binary layout's own
+hostile tests are in tests/test_codec.py.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ import math
 import random
 import sys
 import zlib
+from collections.abc import Mapping
 from pathlib import Path
 
 import pytest
@@ -43,6 +47,9 @@ SAMPLES: dict[str, m.Message] = {
 }
 
 
+ENCODINGS = {"binary": lambda msg: msg.encode(), "json": lambda msg: msg.encode_json()}
+
+
 def test_every_kind_has_a_sample() -> None:
     assert set(SAMPLES) == {cls.KIND for cls in m.MESSAGE_TYPES}
     assert all(SAMPLES[cls.KIND].__class__ is cls for cls in m.MESSAGE_TYPES)
@@ -51,17 +58,21 @@ def test_every_kind_has_a_sample() -> None:
 @pytest.mark.parametrize("kind", sorted(SAMPLES))
 def test_round_trip(kind: str) -> None:
     msg = SAMPLES[kind]
-    data = msg.encode()
-    assert m.decode(data) == msg
-    assert type(msg).decode(data) == msg
-    assert len(data) <= m.MAX_PAYLOAD
-    obj = json.loads(data)
+    for data in (msg.encode(), msg.encode_json()):
+        assert m.decode(data) == msg
+        assert type(msg).decode(data) == msg
+        assert len(data) <= m.MAX_PAYLOAD
+    obj = json.loads(msg.encode_json())
     assert obj["v"] == m.SCHEMA_VERSION and obj["kind"] == kind
+    assert msg.encode()[:2] == b"FM"  # every kind of today has a binary layout
 
 
 @pytest.mark.parametrize("kind", sorted(SAMPLES))
 def test_golden_vector(kind: str) -> None:
     golden = (DATA / f"{kind}.json").read_bytes()
+    assert SAMPLES[kind].encode_json() == golden
+    assert m.decode(golden) == SAMPLES[kind]
+    golden = (DATA / f"{kind}.bin").read_bytes()
     assert SAMPLES[kind].encode() == golden
     assert m.decode(golden) == SAMPLES[kind]
 
@@ -69,20 +80,22 @@ def test_golden_vector(kind: str) -> None:
 def test_optional_status_fields_and_defaults() -> None:
     s = m.AgentStatus("f1", 0, 0.0, "ALIGN", None, None, None, None, None)
     assert m.decode(s.encode()) == s
+    assert m.decode(s.encode_json()) == s
     assert s.degraded == "ok" and s.leader_age is None and s.received == 0
 
 
 def test_contract_layout_of_poses_and_spec() -> None:
     """GroundTruth and FormationSpecMsg carry the /world/poses and /formation/spec layouts."""
-    truth = json.loads(SAMPLES["truth"].encode())
+    truth = json.loads(SAMPLES["truth"].encode_json())
     assert truth["robots"]["f1"] == {"x": 1.25, "y": -2.5, "yaw": 0.75, "v": 0.5, "omega": -0.125}
-    spec = json.loads(SAMPLES["spec"].encode())
+    spec = json.loads(SAMPLES["spec"].encode_json())
     assert spec["followers"]["f2"] == {"d_q": -1.0, "l_q": 2.0}
 
 
 def test_kind_mismatch() -> None:
-    with pytest.raises(m.KindMismatchError):
-        m.Command.decode(SAMPLES["tick"].encode())
+    for data in (SAMPLES["tick"].encode(), SAMPLES["tick"].encode_json()):
+        with pytest.raises(m.KindMismatchError):
+            m.Command.decode(data)
 
 
 def vars_pose() -> dict:
@@ -206,18 +219,20 @@ def test_encode_refuses_invalid_messages() -> None:
         m.PeerState("f1", 0, 0.0, 2e6, 0.0, 0.0, 0.0, 0.0).encode()
 
 
+@pytest.mark.parametrize("encoding", sorted(ENCODINGS))
 @pytest.mark.parametrize("kind", sorted(SAMPLES))
-def test_every_truncation_is_refused(kind: str) -> None:
-    data = SAMPLES[kind].encode()
+def test_every_truncation_is_refused(kind: str, encoding: str) -> None:
+    data = ENCODINGS[encoding](SAMPLES[kind])
     for n in range(len(data)):
         with pytest.raises(m.DecodeError):
             m.decode(data[:n])
 
 
+@pytest.mark.parametrize("encoding", sorted(ENCODINGS))
 @pytest.mark.parametrize("kind", sorted(SAMPLES))
-def test_every_single_byte_flip_is_caught(kind: str) -> None:
+def test_every_single_byte_flip_is_caught(kind: str, encoding: str) -> None:
     """Each byte XORed with several masks (also digits inside numbers): always a DecodeError."""
-    data = SAMPLES[kind].encode()
+    data = ENCODINGS[encoding](SAMPLES[kind])
     for i in range(len(data)):
         for mask in (0x01, 0x02, 0x10, 0x80, 0xFF):
             bad = bytearray(data)
@@ -229,8 +244,7 @@ def test_every_single_byte_flip_is_caught(kind: str) -> None:
 def test_fault_model_corruption_is_always_caught() -> None:
     """The fault model flips up to 4 consecutive bytes: a burst CRC-32 always detects."""
     rng = random.Random(7)
-    for msg in SAMPLES.values():
-        data = msg.encode()
+    for data in [enc(msg) for msg in SAMPLES.values() for enc in ENCODINGS.values()]:
         for _ in range(300):
             bad = corrupt_bytes(rng, data)
             assert bad != data
@@ -256,10 +270,11 @@ def test_error_hierarchy() -> None:
 def test_decode_accepts_zenoh_bytes() -> None:
     import zenoh
 
-    data = SAMPLES["cmd"].encode()
-    assert m.decode(zenoh.ZBytes(data)) == SAMPLES["cmd"]
-    assert m.decode(bytearray(data)) == SAMPLES["cmd"]
-    assert m.decode(memoryview(data)) == SAMPLES["cmd"]
+    for data in (SAMPLES["cmd"].encode(), SAMPLES["cmd"].encode_json()):
+        assert m.decode(zenoh.ZBytes(data)) == SAMPLES["cmd"]
+        assert m.Command.decode(zenoh.ZBytes(data)) == SAMPLES["cmd"]
+        assert m.decode(bytearray(data)) == SAMPLES["cmd"]
+        assert m.decode(memoryview(data)) == SAMPLES["cmd"]
 
 
 def reference_encode(msg: m.Message) -> bytes:
@@ -308,23 +323,29 @@ VARIANTS: list[m.Message] = [
 @pytest.mark.parametrize("msg", VARIANTS, ids=lambda msg: msg.KIND)
 def test_encoding_is_byte_identical_to_the_reference_layout(msg: m.Message) -> None:
     want = reference_encode(msg)
-    assert msg.encode() == want
-    assert msg.encode(check=False) == want
+    assert msg.encode_json() == want
+    assert msg.encode_json(check=False) == want
     assert m.decode(want) == msg
+    assert m.decode(msg.encode()) == msg
+    assert msg.encode(check=False) == msg.encode()
 
 
 @pytest.mark.parametrize("msg", VARIANTS, ids=lambda msg: msg.KIND)
 def test_decoded_messages_are_what_the_constructor_makes(msg: m.Message) -> None:
     """Decoders build on slots twins: same type, values, equality, repr, hash and frozenness."""
     cls = type(msg)
-    got = cls.decode(msg.encode())
     # what the constructor makes of the same wire object (the reference _from_obj calls cls)
-    want = m.Message._from_obj.__func__(cls, m._unseal(msg.encode()))  # type: ignore[attr-defined]
+    want = m.Message._from_obj.__func__(cls, m._unseal(msg.encode_json()))  # type: ignore[attr-defined]
+    for got in (cls.decode(msg.encode_json()), cls.decode(msg.encode())):
+        check_built_as_constructed(cls, got, want, msg)
+
+
+def check_built_as_constructed(cls: type, got: m.Message, want: m.Message, msg: m.Message) -> None:
     assert type(got) is cls and got == want == msg and repr(got) == repr(want)
     first = dataclasses.fields(cls)[0].name  # type: ignore[arg-type]
     with pytest.raises(dataclasses.FrozenInstanceError):
         setattr(got, first, getattr(got, first))
-    if not any(isinstance(getattr(got, name), dict) for name, _, _ in cls._WIRE):
+    if not any(isinstance(getattr(got, name), Mapping) for name, _, _ in cls._WIRE):
         assert hash(got) == hash(want)
     for rec in [*getattr(got, "poses", {}).values(), *getattr(got, "robots", {}).values()]:
         assert type(rec) is m.PoseRecord and type(rec.x) is float
@@ -389,7 +410,7 @@ def test_the_shortcut_parse_reads_what_json_loads_reads() -> None:
     def sealed(prefix: bytes) -> bytes:
         return prefix + b',"crc":"%08x"}' % zlib.crc32(prefix)
 
-    prefix = SAMPLES["cmd"].encode()[: -len(b',"crc":"00000000"}')]
+    prefix = SAMPLES["cmd"].encode_json()[: -len(b',"crc":"00000000"}')]
     assert m.decode(sealed(prefix)) == SAMPLES["cmd"]
     assert m.decode(sealed(b" \n" + prefix)) == SAMPLES["cmd"]  # json.loads skips it
     with pytest.raises(m.MalformedError, match="Extra data"):
@@ -416,7 +437,8 @@ def test_identifier_cache_is_bounded_and_holds_only_valid_ids() -> None:
 def write_golden() -> None:
     DATA.mkdir(exist_ok=True)
     for kind, msg in SAMPLES.items():
-        (DATA / f"{kind}.json").write_bytes(msg.encode())
+        (DATA / f"{kind}.json").write_bytes(msg.encode_json())
+        (DATA / f"{kind}.bin").write_bytes(msg.encode())
 
 
 if __name__ == "__main__" and sys.argv[1:] == ["--write-golden"]:

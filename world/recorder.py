@@ -1,6 +1,7 @@
 """The recorder process: every message of a run, and the derived channels, into one MCAP file.
 
-It subscribes to ``formation/<run>/**`` and writes each wire message as it came (``/wire/...``),
+It subscribes to ``formation/<run>/**`` and writes each wire message (``/wire/...``) in the
+documented JSON layout (a binary frame, protocol.codec, transcoded once it has validated),
 plus the derived channels that docs/CONTRACTS.md and the README specify: ``/world/poses`` and
 ``/formation/spec`` (the public contract), ``/formation/error`` (D, L, e(F) from the ground
 truth), ``/agents/<id>/status``, ``/world/contacts``, ``/world/events``, ``/faults/events``,
@@ -227,7 +228,7 @@ class Derive:
         n = self.hellos.get((rid, h.reply), 0)
         self.hellos[(rid, h.reply)] = n + 1
         if n < HELLOS_LOGGED:
-            self.w.write(topic, self.t, raw)
+            self.w.write(topic, self.t, messages.json_form(raw, h))
         else:
             self.unlogged = True
 
@@ -253,14 +254,14 @@ class Derive:
             if why is not None:
                 self.reject(key, why, raw)
                 return
-            self.w.write(topic, msg.t, raw)
+            self.w.write(topic, msg.t, messages.json_form(raw, msg))
             self.on_tick(msg)
         elif kind == keys.WORLD_TRUTH:
             if msg.k != self.k or msg.k <= self.truth_k:
                 self.reject(key, wire.TICK, raw)
                 return
             self.truth_k = msg.k
-            self.w.write(topic, msg.t, raw)
+            self.w.write(topic, msg.t, messages.json_form(raw, msg))
             self.has_truth = True
             self.on_truth(msg.k, msg.t, msg.robots)
         elif kind == keys.FAULT_EVENT:
@@ -271,13 +272,13 @@ class Derive:
             if not self.time_ok(msg.t):
                 self.reject(key, wire.TIME, raw)
                 return
-            self.w.write(topic, msg.t, raw)
+            self.w.write(topic, msg.t, messages.json_form(raw, msg))
             self.write_fault(msg)
         else:  # WORLD_EVENT
             if not self.time_ok(msg.t):
                 self.reject(key, wire.TIME, raw)
                 return
-            self.w.write(topic, msg.t, raw)
+            self.w.write(topic, msg.t, messages.json_form(raw, msg))
             self.on_world_event(msg)
 
     def time_ok(self, t: float) -> bool:
@@ -319,7 +320,7 @@ class Derive:
                     self.reject(key, wire.REPEAT, frame)
                     return
                 self.spec_t = msg.t
-            self.w.write(topic, msg.t, frame)
+            self.w.write(topic, msg.t, messages.json_form(frame, msg))
             if fk == "fault":
                 self.write_fault(msg)
             else:
@@ -338,9 +339,10 @@ class Derive:
             self.reject(key, wire.TICK, frame)
             return
         self.newest[(rid, fk)] = k
-        self.w.write(topic, msg.t, frame)
+        logged = messages.json_form(frame, msg)
+        self.w.write(topic, msg.t, logged)
         if fk == "status":
-            self.w.write(f"/agents/{rid}/status", msg.t, frame)
+            self.w.write(f"/agents/{rid}/status", msg.t, logged)
             if msg.mode != "LEAD":
                 self.modes[rid] = msg.mode
         elif fk == "leader":  # the leader's own key (checked above): its input, e(F)'s frame
