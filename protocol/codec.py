@@ -46,7 +46,7 @@ from typing import Any
 
 from protocol import messages as m
 
-MAGIC = b"FM"
+MAGIC = m.BINARY_MAGIC
 BINARY_VERSION = 2
 _HEAD = struct.Struct("<2sBB")  # magic, version, kind code
 _HEAD_LEN = _HEAD.size
@@ -505,6 +505,7 @@ def layout(cls: type[m.Message], code: int, **wire_types: WireType) -> None:
     cls._BIN_ENCODE = staticmethod(encode_binary)  # type: ignore[attr-defined]
     cls._BIN_DECODE = staticmethod(dec)  # type: ignore[attr-defined]
     cls._BIN_CODE = code  # type: ignore[attr-defined]
+    cls._BIN_TYPES = dict(wire_types)  # type: ignore[attr-defined]
     _BY_CODE[code] = cls
     KIND_BY_CODE[code] = cls.KIND
 

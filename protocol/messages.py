@@ -27,7 +27,9 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields
 from typing import Any, ClassVar, Self
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 1  # of the JSON layout; the binary layout's is protocol.codec.BINARY_VERSION
+BINARY_MAGIC = b"FM"  # how a frame of the binary layout begins (protocol.codec)
+_BIN_MAGIC = BINARY_MAGIC
 MAX_PAYLOAD = 64 * 1024  # [bytes] largest payload accepted
 MAX_ROBOTS = 1024  # largest number of robots in one message
 ID_MAX_LEN = 64  # longest robot/run/process identifier
@@ -434,6 +436,7 @@ class Message:
     _BIN_ENCODE: ClassVar[Callable[[Any], bytes] | None] = None
     _BIN_DECODE: ClassVar[Callable[[bytes, int], Any] | None] = None
     _BIN_CODE: ClassVar[int | None] = None
+    _BIN_TYPES: ClassVar[dict[str, Any]] = {}
 
     def to_obj(self) -> dict[str, Any]:
         """The wire object without the integrity trailer (``{"v", "kind", fields...}``)."""
@@ -876,6 +879,5 @@ class Progress(Message):
 MESSAGE_TYPES: tuple[type[Message], ...] = tuple(_REGISTRY.values())
 
 # The binary layouts (protocol.codec) of the kinds above; a kind without one travels as JSON.
-from protocol import codec as _codec  # noqa: E402  (it reads the classes above)
-
-_BIN_MAGIC = _codec.MAGIC
+# (Imported last: codec reads the classes above. Imported first, codec imports this module.)
+from protocol import codec as _codec  # noqa: E402
