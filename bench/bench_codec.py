@@ -1,16 +1,19 @@
-"""Encode and decode cost per message of the wire codec (the per-tick path).
+"""Encode and decode cost per message of the wire codec (the per-tick path), JSON and binary.
 
 Prints, for each message kind, the payload size and the mean encode and decode+validate time
-in microseconds, measured with ``timeit`` (best of 5 repeats); then the per-tick cost of the
-consumers' key rules (protocol.wire): an agent's checks of a tick, and the recorder's handling
-of one robot's output, every frame validated, with the decodes it adds (before issue 17 the
-recorder logged command, state and leader-state frames unread). Usage:
-``python bench/bench_codec.py [--robots N]``.
+in microseconds of both layouts (``encode_json``: the documented JSON, SCHEMA_VERSION 1;
+``encode``: the binary layout of protocol/codec.py) and their ratio, measured with ``timeit``
+(best of 5 repeats); then what an agent does with a tick (decode it, read its own pose); then
+the per-tick cost of the consumers' key rules (protocol.wire): an agent's checks of a tick, and
+the recorder's handling of one robot's output, every frame validated (and, for binary frames,
+transcoded to the JSON it logs), with the decodes it adds. Usage:
+``python bench/bench_codec.py [--robots N] [--json]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 import timeit
@@ -43,15 +46,56 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--robots", type=int, default=3, help="poses in Tick/GroundTruth")
     parser.add_argument("--number", type=int, default=20000, help="calls per repeat")
+    parser.add_argument("--json", action="store_true", help="print the figures as one JSON line")
     args = parser.parse_args()
-    print(f"{'kind':<8} {'bytes':>6} {'encode us':>10} {'decode us':>10}")
+    if args.robots < 1 or args.number < 1:
+        parser.error("--robots and --number must be at least 1")
+    n = args.number
+
+    def us(fn) -> float:
+        return min(timeit.repeat(fn, number=n, repeat=5)) / n * 1e6
+
+    out: dict = {"robots": args.robots, "kinds": {}}
+    head = "bytes  encode us  decode us"
+    print(f"{'kind':<8} {'JSON ' + head:>32}  {'binary ' + head:>34}  {'encode':>6} {'decode':>6}")
     for msg in samples(args.robots):
-        data = msg.encode()
-        n = args.number
-        enc = min(timeit.repeat(msg.encode, number=n, repeat=5)) / n * 1e6
-        dec = min(timeit.repeat(lambda d=data: m.decode(d), number=n, repeat=5)) / n * 1e6
-        print(f"{msg.KIND:<8} {len(data):>6} {enc:>10.2f} {dec:>10.2f}")
-    wire_checks(args.number)
+        text, binary = msg.encode_json(check=False), msg.encode(check=False)
+        row = {
+            "json": {
+                "bytes": len(text),
+                "encode_us": us(lambda msg=msg: msg.encode_json(check=False)),
+                "decode_us": us(lambda d=text: m.decode(d)),
+            },
+            "binary": {
+                "bytes": len(binary),
+                "encode_us": us(lambda msg=msg: msg.encode(check=False)),
+                "decode_us": us(lambda d=binary: m.decode(d)),
+            },
+        }
+        j, b = row["json"], row["binary"]
+        row["encode_ratio"] = b["encode_us"] / j["encode_us"]
+        row["decode_ratio"] = b["decode_us"] / j["decode_us"]
+        out["kinds"][msg.KIND] = row
+        print(
+            f"{msg.KIND:<8} {j['bytes']:>10} {j['encode_us']:>10.2f} {j['decode_us']:>10.2f}"
+            f"  {b['bytes']:>12} {b['encode_us']:>10.2f} {b['decode_us']:>10.2f}"
+            f"  {row['encode_ratio']:>6.2f} {row['decode_ratio']:>6.2f}"
+        )
+    tick = samples(args.robots)[0]
+    me = next(iter(tick.poses))
+    own = {
+        layout: us(lambda d=data: m.Tick.decode(d).poses.get(me))
+        for layout, data in (("json", tick.encode_json()), ("binary", tick.encode()))
+    }
+    out["agent_tick_us"] = own
+    print(
+        f"\nagent: decode a tick of {args.robots} poses, read its own"
+        f"   JSON {own['json']:6.2f} us   binary {own['binary']:6.2f} us"
+        f"   ratio {own['binary'] / own['json']:.2f}"
+    )
+    out.update(wire_checks(args.number))
+    if args.json:
+        print(json.dumps(out))
     return 0
 
 
@@ -66,7 +110,7 @@ class _NullWriter:
         pass
 
 
-def wire_checks(number: int) -> None:
+def wire_checks(number: int) -> dict:
     """Per-tick cost [us] of the key rules on the receive paths (protocol.wire)."""
     from protocol import bundle, keys, wire
     from world.recorder import Derive
@@ -89,40 +133,49 @@ def wire_checks(number: int) -> None:
     base = min(timeit.repeat(lambda: m.Tick(10, 10 * T, poses), number=n, repeat=5)) / n * 1e6
     print(f"\nagent: a tick's window and robot checks     {cost - base:6.2f} us")
 
-    frames = [
-        m.PeerState("f1", 0, 0.0, 1.0, 2.0, 0.1, 0.5, 0.0).encode(),
-        m.Command("f1", 0, 0.0, 0.5, 0.0).encode(),
-        m.AgentStatus("f1", 0, 0.0, "OTR", 1.0, 2.0, 0.1, 0.1, 0.07, 1.0, "ok", 9, 0).encode(),
-    ]
     key = keys.output("bench", "f1")
     n = max(1000, number // 10)
-    best = math.inf
-    for _ in range(5):  # a fresh recorder each repeat: every output is of a new tick
-        d = Derive(_NullWriter(), sc, "bench")
-        d.on(keys.clock("bench"), m.Tick(0, 0.0, poses).encode())
-        payloads = []
-        for k in range(1, n + 1):
-            fs = [
-                m.PeerState("f1", k, k * T, 1.0, 2.0, 0.1, 0.5, 0.0).encode(),
-                m.Command("f1", k, k * T, 0.5, 0.0).encode(),
-                m.AgentStatus(
-                    "f1", k, k * T, "OTR", 1.0, 2.0, 0.1, 0.1, 0.07, 1.0, "ok", 9, 0
-                ).encode(),
-            ]
-            payloads.append((k, bundle.pack(fs)))
-        t0 = timeit.default_timer()
-        for k, payload in payloads:
-            d.k = d.ticks.last = k  # as if the tick had come
-            d.t = k * T
-            d.on(key, payload)
-        best = min(best, timeit.default_timer() - t0)
-    whole = best / n * 1e6
-    assert d.rejected.total == 0 and d.accepted == n + 1, (d.rejected.as_dict(), d.accepted)
-    added = (
-        min(timeit.repeat(lambda: [m.decode(f) for f in frames[:2]], number=n, repeat=5)) / n * 1e6
-    )
-    print(f"recorder: one follower's output (3 frames)  {whole:6.2f} us")
-    print(f"  of which the decodes of cmd and state     {added:6.2f} us")
+    out = {"agent_checks_us": cost - base}
+    for layout in ("json", "binary"):
+
+        def enc(msg: m.Message, layout: str = layout) -> bytes:
+            return msg.encode_json() if layout == "json" else msg.encode()
+
+        frames = [
+            enc(m.PeerState("f1", 0, 0.0, 1.0, 2.0, 0.1, 0.5, 0.0)),
+            enc(m.Command("f1", 0, 0.0, 0.5, 0.0)),
+        ]
+        best = math.inf
+        for _ in range(5):  # a fresh recorder each repeat: every output is of a new tick
+            d = Derive(_NullWriter(), sc, "bench")
+            d.on(keys.clock("bench"), enc(m.Tick(0, 0.0, poses)))
+            payloads = []
+            for k in range(1, n + 1):
+                fs = [
+                    enc(m.PeerState("f1", k, k * T, 1.0, 2.0, 0.1, 0.5, 0.0)),
+                    enc(m.Command("f1", k, k * T, 0.5, 0.0)),
+                    enc(
+                        m.AgentStatus(
+                            "f1", k, k * T, "OTR", 1.0, 2.0, 0.1, 0.1, 0.07, 1.0, "ok", 9, 0
+                        )
+                    ),
+                ]
+                payloads.append((k, bundle.pack(fs)))
+            t0 = timeit.default_timer()
+            for k, payload in payloads:
+                d.k = d.ticks.last = k  # as if the tick had come
+                d.t = k * T
+                d.on(key, payload)
+            best = min(best, timeit.default_timer() - t0)
+        whole = best / n * 1e6
+        assert d.rejected.total == 0 and d.accepted == n + 1, (d.rejected.as_dict(), d.accepted)
+        added = min(timeit.repeat(lambda fr=frames: [m.decode(f) for f in fr], number=n, repeat=5))
+        added = added / n * 1e6
+        print(f"recorder, {layout} frames: one follower's output (3 frames)  {whole:6.2f} us")
+        print(f"  of which the decodes of cmd and state                  {added:6.2f} us")
+        out[f"recorder_output_{layout}_us"] = whole
+        out[f"recorder_decodes_{layout}_us"] = added
+    return out
 
 
 if __name__ == "__main__":

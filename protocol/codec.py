@@ -516,7 +516,7 @@ def decode(data: bytes, want: type[m.Message] | None = None) -> m.Message:
     if n < MIN_FRAME:
         raise m.MalformedError("binary frame is truncated")
     end = n - 4
-    if _CRC.unpack_from(data, end)[0] != zlib.crc32(memoryview(data)[:end]):
+    if _CRC.unpack_from(data, end)[0] != zlib.crc32(data[:end]):
         raise m.IntegrityError("CRC-32 mismatch: the frame is corrupted")
     if data[2] != BINARY_VERSION:
         raise m.VersionError(f"binary version {data[2]} is not {BINARY_VERSION}")

@@ -3,13 +3,17 @@
 After the mcap library's style: named layouts, a schema version in every payload, a typed
 error hierarchy, and decoding that never trusts its input.
 
-Wire layout (``SCHEMA_VERSION`` 1): one compact JSON object, UTF-8,
+Two layouts (docs/wire-format.md). On the wire, a kind's binary layout (:mod:`protocol.codec`,
+``encode``); a kind without one, and the MCAP log, use the JSON layout (``encode_json``).
+:func:`decode` takes either, with the same validation.
+
+JSON layout (``SCHEMA_VERSION`` 1): one compact JSON object, UTF-8,
 ``{"v": 1, "kind": "<kind>", <the message's fields>, "crc": "<8 hex digits>"}``. The ``crc``
 member is always last and is the CRC-32 (zlib) of every byte before ``,"crc":``, written as
 eight lowercase hex digits. CRC-32 detects every burst error of up to 32 bits, so any flipped
 byte (also inside a number, where JSON alone would still parse) is caught; the payload stays
-valid JSON, so a recorder can log it as it is. Times are float seconds of simulated time
-named ``t``; ``k`` is the integer control tick index.
+valid JSON, so a recorder can log it as it is (and transcodes a binary frame to it). Times are
+float seconds of simulated time named ``t``; ``k`` is the integer control tick index.
 
 Decoding validates everything: size (<= ``MAX_PAYLOAD`` bytes), integrity, JSON syntax, known
 version and kind, the exact field set, types, finite numbers within physical bounds, string
