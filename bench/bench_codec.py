@@ -3,10 +3,11 @@
 Prints, for each message kind, the payload size and the mean encode and decode+validate time
 in microseconds of both layouts (``encode_json``: the documented JSON, SCHEMA_VERSION 1;
 ``encode``: the binary layout of protocol/codec.py) and their ratio, measured with ``timeit``
-(best of 5 repeats); then what an agent does with a tick (decode it, read its own pose); then
-the per-tick cost of the consumers' key rules (protocol.wire): an agent's checks of a tick, and
-the recorder's handling of one robot's output, every frame validated (and, for binary frames,
-transcoded to the JSON it logs), with the decodes it adds. Usage:
+(best of 5 repeats, in CPU time of the process); then what an agent does with a tick (decode
+it, read its own pose); then the per-tick cost of the consumers' key rules (protocol.wire): an
+agent's checks of a tick, and the recorder's handling of one robot's output, every frame
+validated (and, for binary frames, transcoded to the JSON it logs), with the decodes it adds.
+Usage:
 ``python bench/bench_codec.py [--robots N] [--json]``.
 """
 
@@ -16,12 +17,21 @@ import argparse
 import json
 import math
 import sys
+import time
 import timeit
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from protocol import messages as m  # noqa: E402
+
+# CPU time of this process, not wall time: on a loaded machine (shared cores) the figures then
+# count the codec's own work, not the time the process waited for a core.
+CLOCK = time.process_time
+
+
+def _repeat(fn, number: int, repeat: int) -> list[float]:
+    return timeit.repeat(fn, number=number, repeat=repeat, timer=CLOCK)
 
 
 def samples(n_robots: int) -> list[m.Message]:
@@ -53,7 +63,7 @@ def main() -> int:
     n = args.number
 
     def us(fn) -> float:
-        return min(timeit.repeat(fn, number=n, repeat=5)) / n * 1e6
+        return min(_repeat(fn, number=n, repeat=5)) / n * 1e6
 
     out: dict = {"robots": args.robots, "kinds": {}}
     head = "bytes  encode us  decode us"
@@ -129,8 +139,8 @@ def wire_checks(number: int) -> dict:
             ticks.verdict(tick.k, tick.t, 0.0)
 
     n = number
-    cost = min(timeit.repeat(agent_checks, number=n, repeat=5)) / n * 1e6
-    base = min(timeit.repeat(lambda: m.Tick(10, 10 * T, poses), number=n, repeat=5)) / n * 1e6
+    cost = min(_repeat(agent_checks, number=n, repeat=5)) / n * 1e6
+    base = min(_repeat(lambda: m.Tick(10, 10 * T, poses), number=n, repeat=5)) / n * 1e6
     print(f"\nagent: a tick's window and robot checks     {cost - base:6.2f} us")
 
     key = keys.output("bench", "f1")
@@ -161,15 +171,15 @@ def wire_checks(number: int) -> dict:
                     ),
                 ]
                 payloads.append((k, bundle.pack(fs)))
-            t0 = timeit.default_timer()
+            t0 = CLOCK()
             for k, payload in payloads:
                 d.k = d.ticks.last = k  # as if the tick had come
                 d.t = k * T
                 d.on(key, payload)
-            best = min(best, timeit.default_timer() - t0)
+            best = min(best, CLOCK() - t0)
         whole = best / n * 1e6
         assert d.rejected.total == 0 and d.accepted == n + 1, (d.rejected.as_dict(), d.accepted)
-        added = min(timeit.repeat(lambda fr=frames: [m.decode(f) for f in fr], number=n, repeat=5))
+        added = min(_repeat(lambda fr=frames: [m.decode(f) for f in fr], number=n, repeat=5))
         added = added / n * 1e6
         print(f"recorder, {layout} frames: one follower's output (3 frames)  {whole:6.2f} us")
         print(f"  of which the decodes of cmd and state                  {added:6.2f} us")
