@@ -353,6 +353,71 @@ def _write_floats(values) -> bytes:
     return len(values).to_bytes(2, "little") + _f64(len(values)).pack(*values)
 
 
+# --------------------------------------------------------------------------- JSON of a frame
+# What the recorder logs for a binary frame: byte for byte ``encode_json(check=False)`` of the
+# message it decoded, without building the wire object and running the JSON encoder on it. Valid
+# by construction: numbers are finite floats (f64 on the wire) or ints, and an id holds only
+# [A-Za-z0-9_-] (or "*"), so neither needs escaping; text goes through the JSON encoder.
+
+
+def _json_opt(x: float | None) -> str:
+    return "null" if x is None else repr(x)  # json.dumps' float form is float.__repr__
+
+
+def _json_text(x: str) -> str:
+    return m._JSON.encode(x)
+
+
+def _json_poses(poses: Mapping[str, m.PoseRecord]) -> str:
+    if type(poses) is PoseTable:
+        v, ids = poses._vals, poses._ids
+        rows = [
+            f'"{rid}":{{"x":{v[i]!r},"y":{v[i + 1]!r},"yaw":{v[i + 2]!r},'
+            f'"v":{v[i + 3]!r},"omega":{v[i + 4]!r}}}'
+            for rid, i in zip(ids, range(0, 5 * len(ids), 5), strict=True)
+        ]
+    else:
+        rows = [
+            f'"{rid}":{{"x":{p.x!r},"y":{p.y!r},"yaw":{p.yaw!r},"v":{p.v!r},"omega":{p.omega!r}}}'
+            for rid, p in poses.items()
+        ]
+    return "{" + ",".join(rows) + "}"
+
+
+def _json_slots(followers: Mapping[str, tuple[float, float]]) -> str:
+    rows = [f'"{rid}":{{"d_q":{s[0]!r},"l_q":{s[1]!r}}}' for rid, s in followers.items()]
+    return "{" + ",".join(rows) + "}"
+
+
+def _json_modes(modes: Mapping[str, str]) -> str:
+    return "{" + ",".join(f'"{rid}":"{mode}"' for rid, mode in modes.items()) + "}"
+
+
+def _json_floats(values) -> str:
+    return "[" + ",".join(map(repr, values)) + "]"
+
+
+def _json_bool(x: bool) -> str:
+    return "true" if x else "false"
+
+
+# each wire type's JSON, an f-string part in which @ stands for the field
+_TO_JSON = {
+    "float": "{@!r}",
+    "int": "{@}",
+    "opt_float": "{opt(@)}",
+    "bool": "{boolean(@)}",
+    "choice": '"{@}"',
+    "id": '"{@}"',
+    "link_end": '"{@}"',
+    "text": "{text(@)}",
+    "poses": "{poses(@)}",
+    "slots": "{slots(@)}",
+    "modes": "{modes(@)}",
+    "floats": "{floats(@)}",
+}
+
+
 _VARIABLE = {
     "id": (_read_id, _write_id),
     "link_end": (_read_link_end, _write_id),
@@ -381,6 +446,13 @@ def layout(cls: type[m.Message], code: int, **wire_types: WireType) -> None:
         raise TypeError(f"{cls.__name__}: kind code {code} is taken or not a byte")
     wire_name = {n: w for n, w, _ in cls._WIRE}
     ns: dict[str, Any] = {
+        "opt": _json_opt,
+        "boolean": _json_bool,
+        "text": _json_text,
+        "poses": _json_poses,
+        "slots": _json_slots,
+        "modes": _json_modes,
+        "floats": _json_floats,
         "cls": cls,
         "twin": m._slots_twin(cls),
         "new": _new,
@@ -491,7 +563,17 @@ def layout(cls: type[m.Message], code: int, **wire_types: WireType) -> None:
     decode.append("    msg = new(twin)")
     decode += [f"    msg.{n} = x{i}" for i, n in enumerate(names)]
     decode += ["    msg.__class__ = cls", "    return msg"]
-    exec("\n".join(encode + decode), ns)  # the source is built above from field names only
+    # the JSON layout of messages.Message.encode_json: v, kind, the fields under their wire names
+    json_parts = [f'{{{{"v":{m.SCHEMA_VERSION},"kind":"{cls.KIND}"']
+    for n in names:
+        part = _TO_JSON[wire_types[n].name].replace("@", f"self.{n}")
+        json_parts.append(f',"{wire_name[n]}":{part}')
+    to_json = [
+        "def to_json(self):",
+        f"    prefix = f{''.join(json_parts)!r}.encode()",
+        '    return b\'%b,"crc":"%08x"}\' % (prefix, crc32(prefix))',
+    ]
+    exec("\n".join(encode + decode + to_json), ns)  # built above from field names only
     enc, dec = ns["encode"], ns["decode"]
     enc.__qualname__ = f"{cls.__qualname__}.encode_binary"
     dec.__qualname__ = f"{cls.__qualname__}.decode_binary"
@@ -506,6 +588,7 @@ def layout(cls: type[m.Message], code: int, **wire_types: WireType) -> None:
     cls._BIN_DECODE = staticmethod(dec)  # type: ignore[attr-defined]
     cls._BIN_CODE = code  # type: ignore[attr-defined]
     cls._BIN_TYPES = dict(wire_types)  # type: ignore[attr-defined]
+    cls._BIN_TO_JSON = staticmethod(ns["to_json"])  # type: ignore[attr-defined]
     _BY_CODE[code] = cls
     KIND_BY_CODE[code] = cls.KIND
 

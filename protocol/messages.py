@@ -441,6 +441,7 @@ class Message:
     _BIN_DECODE: ClassVar[Callable[[bytes, int], Any] | None] = None
     _BIN_CODE: ClassVar[int | None] = None
     _BIN_TYPES: ClassVar[dict[str, Any]] = {}
+    _BIN_TO_JSON: ClassVar[Callable[[Any], bytes] | None] = None  # of a decoded binary frame
 
     def to_obj(self) -> dict[str, Any]:
         """The wire object without the integrity trailer (``{"v", "kind", fields...}``)."""
@@ -578,8 +579,12 @@ def _register(cls: type[Message]) -> type[Message]:
 
 def json_form(data: bytes, msg: Message) -> bytes:
     """The documented JSON layout of ``msg``, decoded from ``data``: ``data`` itself if it came
-    as JSON, else its transcoding (what the recorder logs for a binary frame)."""
-    return data if data[:1] == b"{" else msg.encode_json(check=False)
+    as JSON, else its transcoding (what the recorder logs for a binary frame), byte for byte
+    ``msg.encode_json()``."""
+    if data[:1] == b"{":
+        return data
+    to_json = msg._BIN_TO_JSON
+    return msg.encode_json(check=False) if to_json is None else to_json(msg)
 
 
 def decode(data: bytes) -> Message:

@@ -241,10 +241,16 @@ def test_encode_refuses_what_the_layout_cannot_hold() -> None:
 
 
 def test_json_form_is_the_documented_layout() -> None:
+    """What the recorder logs for a binary frame is byte for byte encode_json of its message."""
+    from tests.test_messages import VARIANTS
+
     for msg in SAMPLES.values():
         binary, text = msg.encode(), msg.encode_json()
         assert m.json_form(binary, m.decode(binary)) == text
         assert m.json_form(text, m.decode(text)) is text
+    for msg in VARIANTS:  # ints in float fields come back as floats: the decoded message's JSON
+        decoded = m.decode(msg.encode())
+        assert m.json_form(msg.encode(), decoded) == decoded.encode_json()
 
 
 # ---------------------------------------------------------------- differential property
@@ -333,6 +339,8 @@ def test_binary_accepts_exactly_what_json_accepts(msg: m.Message) -> None:
     binary = outcome(lambda x: x.encode(check=False), msg)
     text = outcome(lambda x: x.encode_json(check=False), msg)
     assert binary == text
+    if binary != "refused":  # and the recorder's transcoding of the frame is its JSON layout
+        assert m.json_form(msg.encode(check=False), binary) == binary.encode_json()
 
 
 def test_a_kind_without_a_layout_travels_as_json_and_one_line_gives_it_one() -> None:
