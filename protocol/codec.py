@@ -4,8 +4,9 @@ A message kind with a layout here is encoded by ``Message.encode`` in this layou
 without one keeps the JSON layout of :mod:`protocol.messages` (the fallback), and both decode
 through ``messages.decode``. The JSON layout stays the documented form of every message: the
 recorder transcodes binary frames to it (``Message.encode_json``), so the MCAP log holds the
-same JSON as before. Validation is that of the JSON decoder, field for field, with the same
-bounds (read from each message's own ``_CHECKS``) and the same identifier rules.
+same JSON as before (``_BIN_TO_JSON``, compiled here too, writes it from a decoded frame
+without the JSON encoder's object walk). Validation is that of the JSON decoder, field for
+field, with the same bounds (read from each message's own ``_CHECKS``) and identifier rules.
 
 Frame layout (``BINARY_VERSION`` 2; the JSON layout is ``SCHEMA_VERSION`` 1), little-endian::
 
