@@ -27,7 +27,7 @@ from formation import repair as repair_mod
 from formation import review
 from formation.run import LOG_BYTES_PER_ROBOT_TICK
 from protocol.session import open_session
-from tests.test_multiprocess import _pid_of, _run_of, _wait_progress
+from tests.test_multiprocess import _observer, _pid_of, _run_of, _wait_progress
 from world.mcaplog import LogWriteError, LogWriter, read_log
 
 CLI = [sys.executable, "-m", "formation.cli"]
@@ -81,7 +81,8 @@ def cut_run(tmp_path_factory) -> Path:
     )
     try:
         settings, run = _run_of(launcher)
-        with open_session(settings) as session:
+        # the launcher's own rights on the run's secured router: it hears the progress summary
+        with open_session(settings, _observer(out, "launcher")) as session:
             _wait_progress(session, run, 1.0)
             recorder = _pid_of(launcher, " recorder ")
             seen = _wait_progress(session, run, KILL_AT)
