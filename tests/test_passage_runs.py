@@ -99,6 +99,17 @@ def test_narrow_passage_sensed_shrinks_to_what_fits_and_recovers(tmp_path: Path)
     assert twin.get_ylabel() == "sensed width [m]"
     [line] = twin.get_lines()
     assert min(line.get_ydata()) == pytest.approx(y_hi - y_lo, abs=0.15)
+    # every message on a channel declared JSON is JSON (the wire's binary frames are transcoded),
+    # read with the standard mcap reader
+    from mcap.reader import make_reader
+
+    with open(tmp_path / "run.mcap", "rb") as f:
+        kinds = set()
+        for _, channel, message in make_reader(f).iter_messages():
+            if channel.message_encoding == "json":
+                json.loads(message.data)
+                kinds.add(channel.topic.rsplit("/", 1)[-1])
+    assert {"passage", "scan", "state", "cmd", "status"} <= kinds
 
 
 def test_wide_passage_sensed_keeps_the_rigid_shape(tmp_path: Path) -> None:

@@ -335,7 +335,7 @@ class Derive:
             self.reject(key, why, raw)
             return
         self.scan_k[rid] = msg.k
-        self.w.write(topic, msg.t, raw)
+        self.w.write(topic, msg.t, messages.json_form(raw, msg))
         self.w.write(f"/agents/{rid}/scan", msg.t, self.laser_scan(msg.t, msg))
 
     def time_ok(self, t: float) -> bool:
@@ -407,7 +407,7 @@ class Derive:
             if msg.mode != "LEAD":
                 self.modes[rid] = msg.mode
         elif fk == "passage":  # the leader's sensed width (agents.passage), for review
-            self.w.write(f"/agents/{rid}/passage", msg.t, frame)
+            self.w.write(f"/agents/{rid}/passage", msg.t, logged)
         elif fk == "leader":  # the leader's own key (checked above): its input, e(F)'s frame
             self.on_leader(msg)
 
