@@ -1,28 +1,37 @@
 #!/usr/bin/env python3
-"""Lockstep throughput of the whole system against a bare zenoh floor, and peak memory.
+"""Lockstep throughput of the whole system against bare zenoh floors, and what it costs.
 
-For N = 3, 8, 16, 32 robots at 10 Hz control and 100 Hz physics, lockstep:
+For N = 3, 8, 16, 32 robots at 10 Hz control and 100 Hz physics, lockstep, in one run:
 - ``system``: ``formation run`` of a generated wedge scenario (world with pymunk, recorder
-  writing MCAP, one agent process per robot running the paper's law): simulated seconds per
-  wall second and ticks per second of the world's loop (process start excluded);
-- ``floor``: a bare zenoh lockstep loop in the same run: a world process publishes a tick with
-  N poses and waits for N commands; N trivial agents answer each tick from a callback;
+  writing MCAP, one agent process per robot running the paper's law): ticks per second of the
+  world's loop and simulated seconds per wall second (x real time; process start excluded), in
+  each zenoh topology of ``--topology`` side by side (``router``: every message through the
+  world's process, the run's router; ``peer``: every process a peer, linked directly);
+- ``floor``: a bare zenoh lockstep loop: a world process publishes a tick with N poses and waits
+  for N commands; N trivial agents answer each tick from a callback;
 - ``wire floor``: the same trivial loop with the system's own message pattern: each follower
   also listens to the outputs of the peers the real agent listens to (its leader and nearest
   neighbours) and answers tick k only once it holds their tick-(k-1) outputs, and a trivial
-  recorder takes every message of the run and drops it. ``system / wire floor`` is then the
-  cost of what the system computes (law, physics, codec, log); ``wire floor / floor`` the cost
-  of the decentralized design's extra messages;
+  recorder takes every message of the run and drops it. ``system / wire`` is then the cost of
+  what the system computes (law, physics, codec, log); ``wire / floor`` the cost of the
+  decentralized design's extra messages; and the wire floor again with ``--frames`` E more
+  status frames in every agent's output gives what one frame of an output costs the tick;
 - ``raw floor``: the bare loop without the project's codec: an 8-byte tick out, 8 bytes back
   from each of N trivial agents; what zenoh and N+1 Python processes alone allow here;
-- peak RSS per kind of process (world, recorder, agent) and in all.
-Then ``formation run paper-triangle`` end to end (200 s at T = 1 s), process start included.
+- the recorder's lag: from the world's end (its line once the last tick was answered) to the
+  recorder's own line that it has written that tick; peak RSS and CPU time per kind of process.
+Then ``formation run paper-triangle`` (200 s at T = 1 s) and ``formation sweep`` of one cell of
+it, end to end, process start included. The load average is kept with every measurement (the
+machine may be shared: compare the ratios within one run).
 
 Every part runs on one zenoh transport (``--transport``, the project's default: batched), with
-no publisher express, as in the system (protocol/session.py).
+no publisher express, as in the system (protocol/session.py). ``--json PATH`` writes every
+figure (per N: each measurement and the median); the README's table is made from it
+(formation/figures.py, block ``lockstep``).
 
     python bench/bench_lockstep.py [--n 3 8 16 32] [--ticks 1000] [--repeat 1]
-                                   [--transport batched|low-latency]
+                                   [--transport batched|low-latency] [--topology router peer]
+                                   [--frames 3] [--json PATH|-]
 """
 
 from __future__ import annotations
@@ -100,11 +109,18 @@ def stamp(line: str) -> float:
 
 
 def recorder_lag(world_log: str, recorder_log: str) -> float | None:
-    """[s wall] from the world's last tick to the recorder's last message written (its 0.3 s
-    quiet wait after the world's end included): what the log still lagged behind the run."""
+    """[s wall] from the world's end (its log line once the last tick was answered) to the
+    recorder's own line saying it has written that tick (world/recorder.py): how far the log
+    lagged behind the run. Both are logging timestamps of one machine's clock (1 ms)."""
     done = re.search(r"^.*done at t=.*$", world_log, re.M)
-    end = re.search(r"^.*messages recorded to.*$", recorder_log, re.M)
+    end = re.search(r"^.*the last tick k=\d+ .* is written$", recorder_log, re.M)
     return stamp(end.group(0)) - stamp(done.group(0)) if done and end else None
+
+
+def cpu_s(log_text: str) -> float | None:
+    """The process's CPU time [s] (user + system), from its exit line (formation/cli.py)."""
+    m = re.findall(r"cpu_s=([0-9.]+)", log_text)
+    return float(m[-1]) if m else None
 
 
 def peak_rss_mb(log_text: str) -> float | None:
@@ -112,13 +128,15 @@ def peak_rss_mb(log_text: str) -> float | None:
     return float(m[-1]) if m else None
 
 
-def bench_system(n: int, ticks: int, tmp: Path) -> dict:
+def bench_system(n: int, ticks: int, tmp: Path, topology: str = "router") -> dict:
+    """``formation run`` of the wedge of ``n`` robots in ``topology`` (router or peer)."""
     sc = tmp / f"bench-{n}.toml"
     sc.write_text(wedge_scenario(n, ticks) + f"[zenoh]\nlow_latency = {str(LOW_LATENCY).lower()}\n")
-    out = tmp / f"run-{n}"
+    out = tmp / f"run-{n}-{topology}"
     t0 = time.monotonic()
     r = subprocess.run(
-        [PY, "-m", "formation.cli", "run", str(sc), "--out", str(out), "--quiet"],
+        [PY, "-m", "formation.cli", "run", str(sc), "--out", str(out), "--quiet", "--force"]
+        + ["--topology", topology],
         capture_output=True,
         text=True,
         cwd=ROOT,
@@ -130,22 +148,24 @@ def bench_system(n: int, ticks: int, tmp: Path) -> dict:
         return {"n": n, "error": (r.stderr or world_log)[-400:]}
     sim, wall = float(m.group(1)), float(m.group(2))
     recorder_log = (out / "logs" / "recorder.log").read_text()
-    rss = {"world": peak_rss_mb(world_log)}
-    rss["recorder"] = peak_rss_mb(recorder_log)
-    agents = [
-        peak_rss_mb((out / "logs" / f"{rid}.log").read_text())
-        for rid in ["leader"] + [f"f{i}" for i in range(1, n)]
-    ]
-    rss["agent_max"] = max(a for a in agents if a is not None)
-    rss["total"] = rss["world"] + rss["recorder"] + sum(a for a in agents if a is not None)
+    agent_logs = [(out / "logs" / f"{rid}.log").read_text() for rid in ids(n)]
+    agents = [a for a in (peak_rss_mb(t) for t in agent_logs) if a is not None]
+    rss = {"world": peak_rss_mb(world_log), "recorder": peak_rss_mb(recorder_log)}
+    rss["agent_max"] = max(agents)
+    rss["agent_median"] = statistics.median(agents)
+    rss["total"] = rss["world"] + rss["recorder"] + sum(agents)
+    cpu = {"world": cpu_s(world_log), "recorder": cpu_s(recorder_log)}
+    cpu["agents"] = sum(c for c in (cpu_s(t) for t in agent_logs) if c is not None)
     return {
         "n": n,
+        "topology": topology,
         "ticks_per_s": ticks / wall,
         "sim_per_wall": sim / wall,
         "wall_loop_s": wall,
         "wall_total_s": total,
         "recorder_lag_s": recorder_lag(world_log, recorder_log),
         "rss_mb": rss,
+        "cpu_s": cpu,
     }
 
 
@@ -326,9 +346,12 @@ def floor_client(port: int):
             time.sleep(0.2)
 
 
-def floor_agent(ident: str, n: int, port: int, ticks: int, listen: tuple[str, ...]) -> None:
-    """A trivial agent: answers tick k with one output (its state and command) as soon as it
-    holds the tick-(k-1) output of every peer in ``listen`` (none in the bare floor)."""
+def floor_agent(
+    ident: str, n: int, port: int, ticks: int, listen: tuple[str, ...], extra: int = 0
+) -> None:
+    """A trivial agent: answers tick k with one output (its state and command, and ``extra``
+    status frames as the real agent's) as soon as it holds the tick-(k-1) output of every peer
+    in ``listen`` (none in the bare floor)."""
     from protocol import bundle, keys, messages
     from protocol.session import direct
 
@@ -347,7 +370,12 @@ def floor_agent(ident: str, n: int, port: int, ticks: int, listen: tuple[str, ..
                 src=ident, k=tick.k, t=tick.t, x=0.0, y=0.0, yaw=0.0, v=0.1, omega=0.0
             )
             cmd = messages.Command(src=ident, k=tick.k, t=tick.t, v=0.1, omega=0.0)
-            return bundle.pack([state.encode(check=False), cmd.encode(check=False)])
+            status = messages.AgentStatus(
+                src=ident, k=tick.k, t=tick.t, mode="OTR", d=1.0, l=2.0, e_d=0.0, e_l=0.0, e_F=0.0
+            )
+            frames = [state.encode(check=False), cmd.encode(check=False)]
+            frames += [status.encode(check=False) for _ in range(extra)]
+            return bundle.pack(frames)
 
         def ready(k: int) -> bool:
             return k == 0 or all(v >= k - 1 for v in newest.values())
@@ -432,8 +460,11 @@ def listened(n: int, ticks: int, tmp: Path) -> dict[str, tuple[str, ...]]:
     return {r: Agent(AgentConfig(scenario=sc, robot=r, run_id="x")).listen for r in ids(n)}
 
 
-def bench_floor(n: int, ticks: int, listen: dict[str, tuple[str, ...]] | None = None) -> dict:
-    """The bare floor, or with ``listen`` (who listens to whom) the wire floor."""
+def bench_floor(
+    n: int, ticks: int, listen: dict[str, tuple[str, ...]] | None = None, extra: int = 0
+) -> dict:
+    """The bare floor, or with ``listen`` (who listens to whom) the wire floor; ``extra``
+    status frames in every agent's output on top of its state and command."""
     port = free_port()
     wire = listen is not None
     w = subprocess.Popen(
@@ -444,9 +475,15 @@ def bench_floor(n: int, ticks: int, listen: dict[str, tuple[str, ...]] | None = 
     )
     procs = [
         subprocess.Popen(
-            part("--floor-agent", r, str(n), str(port), str(ticks), ",".join(listen[r]))
-            if wire
-            else part("--floor-agent", r, str(n), str(port), str(ticks), ""),
+            part(
+                "--floor-agent",
+                r,
+                str(n),
+                str(port),
+                str(ticks),
+                ",".join(listen[r]) if wire else "",
+                str(extra),
+            ),
             cwd=ROOT,
         )
         for r in ids(n)
@@ -456,16 +493,95 @@ def bench_floor(n: int, ticks: int, listen: dict[str, tuple[str, ...]] | None = 
     return collect(w, procs)
 
 
-def format_row(label: str, row: tuple) -> str:
-    """One line of the table: (system ticks/s, sim s per wall s, the recorder's lag [s], floor,
-    wire floor and raw floor ticks/s, peak RSS of an agent, the world, the recorder and in all)."""
-    sys_t, sim, lag, floor_t, wire_t, raw_t, agent, world, rec, total = row
+def figures(run: dict, extra: int) -> dict:
+    """The figures of one measurement of one N (the issue's table, per topology): ticks/s and
+    times real time of the system, the three floors and their ratios, the recorder's lag,
+    peak RSS and CPU per kind of process, and what a frame of every agent's output costs."""
+    nan = float("nan")
+    floor = run["floor"].get("ticks_per_s", nan)
+    wire = run["wire_floor"].get("ticks_per_s", nan)
+    raw = run["raw_floor"].get("ticks_per_s", nan)
+    out: dict = {
+        "floor_ticks_per_s": floor,
+        "wire_floor_ticks_per_s": wire,
+        "raw_floor_ticks_per_s": raw,
+        "floor_raw": floor / raw,
+        "wire_floor": wire / floor,
+        "system": {},
+    }
+    for topology, s in run["system"].items():
+        if "error" in s:
+            continue
+        t = s["ticks_per_s"]
+        out["system"][topology] = {
+            "ticks_per_s": t,
+            "x_real_time": s["sim_per_wall"],
+            "system_raw": t / raw,
+            "system_floor": t / floor,
+            "system_wire": t / wire,
+            "recorder_lag_s": nan if s["recorder_lag_s"] is None else s["recorder_lag_s"],
+            "wall_total_s": s["wall_total_s"],
+            "rss_mb": s["rss_mb"],
+            "cpu_s": s["cpu_s"],
+        }
+    if extra and "wire_floor_frames" in run:
+        more = run["wire_floor_frames"].get("ticks_per_s", nan)
+        out["wire_floor_frames_ticks_per_s"] = more
+        out["extra_frames"] = extra
+        # [µs of the tick] one more frame in every agent's output, and per frame sent
+        out["frame_cost_us"] = (1.0 / more - 1.0 / wire) * 1e6 / extra
+        out["frame_cost_us_per_agent"] = out["frame_cost_us"] / run["n"]
+    return out
+
+
+def median_of(rows: list) -> object:
+    """The element-wise median of equally shaped figures (dicts of numbers, nested)."""
+    first = rows[0]
+    if isinstance(first, dict):
+        return {k: median_of([r[k] for r in rows if k in r]) for k in first}
+    if isinstance(first, int | float) and not isinstance(first, bool):
+        vals = [r for r in rows if isinstance(r, int | float) and r == r]
+        return statistics.median(vals) if vals else float("nan")
+    return first
+
+
+def finite(obj: object) -> object:
+    """``obj`` with every NaN (a figure not measured) as None: JSON has no NaN."""
+    if isinstance(obj, dict):
+        return {k: finite(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [finite(v) for v in obj]
+    return None if isinstance(obj, float) and obj != obj else obj
+
+
+def format_row(label: str, f: dict, topology: str) -> str:
+    """One line of the table: the system in ``topology`` against the floors of its run."""
+    s = f["system"].get(topology)
+    if s is None:
+        return f"{label:>3} {topology:>6} failed"
+    r = s["rss_mb"]
     return (
-        f"{label:>3} {sys_t:>9.0f} {sim:>12.1f}x {lag:>8.2f} {floor_t:>14.0f} "
-        f"{sys_t / floor_t:>6.2f} {wire_t:>13.0f} {sys_t / wire_t:>9.2f} "
-        f"{wire_t / floor_t:>11.2f} {raw_t:>12.0f} "
-        f"{agent:>9.1f} {world:>9.1f} {rec:>7.1f} {total:>9.1f}"
+        f"{label:>3} {topology:>6} {s['ticks_per_s']:>8.0f} {s['x_real_time']:>7.1f}x "
+        f"{s['recorder_lag_s']:>7.2f} {f['floor_ticks_per_s']:>7.0f} "
+        f"{f['wire_floor_ticks_per_s']:>7.0f} {f['raw_floor_ticks_per_s']:>7.0f} "
+        f"{s['system_raw']:>7.2f} {f['floor_raw']:>7.2f} {f['wire_floor']:>7.2f} "
+        f"{s['system_wire']:>7.2f} {r['agent_max']:>7.1f} {r['world']:>7.1f} "
+        f"{r['recorder']:>7.1f} {r['total']:>8.1f}"
     )
+
+
+HEADER = (
+    f"{'N':>3} {'topo':>6} {'ticks/s':>8} {'x real':>8} {'rec lag':>7} {'floor':>7} "
+    f"{'wire':>7} {'raw':>7} {'sys/raw':>7} {'flr/raw':>7} {'wir/flr':>7} {'sys/wir':>7} "
+    f"{'agentMB':>7} {'worldMB':>7} {'recMB':>7} {'totalMB':>8}"
+)
+
+
+def timed(argv: list[str]) -> dict:
+    """Wall time [s] and exit code of a ``formation`` command, process start included."""
+    t0 = time.monotonic()
+    r = subprocess.run([PY, "-m", "formation.cli", *argv], capture_output=True, text=True, cwd=ROOT)
+    return {"wall_s": time.monotonic() - t0, "exit": r.returncode}
 
 
 def main() -> int:
@@ -483,8 +599,29 @@ def main() -> int:
         default=TRANSPORTS[0],
         help="zenoh transport of the system and the floors (default: the project's, batched)",
     )
+    ap.add_argument(
+        "--topology",
+        nargs="+",
+        choices=("router", "peer"),
+        default=["router", "peer"],
+        help="the system's zenoh topologies, measured side by side (formation run --topology; "
+        "default: both)",
+    )
+    ap.add_argument(
+        "--frames",
+        type=int,
+        default=3,
+        metavar="E",
+        help="also the wire floor with E more status frames in every agent's output, for what "
+        "a frame costs the tick (0: not measured; default 3)",
+    )
+    ap.add_argument(
+        "--json",
+        metavar="PATH",
+        help="also write every figure as JSON to PATH ('-': stdout, the table then on stderr)",
+    )
     ap.add_argument("--floor-world", nargs=4, help=argparse.SUPPRESS)
-    ap.add_argument("--floor-agent", nargs=5, help=argparse.SUPPRESS)
+    ap.add_argument("--floor-agent", nargs=6, help=argparse.SUPPRESS)
     ap.add_argument("--floor-recorder", nargs=2, help=argparse.SUPPRESS)
     ap.add_argument("--raw-world", nargs=3, help=argparse.SUPPRESS)
     ap.add_argument("--raw-agent", nargs=4, help=argparse.SUPPRESS)
@@ -497,7 +634,8 @@ def main() -> int:
         return 0
     if ns.floor_agent:
         a = ns.floor_agent
-        floor_agent(a[0], int(a[1]), int(a[2]), int(a[3]), tuple(x for x in a[4].split(",") if x))
+        listen = tuple(x for x in a[4].split(",") if x)
+        floor_agent(a[0], int(a[1]), int(a[2]), int(a[3]), listen, int(a[5]))
         return 0
     if ns.raw_world:
         raw_world(*(int(x) for x in ns.raw_world))
@@ -509,78 +647,100 @@ def main() -> int:
     if ns.floor_recorder:
         floor_recorder(int(ns.floor_recorder[0]), int(ns.floor_recorder[1]))
         return 0
-    print(
+    if ns.frames < 0 or ns.frames > 10:
+        print("bench_lockstep.py: error: --frames: E must be in [0, 10]", file=sys.stderr)
+        return 2
+    text = sys.stderr if ns.json == "-" else sys.stdout
+
+    def say(line: str) -> None:
+        print(line, file=text, flush=True)
+
+    doc: dict = {
+        "bench": "lockstep",
+        "ticks": ns.ticks,
+        "repeat": ns.repeat,
+        "transport": ns.transport,
+        "topologies": ns.topology,
+        "cores": os.cpu_count(),
+        "control_period_s": 0.1,
+        "physics_rate_hz": 100.0,
+        "load_average_start": list(os.getloadavg()),
+        "results": [],
+    }
+    say(
         f"lockstep, 10 Hz control, 100 Hz physics, {ns.ticks} ticks; {os.cpu_count()} cores; "
-        f"{ns.transport} transport"
+        f"{ns.transport} transport; load average {os.getloadavg()[0]:.2f} at the start"
     )
-    print(
-        "ratio = system / floor (the target); wire = the floor with the system's messages; "
-        "raw = the floor without the codec; rec lag [s] = from the world's last tick to the "
-        "recorder's last write (its 0.3 s quiet wait included)"
+    say(
+        "ticks/s of the world's loop; floor = bare loop with the project's codec, wire = the "
+        "floor with the system's messages, raw = 8-byte payloads; rec lag [s] = from the "
+        "world's end to the recorder's line that the last tick is written"
     )
-    hdr = (
-        f"{'N':>3} {'ticks/s':>9} {'sim s/wall s':>13} {'rec lag':>8} {'floor ticks/s':>14} "
-        f"{'ratio':>6} "
-        f"{'wire ticks/s':>13} {'sys/wire':>9} {'wire/floor':>11} {'raw ticks/s':>12} "
-        f"{'agent MB':>9} {'world MB':>9} {'rec MB':>7} {'total MB':>9}"
-    )
-    print(hdr)
-    nan = float("nan")
+    say(HEADER)
     with tempfile.TemporaryDirectory() as td:
         for n in ns.n:
             listen = listened(n, ns.ticks, Path(td))
-            rows = []
-            for _ in range(ns.repeat):
-                s = bench_system(n, ns.ticks, Path(td))
-                f = bench_floor(n, ns.ticks)
-                wf = bench_floor(n, ns.ticks, listen)
-                raw = bench_raw(n, ns.ticks)
-                results = (("system run", s), ("floor", f), ("wire floor", wf), ("raw floor", raw))
-                for name, res in results:
+            entry: dict = {"n": n, "runs": [], "errors": []}
+            for i in range(ns.repeat):
+                run: dict = {"n": n, "load_average": list(os.getloadavg()), "system": {}}
+                # side by side, in turns (the first of a repeat goes last in the next), then
+                # the floors of the same measurement
+                turn = ns.topology[i % len(ns.topology) :] + ns.topology[: i % len(ns.topology)]
+                for topology in turn:
+                    run["system"][topology] = bench_system(n, ns.ticks, Path(td), topology)
+                run["floor"] = bench_floor(n, ns.ticks)
+                run["wire_floor"] = bench_floor(n, ns.ticks, listen)
+                if ns.frames:
+                    run["wire_floor_frames"] = bench_floor(n, ns.ticks, listen, ns.frames)
+                run["raw_floor"] = bench_raw(n, ns.ticks)
+                parts = [(f"system {t}", r) for t, r in run["system"].items()]
+                parts += [(k, run[k]) for k in ("floor", "wire_floor", "raw_floor")]
+                for name, res in parts:
                     if "error" in res:
-                        print(f"{n:>3} {name} failed: {res['error']}")
-                if "error" in s:
-                    continue
-                r = s["rss_mb"]
-                rows.append(
-                    (
-                        s["ticks_per_s"],
-                        s["sim_per_wall"],
-                        nan if s["recorder_lag_s"] is None else s["recorder_lag_s"],
-                        f.get("ticks_per_s", nan),
-                        wf.get("ticks_per_s", nan),
-                        raw.get("ticks_per_s", nan),
-                        r["agent_max"],
-                        r["world"],
-                        r["recorder"],
-                        r["total"],
+                        entry["errors"].append(f"{name}: {res['error']}")
+                        say(f"{n:>3} {name} failed: {res['error']}")
+                f = figures(run, ns.frames)
+                f["load_average"] = run["load_average"]
+                entry["runs"].append(f)
+                for topology in ns.topology:
+                    say(format_row(str(n), f, topology))
+                if "frame_cost_us" in f:
+                    say(
+                        f"{n:>3} a frame: wire floor {f['wire_floor_ticks_per_s']:.0f} ticks/s, "
+                        f"+{ns.frames} status frames per output "
+                        f"{f['wire_floor_frames_ticks_per_s']:.0f}: "
+                        f"{f['frame_cost_us']:.0f} µs of the tick per frame in every output "
+                        f"({f['frame_cost_us_per_agent']:.1f} µs per frame sent)"
                     )
-                )
-                print(format_row(str(n), rows[-1]), flush=True)
-            if len(rows) > 1:
-                med = tuple(statistics.median(col) for col in zip(*rows, strict=True))
-                print(format_row("med", med), flush=True)
-        walls = []
-        for _ in range(ns.repeat):
-            t0 = time.monotonic()
-            out = Path(td) / "paper"
-            r = subprocess.run(
-                [PY, "-m", "formation.cli", "run", "paper-triangle", "--out", str(out), "--quiet"],
-                capture_output=True,
-                text=True,
-                cwd=ROOT,
-            )
-            walls.append(time.monotonic() - t0)
-            print(
+            if entry["runs"]:
+                entry["median"] = median_of(entry["runs"])
+                if len(entry["runs"]) > 1:
+                    for topology in ns.topology:
+                        say(format_row("med", entry["median"], topology))
+            doc["results"].append(entry)
+        paper, cells = [], []
+        for i in range(ns.repeat):
+            out = Path(td) / f"paper-{i}"
+            paper.append(timed(["run", "paper-triangle", "--out", str(out), "--quiet"]))
+            say(
                 "formation run paper-triangle (200 s at T = 1 s), end to end: "
-                f"{walls[-1]:.2f} s wall (exit {r.returncode})",
-                flush=True,
+                f"{paper[-1]['wall_s']:.2f} s wall (exit {paper[-1]['exit']})"
             )
-        if len(walls) > 1:
-            print(
-                f"paper-triangle end to end, median of {len(walls)}: "
-                f"{statistics.median(walls):.2f} s"
+            sweep = ["sweep", "paper-triangle", "--latency", "0", "--loss", "0"]
+            sweep += ["--compensation", "on", "--seeds", "1", "--out", str(Path(td) / f"sw-{i}")]
+            cells.append(timed(sweep))
+            say(
+                "formation sweep paper-triangle, one cell (latency 0, loss 0, 1 seed), end to "
+                f"end: {cells[-1]['wall_s']:.2f} s wall (exit {cells[-1]['exit']})"
             )
+        doc["paper_triangle"] = paper
+        doc["sweep_cell"] = cells
+    doc["load_average_end"] = list(os.getloadavg())
+    say(f"load average {doc['load_average_end'][0]:.2f} at the end")
+    if ns.json == "-":
+        print(json.dumps(finite(doc), indent=1))
+    elif ns.json:
+        Path(ns.json).write_text(json.dumps(finite(doc), indent=1) + "\n")
     return 0
 
 

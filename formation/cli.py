@@ -22,6 +22,7 @@ from formation.overrides import (
     load_with_overrides,
     positive,
 )
+from protocol.session import DEFAULT_TOPOLOGY, TOPOLOGIES
 
 log = logging.getLogger("formation")
 
@@ -410,6 +411,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="pace simulated time to the wall clock x FACTOR (default: as fast as it goes)",
     )
     r.add_argument("--quiet", action="store_true", help="no progress line (default: shown)")
+    r.add_argument(
+        "--topology",
+        choices=tuple(TOPOLOGIES),
+        default=DEFAULT_TOPOLOGY,
+        help="zenoh between the run's processes: 'router' (the world's session routes, the "
+        "others are its clients) or 'peer' (every process a peer, linked to each directly; no "
+        "router to enforce access control) (default: %(default)s)",
+    )
     r.add_argument(
         "--live",
         nargs="?",

@@ -49,15 +49,11 @@ from pathlib import Path
 from formation import lifeline
 from formation.overrides import override_argv
 from protocol import keys, messages
-from protocol.session import direct
+from protocol.session import direct, run_modes
 from world.server import STATUS_FD  # the world's private pipe to the launcher
 
 log = logging.getLogger("formation.run")
 
-# The run's topology on loopback (see launch()); FORMATION_MODE_WORLD=peer and
-# FORMATION_MODE_OTHERS=peer give the peer mesh instead.
-MODE_WORLD = os.environ.get("FORMATION_MODE_WORLD", "router")
-MODE_OTHERS = os.environ.get("FORMATION_MODE_OTHERS", "client")
 STOP_GRACE = 5.0  # [s wall] for a process to exit after SIGINT before SIGKILL
 END_GRACE = 60.0  # [s wall] after the world's end, for the recorder to write the rest and close
 STALLED = 30.0  # [s wall] without progress: a recorder that exits then was starved, not broken
@@ -271,11 +267,12 @@ def launch(sc, ns) -> int:
     if mcap_path.exists():
         mcap_path.unlink()
     run = run_id_for(sc.name, seed)
-    # The world's session is the run's router (zenoh routes in its own threads, outside the
-    # GIL); every other process is a client of it. A peer mesh without multicast needs every
-    # pair of peers to meet through gossip, which sometimes leaves a pair unlinked. It listens
-    # on port 0: the kernel picks a free port, and the world says which (its status pipe).
-    listen = ["--mode", MODE_WORLD, "--listen", "tcp/127.0.0.1:0"]
+    # By default the world's session is the run's router (zenoh routes in its own threads,
+    # outside the GIL); every other process is a client of it. With --topology peer every
+    # process is a peer linked to each other directly (protocol.session.TOPOLOGIES). The world
+    # listens on port 0: the kernel picks a free port, and the world says which (its pipe).
+    world_mode, others_mode = run_modes(getattr(ns, "topology", None))
+    listen = ["--mode", world_mode, "--listen", "tcp/127.0.0.1:0"]
     scen_arg = sc.source[len("builtin:") :] if sc.source.startswith("builtin:") else sc.source
     common = [scen_arg, "--run-id", run, *override_argv(ns)]
     base = [sys.executable, "-m", "formation.lifeline"]
@@ -372,7 +369,7 @@ def _watch_run(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, 
         return _code(stop) if stop.signum is not None else 1
     # where to attach to the run (a subscriber, a viewer): the world's session is its router
     log.info("run %s: router listening on %s", run, endpoint)
-    connect = ["--mode", MODE_OTHERS, "--connect", endpoint]
+    connect = ["--mode", run_modes(getattr(ns, "topology", None))[1], "--connect", endpoint]
     from formation import ros2cli
 
     external = ros2cli.external(ns)  # robots driven from outside the run: no process of ours

@@ -106,6 +106,30 @@ def loopback_settings(port: int, listen: bool, mode: Mode = "peer") -> ZenohSett
     return ZenohSettings(mode=mode, connect=(tcp(port),), listen=(tcp(0),))
 
 
+# The topology of a run on one machine: the world's session mode, and every other process's.
+# "router": the world's session is the run's router and every other process is its client, so
+# every message between two processes takes two hops (A -> the world's process -> B) and the
+# router is the one place where a deployment's authentication and access control apply
+# (formation deploy). "peer": every process a peer that meets the others through the world's
+# gossip and then links to each directly (one hop), with no central point to enforce access
+# control (each peer would have to enforce it against the others). Measured side by side by
+# bench/bench_lockstep.py --topology router peer (README, Performance).
+TOPOLOGIES: dict[str, tuple[Mode, Mode]] = {
+    "router": ("router", "client"),
+    "peer": ("peer", "peer"),
+}
+DEFAULT_TOPOLOGY = "router"
+
+
+def run_modes(topology: str | None = None) -> tuple[Mode, Mode]:
+    """(the world's mode, every other process's mode) of a run's ``topology`` (None: the
+    default, :data:`DEFAULT_TOPOLOGY`). ValueError names the topologies for any other."""
+    name = DEFAULT_TOPOLOGY if topology is None else topology
+    if name not in TOPOLOGIES:
+        raise ValueError(f"topology {name!r} is not one of {tuple(TOPOLOGIES)}")
+    return TOPOLOGIES[name]
+
+
 def add_zenoh_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add the zenoh examples' flags ``--mode/--connect/--listen/--config`` to ``parser``."""
     g = parser.add_argument_group("zenoh")

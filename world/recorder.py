@@ -647,12 +647,19 @@ def main(cfg: RecorderConfig, session) -> int:
             keys.progress(run), allowed_destination=zenoh.Locality.REMOTE
         )
         last = last_progress = time.monotonic()
+        said_last = False
         try:
             while True:
                 batch = drain(CHANNEL_CAPACITY)
                 taken = derive.accepted
                 written += record(batch)
                 now = time.monotonic()
+                if not said_last and derive.k == derive.ticks.K and derive.k not in derive.pending:
+                    # when the log caught up with the world's end: the recorder's lag (bench/)
+                    said_last = True
+                    log.info(
+                        "recorder: the last tick k=%d (t=%.2f s) is written", derive.k, derive.t
+                    )
                 if derive.accepted != taken:  # rejected messages do not keep the run open
                     last = now
                     if now - last_progress >= PROGRESS_PERIOD:
