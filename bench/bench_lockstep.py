@@ -53,6 +53,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from formation.run import free_port  # noqa: E402
+from world.recorder import ENV_DERIVE  # noqa: E402
 
 PY = sys.executable
 TRANSPORTS = ("batched", "low-latency")
@@ -128,11 +129,14 @@ def peak_rss_mb(log_text: str) -> float | None:
     return float(m[-1]) if m else None
 
 
-def bench_system(n: int, ticks: int, tmp: Path, topology: str = "router") -> dict:
-    """``formation run`` of the wedge of ``n`` robots in ``topology`` (router or peer)."""
+def bench_system(
+    n: int, ticks: int, tmp: Path, topology: str = "router", derive: str = "tick"
+) -> dict:
+    """``formation run`` of the wedge of ``n`` robots in ``topology`` (router or peer), its
+    recorder doing the derived channels' work per tick or in batches (``derive``)."""
     sc = tmp / f"bench-{n}.toml"
     sc.write_text(wedge_scenario(n, ticks) + f"[zenoh]\nlow_latency = {str(LOW_LATENCY).lower()}\n")
-    out = tmp / f"run-{n}-{topology}"
+    out = tmp / f"run-{n}-{topology}-{derive}"
     t0 = time.monotonic()
     r = subprocess.run(
         [PY, "-m", "formation.cli", "run", str(sc), "--out", str(out), "--quiet", "--force"]
@@ -140,6 +144,7 @@ def bench_system(n: int, ticks: int, tmp: Path, topology: str = "router") -> dic
         capture_output=True,
         text=True,
         cwd=ROOT,
+        env={**os.environ, ENV_DERIVE: derive},
     )
     total = time.monotonic() - t0
     world_log = (out / "logs" / "world.log").read_text()
@@ -159,6 +164,7 @@ def bench_system(n: int, ticks: int, tmp: Path, topology: str = "router") -> dic
     return {
         "n": n,
         "topology": topology,
+        "recorder": derive,
         "ticks_per_s": ticks / wall,
         "sim_per_wall": sim / wall,
         "wall_loop_s": wall,
@@ -545,6 +551,19 @@ def median_of(rows: list) -> object:
     return first
 
 
+def argv_shown(argv: list[str]) -> list[str]:
+    """The bench's arguments without ``--json PATH`` (where the figures went, not what)."""
+    out, skip = [], False
+    for a in argv:
+        if skip:
+            skip = False
+        elif a == "--json":
+            skip = True
+        elif not a.startswith("--json="):
+            out.append(a)
+    return out
+
+
 def finite(obj: object) -> object:
     """``obj`` with every NaN (a figure not measured) as None: JSON has no NaN."""
     if isinstance(obj, dict):
@@ -558,10 +577,10 @@ def format_row(label: str, f: dict, topology: str) -> str:
     """One line of the table: the system in ``topology`` against the floors of its run."""
     s = f["system"].get(topology)
     if s is None:
-        return f"{label:>3} {topology:>6} failed"
+        return f"{label:>3} {topology:>12} failed"
     r = s["rss_mb"]
     return (
-        f"{label:>3} {topology:>6} {s['ticks_per_s']:>8.0f} {s['x_real_time']:>7.1f}x "
+        f"{label:>3} {topology:>12} {s['ticks_per_s']:>8.0f} {s['x_real_time']:>7.1f}x "
         f"{s['recorder_lag_s']:>7.2f} {f['floor_ticks_per_s']:>7.0f} "
         f"{f['wire_floor_ticks_per_s']:>7.0f} {f['raw_floor_ticks_per_s']:>7.0f} "
         f"{s['system_raw']:>7.2f} {f['floor_raw']:>7.2f} {f['wire_floor']:>7.2f} "
@@ -571,7 +590,7 @@ def format_row(label: str, f: dict, topology: str) -> str:
 
 
 HEADER = (
-    f"{'N':>3} {'topo':>6} {'ticks/s':>8} {'x real':>8} {'rec lag':>7} {'floor':>7} "
+    f"{'N':>3} {'system':>12} {'ticks/s':>8} {'x real':>8} {'rec lag':>7} {'floor':>7} "
     f"{'wire':>7} {'raw':>7} {'sys/raw':>7} {'flr/raw':>7} {'wir/flr':>7} {'sys/wir':>7} "
     f"{'agentMB':>7} {'worldMB':>7} {'recMB':>7} {'totalMB':>8}"
 )
@@ -606,6 +625,14 @@ def main() -> int:
         default=["router", "peer"],
         help="the system's zenoh topologies, measured side by side (formation run --topology; "
         "default: both)",
+    )
+    ap.add_argument(
+        "--recorder",
+        nargs="+",
+        choices=("tick", "batch"),
+        default=["tick", "batch"],
+        help="the recorder's derived work per tick or in batches (world/recorder.py), measured "
+        "side by side in the first topology (default: both)",
     )
     ap.add_argument(
         "--frames",
@@ -651,16 +678,23 @@ def main() -> int:
         print("bench_lockstep.py: error: --frames: E must be in [0, 10]", file=sys.stderr)
         return 2
     text = sys.stderr if ns.json == "-" else sys.stdout
+    # the system's variants: each topology with the default recorder, then the other
+    # recorder modes in the first topology
+    variants = [(t, ns.recorder[0]) for t in ns.topology]
+    variants += [(ns.topology[0], d) for d in ns.recorder[1:]]
+    names = [f"{t}/{d}" for t, d in variants]
 
     def say(line: str) -> None:
         print(line, file=text, flush=True)
 
     doc: dict = {
         "bench": "lockstep",
+        "command": " ".join(["python bench/bench_lockstep.py", *argv_shown(sys.argv[1:])]),
         "ticks": ns.ticks,
         "repeat": ns.repeat,
         "transport": ns.transport,
         "topologies": ns.topology,
+        "variants": variants,
         "cores": os.cpu_count(),
         "control_period_s": 0.1,
         "physics_rate_hz": 100.0,
@@ -685,9 +719,11 @@ def main() -> int:
                 run: dict = {"n": n, "load_average": list(os.getloadavg()), "system": {}}
                 # side by side, in turns (the first of a repeat goes last in the next), then
                 # the floors of the same measurement
-                turn = ns.topology[i % len(ns.topology) :] + ns.topology[: i % len(ns.topology)]
-                for topology in turn:
-                    run["system"][topology] = bench_system(n, ns.ticks, Path(td), topology)
+                turn = variants[i % len(variants) :] + variants[: i % len(variants)]
+                for topology, derive in turn:
+                    res = bench_system(n, ns.ticks, Path(td), topology, derive)
+                    run["system"][f"{topology}/{derive}"] = res
+                run["system"] = {v: run["system"][v] for v in names}
                 run["floor"] = bench_floor(n, ns.ticks)
                 run["wire_floor"] = bench_floor(n, ns.ticks, listen)
                 if ns.frames:
@@ -702,8 +738,8 @@ def main() -> int:
                 f = figures(run, ns.frames)
                 f["load_average"] = run["load_average"]
                 entry["runs"].append(f)
-                for topology in ns.topology:
-                    say(format_row(str(n), f, topology))
+                for v in names:
+                    say(format_row(str(n), f, v))
                 if "frame_cost_us" in f:
                     say(
                         f"{n:>3} a frame: wire floor {f['wire_floor_ticks_per_s']:.0f} ticks/s, "
@@ -715,8 +751,8 @@ def main() -> int:
             if entry["runs"]:
                 entry["median"] = median_of(entry["runs"])
                 if len(entry["runs"]) > 1:
-                    for topology in ns.topology:
-                        say(format_row("med", entry["median"], topology))
+                    for v in names:
+                        say(format_row("med", entry["median"], v))
             doc["results"].append(entry)
         paper, cells = [], []
         for i in range(ns.repeat):

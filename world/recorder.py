@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import signal
 import threading
 import time
@@ -56,6 +57,12 @@ BUDGET_PER_TICK = 8
 BUDGET_SLACK = 64
 INPUT_WAIT = 2  # [ticks] e(F) of tick k waits this long for the leader's state of tick k
 INPUT_KEEP = 16  # [ticks] the leader's states kept for a tick whose own state never came
+# The derived channels' work (/world/poses, /formation/frame, /formation/error, /scene, a spec
+# change) in batches: queued while a batch of wire messages is checked and logged, then done at
+# the batch's end (Derive.settle), in the order it came, so the log holds the same messages.
+# Measured side by side (bench/bench_lockstep.py --recorder tick batch): see the README.
+DERIVE_BATCHED = False
+ENV_DERIVE = "FORMATION_RECORDER_DERIVE"  # "tick" or "batch": the measurement's switch
 
 
 @dataclass(frozen=True, slots=True)
@@ -84,9 +91,13 @@ def package_versions() -> dict[str, str]:
 class Derive:
     """Derived channels from the wire messages, written through a LogWriter."""
 
-    def __init__(self, writer, scenario, run_id: str | None = None) -> None:
+    def __init__(
+        self, writer, scenario, run_id: str | None = None, batched: bool = DERIVE_BATCHED
+    ) -> None:
         from agents.geometry import formation_error
 
+        self.batched = batched  # the derived work queued until settle() (DERIVE_BATCHED)
+        self._queue: list[tuple] = []
         self.w = writer
         self.sc = scenario
         self.formation_error = formation_error
@@ -324,9 +335,7 @@ class Derive:
                 self.write_fault(msg)
             else:
                 slots = {f: Slot(float(d), float(l)) for f, (d, l) in msg.followers.items()}
-                if slots != self.slots:
-                    self.slots = slots
-                    self.write_spec(msg.t, msg.leader, slots)
+                self._derived(self._spec, msg.t, msg.leader, slots)
             return
         # tick-stamped: one per tick and kind, newer than the last, near the run's newest tick
         k = msg.k
@@ -417,8 +426,29 @@ class Derive:
         if not self.has_truth:  # without sensor noise the world sends no separate truth
             self.on_truth(msg.k, msg.t, msg.poses)
 
+    def _derived(self, work, *args) -> None:
+        """Do derived work now, or (batched) at the end of the batch, in the order it came."""
+        if self.batched:
+            self._queue.append((work, args))
+        else:
+            work(*args)
+
+    def settle(self) -> None:
+        """Do the derived work queued during a batch (batched; nothing otherwise)."""
+        queue, self._queue = self._queue, []
+        for work, args in queue:
+            work(*args)
+
+    def _spec(self, t: float, leader: str, slots: dict[str, Slot]) -> None:
+        if slots != self.slots:
+            self.slots = slots
+            self.write_spec(t, leader, slots)
+
     def on_truth(self, k: int, t: float, records) -> None:
-        self.t = t
+        self.t = t  # the run's time, for every check of the messages that follow: now
+        self._derived(self._truth, k, t, records)
+
+    def _truth(self, k: int, t: float, records) -> None:
         robots = {
             r: {"x": p.x, "y": p.y, "yaw": p.yaw, "v": p.v, "omega": p.omega}
             for r, p in records.items()
@@ -452,12 +482,17 @@ class Derive:
     def on_leader(self, msg: messages.LeaderStateMsg) -> None:
         """The leader's state of tick k: its pose and the input u_p (v, omega, curvature) it
         applies from t, the frame of the formation error of tick k (Sec. 2, eq 1)."""
+        self._derived(self._leader, msg)
+
+    def _leader(self, msg: messages.LeaderStateMsg) -> None:
         self.inputs[msg.k] = msg
         if msg.k in self.pending:
             self.write_error(msg.k)
 
     def flush(self) -> None:
-        """The formation error of every tick still waiting for the leader's state."""
+        """The derived work still queued; the formation error of every tick still waiting for
+        the leader's state."""
+        self.settle()
         for k in sorted(self.pending):
             self.write_error(k)
 
@@ -583,7 +618,8 @@ def main(cfg: RecorderConfig, session) -> int:
     }
     written = 0
     with LogWriter(cfg.out, meta, tee=cfg.live) as writer:  # type: ignore[arg-type]
-        derive = Derive(writer, sc, cfg.run_id)
+        batched = {"tick": False, "batch": True}.get(os.environ.get(ENV_DERIVE, ""), DERIVE_BATCHED)
+        derive = Derive(writer, sc, cfg.run_id, batched=batched)
         if cfg.live is not None:
             writer.declare(LIVE_CHANNELS + tuple(f"/agents/{r.id}/status" for r in sc.robots))
         run = cfg.run_id
@@ -617,6 +653,7 @@ def main(cfg: RecorderConfig, session) -> int:
         def record(batch) -> int:
             for key, raw in batch:
                 derive.on(key, raw)
+            derive.settle()
             return len(batch)
 
         # ready once every robot has answered its hello request: no tick-0 message is lost
@@ -641,7 +678,12 @@ def main(cfg: RecorderConfig, session) -> int:
             log.warning("recorder: no hello from %s", sorted(robots - heard))
         written += record(early)
         token = session.liveliness().declare_token(keys.alive(run, "recorder", "recorder"))
-        log.info("recorder: writing %s for run %s", cfg.out, run)
+        log.info(
+            "recorder: writing %s for run %s (derived channels %s)",
+            cfg.out,
+            run,
+            "in batches" if batched else "per tick",
+        )
         # the launcher's progress line comes from here, not from every status of every tick
         pub_progress = session.declare_publisher(
             keys.progress(run), allowed_destination=zenoh.Locality.REMOTE
