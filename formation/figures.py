@@ -21,7 +21,9 @@ Blocks (name: what it holds, the file it is in):
 - ``frames``: the triangle's time to converge in each frame, networked and kinematic
   (docs/paper-comparison.md);
 - ``circles``: wedges of 5 and 9 robots on circles of both signs, closed loop over the
-  network, e(F) with the current frame's and the fixed Q(L) (docs/paper-comparison.md).
+  network, e(F) with the current frame's and the fixed Q(L) (docs/paper-comparison.md);
+- ``lockstep``: ``bench/bench_lockstep.py --json``'s performance table (README). A
+  measurement of the machine, not deterministic: ``--check`` leaves it out unless named.
 """
 
 from __future__ import annotations
@@ -335,6 +337,98 @@ def circle_scenario(name: str, slots: Mapping, k: float, e_2: float) -> str:
     return "\n".join(out) + "\n"
 
 
+LOCKSTEP_ARGS = ("--n", "3", "16", "--repeat", "2", "--topology", "router", "peer")
+
+
+def block_lockstep(work: Path) -> str:
+    """``bench/bench_lockstep.py --json``: the README's performance table, from its JSON (a
+    measurement of this machine at the time, not deterministic: its load average is given)."""
+    import json
+
+    path = work / "lockstep.json"
+    if not (REUSE["on"] and path.exists()):
+        cmd = [sys.executable, str(ROOT / "bench" / "bench_lockstep.py"), *LOCKSTEP_ARGS]
+        log.info("figures: %s", " ".join(cmd[1:]))
+        p = subprocess.run(
+            [*cmd, "--json", str(path)], cwd=ROOT, capture_output=True, text=True,
+            timeout=RUN_TIMEOUT,
+        )  # fmt: skip
+        if p.returncode != 0 or not path.exists():
+            tail = " | ".join((p.stderr or p.stdout).strip().splitlines()[-2:])
+            raise FiguresError(f"bench_lockstep.py: exit {p.returncode}: {tail}")
+    return lockstep_table(json.loads(path.read_text(encoding="utf-8")))
+
+
+def _f(x: float | None, fmt: str) -> str:
+    return "-" if x is None else format(x, fmt)
+
+
+def lockstep_table(doc: Mapping) -> str:
+    """The performance table of a ``bench_lockstep.py --json`` document: per N and topology the
+    medians of the system, the floors, their ratios, the recorder's lag and peak memory; then
+    what a frame of an output costs, and the end-to-end commands' wall times."""
+    rows = [
+        "| robots | system: topology, recorder | ticks/s (x real time) | floor | wire floor "
+        "| raw floor | system / raw | floor / raw | wire / floor | system / wire "
+        "| recorder lag [s] | peak RSS [MB]: agent, world, recorder, all |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    frames = []
+    loads = []
+    for entry in doc["results"]:
+        med = entry.get("median")
+        if med is None:
+            rows.append(f"| {entry['n']} | - | failed: {'; '.join(entry['errors'])[:80]} |")
+            continue
+        loads += [r["load_average"][0] for r in entry["runs"]]
+        for topology, derive in doc["variants"]:
+            name = f"{topology}, recorder {'in batches' if derive == 'batch' else 'per tick'}"
+            s = med["system"].get(f"{topology}/{derive}")
+            if s is None:
+                rows.append(f"| {entry['n']} | {name} | failed |")
+                continue
+            r = s["rss_mb"]
+            rows.append(
+                f"| {entry['n']} | {name} | {_f(s['ticks_per_s'], '.0f')} "
+                f"({_f(s['x_real_time'], '.1f')}x) | {_f(med['floor_ticks_per_s'], '.0f')} "
+                f"| {_f(med['wire_floor_ticks_per_s'], '.0f')} "
+                f"| {_f(med['raw_floor_ticks_per_s'], '.0f')} | {_f(s['system_raw'], '.2f')} "
+                f"| {_f(med['floor_raw'], '.2f')} | {_f(med['wire_floor'], '.2f')} "
+                f"| {_f(s['system_wire'], '.2f')} | {_f(s['recorder_lag_s'], '.2f')} "
+                f"| {_f(r['agent_max'], '.1f')}, {_f(r['world'], '.1f')}, "
+                f"{_f(r['recorder'], '.1f')}, {_f(r['total'], '.0f')} |"
+            )
+        if med.get("frame_cost_us") is not None:
+            frames.append(
+                f"{entry['n']} robots {_f(med['frame_cost_us'], '.0f')} µs "
+                f"(wire floor {_f(med['wire_floor_ticks_per_s'], '.0f')} ticks/s, with "
+                f"{med['extra_frames']} more {_f(med['wire_floor_frames_ticks_per_s'], '.0f')})"
+            )
+    n_runs = len(doc["results"][0]["runs"]) if doc["results"] else 0
+    text = [
+        *rows,
+        "",
+        f"`{doc['command']}`: {doc['ticks']} ticks per "
+        f"measurement, the median of {n_runs}, {doc['cores']} cores, {doc['transport']} "
+        f"transport, load average {min(loads, default=0):.2f}-{max(loads, default=0):.2f} "
+        "(1 min) during the measurements.",
+    ]
+    if frames:
+        text.append(
+            "What one status frame more in every agent's output costs the tick (wire floor): "
+            + "; ".join(frames)
+            + "."
+        )
+    for key, what in (
+        ("paper_triangle", "`formation run paper-triangle` (200 s at T = 1 s)"),
+        ("sweep_cell", "`formation sweep paper-triangle` of one cell (1 seed)"),
+    ):
+        walls = [f"{w['wall_s']:.2f}" for w in doc.get(key, [])]
+        if walls:
+            text.append(f"{what} end to end: {', '.join(walls)} s of wall time.")
+    return "\n".join(text) + "\n"
+
+
 @dataclass(frozen=True, slots=True)
 class Block:
     name: str
@@ -351,6 +445,7 @@ BLOCKS = {
         Block("paper-claims", block_paper_claims),
         Block("paper-baselines", block_paper_baselines),
         Block("sweep", block_sweep),
+        Block("lockstep", block_lockstep, deterministic=False),
     )
 }
 
@@ -400,7 +495,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ns = ap.parse_args(argv)
     REUSE["on"] = ns.reuse
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    names = list(ns.only or BLOCKS)
+    # a measurement of the machine (deterministic=False) is checked only when named
+    names = list(ns.only or (n for n, b in BLOCKS.items() if b.deterministic or not ns.check))
     unknown = [n for n in names if n not in BLOCKS]
     if unknown:
         print(f"formation-figures: error: --only: unknown block {unknown[0]!r}", file=sys.stderr)

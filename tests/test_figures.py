@@ -88,3 +88,69 @@ def test_deterministic_blocks_match_a_fresh_run(tmp_path, capsys):
     assert "stale: README.md:run-sample" in capsys.readouterr().out
     assert figures.main(args) == 0
     assert readme.read_text() == (REPO / "README.md").read_text()
+
+
+def _bench():
+    """bench/bench_lockstep.py as a module (bench/ is scripts, not a package)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "bench_lockstep", REPO / "bench" / "bench_lockstep.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_the_lockstep_table_is_made_from_the_benchs_json():
+    """The README's performance table (block lockstep) holds the bench's figures: ratios of
+    one measurement's system and floors, medians over measurements, a failed variant named."""
+    b = _bench()
+
+    def system(tps: float, lag: float) -> dict:
+        rss = {"world": 50.0, "recorder": 45.0, "agent_max": 39.5, "agent_median": 39.0}
+        return {
+            "ticks_per_s": tps, "sim_per_wall": tps / 10, "recorder_lag_s": lag,
+            "wall_total_s": 9.0, "rss_mb": {**rss, "total": 250.0},
+            "cpu_s": {"world": 1.0, "recorder": 1.0, "agents": 3.0},
+        }  # fmt: skip
+
+    runs = []
+    for scale in (1.0, 3.0):  # two measurements: the median is their mean here
+        run = {
+            "n": 3,
+            "system": {"router/tick": system(400 * scale, 0.05), "peer/tick": {"error": "x"}},
+            "floor": {"ticks_per_s": 1000 * scale},
+            "wire_floor": {"ticks_per_s": 800 * scale},
+            "wire_floor_frames": {"ticks_per_s": 500 * scale},
+            "raw_floor": {"ticks_per_s": 2000 * scale},
+        }
+        f = b.figures(run, 3)
+        f["load_average"] = [1.5 * scale, 1.0, 1.0]
+        runs.append(f)
+    s = runs[0]["system"]["router/tick"]
+    assert (s["system_raw"], s["system_wire"], runs[0]["floor_raw"]) == (0.2, 0.5, 0.5)
+    assert "peer/tick" not in runs[0]["system"]
+    # 1/500 - 1/800 s per tick over 3 frames in every output, 3 agents
+    assert abs(runs[0]["frame_cost_us"] - 250.0) < 1e-9
+    assert abs(runs[0]["frame_cost_us_per_agent"] - 250.0 / 3) < 1e-9
+    doc = {
+        "command": "python bench/bench_lockstep.py --n 3",
+        "ticks": 1000,
+        "cores": 2,
+        "transport": "batched",
+        "variants": [["router", "tick"], ["peer", "tick"]],
+        "results": [{"n": 3, "runs": runs, "errors": [], "median": b.median_of(runs)}],
+        "paper_triangle": [{"wall_s": 2.5, "exit": 0}],
+        "sweep_cell": [{"wall_s": 6.25, "exit": 0}],
+    }
+    lines = figures.lockstep_table(b.finite(doc)).splitlines()
+    row = next(ln for ln in lines if ln.startswith("| 3 | router, recorder per tick |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[2:11] == [
+        "800 (80.0x)", "2000", "1600", "4000", "0.20", "0.50", "0.80", "0.50", "0.05"
+    ]  # fmt: skip
+    assert any(ln.startswith("| 3 | peer, recorder per tick | failed") for ln in lines)
+    text = "\n".join(lines)
+    assert "load average 1.50-4.50" in text and "python bench/bench_lockstep.py --n 3" in text
+    assert "167 µs" in text and "2.50 s" in text  # the median of 250 and 250/3 and "6.25 s" in text
