@@ -165,6 +165,7 @@ def bench_system(
         "n": n,
         "topology": topology,
         "recorder": derive,
+        "ticks": ticks,
         "ticks_per_s": ticks / wall,
         "sim_per_wall": sim / wall,
         "wall_loop_s": wall,
@@ -529,6 +530,9 @@ def figures(run: dict, extra: int) -> dict:
             "wall_total_s": s["wall_total_s"],
             "rss_mb": s["rss_mb"],
             "cpu_s": s["cpu_s"],
+            # [ms] CPU of every process of the run per tick (process start included): what the
+            # machine spends, less dependent on its load than the ticks/s
+            "cpu_ms_per_tick": 1e3 * sum(v or 0.0 for v in s["cpu_s"].values()) / s["ticks"],
         }
     if extra and "wire_floor_frames" in run:
         more = run["wire_floor_frames"].get("ticks_per_s", nan)
@@ -585,14 +589,14 @@ def format_row(label: str, f: dict, topology: str) -> str:
         f"{f['wire_floor_ticks_per_s']:>7.0f} {f['raw_floor_ticks_per_s']:>7.0f} "
         f"{s['system_raw']:>7.2f} {f['floor_raw']:>7.2f} {f['wire_floor']:>7.2f} "
         f"{s['system_wire']:>7.2f} {r['agent_max']:>7.1f} {r['world']:>7.1f} "
-        f"{r['recorder']:>7.1f} {r['total']:>8.1f}"
+        f"{r['recorder']:>7.1f} {r['total']:>8.1f} {s['cpu_ms_per_tick']:>7.2f}"
     )
 
 
 HEADER = (
     f"{'N':>3} {'system':>12} {'ticks/s':>8} {'x real':>8} {'rec lag':>7} {'floor':>7} "
     f"{'wire':>7} {'raw':>7} {'sys/raw':>7} {'flr/raw':>7} {'wir/flr':>7} {'sys/wir':>7} "
-    f"{'agentMB':>7} {'worldMB':>7} {'recMB':>7} {'totalMB':>8}"
+    f"{'agentMB':>7} {'worldMB':>7} {'recMB':>7} {'totalMB':>8} {'cpu ms':>7}"
 )
 
 

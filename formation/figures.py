@@ -370,8 +370,8 @@ def lockstep_table(doc: Mapping) -> str:
     rows = [
         "| robots | system: topology, recorder | ticks/s (x real time) | floor | wire floor "
         "| raw floor | system / raw | floor / raw | wire / floor | system / wire "
-        "| recorder lag [s] | peak RSS [MB]: agent, world, recorder, all |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| recorder lag [s] | CPU per tick [ms] | peak RSS [MB]: agent, world, recorder, all |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     frames = []
     loads = []
@@ -395,6 +395,7 @@ def lockstep_table(doc: Mapping) -> str:
                 f"| {_f(med['raw_floor_ticks_per_s'], '.0f')} | {_f(s['system_raw'], '.2f')} "
                 f"| {_f(med['floor_raw'], '.2f')} | {_f(med['wire_floor'], '.2f')} "
                 f"| {_f(s['system_wire'], '.2f')} | {_f(s['recorder_lag_s'], '.2f')} "
+                f"| {_f(s.get('cpu_ms_per_tick'), '.2f')} "
                 f"| {_f(r['agent_max'], '.1f')}, {_f(r['world'], '.1f')}, "
                 f"{_f(r['recorder'], '.1f')}, {_f(r['total'], '.0f')} |"
             )

@@ -110,7 +110,7 @@ def test_the_lockstep_table_is_made_from_the_benchs_json():
     def system(tps: float, lag: float) -> dict:
         rss = {"world": 50.0, "recorder": 45.0, "agent_max": 39.5, "agent_median": 39.0}
         return {
-            "ticks_per_s": tps, "sim_per_wall": tps / 10, "recorder_lag_s": lag,
+            "ticks": 1000, "ticks_per_s": tps, "sim_per_wall": tps / 10, "recorder_lag_s": lag,
             "wall_total_s": 9.0, "rss_mb": {**rss, "total": 250.0},
             "cpu_s": {"world": 1.0, "recorder": 1.0, "agents": 3.0},
         }  # fmt: skip
@@ -147,8 +147,8 @@ def test_the_lockstep_table_is_made_from_the_benchs_json():
     lines = figures.lockstep_table(b.finite(doc)).splitlines()
     row = next(ln for ln in lines if ln.startswith("| 3 | router, recorder per tick |"))
     cells = [c.strip() for c in row.strip("|").split("|")]
-    assert cells[2:11] == [
-        "800 (80.0x)", "2000", "1600", "4000", "0.20", "0.50", "0.80", "0.50", "0.05"
+    assert cells[2:12] == [
+        "800 (80.0x)", "2000", "1600", "4000", "0.20", "0.50", "0.80", "0.50", "0.05", "5.00"
     ]  # fmt: skip
     assert any(ln.startswith("| 3 | peer, recorder per tick | failed") for ln in lines)
     text = "\n".join(lines)
