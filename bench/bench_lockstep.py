@@ -41,6 +41,7 @@ import datetime as dt
 import json
 import os
 import re
+import resource
 import statistics
 import subprocess
 import sys
@@ -300,15 +301,28 @@ def raw_agent(ident: str, n: int, port: int, ticks: int) -> None:
         sub.undeclare()
 
 
-def collect(world: subprocess.Popen, procs: list[subprocess.Popen]) -> dict:
-    """The floor world's result (its last line of output); its clients then get 5 s to end."""
+def children_cpu_s() -> float:
+    """CPU time [s] of this process's children that have ended (and theirs), user + system."""
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def collect(
+    world: subprocess.Popen, procs: list[subprocess.Popen], cpu0: float, ticks: int
+) -> dict:
+    """The floor world's result (its last line of output); its clients then get 5 s to end.
+    With the CPU time per tick of all its processes [ms] (``cpu0``: children_cpu_s() before
+    they started; no other child of this script may end meanwhile)."""
     out, _ = world.communicate(timeout=300)
     for a in procs:
         try:
             a.wait(timeout=5)
         except subprocess.TimeoutExpired:
             a.kill()
-    return json.loads(out.strip().splitlines()[-1])
+            a.wait()
+    res = json.loads(out.strip().splitlines()[-1])
+    res["cpu_ms_per_tick"] = 1e3 * (children_cpu_s() - cpu0) / ticks
+    return res
 
 
 def part(*argv: str) -> list[str]:
@@ -319,6 +333,7 @@ def part(*argv: str) -> list[str]:
 
 def bench_raw(n: int, ticks: int) -> dict:
     port = free_port()
+    cpu0 = children_cpu_s()
     w = subprocess.Popen(
         part("--raw-world", str(n), str(ticks), str(port)),
         stdout=subprocess.PIPE,
@@ -329,7 +344,7 @@ def bench_raw(n: int, ticks: int) -> dict:
         subprocess.Popen(part("--raw-agent", r, str(n), str(port), str(ticks)), cwd=ROOT)
         for r in ids(n)
     ]
-    return collect(w, procs)
+    return collect(w, procs, cpu0, ticks)
 
 
 def floor_client(port: int):
@@ -473,6 +488,7 @@ def bench_floor(
     """The bare floor, or with ``listen`` (who listens to whom) the wire floor; ``extra``
     status frames in every agent's output on top of its state and command."""
     port = free_port()
+    cpu0 = children_cpu_s()
     wire = listen is not None
     w = subprocess.Popen(
         part("--floor-world", str(n), str(ticks), str(port), str(int(wire))),
@@ -497,7 +513,7 @@ def bench_floor(
     ]
     if wire:
         procs.append(subprocess.Popen(part("--floor-recorder", str(n), str(port)), cwd=ROOT))
-    return collect(w, procs)
+    return collect(w, procs, cpu0, ticks)
 
 
 def figures(run: dict, extra: int) -> dict:
@@ -509,6 +525,10 @@ def figures(run: dict, extra: int) -> dict:
     wire = run["wire_floor"].get("ticks_per_s", nan)
     raw = run["raw_floor"].get("ticks_per_s", nan)
     out: dict = {
+        # [ms] CPU of all the floor's processes per tick (process start included)
+        "floor_cpu_ms_per_tick": run["floor"].get("cpu_ms_per_tick", nan),
+        "wire_floor_cpu_ms_per_tick": run["wire_floor"].get("cpu_ms_per_tick", nan),
+        "raw_floor_cpu_ms_per_tick": run["raw_floor"].get("cpu_ms_per_tick", nan),
         "floor_ticks_per_s": floor,
         "wire_floor_ticks_per_s": wire,
         "raw_floor_ticks_per_s": raw,
@@ -541,6 +561,11 @@ def figures(run: dict, extra: int) -> dict:
         # [µs of the tick] one more frame in every agent's output, and per frame sent
         out["frame_cost_us"] = (1.0 / more - 1.0 / wire) * 1e6 / extra
         out["frame_cost_us_per_agent"] = out["frame_cost_us"] / run["n"]
+        # [µs] the same in CPU time (all processes), less dependent on the machine's load
+        cpu = run["wire_floor_frames"].get("cpu_ms_per_tick", nan)
+        out["wire_floor_frames_cpu_ms_per_tick"] = cpu
+        out["frame_cpu_us"] = (cpu - out["wire_floor_cpu_ms_per_tick"]) * 1e3 / extra
+        out["frame_cpu_us_per_agent"] = out["frame_cpu_us"] / run["n"]
     return out
 
 
@@ -750,7 +775,9 @@ def main() -> int:
                         f"+{ns.frames} status frames per output "
                         f"{f['wire_floor_frames_ticks_per_s']:.0f}: "
                         f"{f['frame_cost_us']:.0f} µs of the tick per frame in every output "
-                        f"({f['frame_cost_us_per_agent']:.1f} µs per frame sent)"
+                        f"({f['frame_cost_us_per_agent']:.1f} µs per frame sent); CPU "
+                        f"{f['frame_cpu_us']:.0f} µs per tick "
+                        f"({f['frame_cpu_us_per_agent']:.1f} µs per frame sent)"
                     )
             if entry["runs"]:
                 entry["median"] = median_of(entry["runs"])

@@ -374,6 +374,7 @@ def lockstep_table(doc: Mapping) -> str:
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     frames = []
+    floors = []
     loads = []
     for entry in doc["results"]:
         med = entry.get("median")
@@ -401,10 +402,18 @@ def lockstep_table(doc: Mapping) -> str:
             )
         if med.get("frame_cost_us") is not None:
             frames.append(
-                f"{entry['n']} robots {_f(med['frame_cost_us'], '.0f')} µs "
+                f"{entry['n']} robots {_f(med['frame_cost_us'], '.0f')} µs of the tick "
                 f"(wire floor {_f(med['wire_floor_ticks_per_s'], '.0f')} ticks/s, with "
-                f"{med['extra_frames']} more {_f(med['wire_floor_frames_ticks_per_s'], '.0f')})"
+                f"{med['extra_frames']:g} frames more "
+                f"{_f(med['wire_floor_frames_ticks_per_s'], '.0f')}), "
+                f"{_f(med.get('frame_cpu_us'), '.0f')} µs of CPU per tick "
+                f"({_f(med.get('frame_cpu_us_per_agent'), '.1f')} µs per frame sent)"
             )
+        floors.append(
+            f"{entry['n']} robots: floor {_f(med.get('floor_cpu_ms_per_tick'), '.2f')}, wire "
+            f"floor {_f(med.get('wire_floor_cpu_ms_per_tick'), '.2f')}, raw floor "
+            f"{_f(med.get('raw_floor_cpu_ms_per_tick'), '.2f')}"
+        )
     n_runs = len(doc["results"][0]["runs"]) if doc["results"] else 0
     text = [
         *rows,
@@ -420,6 +429,8 @@ def lockstep_table(doc: Mapping) -> str:
             + "; ".join(frames)
             + "."
         )
+    if floors:
+        text.append("CPU per tick [ms] of the floors' processes: " + "; ".join(floors) + ".")
     for key, what in (
         ("paper_triangle", "`formation run paper-triangle` (200 s at T = 1 s)"),
         ("sweep_cell", "`formation sweep paper-triangle` of one cell (1 seed)"),
