@@ -121,8 +121,8 @@ def test_the_lockstep_table_is_made_from_the_benchs_json():
             "n": 3,
             "system": {"router/tick": system(400 * scale, 0.05), "peer/tick": {"error": "x"}},
             "floor": {"ticks_per_s": 1000 * scale},
-            "wire_floor": {"ticks_per_s": 800 * scale},
-            "wire_floor_frames": {"ticks_per_s": 500 * scale},
+            "wire_floor": {"ticks_per_s": 800 * scale, "cpu_ms_per_tick": 2.0},
+            "wire_floor_frames": {"ticks_per_s": 500 * scale, "cpu_ms_per_tick": 2.6},
             "raw_floor": {"ticks_per_s": 2000 * scale},
         }
         f = b.figures(run, 3)
@@ -153,4 +153,6 @@ def test_the_lockstep_table_is_made_from_the_benchs_json():
     assert any(ln.startswith("| 3 | peer, recorder per tick | failed") for ln in lines)
     text = "\n".join(lines)
     assert "load average 1.50-4.50" in text and "python bench/bench_lockstep.py --n 3" in text
-    assert "167 µs" in text and "2.50 s" in text  # the median of 250 and 250/3 and "6.25 s" in text
+    assert "167 µs of the tick" in text  # the median of 250 and 250/3
+    assert "200 µs of CPU per tick" in text  # (2.6 - 2.0) ms over 3 frames
+    assert "2.50 s" in text and "6.25 s" in text
