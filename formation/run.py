@@ -269,7 +269,9 @@ def launch(sc, ns) -> int:
     run = run_id_for(sc.name, seed)
     # By default the world's session is the run's router (zenoh routes in its own threads,
     # outside the GIL); every other process is a client of it. With --topology peer every
-    # process is a peer linked to each other directly (protocol.session.TOPOLOGIES). The world
+    # process is a peer linked to each other directly (protocol.session.TOPOLOGIES); a mesh
+    # without multicast needs every pair to meet through gossip, which has left a pair
+    # unlinked (the hello handshake then holds the run up until it links). The world
     # listens on port 0: the kernel picks a free port, and the world says which (its pipe).
     world_mode, others_mode = run_modes(getattr(ns, "topology", None))
     listen = ["--mode", world_mode, "--listen", "tcp/127.0.0.1:0"]
