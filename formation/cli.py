@@ -22,6 +22,7 @@ from formation.overrides import (
     load_with_overrides,
     positive,
 )
+from protocol.session import DEFAULT_TOPOLOGY, TOPOLOGIES
 
 log = logging.getLogger("formation")
 
@@ -441,6 +442,14 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="an open router on 127.0.0.1 (no credentials, no access control): any process "
         "on the machine may join the run (default: per-run credentials and access control)",
+    )
+    r.add_argument(
+        "--topology",
+        choices=tuple(TOPOLOGIES),
+        default=DEFAULT_TOPOLOGY,
+        help="zenoh between the run's processes: 'router' (the world's session routes, the "
+        "others are its clients) or 'peer' (every process a peer, linked to each directly; no "
+        "router to enforce access control) (default: %(default)s)",
     )
     r.add_argument(
         "--live",

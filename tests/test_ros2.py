@@ -987,7 +987,9 @@ def foxglove_js():
 
     js = HERE / "js"
     if shutil.which("node") is None or not (js / "node_modules" / "@foxglove" / "rosmsg").exists():
-        pytest.skip("Node.js and tests/js/node_modules (python3 dev.py test installs them) are needed")
+        pytest.skip(
+            "Node.js and tests/js/node_modules (python3 dev.py test installs them) are needed"
+        )
     return js
 
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 import errno
 import json
 import logging
+import os
 import signal
 import threading
 import time
@@ -73,6 +74,12 @@ WRITE_REASONS = {
     6: "the disk quota was exceeded",
     7: "an I/O error",
 }
+# The derived channels' work (/world/poses, /formation/frame, /formation/error, /scene, a spec
+# change) in batches: queued while a batch of wire messages is checked and logged, then done at
+# the batch's end (Derive.settle), in the order it came, so the log holds the same messages.
+# Measured side by side (bench/bench_lockstep.py --recorder tick batch): see the README.
+DERIVE_BATCHED = False
+ENV_DERIVE = "FORMATION_RECORDER_DERIVE"  # "tick" or "batch": the measurement's switch
 
 
 @dataclass(frozen=True, slots=True)
@@ -102,7 +109,12 @@ class Derive:
     """Derived channels from the wire messages, written through a LogWriter."""
 
     def __init__(
-        self, writer, scenario, run_id: str | None = None, external: tuple[str, ...] = ()
+        self,
+        writer,
+        scenario,
+        run_id: str | None = None,
+        external: tuple[str, ...] = (),
+        batched: bool = DERIVE_BATCHED,
     ) -> None:
         from agents.geometry import formation_error
         from world.faultlog import FaultLog
@@ -113,6 +125,8 @@ class Derive:
             frame_transforms,
             laser_scan,
         )
+        self.batched = batched  # the derived work queued until settle() (DERIVE_BATCHED)
+        self._queue: list[tuple] = []
         self.w = writer
         self.sc = scenario
         self.formation_error = formation_error
@@ -384,10 +398,7 @@ class Derive:
                 k = int(round(msg.t / self.sc.control_period))  # the tick of its time
                 self.faultlog.take(rid, fk, k, msg.t, frame)
                 slots = {f: Slot(float(d), float(l)) for f, (d, l) in msg.followers.items()}
-                if slots != self.slots:
-                    self.slots = slots
-                    self.shapes.append((msg.t, slots))
-                    self.write_spec(msg.t, msg.leader, slots)
+                self._derived(self._spec, msg.t, msg.leader, slots)
             return
         # tick-stamped: one per tick and kind, newer than the last, near the run's newest tick
         k = msg.k
@@ -489,8 +500,30 @@ class Derive:
         if not self.has_truth:  # without sensor noise the world sends no separate truth
             self.on_truth(msg.k, msg.t, msg.poses)
 
+    def _derived(self, work, *args) -> None:
+        """Do derived work now, or (batched) at the end of the batch, in the order it came."""
+        if self.batched:
+            self._queue.append((work, args))
+        else:
+            work(*args)
+
+    def settle(self) -> None:
+        """Do the derived work queued during a batch (batched; nothing otherwise)."""
+        queue, self._queue = self._queue, []
+        for work, args in queue:
+            work(*args)
+
+    def _spec(self, t: float, leader: str, slots: dict[str, Slot]) -> None:
+        if slots != self.slots:
+            self.slots = slots
+            self.shapes.append((t, slots))
+            self.write_spec(t, leader, slots)
+
     def on_truth(self, k: int, t: float, records) -> None:
-        self.t = t
+        self.t = t  # the run's time, for every check of the messages that follow: now
+        self._derived(self._truth, k, t, records)
+
+    def _truth(self, k: int, t: float, records) -> None:
         robots = {
             r: {"x": p.x, "y": p.y, "yaw": p.yaw, "v": p.v, "omega": p.omega}
             for r, p in records.items()
@@ -527,12 +560,17 @@ class Derive:
     def on_leader(self, msg: messages.LeaderStateMsg) -> None:
         """The leader's state of tick k: its pose and the input u_p (v, omega, curvature) it
         applies from t, the frame of the formation error of tick k (Sec. 2, eq 1)."""
+        self._derived(self._leader, msg)
+
+    def _leader(self, msg: messages.LeaderStateMsg) -> None:
         self.inputs[msg.k] = msg
         if msg.k in self.pending:
             self.write_error(msg.k)
 
     def flush(self) -> None:
-        """The formation error of every tick still waiting for the leader's state."""
+        """The derived work still queued; the formation error of every tick still waiting for
+        the leader's state."""
+        self.settle()
         for k in sorted(self.pending):
             self.write_error(k)
 
@@ -674,7 +712,8 @@ def _record(cfg: RecorderConfig, session, stop: threading.Event, meta: dict) -> 
     sc = cfg.scenario
     written = 0
     with LogWriter(cfg.out, meta, tee=cfg.live) as writer:  # type: ignore[arg-type]
-        derive = Derive(writer, sc, cfg.run_id, cfg.external)
+        batched = {"tick": False, "batch": True}.get(os.environ.get(ENV_DERIVE, ""), DERIVE_BATCHED)
+        derive = Derive(writer, sc, cfg.run_id, cfg.external, batched=batched)
         if cfg.live is not None:
             writer.declare(LIVE_CHANNELS + tuple(f"/agents/{r.id}/status" for r in sc.robots))
         run = cfg.run_id
@@ -708,6 +747,7 @@ def _record(cfg: RecorderConfig, session, stop: threading.Event, meta: dict) -> 
         def record(batch) -> int:
             for key, raw in batch:
                 derive.on(key, raw)
+            derive.settle()
             return len(batch)
 
         # ready once every robot has answered its hello request: no tick-0 message is lost
@@ -732,18 +772,30 @@ def _record(cfg: RecorderConfig, session, stop: threading.Event, meta: dict) -> 
             log.warning("recorder: no hello from %s", sorted(robots - heard))
         written += record(early)
         token = session.liveliness().declare_token(keys.alive(run, "recorder", "recorder"))
-        log.info("recorder: writing %s for run %s", cfg.out, run)
+        log.info(
+            "recorder: writing %s for run %s (derived channels %s)",
+            cfg.out,
+            run,
+            "in batches" if batched else "per tick",
+        )
         # the launcher's progress line comes from here, not from every status of every tick
         pub_progress = session.declare_publisher(
             keys.progress(run), allowed_destination=zenoh.Locality.REMOTE
         )
         last = last_progress = time.monotonic()
+        said_last = False
         try:
             while True:
                 batch = drain(CHANNEL_CAPACITY)
                 taken = derive.accepted
                 written += record(batch)
                 now = time.monotonic()
+                if not said_last and derive.k == derive.ticks.K and derive.k not in derive.pending:
+                    # when the log caught up with the world's end: the recorder's lag (bench/)
+                    said_last = True
+                    log.info(
+                        "recorder: the last tick k=%d (t=%.2f s) is written", derive.k, derive.t
+                    )
                 if derive.accepted != taken:  # rejected messages do not keep the run open
                     last = now
                     if now - last_progress >= PROGRESS_PERIOD:
