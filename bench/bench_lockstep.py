@@ -476,12 +476,6 @@ def raw_agent(ident: str, n: int, port: int, ticks: int) -> None:
         sub.undeclare()
 
 
-def children_cpu_s() -> float:
-    """CPU time [s] of this process's children that have ended (and theirs), user + system."""
-    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return ru.ru_utime + ru.ru_stime
-
-
 def collect(
     world: subprocess.Popen, procs: list[subprocess.Popen], cpu0: float, ticks: int
 ) -> dict:
