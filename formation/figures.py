@@ -28,6 +28,12 @@ Blocks (name: what it holds, the file it is in):
   of the leader's links, Table 1 (docs/control-extensions.md);
 - ``table1-loops``: the triangle's claims on the kinematic loop (same tick, one period late)
   and over the network, judged by ``formation paper``'s criteria (docs/control-extensions.md).
+- ``printed-loop``: the printed form's failure on paper-triangle, kinematic figures and
+  ``formation review``'s paths and spacings of the two networked runs (written to
+  docs/figures/printed-vs-pursuit-*.png) (docs/control-extensions.md);
+- ``eqs-9-13``: the state carried across curvature switches, kinematic and networked
+  (docs/control-extensions.md);
+- ``arc-fitting``: the waypoints fit of eqs 6-8 and its networked run (docs/control-extensions.md);
 - ``lockstep``: ``bench/bench_lockstep.py --json``'s performance table (README). A
   measurement of the machine, not deterministic: ``--check`` leaves it out unless named.
 """
@@ -36,6 +42,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import io
 import logging
 import math
 import re
@@ -662,6 +669,352 @@ def lockstep_table(doc: Mapping) -> str:
     return "\n".join(text) + "\n"
 
 
+# --- docs/control-extensions.md: the printed form in closed loop, eqs 9-13, the waypoints fit ---
+
+PRINTED_FIGURES = ("paths", "spacings")  # docs/figures/printed-vs-pursuit-NAME.png
+PRINTED_ALIGNED = 0.01  # [rad] a follower "aligned" with the reference direction; [m/s] "stands"
+CARRY_PATHS = (
+    ("-1/12, +1/15, -1/10", ((40.0, -1 / 12), (30.0, 1 / 15), (40.0, -1 / 10))),
+    ("-1/12, +1/15, -1/10, 0", ((40.0, -1 / 12), (30.0, 1 / 15), (40.0, -1 / 10), (30.0, 0.0))),
+)  # [m, 1/m] arcs to arcs with two sign switches (tests/test_closed_loop.py), then a straight
+CARRY_DURATION = 200.0  # [s] the longer path's end
+_CARRIED = re.compile(
+    r"(\w+): eqs 9-13 carried the state across (\d+) switches, max \|d - d\(poses\)\| (\S+) m"
+)
+
+
+def _heading_off(run, f: str, i: int) -> float:
+    """[rad] follower f's heading off the reference direction at its own polar angle, tick i
+    (the leader's input's frame), wrapped by the project's wrap_angle."""
+    from agents.core import Pose, wrap_angle
+    from agents.geometry import path_coords, path_heading
+
+    lead = Pose(*(float(x) for x in run.poses[run.ids[0]][i]))
+    v, w = (float(x) for x in run.twists[run.ids[0]][i])
+    k = 0.0 if v < 1e-9 else w / v
+    x, y, yaw = (float(q) for q in run.poses[f][i])
+    sigma, _ = path_coords(lead, k, x, y)
+    return wrap_angle(yaw - path_heading(lead, k, sigma))
+
+
+def _spans(times: Sequence[float], gap: float = 1.5) -> str:
+    """Ticks as spans ``a-b s`` (a new span after a gap > ``gap`` s)."""
+    out: list[list[float]] = []
+    for t in times:
+        if out and t - out[-1][1] <= gap:
+            out[-1][1] = t
+        else:
+            out.append([t, t])
+    return ", ".join(f"{a:g} s" if a == b else f"{a:g}-{b:g} s" for a, b in out) or "-"
+
+
+def printed_kinematic() -> dict[str, float | str]:
+    """paper-triangle with ``laws = "printed"`` on the kinematic loop (agents.kinematic, the
+    leader state of the same tick, the leader's own limits: the setup of
+    tests/test_closed_loop.py::test_printed_form_on_paper_triangle_oscillates_in_otr_and_stops_in_sdr_on_straights):
+    what the text's list of failures quotes."""
+    import dataclasses
+
+    import numpy as np
+
+    from agents.core import Limits
+    from agents.kinematic import paper_triangle_starts, simulate
+    from agents.laws import otr_gains
+    from agents.trajectory import ArcSegment, LeaderPlan
+    from world.scenario import load_scenario
+
+    sc = load_scenario("paper-triangle")
+    sched = [ArcSegment(a.length, a.k) for a in sc.path.schedule]
+    st = paper_triangle_starts()
+    slots = dict(sc.formation.followers)
+    gains = dataclasses.replace(sc.control, laws="printed")
+    plan = LeaderPlan.from_schedule(st["leader"], sched)
+    run = simulate(
+        plan, {f: st[f] for f in slots}, slots, gains, Limits(), sc.control_period, sc.duration,
+    )  # fmt: skip
+    t = run.t
+    T = sc.control_period
+    ends = np.cumsum([s.length for s in sched])
+    # the first arc, after the initial heading regulation (ALIGN)
+    arc = np.flatnonzero((run.leader_s < ends[0]) & (run.modes["f1"] != "ALIGN"))
+    f1, f2 = "f1", "f2"
+    head = {f: np.array([_heading_off(run, f, i) for i in arc]) for f in (f1, f2)}
+    i2 = arc[int(np.argmax(run.d[f2][arc]))]
+    h2 = np.abs(head[f2])
+    peak2 = float(h2.max())
+    k1 = abs(sched[0].k)
+    v_arc = float(run.twists["leader"][arc, 0].max())
+    e_d1 = abs(float(run.d[f1][0]) - slots[f1].d_q)
+    k_1, _ = otr_gains(e_d1, gains)
+    straight = np.flatnonzero((run.leader_s >= ends[0]) & (run.leader_s < ends[1]))
+    stand = {
+        f: [
+            i for i in straight
+            if run.modes[f][i] == "SDR" and abs(_heading_off(run, f, i)) < PRINTED_ALIGNED
+            and abs(run.twists[f][i][0]) < PRINTED_ALIGNED
+        ]
+        for f in slots
+    }  # fmt: skip
+    nxt = next(i for i in range(len(t)) if run.leader_s[i] >= ends[1])
+    otr = [i for i in range(len(t)) if run.modes[f1][i] == "OTR"][:5]
+    return {
+        "f2_d0": float(run.d[f2][0]),
+        "f2_dq": slots[f2].d_q,
+        "f2_dmax": float(run.d[f2][i2]),
+        "f2_t_dmax": float(t[i2]),
+        "f2_head": peak2,
+        "f2_head_at": _spans([float(t[arc[j]]) for j in np.flatnonzero(h2 >= peak2 - 0.05)]),
+        "f1_dmin": float(run.d[f1][arc].min()),
+        "f1_dmax": float(run.d[f1][arc].max()),
+        "f1_dq": slots[f1].d_q,
+        "f1_head": float(np.abs(head[f1]).max()),
+        "e_d1": e_d1,
+        "k1e": k_1 * e_d1,
+        "omega_p": v_arc * k1,
+        "f1_v0": ", ".join(f"{run.twists[f1][i][0]:.2f}" for i in otr),
+        "t_f1_v0": _spans([float(t[i]) for i in otr]),
+        "radius": 1.0 / k1,
+        "v_arc": v_arc,
+        "v_sdr": v_arc**2 * T * k1,  # rho_f omega_p^2 T on the leader's radius
+        "dsigma": math.sqrt(v_arc * T / k1),  # |k| dsigma^2 / T = v_p
+        "t_straight": _spans([float(t[i]) for i in straight]),
+        "v_straight": float(run.twists["leader"][straight, 0].mean()),
+        "stand": {
+            f: (
+                _spans([float(t[i]) for i in ix]),
+                float(t[ix[0]]),
+                float(run.l[f][ix[0]]),
+                float(t[ix[-1]]),
+                float(run.l[f][ix[-1]]),
+            )
+            for f, ix in stand.items()
+            if ix
+        },  # fmt: skip
+        "t_switch": float(t[nxt]),
+        "d1_switch": float(run.d[f1][nxt]),
+        "d2_switch": float(run.d[f2][nxt]),
+        "final_e_F": float(run.e_F[-1]),
+    }
+
+
+def printed_text(m: Mapping[str, float | str], net: Mapping[str, float] | None = None) -> str:
+    """The list of what the printed form does on paper-triangle (kinematic ``m`` of
+    printed_kinematic; ``net``: final e(F) [m] of the networked runs by form)."""
+    stand = [
+        f"{f} at {span} (l_{f[1:]} {la:.1f} m at {ta:g} s, {lb:.1f} m at {tb:g} s"
+        + (f", {(lb - la) / (tb - ta):.2f} m/s)" if tb > ta else ")")
+        for f, (span, ta, la, tb, lb) in sorted(m["stand"].items())
+    ]
+    lines = [
+        "Kinematic loop (`agents.kinematic.simulate`, the leader state of the same tick):",
+        f"- eq 18 on the first (clockwise) arc: f2's offset goes from {m['f2_d0']:.1f} m through "
+        f"d_q = {m['f2_dq']:g} m to {m['f2_dmax']:+.1f} m at {m['f2_t_dmax']:g} s (its heading "
+        f"up to {m['f2_head']:.2f} rad off the reference direction, at {m['f2_head_at']}); "
+        f"f1's offset swings between {m['f1_dmin']:.1f} and {m['f1_dmax']:.1f} m (heading up to "
+        f"+-{m['f1_head']:.2f} rad) with d_q = {m['f1_dq']:g} m;",
+        f"- eq 18's polar slip at e(d_1) = {m['e_d1']:.1f} m: k_1 e = {m['k1e']:.3f} rad/s "
+        f"against omega_p = {m['omega_p']:.3f} rad/s; f1's speed in its first OTR ticks "
+        f"({m['t_f1_v0']}): {m['f1_v0']} m/s;",
+        f"- eq 21 for an aligned follower at its slot on radius {m['radius']:g} m behind a leader "
+        f"at {m['v_arc']:.2f} m/s: rho_f omega_p^2 T = {m['v_sdr']:.2f} m/s; it lags until "
+        f"dsigma ~ {m['dsigma']:.1f} m;",
+        f"- on the straight ({m['t_straight']}, the leader at {m['v_straight']:.2f} m/s) a "
+        f"follower aligned in SDR stands (|v| < {PRINTED_ALIGNED:g} m/s): "
+        + ("; ".join(stand) or "none")
+        + ";",
+        f"- at the next curvature switch (t = {m['t_switch']:g} s) the offsets of eq 14 in the "
+        f"new frame are d_1 = {m['d1_switch']:.1f} m and d_2 = {m['d2_switch']:.1f} m; final "
+        f"e(F) {m['final_e_F']:.1f} m.",
+    ]
+    if net:
+        lines.append(
+            "\nNetworked (`formation run paper-triangle`, `[control] laws` set), final e(F): "
+            + ", ".join(f"{form} {e:.3f} m" for form, e in net.items())
+            + "."
+        )
+    lines.append("")
+    lines += [
+        f"![{n}: printed and pursuit form, paper-triangle, networked]"
+        f"(figures/printed-vs-pursuit-{n}.png)"
+        for n in PRINTED_FIGURES
+    ]
+    return "\n".join(lines) + "\n"
+
+
+_FORMS_DONE: set[Path] = set()  # run folders of _forms_runs made in this process
+
+
+def _forms_runs(work: Path, name: str, forms: Sequence[str] = ("pursuit", "printed")):
+    """The networked runs of built-in ``name`` in the law ``forms``: form -> folder in
+    ``work/forms`` (forms-builtins' names; run once per process, kept with --reuse)."""
+    out = work / "forms"
+    runs = {}
+    for form in forms:
+        tag = f"{name}-{form}"
+        done = REUSE["on"] and (out / tag / "summary.json").exists()
+        if out / tag not in _FORMS_DONE and not done:
+            _variant_run(out, tag, _form_text(name, form))
+        _FORMS_DONE.add(out / tag)
+        runs[form] = out / tag
+    return runs
+
+
+def block_printed_loop(work: Path) -> str:
+    """The printed form on paper-triangle: the kinematic loop's figures of its failure, the
+    networked runs' final e(F), and formation review's paths and spacings figures of the two
+    networked runs (written to docs/figures/printed-vs-pursuit-*.png)."""
+    import json
+
+    from formation import review
+
+    runs = _forms_runs(work, "paper-triangle")
+    order = ("printed", "pursuit")
+    data = [review.load_run(str(runs[f] / "run.mcap"), label=f"laws = {f}") for f in order]
+    plots = {"paths": review.plot_paths, "spacings": review.plot_spacings}
+    for n in PRINTED_FIGURES:
+        buf = io.BytesIO()
+        plots[n](data).savefig(buf, format="png", dpi=130)
+        _write_if_changed(ROOT / "docs" / "figures" / f"printed-vs-pursuit-{n}.png", buf.getvalue())
+    net = {
+        f: float(json.loads((runs[f] / "summary.json").read_text(encoding="utf-8"))["final_e_F"])
+        for f in order
+    }
+    return printed_text(printed_kinematic(), net)
+
+
+def _write_if_changed(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` unless it holds them already (a fresh figure is not touched).
+    The blocks get no --root and no --check: an image goes to this repository's docs/figures
+    and is written even under --check when it differs."""
+    if path.exists() and path.read_bytes() == data:
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(data)
+    log.info("figures: wrote %s", path)
+
+
+def carried_in_logs(texts: Sequence[str]) -> dict[str, tuple[int, float]]:
+    """follower -> (switches carried, largest |d - d(poses)| [m]) from the agents' logs (the
+    line each follower writes at exit, agents/agent.py)."""
+    out = {}
+    for text in texts:
+        for m in _CARRIED.finditer(text):
+            out[m.group(1)] = (int(m.group(2)), float(m.group(3)))
+    return out
+
+
+def carry_kinematic() -> list[tuple[str, bool, int, float]]:
+    """Eqs 9-13 in the kinematic loop (agents.kinematic's carry_err) on CARRY_PATHS, same tick
+    and one period late: (path, delayed, carried ticks, largest difference [m])."""
+    import numpy as np
+
+    from agents.core import Gains, Limits
+    from agents.kinematic import paper_triangle_starts, simulate
+    from agents.trajectory import ArcSegment, LeaderPlan
+    from world.scenario import load_scenario
+
+    st = paper_triangle_starts()
+    slots = dict(load_scenario("paper-triangle").formation.followers)
+    rows = []
+    for label, segs in CARRY_PATHS:
+        plan = LeaderPlan.from_schedule(st["leader"], [ArcSegment(a, k) for a, k in segs])
+        for delayed in (False, True):
+            run = simulate(
+                plan, {f: st[f] for f in slots}, slots, Gains(), Limits(), 1.0, CARRY_DURATION,
+                delayed=delayed,
+            )  # fmt: skip
+            c = run.carry_err[~np.isnan(run.carry_err)]
+            rows.append((label, delayed, int(c.size), float(c.max()) if c.size else math.nan))
+    return rows
+
+
+def carry_text(kin: Sequence[tuple[str, bool, int, float]], net: Mapping[str, tuple]) -> str:
+    """The eqs 9-13 block: the kinematic rows of carry_kinematic, the networked followers'."""
+    rows = [
+        "| loop | leader path (curvature [1/m]) | leader state | carried ticks or switches | "
+        "max difference to the state from the poses |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for label, delayed, n, worst in kin:
+        rows.append(
+            f"| kinematic, per follower and tick | {label} | "
+            f"{'one period late' if delayed else 'same tick'} | {n} | {worst:.2g} m |"
+        )
+    for f, (n, worst) in sorted(net.items()):
+        rows.append(
+            f"| networked paper-triangle, {f}'s log | the built-in's | one period late, "
+            f"predicted | {n} | {worst:.2g} m |"
+        )
+    return "\n".join(rows) + "\n"
+
+
+def block_eqs_9_13(work: Path) -> str:
+    """Eqs 9-13 in the loop: kinematic carry_err, and each follower's count and largest
+    difference logged at exit in the networked paper-triangle run (the pursuit run of
+    forms-builtins' paper-triangle)."""
+    run = _forms_runs(work, "paper-triangle", ("pursuit",))["pursuit"]
+    logs = [p.read_text(encoding="utf-8") for p in sorted((run / "logs").glob("*.log"))]
+    net = carried_in_logs(logs)
+    if not net:
+        raise FiguresError(f"{run}/logs: no follower logged its eqs 9-13 line")
+    return carry_text(carry_kinematic(), net)
+
+
+def waypoint_fit(name: str = "waypoints", step: float = 0.05) -> dict[str, float]:
+    """The fit of eqs 6-8 of built-in ``name`` (the leader's own call,
+    LeaderPlan.from_waypoints): counts, largest |k|, each waypoint's distance to the fitted
+    path (sampled every ``step`` m) and the end's distance to the last waypoint."""
+    from agents.trajectory import LeaderPlan
+    from world.scenario import load_scenario
+
+    sc = load_scenario(name)
+    leader = next(r for r in sc.robots if r.role == "leader")
+    plan = LeaderPlan.from_waypoints(leader.start, sc.path.waypoints, sc.path.k_max)
+    n = max(2, math.ceil(plan.length / step) + 1)
+    pts = [plan.pose_at(plan.length * i / (n - 1)) for i in range(n)]
+    dist = [min(math.hypot(p.x - x, p.y - y) for p in pts) for x, y in sc.path.waypoints]
+    end = pts[-1]
+    wx, wy = sc.path.waypoints[-1]
+    return {
+        "waypoints": len(sc.path.waypoints),
+        "arcs": len(plan.segments),
+        "k_abs_max": max(abs(s.k) for s in plan.segments),
+        "k_max": sc.path.k_max,
+        "dist_max": max(dist),
+        "dist_mean": sum(dist) / len(dist),
+        "end": math.hypot(end.x - wx, end.y - wy),
+        "length": plan.length,
+    }
+
+
+def waypoint_text(fit: Mapping[str, float], s: Mapping | None) -> str:
+    """The arc-fitting block: the fit (waypoint_fit) and the networked run's summary.json."""
+    lines = [
+        f"{fit['waypoints']:g} waypoints fitted by {fit['arcs']:g} arcs ({fit['length']:.1f} m), "
+        f"|k| <= {fit['k_abs_max']:.3f} 1/m (k_max = {fit['k_max']:g} 1/m); every waypoint "
+        f"within {fit['dist_max']:.2f} m of the fitted path (mean {fit['dist_mean']:.2f} m); "
+        f"the path ends {fit['end']:.2f} m from the last waypoint."
+    ]
+    if s is not None:
+        lines.append(
+            f"Networked run (pursuit form): e(F) in band for good from "
+            f"{_t(s['time_to_converge'])} (strict {_t(s['time_to_converge_strict'])}), final "
+            f"{_m(s['final_e_F'])}, collisions r-r / r-o {s['collisions_robot_robot']} / "
+            f"{s['collisions_robot_obstacle']}."
+        )
+    return "\n".join(lines) + "\n"
+
+
+def block_arc_fitting(work: Path) -> str:
+    """Built-in waypoints: the fit of eqs 6-8 and the networked run (forms-builtins' pursuit
+    run of it)."""
+    import json
+
+    run = _forms_runs(work, "waypoints", ("pursuit",))["pursuit"]
+    s = json.loads((run / "summary.json").read_text(encoding="utf-8"))
+    return waypoint_text(waypoint_fit(), s)
+
+
 @dataclass(frozen=True, slots=True)
 class Block:
     name: str
@@ -681,6 +1034,9 @@ BLOCKS = {
         Block("forms-builtins", block_forms_builtins),
         Block("leader-slows", block_leader_slows),
         Block("table1-loops", block_table1_loops),
+        Block("printed-loop", block_printed_loop),
+        Block("eqs-9-13", block_eqs_9_13),
+        Block("arc-fitting", block_arc_fitting),
         Block("lockstep", block_lockstep, deterministic=False),
     )
 }
