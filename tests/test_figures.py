@@ -173,3 +173,82 @@ def test_the_lockstep_table_is_made_from_the_benchs_json():
     assert "167 µs of the tick" in text  # the median of 250 and 250/3
     assert "200 µs of CPU per tick" in text  # (2.6 - 2.0) ms over 3 frames
     assert "2.50 s" in text and "6.25 s" in text
+
+
+def _printed_measures(**over) -> dict:
+    m = {
+        "f2_d0": -10.0, "f2_dq": -2.0, "f2_dmax": 7.25, "f2_t_dmax": 53.0, "f2_head": 0.8249,
+        "f2_head_at": "40-45 s", "f1_dmin": 4.78, "f1_dmax": 6.9, "f1_dq": 2.0, "f1_head": 0.551,
+        "e_d1": 3.0, "k1e": 0.0544, "omega_p": 0.0563, "f1_v0": "-0.38, 0.02",
+        "t_f1_v0": "1-2 s", "radius": 12.0, "v_arc": 0.676, "v_sdr": 0.0381, "dsigma": 2.848,
+        "t_straight": "61-98 s", "v_straight": 0.79,
+        "stand": {"f1": ("72-98 s", 72.0, 9.2, 98.0, 29.0), "f2": ("82 s", 82.0, 7.6, 82.0, 7.6)},
+        "t_switch": 99.0, "d1_switch": 22.4, "d2_switch": -11.7, "final_e_F": 82.23,
+    }  # fmt: skip
+    m.update(over)
+    return m
+
+
+def test_the_printed_loop_block_formats_its_measures_and_links_both_figures():
+    """Block printed-loop's text: the measures as given (rounded), the spacing's growth rate
+    computed from the standing span's ends, a one-tick span without a rate, both images."""
+    text = figures.printed_text(_printed_measures(), {"printed": 31.4882, "pursuit": 0.0001})
+    assert "from -10.0 m through d_q = -2 m to +7.2 m at 53 s" in text  # 7.25 rounds to even
+    assert "up to 0.82 rad off the reference direction, at 40-45 s" in text
+    assert "k_1 e = 0.054 rad/s against omega_p = 0.056 rad/s" in text
+    assert "l_1 9.2 m at 72 s, 29.0 m at 98 s, 0.76 m/s)" in text  # (29.0 - 9.2) / 26
+    assert "f2 at 82 s (l_2 7.6 m at 82 s, 7.6 m at 82 s)" in text
+    assert "d_2 = -11.7 m; final e(F) 82.2 m." in text
+    assert "printed 31.488 m, pursuit 0.000 m" in text
+    for n in figures.PRINTED_FIGURES:
+        assert f"(figures/printed-vs-pursuit-{n}.png)" in text
+    assert "stands (|v| < 0.01 m/s): none;" in figures.printed_text(_printed_measures(stand={}))
+    assert "Networked" not in figures.printed_text(_printed_measures())
+
+
+def test_the_printed_loop_measures_come_from_the_kinematic_loop():
+    """The kinematic half of printed-loop (under a second): what
+    test_printed_form_on_paper_triangle_oscillates_in_otr_and_stops_in_sdr_on_straights
+    asserts, and eq 21's lag distance from its own speed row."""
+    m = figures.printed_kinematic()
+    assert m["f2_d0"] < -9.0 and m["f2_dmax"] > 3.0 and m["final_e_F"] > 10.0
+    assert m["v_sdr"] == pytest.approx(m["radius"] * (m["v_arc"] / m["radius"]) ** 2)
+    assert m["dsigma"] ** 2 / m["radius"] == pytest.approx(m["v_arc"])  # |k| dsigma^2 / T = v_p
+    assert m["stand"] and all(lb > la for _, _, la, _, lb in m["stand"].values())
+
+
+def test_the_eqs_9_13_block_reads_the_followers_log_lines():
+    log = (
+        "2026-12-16 10:58:52,640 INFO formation.agent: agent f1 done at tick 200\n"
+        "2026-12-16 10:58:52,640 INFO formation.agent: f1: eqs 9-13 carried the state "
+        "across 159 switches, max |d - d(poses)| 1.23e-10 m\n"
+    )
+    other = "x INFO formation.agent: f2: eqs 9-13 carried the state across 7 switches, max |d - d(poses)| 0 m\n"  # noqa: E501
+    net = figures.carried_in_logs([log, "leader: nothing here\n", other])
+    assert net == {"f1": (159, 1.23e-10), "f2": (7, 0.0)}
+    text = figures.carry_text([("-1/12, +1/15", True, 92, 1.51e-14)], net)
+    lines = text.splitlines()
+    assert len(lines) == 2 + 1 + 2
+    assert (
+        lines[2]
+        == "| kinematic, per follower and tick | -1/12, +1/15 | one period late | 92 | 1.5e-14 m |"
+    )  # noqa: E501
+    assert (
+        "| networked paper-triangle, f1's log |" in lines[3] and "| 159 | 1.2e-10 m |" in lines[3]
+    )
+    assert lines[4].endswith("| 7 | 0 m |")
+
+
+def test_the_arc_fitting_block_formats_the_fit_and_the_run():
+    fit = {"waypoints": 36, "arcs": 18, "k_abs_max": 0.12796, "k_max": 0.15, "dist_max": 1.9699,
+           "dist_mean": 0.7175, "end": 1e-14, "length": 173.478}  # fmt: skip
+    s = {"time_to_converge": 10.0, "time_to_converge_strict": None, "final_e_F": 0.0002,
+         "collisions_robot_robot": 0, "collisions_robot_obstacle": 2}  # fmt: skip
+    text = figures.waypoint_text(fit, s)
+    assert text.startswith("36 waypoints fitted by 18 arcs (173.5 m), |k| <= 0.128 1/m")
+    assert "within 1.97 m of the fitted path (mean 0.72 m)" in text
+    assert "from 10 s (strict never), final 0.000 m, collisions r-r / r-o 0 / 2." in text
+    assert "Networked" not in figures.waypoint_text(fit, None)
+    real = figures.waypoint_fit()  # the fit itself is cheap: the built-in's own numbers
+    assert real["k_abs_max"] <= real["k_max"] + 1e-12 and real["end"] < 1e-6
+    assert 0.0 < real["dist_mean"] <= real["dist_max"]
