@@ -960,16 +960,25 @@ def block_eqs_9_13(work: Path) -> str:
     return carry_text(carry_kinematic(), net)
 
 
-def waypoint_fit(name: str = "waypoints", step: float = 0.05) -> dict[str, float]:
+WAYPOINT_VARIANTS = ((2, 1), (5, 1), (2, 0))  # (samples per arc, look-ahead): X8's, then not
+NEAR_K_MAX = 0.9  # an arc "at k_max": |k| >= NEAR_K_MAX k_max
+
+
+def waypoint_fit(
+    name: str = "waypoints", step: float = 0.05, samples_per_arc: int = 2, look_ahead: int = 1
+) -> dict[str, float]:
     """The fit of eqs 6-8 of built-in ``name`` (the leader's own call,
-    LeaderPlan.from_waypoints): counts, largest |k|, each waypoint's distance to the fitted
-    path (sampled every ``step`` m) and the end's distance to the last waypoint."""
+    LeaderPlan.from_waypoints, or with other ``samples_per_arc`` / ``look_ahead``): counts,
+    largest |k|, arcs at k_max, each waypoint's distance to the fitted path (sampled every
+    ``step`` m) and the end's distance to the last waypoint."""
     from agents.trajectory import LeaderPlan
     from world.scenario import load_scenario
 
     sc = load_scenario(name)
     leader = next(r for r in sc.robots if r.role == "leader")
-    plan = LeaderPlan.from_waypoints(leader.start, sc.path.waypoints, sc.path.k_max)
+    plan = LeaderPlan.from_waypoints(
+        leader.start, sc.path.waypoints, sc.path.k_max, samples_per_arc, look_ahead
+    )
     n = max(2, math.ceil(plan.length / step) + 1)
     pts = [plan.pose_at(plan.length * i / (n - 1)) for i in range(n)]
     dist = [min(math.hypot(p.x - x, p.y - y) for p in pts) for x, y in sc.path.waypoints]
@@ -984,11 +993,17 @@ def waypoint_fit(name: str = "waypoints", step: float = 0.05) -> dict[str, float
         "dist_mean": sum(dist) / len(dist),
         "end": math.hypot(end.x - wx, end.y - wy),
         "length": plan.length,
+        "at_k_max": sum(abs(s.k) >= NEAR_K_MAX * sc.path.k_max for s in plan.segments),
+        "samples_per_arc": samples_per_arc,
+        "look_ahead": look_ahead,
     }
 
 
-def waypoint_text(fit: Mapping[str, float], s: Mapping | None) -> str:
-    """The arc-fitting block: the fit (waypoint_fit) and the networked run's summary.json."""
+def waypoint_text(
+    fit: Mapping[str, float], s: Mapping | None, variants: Sequence[Mapping] = ()
+) -> str:
+    """The arc-fitting block: the fit (waypoint_fit), the networked run's summary.json, and
+    the fits of other ``variants`` (waypoint_fit's, X8's choice first) as a table."""
     lines = [
         f"{fit['waypoints']:g} waypoints fitted by {fit['arcs']:g} arcs ({fit['length']:.1f} m), "
         f"|k| <= {fit['k_abs_max']:.3f} 1/m (k_max = {fit['k_max']:g} 1/m); every waypoint "
@@ -1002,6 +1017,18 @@ def waypoint_text(fit: Mapping[str, float], s: Mapping | None) -> str:
             f"{_m(s['final_e_F'])}, collisions r-r / r-o {s['collisions_robot_robot']} / "
             f"{s['collisions_robot_obstacle']}."
         )
+    if variants:
+        lines += [
+            "",
+            "| samples per arc, look-ahead [groups] | arcs | end to the last waypoint | "
+            f"largest waypoint distance | arcs at {NEAR_K_MAX:g} k_max or more |",
+            "| --- | --- | --- | --- | --- |",
+        ]
+        lines += [
+            f"| {v['samples_per_arc']:g}, {v['look_ahead']:g} | {v['arcs']:g} | {v['end']:.2f} m "
+            f"| {v['dist_max']:.2f} m | {v['at_k_max']:g} |"
+            for v in variants
+        ]
     return "\n".join(lines) + "\n"
 
 
@@ -1012,7 +1039,8 @@ def block_arc_fitting(work: Path) -> str:
 
     run = _forms_runs(work, "waypoints", ("pursuit",))["pursuit"]
     s = json.loads((run / "summary.json").read_text(encoding="utf-8"))
-    return waypoint_text(waypoint_fit(), s)
+    variants = [waypoint_fit(samples_per_arc=a, look_ahead=b) for a, b in WAYPOINT_VARIANTS]
+    return waypoint_text(waypoint_fit(), s, variants)
 
 
 @dataclass(frozen=True, slots=True)

@@ -252,3 +252,15 @@ def test_the_arc_fitting_block_formats_the_fit_and_the_run():
     real = figures.waypoint_fit()  # the fit itself is cheap: the built-in's own numbers
     assert real["k_abs_max"] <= real["k_max"] + 1e-12 and real["end"] < 1e-6
     assert 0.0 < real["dist_mean"] <= real["dist_max"]
+
+
+def test_the_arc_fitting_table_has_one_row_per_variant_and_five_columns():
+    fit = {"waypoints": 3, "arcs": 2, "k_abs_max": 0.1, "k_max": 0.15, "dist_max": 1.0,
+           "dist_mean": 0.5, "end": 0.0, "length": 10.0, "at_k_max": 0}  # fmt: skip
+    variants = [
+        {**fit, "samples_per_arc": 2, "look_ahead": 1},
+        {**fit, "samples_per_arc": 5, "look_ahead": 0, "at_k_max": 6, "end": 39.04},
+    ]
+    rows = [ln for ln in figures.waypoint_text(fit, None, variants).splitlines() if ln[:1] == "|"]
+    assert len(rows) == 4 and all(r.count("|") == 6 for r in rows)  # no stray | in a cell
+    assert rows[3] == "| 5, 0 | 2 | 39.04 m | 1.00 m | 6 |"
