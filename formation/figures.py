@@ -937,7 +937,7 @@ def carry_text(kin: Sequence[tuple[str, bool, int, float]], net: Mapping[str, tu
     ]
     for label, delayed, n, worst in kin:
         rows.append(
-            f"| kinematic, per follower and tick | {label} | "
+            f"| kinematic, ticks (the larger of the followers) | {label} | "
             f"{'one period late' if delayed else 'same tick'} | {n} | {worst:.2g} m |"
         )
     for f, (n, worst) in sorted(net.items()):

@@ -229,10 +229,8 @@ def test_the_eqs_9_13_block_reads_the_followers_log_lines():
     text = figures.carry_text([("-1/12, +1/15", True, 92, 1.51e-14)], net)
     lines = text.splitlines()
     assert len(lines) == 2 + 1 + 2
-    assert (
-        lines[2]
-        == "| kinematic, per follower and tick | -1/12, +1/15 | one period late | 92 | 1.5e-14 m |"
-    )  # noqa: E501
+    want = "| kinematic, ticks (the larger of the followers) | -1/12, +1/15 | one period late |"
+    assert lines[2] == want + " 92 | 1.5e-14 m |"
     assert (
         "| networked paper-triangle, f1's log |" in lines[3] and "| 159 | 1.2e-10 m |" in lines[3]
     )
