@@ -179,7 +179,7 @@ def test_printed_form_on_paper_triangle_oscillates_in_otr_and_stops_in_sdr_on_st
     heading loop is undamped, so f2's offset swings from -10 m through its d_q = -2 m to > +3 m
     on the first arc; eq 21's speed row is rho_f (turn) tan(dtheta)/T, 0 for an aligned
     follower on a straight (P5), so the followers stand while the leader drives on and the
-    formation falls apart (measured: final e(F) 77 m, kinematic)."""
+    formation falls apart (its figures: the printed-loop block of docs/control-extensions.md)."""
     run = _paper_run(Gains(laws="printed"))
     arc = _first_arc(run)
     assert run.d["f2"][arc].min() < -9.0 and run.d["f2"][arc].max() > 3.0  # overshoot
