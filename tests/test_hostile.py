@@ -445,7 +445,7 @@ def test_a_foreign_client_on_an_insecure_run_believed_by_nobody(
     """``--insecure`` keeps the open router of old, with a warning: a foreign client joins, and
     the consumers' own rules still believe none of what it sends."""
     from protocol.session import open_session
-    from tests.test_multiprocess import _outputs
+    from tests.test_multiprocess import _outputs, _run_of
 
     out = tmp_path / "attacked"
     p = subprocess.Popen(
@@ -466,9 +466,9 @@ def test_a_foreign_client_on_an_insecure_run_believed_by_nobody(
         stderr=subprocess.PIPE,
         bufsize=0,
     )
-    stop, info = threading.Event(), {}
+    stop, info, before = threading.Event(), {}, []
     try:
-        settings, run, before = _run_of(p)
+        settings, run = _run_of(p, lines=before)
         with open_session(settings) as s:
             thread = threading.Thread(target=attack, args=(s, run, "f1", stop, info))
             thread.start()
@@ -494,33 +494,6 @@ def test_a_foreign_client_on_an_insecure_run_believed_by_nobody(
     )
 
 
-def _run_of(launcher: subprocess.Popen, timeout: float = 30.0):
-    """The run's client settings and id (tests.test_multiprocess._run_of), and the lines of the
-    launcher's stderr up to the one that says where its router listens."""
-    import re
-    import select
-
-    from protocol.session import ZenohSettings
-
-    deadline, line, lines = time.monotonic() + timeout, b"", []
-    while True:
-        remaining = deadline - time.monotonic()
-        assert remaining > 0, "the launcher never said where the router listens"
-        if not select.select([launcher.stderr], [], [], remaining)[0]:
-            continue
-        c = launcher.stderr.read(1)
-        assert c, "the launcher ended before it said where the router listens: " + repr(lines)
-        if c != b"\n":
-            line += c
-            continue
-        lines.append(line.decode(errors="replace"))
-        m = re.search(rb"run (\S+): router listening on (tcp/\S+)$", line)
-        if m:
-            settings = ZenohSettings(mode="client", connect=(m.group(2).decode(),))
-            return settings, m.group(1).decode(), lines
-        line = b""
-
-
 def _private_files(directory: Path) -> dict[str, int]:
     """The permission bits of ``directory`` ("."), and of every file in it, by name."""
     modes = {".": stat.S_IMODE(directory.stat().st_mode)}
@@ -537,7 +510,7 @@ def test_a_default_run_lets_no_foreign_process_join(clean_run: Path, tmp_path: P
     was even rejected (nothing came), and it exits 0. Its credentials are 0600 files in a 0700
     folder while it runs, in no process's command line, gone after it; the log and the summary
     stay readable and hold no password."""
-    from tests.test_multiprocess import _children, _outputs
+    from tests.test_multiprocess import _children, _outputs, _run_of
 
     out = tmp_path / "default"
     other = deploy.local_run("other-run", ["leader", "f1", "f2"], "leader", tmp_path / "other")
@@ -549,8 +522,9 @@ def test_a_default_run_lets_no_foreign_process_join(clean_run: Path, tmp_path: P
         stderr=subprocess.PIPE,
         bufsize=0,
     )
+    before: list[str] = []
     try:
-        settings, run, before = _run_of(p)
+        settings, run = _run_of(p, lines=before)
         (endpoint,) = settings.connect
         secrets_dir = out / deploy.LOCAL_DIR
         modes = _private_files(secrets_dir)

@@ -163,9 +163,11 @@ def _pid_of(launcher: subprocess.Popen, role: str) -> int:
     return pids[0]
 
 
-def _run_of(launcher: subprocess.Popen, timeout: float = 30.0) -> tuple[ZenohSettings, str]:
+def _run_of(
+    launcher: subprocess.Popen, timeout: float = 30.0, lines: list[str] | None = None
+) -> tuple[ZenohSettings, str]:
     """Client settings for the run's router, and the run's id, from the launcher's line that
-    says where the router listens.
+    says where the router listens; ``lines``, if given, gets every line of its stderr up to it.
 
     Read byte by byte from its unbuffered stderr, waiting on the pipe with a bound: nothing
     after that line is read ahead, so ``communicate`` still gets all the rest.
@@ -178,10 +180,12 @@ def _run_of(launcher: subprocess.Popen, timeout: float = 30.0) -> tuple[ZenohSet
         if not select.select([launcher.stderr], [], [], remaining)[0]:
             continue
         c = launcher.stderr.read(1)
-        assert c, "the launcher ended before it said where the router listens"
+        assert c, "the launcher ended before it said where the router listens: " + repr(lines)
         if c != b"\n":
             line += c
             continue
+        if lines is not None:
+            lines.append(line.decode(errors="replace"))
         m = re.search(rb"run (\S+): router listening on (tcp/\S+)$", line)
         if m:
             return ZenohSettings(mode="client", connect=(m.group(2).decode(),)), m.group(1).decode()

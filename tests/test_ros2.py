@@ -30,6 +30,7 @@ import pytest
 from agents.core import Pose
 from agents.hardware import compose, inverse, odom_to_shared
 from protocol import ros2
+from tests.test_router import wait_for
 
 HERE = Path(__file__).parent
 SCENARIO = HERE / "data" / "ros2-short.toml"
@@ -344,16 +345,6 @@ def run_completed(rc: int, out: Path) -> dict:
     return summary
 
 
-def wait_until(pred, timeout: float, what: str, poll: float = 0.02):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        v = pred()
-        if v:
-            return v
-        time.sleep(poll)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-
-
 class Router:
     """A zenoh router in the test process on a free loopback port, with a raw subscriber."""
 
@@ -413,9 +404,7 @@ def test_independent_peer_drives_and_sees_a_hardware_agent(tmp_path):
         log=tmp_path / "agent.log",
     )
     try:
-        wait_until(
-            lambda: any("/MP/" in k for k in router.tokens()), 30, "the agent's cmd_vel token"
-        )
+        wait_for(lambda: any("/MP/" in k for k in router.tokens()), 30, "the agent's cmd_vel token")
         env = dict(os.environ)
         env.pop("ZENOH_CONFIG", None)
         # the SDK's own session (a peer) listens on loopback only, as rmw_zenoh's default does
@@ -531,11 +520,11 @@ def test_agent_exit_stops_the_robot(tmp_path):
             got = router.got()
             return got and ros2.Twist.decode(got[-1][2]).linear[0] > 0.0
 
-        wait_until(moving, 30, "a moving command", poll=0.05)
+        wait_for(moving, 30, "a moving command", poll=0.05)
         odom.put(ros2.Odometry(stamp_ns=time.time_ns()))
         rc = stop(agent)
         n = len(router.got())
-        wait_until(lambda: len(router.got()) > 0, 1, "samples")
+        wait_for(lambda: len(router.got()) > 0, 1, "samples")
     finally:
         if agent.poll() is None:
             agent.kill()
@@ -584,7 +573,7 @@ def test_closed_loop_through_rmw_zenoh_converges(tmp_path):
             )
             return m and (m.group(1), m.group(2))
 
-        run_id, port = wait_until(router_line, 30, "the run's router")
+        run_id, port = wait_for(router_line, 30, "the run's router")
         from protocol.session import ZenohSettings, open_session, tcp
 
         # a ROS 2 tool's view of the world: /clock and each robot's odometry on rmw_zenoh keys
@@ -623,7 +612,7 @@ def test_closed_loop_through_rmw_zenoh_converges(tmp_path):
             clock = list(seen.get(ros2.rmw_zenoh_key(0, "/clock", ros2.CLOCK), ()))
             return clock and ros2.Clock.decode(clock[-1]).stamp_ns == 25 * 10**9
 
-        wait_until(last_tick, 100, "the last tick's clock", poll=0.1)
+        wait_for(last_tick, 100, "the last tick's clock", poll=0.1)
         for sub in subs:  # leave before the world ends (test_lockstep_run_serves_...)
             sub.undeclare()
         watcher.close()
@@ -856,7 +845,7 @@ def test_bridge_convention_with_pose_stamped_and_twist_stamped(tmp_path):
             got = router.got()
             return got and ros2.TwistStamped.decode(got[-1][2]).twist.linear[0] > 0.0
 
-        wait_until(moving, 30, "a moving TwistStamped", poll=0.05)
+        wait_for(moving, 30, "a moving TwistStamped", poll=0.05)
         tokens = router.tokens()
     finally:
         rc = stop(agent)
@@ -951,7 +940,7 @@ def test_lockstep_run_serves_odometry_and_clock_on_bridge_keys(tmp_path):
             return m and int(m.group(1))
 
         watcher = open_session(
-            ZenohSettings(mode="client", connect=(tcp(wait_until(port, 30, "the router")),))
+            ZenohSettings(mode="client", connect=(tcp(wait_for(port, 30, "the router")),))
         )
 
         def on(s) -> None:
@@ -963,7 +952,7 @@ def test_lockstep_run_serves_odometry_and_clock_on_bridge_keys(tmp_path):
             clock = list(seen.get("clock", ()))
             return clock and ros2.Clock.decode(clock[-1]).stamp_ns == 6 * 10**9
 
-        wait_until(last_tick, 60, "the last tick's clock")
+        wait_for(last_tick, 60, "the last tick's clock")
         for s in subs:
             s.undeclare()
         watcher.close()

@@ -34,13 +34,17 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def wait_for(predicate: Callable[[], object], timeout: float, what: str) -> None:
-    """Poll ``predicate`` until it is true; fail the test naming ``what`` after ``timeout``."""
+def wait_for(
+    predicate: Callable[[], object], timeout: float, what: str, poll: float = 0.02
+) -> object:
+    """Poll ``predicate`` every ``poll`` s until it is true and return what it gave; fail the
+    test naming ``what`` after ``timeout``."""
     deadline = time.monotonic() + timeout
-    while not predicate():
+    while not (value := predicate()):
         if time.monotonic() > deadline:
             pytest.fail(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(0.02)
+        time.sleep(poll)
+    return value
 
 
 def client_config(endpoint: str, **settings: object) -> zenoh.Config:

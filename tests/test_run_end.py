@@ -14,7 +14,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -30,6 +29,7 @@ from tests.test_multiprocess import (
     _run_of,
     _wait_progress,
 )
+from tests.test_router import wait_for
 from world.mcaplog import read_log
 
 pytestmark = pytest.mark.multiprocess
@@ -87,13 +87,6 @@ def exited(pid: int) -> bool:
     return state(pid) in (None, "Z", "X")
 
 
-def wait_until(pred, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not pred():
-        assert time.monotonic() < deadline, what
-        time.sleep(0.01)
-
-
 def closed_log(path: Path) -> None:
     """The log reads with the standard reader, summary section included (a clean close)."""
     with open(path, "rb") as f:
@@ -113,7 +106,7 @@ def test_a_recorder_that_ends_while_the_world_is_held_open_is_no_failure(tmp_pat
         _wait_progress(s, run, 1.0)  # under way, with its real recorder
         hold = s.liveliness().declare_token(keys.alive(run, "recorder", "recorder"))
         assert not exited(rec), "the run ended before the hold (a loaded machine?)"
-        wait_until(lambda: exited(rec), 60, "the recorder never ended")
+        wait_for(lambda: exited(rec), 60, "the recorder never ended")
         assert not exited(world), "the world was not held open"
         hold.undeclare()
     stdout, stderr = _outputs(p, 60)
@@ -135,7 +128,7 @@ def test_ctrl_c_during_the_end_keeps_a_complete_run_complete(tmp_path: Path) -> 
         _wait_progress(s, run, 1.0)
         hold = s.liveliness().declare_token(keys.alive(run, "recorder", "recorder"))
         assert not exited(rec), "the run ended before the hold (a loaded machine?)"
-        wait_until(lambda: exited(rec), 60, "the recorder never ended")
+        wait_for(lambda: exited(rec), 60, "the recorder never ended")
         assert not exited(world)
         p.send_signal(signal.SIGINT)  # the world's end has come: the run is complete
         hold.undeclare()
@@ -181,10 +174,10 @@ def test_no_child_outlives_a_sigkilled_launcher(tmp_path: Path) -> None:
         assert len(pids) == 5
         f2 = _pid_of(p, "--robot f2")
         os.kill(f2, signal.SIGSTOP)  # as a freeze fault leaves it
-        wait_until(lambda: state(f2) == "T", 10, "f2 not stopped")
+        wait_for(lambda: state(f2) == "T", 10, "f2 not stopped")
         p.kill()
         p.wait(timeout=10)
-        wait_until(
+        wait_for(
             lambda: all(exited(pid) for pid in pids.values()),
             30,
             f"children outlived the launcher: {[c for c, i in pids.items() if not exited(i)]}",
@@ -241,9 +234,7 @@ def test_sighup_with_the_terminal_gone_still_writes_the_summary(tmp_path: Path) 
     os.close(slave)
     try:
         world_log = out / "logs" / "world.log"
-        wait_until(
-            lambda: world_log.exists() and "of run " in world_log.read_text(), 60, "no world"
-        )
+        wait_for(lambda: world_log.exists() and "of run " in world_log.read_text(), 60, "no world")
         text = world_log.read_text()
         endpoint = text.split("world: listening on ", 1)[1].split()[0]
         run = text.split("of run ", 1)[1].split()[0]

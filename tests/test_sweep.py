@@ -14,7 +14,6 @@ import signal
 import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -22,6 +21,7 @@ import pytest
 from formation.overrides import CliError
 from formation.sweep import plan, report
 from formation.sweep.plan import Cell
+from tests.test_router import wait_for
 from world.scenario import load_scenario
 
 FORMATION = [sys.executable, "-m", "formation.cli"]
@@ -55,14 +55,6 @@ def processes_mentioning(text: str) -> list[str]:
         if text in cmd:
             out.append(f"{d.name}: {cmd}")
     return out
-
-
-def wait_for(cond, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.1)
 
 
 # -- the plan, without processes ---------------------------------------------------------------
