@@ -525,32 +525,26 @@ def layout(cls: type[m.Message], code: int, **wire_types: WireType) -> None:
                 f"        raise Invalid({wire + ' must be true or false'!r})",
                 f"    x{i} = x{i} == 1",
             ]
-        elif wt.name == "choice":
+        elif wt.name in ("choice", "opt_choice"):
+            optional_choice = wt.name == "opt_choice"
             allowed = getattr(check, "inline", (None, {}))[1].get("allowed")
             if allowed != frozenset(wt.values):
                 raise TypeError(f"{cls.__name__}.{n}: the choice's values are not its check's")
+            if optional_choice:
+                check(None, wire)  # a check that takes None, or the layout is wrong
             ns[f"index_{i}"] = {v: j for j, v in enumerate(wt.values)}
             ns[f"values_{i}"] = wt.values
-            ns[f"bad_{i}"] = f"{wire}: the index is not of one of {', '.join(wt.values)}"
-            enc_vals.append(f"index_{i}[self.{n}]")
+            ns[f"bad_{i}"] = f"{wire}: the index is not of one of {', '.join(wt.values)}" + (
+                " or none" if optional_choice else ""
+            )
+            test = f"if x{i} >= {len(wt.values)}:"
+            if optional_choice:  # 255: None
+                enc_vals.append(f"(255 if self.{n} is None else index_{i}[self.{n}])")
+                dec_checks += [f"    if x{i} == 255:", f"        x{i} = None", f"    el{test}"]
+            else:
+                enc_vals.append(f"index_{i}[self.{n}]")
+                dec_checks.append(f"    {test}")
             dec_checks += [
-                f"    if x{i} >= {len(wt.values)}:",
-                f"        raise Invalid(bad_{i})",
-                f"    x{i} = values_{i}[x{i}]",
-            ]
-        elif wt.name == "opt_choice":
-            allowed = getattr(check, "inline", (None, {}))[1].get("allowed")
-            if allowed != frozenset(wt.values):
-                raise TypeError(f"{cls.__name__}.{n}: the choice's values are not its check's")
-            check(None, wire)  # a check that takes None, or the layout is wrong
-            ns[f"index_{i}"] = {v: j for j, v in enumerate(wt.values)}
-            ns[f"values_{i}"] = wt.values
-            ns[f"bad_{i}"] = f"{wire}: the index is not of one of {', '.join(wt.values)} or none"
-            enc_vals.append(f"(255 if self.{n} is None else index_{i}[self.{n}])")
-            dec_checks += [
-                f"    if x{i} == 255:",
-                f"        x{i} = None",
-                f"    elif x{i} >= {len(wt.values)}:",
                 f"        raise Invalid(bad_{i})",
                 "    else:",
                 f"        x{i} = values_{i}[x{i}]",
