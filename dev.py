@@ -5,7 +5,7 @@
                                     into a new folder runs/paper-triangle-<n>)
     python3 dev.py test [ARGS...]   set up .venv (with the test extras), then `pytest ARGS`
     python3 dev.py figures [ARGS]   set up .venv, then regenerate every measured block of the
-                                    README and docs from real runs (formation/figures.py)
+                                    README and docs from real runs (tools/figures.py)
 
 Set-up is idempotent: a second call reuses .venv unless pyproject.toml changed.
 """
@@ -88,7 +88,7 @@ def main(argv: list[str]) -> int:
         return subprocess.call([str(BIN / "formation"), "run", *args], cwd=ROOT, env=env)
     if argv[0] == "figures":
         return subprocess.call(
-            [str(BIN / "python"), "-m", "formation.figures", *argv[1:]], cwd=ROOT, env=env
+            [str(BIN / "python"), "-m", "tools.figures", *argv[1:]], cwd=ROOT, env=env
         )
     compose_validator()
     node_clients()

@@ -1,5 +1,5 @@
-"""The robots' minds: the pure control laws (geometry, trajectory, laws, baselines) and the agent
-process around them.
+"""The robots' minds: the pure control laws (geometry, trajectory, laws, baselines), the law
+interface (api), the safety layer, the fault model applied on receive, and the agent process.
 
-Imports ``protocol`` only; the laws themselves import nothing of zenoh, pymunk or the files.
+Imports ``formation.protocol`` only; the laws themselves import nothing of zenoh, pymunk or files.
 """

@@ -34,7 +34,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from agents.core import LeaderState, Limits, Pose, Slot, Twist, wrap_angle
+from formation.agents.core import LeaderState, Limits, Pose, Slot, Twist, wrap_angle
 
 __all__ = [
     "DesaiGains",

@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:  # numpy only where matrices are built: a robot process never imports it
     import numpy as np
 
-from agents.core import LeaderState, Pose, Slot, Twist, wrap_angle
+from formation.agents.core import LeaderState, Pose, Slot, Twist, wrap_angle
 
 # |k| below this [1/m] is evaluated with the first terms of the series of the k -> 0 limit;
 # the series and the closed form agree to ~1e-12 relative there.

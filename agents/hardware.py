@@ -27,11 +27,11 @@ import threading
 import time
 from dataclasses import dataclass
 
-from agents.agent import Agent, AgentConfig, outputs
-from agents.core import Pose, wrap_angle
-from protocol import bundle, keys, messages, ros2
-from protocol.ros2node import Ros2Node
-from protocol.session import direct, lossless
+from formation.agents.agent import Agent, AgentConfig, outputs
+from formation.agents.core import Pose, wrap_angle
+from formation.agents.ros2node import Ros2Node
+from formation.protocol import bundle, keys, messages, ros2
+from formation.protocol.session import direct, lossless
 
 log = logging.getLogger("formation.hardware")
 

@@ -20,8 +20,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-from agents.core import Gains, LeaderState, Limits, Pose, Slot, Twist, wrap_angle
-from agents.geometry import (
+from formation.agents.core import Gains, LeaderState, Limits, Pose, Slot, Twist, wrap_angle
+from formation.agents.geometry import (
     body_coords,
     formation_frame,
     integrate_unicycle,
@@ -300,7 +300,7 @@ def carry_state(
     of its angle) and eq 12 (desired position, printed). None where the eqs are undefined: a
     straight (k = 0, O at infinity) on either side, or no switch.
     """
-    from agents.geometry import (
+    from formation.agents.geometry import (
         update_desired_polar_printed,
         update_follower_polar,
         update_leader_polar,

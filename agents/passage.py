@@ -36,8 +36,8 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
-from agents.core import Pose, Slot
-from agents.geometry import path_coords, path_heading, path_point, slot_body_position
+from formation.agents.core import Pose, Slot
+from formation.agents.geometry import path_coords, path_heading, path_point, slot_body_position
 
 __all__ = [
     "PassageMemory",

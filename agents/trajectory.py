@@ -13,9 +13,9 @@ import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
-from agents.core import Limits, Pose, Slot, Twist, wrap_angle
-from agents.geometry import integrate_unicycle, path_coords, path_heading, path_point
-from agents.laws import saturate
+from formation.agents.core import Limits, Pose, Slot, Twist, wrap_angle
+from formation.agents.geometry import integrate_unicycle, path_coords, path_heading, path_point
+from formation.agents.laws import saturate
 
 
 def desired_speed(k_p: float, v_p_max: float) -> float:

@@ -23,7 +23,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from protocol import messages as m  # noqa: E402
+from formation.protocol import messages as m  # noqa: E402
 
 # CPU time of this process, not wall time: on a loaded machine (shared cores) the figures then
 # count the codec's own work, not the time the process waited for a core.
@@ -122,9 +122,9 @@ class _NullWriter:
 
 def wire_checks(number: int) -> dict:
     """Per-tick cost [us] of the key rules on the receive paths (protocol.wire)."""
-    from protocol import bundle, keys, wire
-    from world.recorder import Derive
-    from world.scenario import load_scenario
+    from formation.protocol import bundle, keys, wire
+    from formation.world.recorder import Derive
+    from formation.world.scenario import load_scenario
 
     sc = load_scenario("paper-triangle")
     T = sc.control_period

@@ -32,7 +32,7 @@ per robot and tick; ``--json`` prints the rows as JSON too.
 Every part runs on one zenoh transport (``--transport``, the project's default: batched), with
 no publisher express, as in the system (protocol/session.py). ``--json PATH`` writes every
 figure (per N: each measurement and the median); the README's table is made from it
-(formation/figures.py, block ``lockstep``).
+(tools/figures.py, block ``lockstep``).
 
     python bench/bench_lockstep.py [--n 3 8 16 32] [--ticks 1000] [--repeat 1]
                                    [--transport batched|low-latency] [--topology router peer]
@@ -61,8 +61,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from formation.world.recorder import ENV_DERIVE  # noqa: E402
+
 from formation.run import free_port  # noqa: E402
-from world.recorder import ENV_DERIVE  # noqa: E402
 
 PY = sys.executable
 TRANSPORTS = ("batched", "low-latency")
@@ -212,9 +213,9 @@ def children_cpu_s() -> float:
 def world_scan_us(n: int, beams: int, repeat: int = 200) -> float:
     """[us] the world's own work for the scans of one tick, in this process: World.scan and
     Scan.encode for each of the wedge's n robots (what any delivery pays)."""
-    from protocol import messages
-    from world.physics import World
-    from world.scenario import parse_scenario
+    from formation.protocol import messages
+    from formation.world.physics import World
+    from formation.world.scenario import parse_scenario
 
     sc = parse_scenario(wedge_scenario(n, 10, beams))
     world = World(sc)
@@ -350,15 +351,15 @@ def bench_scanner(ns, listen_of) -> int:
 # gathered on zenoh's threads (direct callbacks), one wake-up of the world per tick.
 def floor_router(port: int):
     """The floor world's session: the router of the floor's run on loopback ``port``."""
-    from protocol.session import ZenohSettings, open_session
+    from formation.protocol.session import ZenohSettings, open_session
 
     listen = (f"tcp/127.0.0.1:{port}",)
     return open_session(ZenohSettings(mode="router", listen=listen, low_latency=LOW_LATENCY))
 
 
 def floor_world(n: int, ticks: int, port: int, wire: bool) -> None:
-    from protocol import bundle, keys, messages
-    from protocol.session import direct
+    from formation.protocol import bundle, keys, messages
+    from formation.protocol.session import direct
 
     run = f"floor-{n}"
     with floor_router(port) as s:
@@ -417,7 +418,7 @@ def floor_world(n: int, ticks: int, port: int, wire: bool) -> None:
 
 # -- the raw floor: the same loop with 8-byte payloads and no codec ---------------------------
 def raw_world(n: int, ticks: int, port: int) -> None:
-    from protocol.session import direct
+    from formation.protocol.session import direct
 
     run = f"raw-{n}"
     with floor_router(port) as s:
@@ -455,7 +456,7 @@ def raw_world(n: int, ticks: int, port: int) -> None:
 
 
 def raw_agent(ident: str, n: int, port: int, ticks: int) -> None:
-    from protocol.session import direct
+    from formation.protocol.session import direct
 
     run = f"raw-{n}"
     done = threading.Event()
@@ -504,7 +505,7 @@ def part(*argv: str) -> list[str]:
 def floor_scans(n: int, k: int, beams: int) -> list[bytes]:
     """The scans of tick k of the wire floor's robots: what the world encodes in the system
     (a few returns among range_max, at the sensor's 0.1 mm resolution)."""
-    from protocol import messages
+    from formation.protocol import messages
 
     ranges = tuple(
         3.0 + 0.0001 * ((7 * i + k) % 9973) if i % 8 == 0 else 10.0 for i in range(beams)
@@ -543,8 +544,7 @@ def floor_client(port: int):
     """A client session of the floor's router, with the system's client runtime, retried like
     the CLI's: the router may not listen yet, or turn some of many clients away."""
     import zenoh
-
-    from protocol.session import ZenohSettings, open_session, use_client_runtime
+    from formation.protocol.session import ZenohSettings, open_session, use_client_runtime
 
     settings = ZenohSettings(
         mode="client", connect=(f"tcp/127.0.0.1:{port}",), low_latency=LOW_LATENCY
@@ -566,8 +566,8 @@ def floor_agent(
     """A trivial agent: answers tick k with one output (its state and command, and ``extra``
     status frames as the real agent's) as soon as it holds the tick-(k-1) output of every peer
     in ``listen`` (none in the bare floor)."""
-    from protocol import bundle, keys, messages
-    from protocol.session import direct
+    from formation.protocol import bundle, keys, messages
+    from formation.protocol.session import direct
 
     run = f"floor-{n}"
     done = threading.Event()
@@ -662,8 +662,7 @@ def floor_recorder(n: int, port: int) -> None:
     """A trivial recorder: takes every message of the run as the recorder does (zenoh's FIFO
     channel, drained every 20 ms) and drops it; ends 1 s after the last one."""
     import zenoh
-
-    from protocol import keys
+    from formation.protocol import keys
 
     run = f"floor-{n}"
     with floor_client(port) as s:
@@ -689,8 +688,8 @@ def ids(n: int) -> list[str]:
 
 def listened(n: int, ticks: int, tmp: Path) -> dict[str, tuple[str, ...]]:
     """Who listens to whom in the system's run of the wedge: the real agents' own choice."""
-    from agents.agent import Agent, AgentConfig
-    from world.scenario import load_scenario
+    from formation.agents.agent import Agent, AgentConfig
+    from formation.world.scenario import load_scenario
 
     sc_path = tmp / f"bench-{n}.toml"
     sc_path.write_text(wedge_scenario(n, ticks))

@@ -14,10 +14,9 @@ import sys
 import tempfile
 import time
 
+from formation.agents.core import Pose
+from formation.world.mcaplog import SYNC_PERIOD, LogWriter, read_log
 from mcap.writer import CompressionType, Writer
-
-from agents.core import Pose
-from world.mcaplog import SYNC_PERIOD, LogWriter, read_log
 
 
 def _poses(n_robots: int, t: float) -> dict:

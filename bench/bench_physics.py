@@ -17,9 +17,9 @@ import statistics
 import sys
 import time
 
-from agents.core import Pose, Slot, Twist
-from world.physics import BATCH_THRESHOLD, World
-from world.scenario import (
+from formation.agents.core import Pose, Slot, Twist
+from formation.world.physics import BATCH_THRESHOLD, World
+from formation.world.scenario import (
     ArcSpec,
     Arena,
     FormationSpec,

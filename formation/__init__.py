@@ -1,5 +1,6 @@
-"""What a user runs from the ``formation`` command: the command, the launcher of a run,
-review and metrics, the paper's experiments, sweeps, deployment and the run's router.
+"""What a user runs from the ``formation`` command (cli, run, review, metrics, paper, sweep,
+deploy, router) and the names users import (``formation.laws``). The repository's top folders
+``agents/``, ``world/`` and ``protocol/`` install as ``formation.agents``/``.world``/``.protocol``.
 
-Imports ``world``, ``agents`` and ``protocol``; nothing below imports this package.
+The command's modules import world, agents and protocol; nothing below imports them.
 """

@@ -22,7 +22,7 @@ from formation.overrides import (
     load_with_overrides,
     positive,
 )
-from protocol.session import DEFAULT_TOPOLOGY, TOPOLOGIES
+from formation.protocol.session import DEFAULT_TOPOLOGY, TOPOLOGIES
 
 log = logging.getLogger("formation")
 
@@ -49,7 +49,7 @@ def _session(ns: argparse.Namespace, sc=None):
 
     import zenoh
 
-    from protocol.session import (
+    from formation.protocol.session import (
         auth_sections,
         open_session,
         settings_from_args,
@@ -92,7 +92,7 @@ def _setup_logging(verbose: bool = False) -> None:
 
 # -- process subcommands --------------------------------------------------------------------
 def cmd_world(ns: argparse.Namespace) -> int:
-    from world.server import ServerConfig, main
+    from formation.world.server import ServerConfig, main
 
     sc = load_with_overrides(ns.scenario, ns)
     cfg = ServerConfig(
@@ -109,7 +109,7 @@ def cmd_world(ns: argparse.Namespace) -> int:
 
 
 def cmd_agent(ns: argparse.Namespace) -> int:
-    from agents.agent import AgentConfig, main
+    from formation.agents.agent import AgentConfig, main
 
     sc = load_with_overrides(ns.scenario, ns)
     ids = [r.id for r in sc.robots]
@@ -127,7 +127,7 @@ def cmd_agent(ns: argparse.Namespace) -> int:
 
 
 def cmd_recorder(ns: argparse.Namespace) -> int:
-    from world.recorder import RecorderConfig, main
+    from formation.world.recorder import RecorderConfig, main
 
     sc = load_with_overrides(ns.scenario, ns)
     try:
@@ -314,7 +314,7 @@ def _add_ros2_args(run, world, agent, recorder) -> None:
 
 
 def cmd_scenarios(ns: argparse.Namespace) -> int:
-    from world.scenario import ScenarioError, builtin_scenarios, builtin_toml
+    from formation.world.scenario import ScenarioError, builtin_scenarios, builtin_toml
 
     if ns.show:
         try:
@@ -385,7 +385,7 @@ def _wrap(text: str) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from protocol.session import add_zenoh_args
+    from formation.protocol.session import add_zenoh_args
 
     fmt = HelpFormatter
     p = Parser(

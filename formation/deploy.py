@@ -42,7 +42,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from protocol import keys
+from formation.protocol import keys
 
 log = logging.getLogger(__name__)
 
@@ -428,7 +428,7 @@ def remove_local_run(auth: LocalAuth) -> None:
 
 def scenario_robots(name: str) -> tuple[list[str], str]:
     """The robot ids and the leader of a scenario (a built-in name or a TOML file)."""
-    from world import scenario as scenario_mod
+    from formation.world import scenario as scenario_mod
 
     sc = scenario_mod.load_scenario(name)
     return [r.id for r in sc.robots], sc.leader

@@ -27,7 +27,7 @@ import sys
 import tempfile
 from collections.abc import Sequence
 
-from protocol import ros2
+from formation.protocol import ros2
 
 log = logging.getLogger("formation.export")
 
@@ -98,7 +98,7 @@ def export(run_path: str, out_path: str) -> dict:
     whether the log was complete."""
     from mcap.writer import Writer
 
-    from world.mcaplog import read_log
+    from formation.world.mcaplog import read_log
 
     try:
         runlog = read_log(run_path)

@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from agents.core import Gains, Pose, Slot, Twist
-from world.mcaplog import RunLog, check_contract
+from formation.agents.core import Gains, Pose, Slot, Twist
+from formation.world.mcaplog import RunLog, check_contract
 
 POSES = "/world/poses"
 SPEC = "/formation/spec"
@@ -494,7 +494,7 @@ def spec_at(timeline: list[tuple[float, str, dict[str, Slot]]], t: float):
 
 def _formation_error():
     """agents.geometry.formation_error, imported when first needed."""
-    from agents.geometry import formation_error
+    from formation.agents.geometry import formation_error
 
     return formation_error
 

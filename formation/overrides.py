@@ -104,7 +104,7 @@ def burst_spec(text: str) -> str:
 
 def partition_spec(text: str) -> str:
     """``TARGETS@START-END`` (robot ids are checked against the scenario at load)."""
-    from protocol.faults import parse_partition
+    from formation.agents.faults import parse_partition
 
     try:
         parse_partition(text)
@@ -222,7 +222,7 @@ def override_argv(ns: argparse.Namespace) -> list[str]:
 def _process_fault(text: str, kind: str):
     """``ROBOT@T`` or ``ROBOT@T-T2`` -> ProcessFault; ValueError says what is wrong, in the
     flag's terms."""
-    from protocol.faults import ProcessFault
+    from formation.agents.faults import ProcessFault
 
     form = (
         "expected ROBOT@T-T2 (simulated seconds, T2 > T)"
@@ -268,8 +268,8 @@ def load_with_overrides(name: str, ns: argparse.Namespace):
     ``--partition``, ...), or of the scenario file's field."""
     import dataclasses
 
-    from protocol import faults as pf
-    from world.scenario import ScenarioError, load_scenario, with_overrides
+    from formation.agents import faults as pf
+    from formation.world.scenario import ScenarioError, load_scenario, with_overrides
 
     try:
         sc = load_scenario(name)

@@ -34,7 +34,7 @@ from mcap.exceptions import McapError
 from mcap.records import Attachment, Channel, Chunk, Header, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
-from world.mcaplog import MCAP_MAGIC, NS_PER_S
+from formation.world.mcaplog import MCAP_MAGIC, NS_PER_S
 
 # MCAP opcodes (MCAP specification, "Records")
 OP_HEADER = 0x01
@@ -456,7 +456,7 @@ def repair(src: str, out: str | None = None, force: bool = False) -> Repair:
     # the loss against the world's last tick (its end event in what was kept, else the
     # launcher's summary.json) and the planned duration, as the review measures it
     from formation import metrics
-    from world.mcaplog import read_log
+    from formation.world.mcaplog import read_log
 
     kept = read_log(str(out_p), exclude=("/wire/",))
     times = kept.series(metrics.POSES)[0]

@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from formation import metrics
-from world.mcaplog import MCAP_MAGIC, SCENE_CHANNEL, RunLog, read_log
+from formation.world.mcaplog import MCAP_MAGIC, SCENE_CHANNEL, RunLog, read_log
 
 log = logging.getLogger(__name__)
 
@@ -219,7 +219,7 @@ def _recorded_scenario(rl: RunLog) -> dict[str, Any]:
     raw TOML where it no longer parses, ``{}`` without one."""
     import dataclasses
 
-    from world.scenario import ScenarioError, parse_scenario
+    from formation.world.scenario import ScenarioError, parse_scenario
 
     text = rl.metadata.get("run", {}).get("scenario_toml", "")
     if not text:
@@ -320,7 +320,7 @@ def _burst_states(rl: RunLog, dst: str | None = None) -> list[tuple[float, float
 
 def message_drops(rl: RunLog) -> list[tuple[float, str, str]]:
     """Every message the fault layer dropped or corrupted: (t [s] sent, cause, receiver), the
-    cause ``loss``, ``burst``, ``partition`` or ``corrupt`` (protocol.faults' events)."""
+    cause ``loss``, ``burst``, ``partition`` or ``corrupt`` (agents.faults' events)."""
     out: list[tuple[float, str, str]] = []
     for t, m in zip(*rl.series(metrics.FAULTS), strict=True):
         kind, dst = m.get("kind"), str(m.get("dst", ""))
@@ -953,8 +953,8 @@ def waypoint_path(
     ``step`` [m]: the fit of eqs 6-8 (``agents.trajectory.LeaderPlan.from_waypoints``, the
     leader's own call) of the scenario the run recorded in its metadata. None for a curvature
     schedule, or when the run recorded no scenario that parses."""
-    from agents.trajectory import LeaderPlan
-    from world.scenario import ScenarioError, parse_scenario
+    from formation.agents.trajectory import LeaderPlan
+    from formation.world.scenario import ScenarioError, parse_scenario
 
     text = r.log.metadata.get("run", {}).get("scenario_toml", "")
     if not text:

@@ -23,7 +23,7 @@ def _domain_default() -> str | None:
 
 
 def _common(g) -> None:
-    from protocol import ros2
+    from formation.protocol import ros2
 
     g.add_argument(
         "--ros2",
@@ -93,7 +93,7 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
 
 
 def domain(ns: argparse.Namespace) -> int:
-    from protocol import ros2
+    from formation.protocol import ros2
 
     raw = ns.ros_domain if ns.ros_domain is not None else _domain_default()
     if raw is None:
@@ -137,7 +137,7 @@ def server_config(ns: argparse.Namespace, sc):
     """The world's Ros2ServerConfig from its flags, or None without --ros2."""
     if not getattr(ns, "ros2", None):
         return None
-    from world.ros2server import Ros2ServerConfig
+    from formation.world.ros2server import Ros2ServerConfig
 
     check_run(ns, sc)
     return Ros2ServerConfig(
@@ -147,8 +147,8 @@ def server_config(ns: argparse.Namespace, sc):
 
 def cmd_agent_hardware(ns: argparse.Namespace, sc, open_session) -> int:
     """``formation agent ... --ros2 ...``: the hardware-mode loop (agents.hardware)."""
-    from agents.hardware import HardwareConfig, main
-    from protocol import ros2
+    from formation.agents.hardware import HardwareConfig, main
+    from formation.protocol import ros2
 
     if ns.odom_timeout is not None and not ns.odom_timeout > 0:
         raise CliError(f"--odom-timeout: expected a positive time [s], got {ns.odom_timeout}")

@@ -48,9 +48,9 @@ from pathlib import Path
 
 from formation import lifeline
 from formation.overrides import override_argv
-from protocol import keys, messages
-from protocol.session import direct, run_modes
-from world.server import STATUS_FD  # the world's private pipe to the launcher
+from formation.protocol import keys, messages
+from formation.protocol.session import direct, run_modes
+from formation.world.server import STATUS_FD  # the world's private pipe to the launcher
 
 log = logging.getLogger("formation.run")
 
@@ -435,7 +435,7 @@ def _listening(status: StatusPipe, world: Child, stop: Stop) -> tuple[str | None
 def _watch_run(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, status) -> int:
     import zenoh
 
-    from protocol.session import open_session
+    from formation.protocol.session import open_session
 
     children = fleet.children
     auth = fleet.auth  # the run's auth files (formation.deploy.local_run); None: insecure
@@ -869,7 +869,7 @@ def _recorder_gone(rec: Child, world: Child, stalled: float, t: float) -> str:
     """Why the run stops when the recorder has exited before the end. A recorder ends by itself
     when nothing has come for its idle timeout: then the run had stopped advancing, and the
     cause is upstream (a world frozen or stuck), not the recorder."""
-    from world.recorder import WRITE_REASONS
+    from formation.world.recorder import WRITE_REASONS
 
     rc = rec.proc.returncode
     if rc in WRITE_REASONS:  # it stopped cleanly: its log could not be written
@@ -898,7 +898,7 @@ def _summarize(mcap_path: Path, sc, world_end: tuple[float, str] | None = None):
     if not mcap_path.exists():
         return None, f"no log was written ({mcap_path})"
     from formation.metrics import summarize
-    from world.mcaplog import read_log
+    from formation.world.mcaplog import read_log
 
     try:
         return summarize(read_log(str(mcap_path)), band=sc.control.e_2, world_end=world_end), None

@@ -1,5 +1,5 @@
-"""What crosses the wire: key expressions, messages and codec, an agent's bundle, zenoh sessions,
-fault models.
+"""What crosses the wire: key expressions, messages and their codec, an agent's bundle, zenoh
+sessions and their configuration. Nothing here runs a robot or applies a fault.
 
-Imports nothing of ``agents``, ``world`` or ``formation``.
+Imports nothing of ``formation.agents``, ``formation.world`` or the rest of ``formation``.
 """

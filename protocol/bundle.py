@@ -18,8 +18,8 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from protocol import codec
-from protocol.messages import MAX_PAYLOAD, MalformedError, OversizeError
+from formation.protocol import codec
+from formation.protocol.messages import MAX_PAYLOAD, MalformedError, OversizeError
 
 MAGIC = b"FZB"
 BUNDLE_VERSION = 1

@@ -45,7 +45,7 @@ from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
-from protocol import messages as m
+from formation.protocol import messages as m
 
 MAGIC = m.BINARY_MAGIC
 BINARY_VERSION = 2

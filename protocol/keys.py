@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import re
 
-from protocol.messages import ID_MAX_LEN, ID_PATTERN, ProtocolError
+from formation.protocol.messages import ID_MAX_LEN, ID_PATTERN, ProtocolError
 
 ROOT = "formation"
 

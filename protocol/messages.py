@@ -994,4 +994,4 @@ MESSAGE_TYPES: tuple[type[Message], ...] = tuple(_REGISTRY.values())
 
 # The binary layouts (protocol.codec) of the kinds above; a kind without one travels as JSON.
 # (Imported last: codec reads the classes above. Imported first, codec imports this module.)
-from protocol import codec as _codec  # noqa: E402
+from formation.protocol import codec as _codec  # noqa: E402

@@ -30,7 +30,7 @@ import re
 import struct
 from dataclasses import dataclass, field
 
-from protocol.messages import DecodeError, ProtocolError
+from formation.protocol.messages import DecodeError, ProtocolError
 
 # -- conventions --------------------------------------------------------------------------------
 RMW_ZENOH = "rmw_zenoh"

@@ -22,7 +22,7 @@ import math
 from collections import Counter
 from dataclasses import dataclass
 
-from protocol import keys
+from formation.protocol import keys
 
 # Reasons of a rejection (the keys of the counters and of /wire/rejected records).
 KEY = "key"  # not a key of the run, or a robot that is not in the scenario

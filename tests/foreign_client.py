@@ -20,8 +20,7 @@ import threading
 import time
 
 import zenoh
-
-from protocol import bundle, keys, messages
+from formation.protocol import bundle, keys, messages
 
 
 def config(endpoint: str, attempt: dict) -> zenoh.Config:

@@ -8,9 +8,10 @@ from __future__ import annotations
 
 import sys
 
-from agents import agent
+from formation.agents import agent
+from formation.protocol import bundle, messages
+
 from formation.cli import main
-from protocol import bundle, messages
 
 LIES_PER_TICK = 4
 _real_outputs = agent.outputs

@@ -12,12 +12,11 @@ import time
 from dataclasses import dataclass
 
 import pytest
-
-from agents import agent as agent_mod
-from agents.agent import Agent, AgentConfig, Runner
-from protocol import bundle, keys, messages
-from world.scenario import load_scenario
-from world.server import Commands
+from formation.agents import agent as agent_mod
+from formation.agents.agent import Agent, AgentConfig, Runner
+from formation.protocol import bundle, keys, messages
+from formation.world.scenario import load_scenario
+from formation.world.server import Commands
 
 RUN = "test-run"
 

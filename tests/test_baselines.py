@@ -12,10 +12,7 @@ import math
 from dataclasses import dataclass
 
 import pytest
-from hypothesis import assume, given, settings
-from hypothesis import strategies as st
-
-from agents.baselines import (
+from formation.agents.baselines import (
     DesaiGains,
     GradientGains,
     desai_step,
@@ -30,7 +27,9 @@ from agents.baselines import (
     slot_to_l_psi,
     unicycle_from_velocity,
 )
-from agents.core import LeaderState, Limits, Pose, Slot, Twist, wrap_angle
+from formation.agents.core import LeaderState, Limits, Pose, Slot, Twist, wrap_angle
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 
 T = 0.1  # [s] control period
 V_L = 0.5  # [m/s] leader speed
@@ -506,7 +505,7 @@ def test_invalid_inputs_raise() -> None:
 def _one_period_factor(gains: GradientGains, dt: float) -> float:
     """One held period's factor on a small position error of f1 along its worst direction
     (the leader standing, f2 in its slot): (error after) / (error before)."""
-    from agents.baselines import neighbour_distance_sum
+    from formation.agents.baselines import neighbour_distance_sum
 
     leader = Pose(0.0, 0.0, 0.0)
     state = LeaderState(leader, 0.0, 0.0, 0.0, 0.0)
@@ -529,7 +528,7 @@ def test_gradient_gains_held_for_one_second_are_bounded():
     """The defaults (k_p = 0.05, k_w = 5) held for T = 1 s multiply f1's position error by
     about -2.9 and its heading error by -4 in one period; the gains of the discrete-time
     bound keep both factors in [0, 1); at T = 0.1 s the defaults are within the bound."""
-    from agents.baselines import held_gradient_gains, neighbour_distance_sum
+    from formation.agents.baselines import held_gradient_gains, neighbour_distance_sum
 
     g = GradientGains()
     assert _one_period_factor(g, 1.0) == pytest.approx(-2.9, abs=0.1)

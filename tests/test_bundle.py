@@ -4,10 +4,9 @@ as anything but a DecodeError."""
 from __future__ import annotations
 
 import pytest
+from formation.protocol import bundle, messages
 from hypothesis import given
 from hypothesis import strategies as st
-
-from protocol import bundle, messages
 
 
 def outputs() -> list[bytes]:

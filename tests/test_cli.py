@@ -12,9 +12,9 @@ import sys
 from pathlib import Path
 
 import pytest
+from formation.world.scenario import builtin_scenarios, load_scenario
 
 from formation import cli
-from world.scenario import builtin_scenarios, load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 CLI = [sys.executable, "-m", "formation.cli"]

@@ -6,11 +6,11 @@ import math
 
 import numpy as np
 import pytest
+from formation.agents.core import Gains, Limits, Pose, Slot
+from formation.agents.geometry import formation_slots, path_coords
+from formation.agents.trajectory import ArcSegment, LeaderPlan
 
-from agents.core import Gains, Limits, Pose, Slot
-from agents.geometry import formation_slots, path_coords
-from agents.kinematic import paper_triangle_starts, settle_time, simulate
-from agents.trajectory import ArcSegment, LeaderPlan
+from tools.kinematic import paper_triangle_starts, settle_time, simulate
 
 SEGMENTS = [ArcSegment(40, -1 / 12), ArcSegment(30, 0), ArcSegment(40, 1 / 15), ArcSegment(30, 0)]
 SLOTS = {"f1": Slot(2.0, 4.0), "f2": Slot(-2.0, 4.0)}
@@ -163,8 +163,8 @@ def test_s_curve_and_wedges_converge(shape, n, segments):
 
 def _heading_off(run, f, i):
     # heading of follower f off the reference direction at its polar angle, tick i
-    from agents.core import wrap_angle
-    from agents.geometry import path_heading
+    from formation.agents.core import wrap_angle
+    from formation.agents.geometry import path_heading
 
     lead = Pose(*run.poses[run.ids[0]][i])
     v, w = run.twists[run.ids[0]][i]
@@ -202,7 +202,7 @@ def test_a_slower_follower_converges_on_the_arcs_because_the_group_slows():
     the leader's own limits it never catches up (measured: e(F) up to 1.93 m on the first arc
     after 30 s); with the leader slowing for its formation (group_speed) the group drives
     what f2 can hold on its radius and e(F) stays below 0.1 m there."""
-    from agents.trajectory import GroupParams
+    from formation.agents.trajectory import GroupParams
 
     st = paper_triangle_starts()
     plan = LeaderPlan.from_schedule(st["leader"], SEGMENTS)

@@ -17,11 +17,11 @@ import textwrap
 import zlib
 
 import pytest
+from formation.protocol import bundle, codec
+from formation.protocol import messages as m
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from protocol import bundle, codec
-from protocol import messages as m
 from tests.test_messages import SAMPLES
 
 BINARY = {kind: msg for kind, msg in SAMPLES.items() if type(msg)._BIN_ENCODE is not None}
@@ -360,7 +360,7 @@ def test_a_kind_without_a_layout_travels_as_json_and_one_line_gives_it_one() -> 
         import math
         from dataclasses import dataclass
         from typing import ClassVar
-        from protocol import codec, messages as m
+        from formation.protocol import codec, messages as m
 
         def ranges(x, name):  # JSON gives a list, the binary layout a tuple
             if type(x) in (tuple, list) and len(x) <= 360 and all(

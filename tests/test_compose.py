@@ -311,7 +311,7 @@ def test_the_services_run_each_with_only_its_own_secret(tmp_path: Path) -> None:
     mount) holds only the secrets compose gives it: the router and the five processes of a short
     run complete it, every process exits 0 and the log holds every tick. Only the addresses
     change: ``router`` -> 127.0.0.1 on a free port, ``/data`` -> a folder here."""
-    from world.mcaplog import read_log
+    from formation.world.mcaplog import read_log
 
     resolved = compose_config(env={"FORMATION_REALTIME": "10", "FORMATION_RUN_ID": "cmp"})
     services, secrets = resolved["services"], resolved["secrets"]

@@ -17,9 +17,9 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from formation.protocol import keys
 
 from formation import deploy
-from protocol import keys
 from tests.test_router import START_TIMEOUT, free_port, open_when_up, router_process, wait_for
 from tests.test_security import ROBOTS, RUN, Inbox, make_certs, needs_openssl, settle_route
 
@@ -95,7 +95,7 @@ def test_a_local_runs_auth_files_are_private_and_hold_only_their_own_secret(
     import os
     import stat
 
-    from protocol.session import ZenohSettings, auth_sections, zenoh_config
+    from formation.protocol.session import ZenohSettings, auth_sections, zenoh_config
 
     old = os.umask(0o000)  # a permissive umask changes nothing
     try:
@@ -135,7 +135,7 @@ def test_a_local_runs_auth_files_are_private_and_hold_only_their_own_secret(
 
 
 def test_an_auth_file_sets_only_authentication_and_access_control(tmp_path: Path) -> None:
-    from protocol.session import auth_sections
+    from formation.protocol.session import auth_sections
 
     sneaky = tmp_path / "a.json"
     sneaky.write_text(json.dumps({"transport/unicast/lowlatency": True}))

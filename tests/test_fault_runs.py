@@ -8,9 +8,9 @@ import sys
 from pathlib import Path
 
 import pytest
+from formation.world.mcaplog import read_log
 
 from formation.metrics import summarize
-from world.mcaplog import read_log
 
 pytestmark = pytest.mark.multiprocess
 

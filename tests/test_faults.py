@@ -6,8 +6,7 @@ import math
 import random
 
 import pytest
-
-from protocol.faults import (
+from formation.agents.faults import (
     FaultInjector,
     FaultsConfig,
     GilbertElliott,
@@ -20,7 +19,7 @@ from protocol.faults import (
     parse_partition,
     stream_seed,
 )
-from protocol.messages import Command, DecodeError, decode
+from formation.protocol.messages import Command, DecodeError, decode
 
 DT = 0.1  # [s] control period
 

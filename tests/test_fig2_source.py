@@ -10,10 +10,10 @@ import sys
 from pathlib import Path
 
 import pytest
+from formation.world.mcaplog import read_log
+from formation.world.scenario import load_scenario
 
 from formation.metrics import format_tables, summarize
-from world.mcaplog import read_log
-from world.scenario import load_scenario
 
 CLI = [sys.executable, "-m", "formation.cli"]
 DURATION = 30.0  # [s] simulated

@@ -1,4 +1,4 @@
-"""``python3 dev.py figures`` (formation.figures): the measured blocks of the README and docs."""
+"""``python3 dev.py figures`` (tools.figures): the measured blocks of the README and docs."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from formation import figures
+from tools import figures
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import json
 
+from formation.protocol import messages as m
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from protocol import messages as m
 from tests.test_messages import SAMPLES
 
 DECODERS = [m.decode, *(cls.decode for cls in m.MESSAGE_TYPES)]

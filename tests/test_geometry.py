@@ -6,11 +6,8 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
-
-from agents.core import LeaderState, Pose, Slot, Twist, wrap_angle
-from agents.geometry import (
+from formation.agents.core import LeaderState, Pose, Slot, Twist, wrap_angle
+from formation.agents.geometry import (
     centre_shift,
     formation_error,
     formation_frame,
@@ -25,6 +22,8 @@ from agents.geometry import (
     update_follower_polar_printed,
     update_leader_polar,
 )
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 finite = st.floats(-50.0, 50.0)
 angle = st.floats(-math.pi, math.pi)
@@ -231,7 +230,7 @@ WEDGE_5 = {"f1": Slot(2.0, 4.0), "f2": Slot(-2.0, 4.0), "f3": Slot(4.0, 8.0), "f
 
 
 def _wedge_9_slots() -> dict[str, Slot]:
-    from world.scenario import load_scenario
+    from formation.world.scenario import load_scenario
 
     return dict(load_scenario("wedge-9").formation.followers)
 
@@ -348,7 +347,7 @@ def test_formation_error_matches_the_recipe(x, y, yaw, k, d_q, l_q, seed):
     assert formation_error(poses, "L", Twist(0.0, 0.0), slots, k=k).e_F == pytest.approx(fe.e_F)
 
 
-# --- closed loop (agents.kinematic): the yardstick on circles, and the frame at switches ----
+# --- closed loop (tools.kinematic): the yardstick on circles, and the frame at switches ----
 
 
 @pytest.mark.parametrize(
@@ -359,9 +358,10 @@ def test_closed_loop_wedges_on_circles_score_below_5_cm(which, radius):
     """The paper's laws drive the wedges onto circles of either sign from their straight slots:
     once on the circle (60 m after entering it) e(F) < 0.05 m; the fixed Q(L) does not see it
     (> 1 m: 1.20 m for the wedge of 5 on radius 10)."""
-    from agents.core import Gains, Limits
-    from agents.kinematic import simulate
-    from agents.trajectory import ArcSegment, LeaderPlan
+    from formation.agents.core import Gains, Limits
+    from formation.agents.trajectory import ArcSegment, LeaderPlan
+
+    from tools.kinematic import simulate
 
     slots = WEDGE_5 if which == "wedge-5" else _wedge_9_slots()
     start = Pose(0.0, 0.0, 0.0)
@@ -382,10 +382,11 @@ def test_kinematic_triangle_converges_late_only_through_the_switch_ticks():
     input e(F) leaves its band only on the tick of two curvature switches (61 s, 99 s), so the
     strict time to converge is 100 s; in the frame of the previous input (what odometry
     reports, the recorder's former frame) it never does and the same run converges at ~20 s."""
-    from agents.core import Gains, Limits
-    from agents.kinematic import paper_triangle_starts, settle_time, simulate
-    from agents.trajectory import ArcSegment, LeaderPlan
-    from world.scenario import load_scenario
+    from formation.agents.core import Gains, Limits
+    from formation.agents.trajectory import ArcSegment, LeaderPlan
+    from formation.world.scenario import load_scenario
+
+    from tools.kinematic import paper_triangle_starts, settle_time, simulate
 
     sc = load_scenario("paper-triangle")
     st = paper_triangle_starts()
@@ -408,7 +409,7 @@ def test_kinematic_triangle_converges_late_only_through_the_switch_ticks():
 
 
 def test_rigid_floor_is_the_rigid_triangles_error():
-    from agents.geometry import rigid_floor
+    from formation.agents.geometry import rigid_floor
 
     slots = {"f1": Slot(2.0, 4.0), "f2": Slot(-2.0, 4.0)}
     assert rigid_floor(slots, 0.0) == (0.0, 0.0)

@@ -23,16 +23,16 @@ import time
 from pathlib import Path
 
 import pytest
+from formation.agents import agent as agent_mod
+from formation.agents.agent import Agent, AgentConfig, Runner
+from formation.protocol import bundle, keys, messages
+from formation.world import recorder as rec_mod
+from formation.world.mcaplog import LogWriter, read_log
+from formation.world.recorder import Derive
+from formation.world.scenario import load_scenario
 
-from agents import agent as agent_mod
-from agents.agent import Agent, AgentConfig, Runner
 from formation import deploy
 from formation.metrics import summarize
-from protocol import bundle, keys, messages
-from world import recorder as rec_mod
-from world.mcaplog import LogWriter, read_log
-from world.recorder import Derive
-from world.scenario import load_scenario
 
 RUN = "hostile"
 CLI = [sys.executable, "-m", "formation.cli"]
@@ -444,7 +444,8 @@ def test_a_foreign_client_on_an_insecure_run_believed_by_nobody(
 ) -> None:
     """``--insecure`` keeps the open router of old, with a warning: a foreign client joins, and
     the consumers' own rules still believe none of what it sends."""
-    from protocol.session import open_session
+    from formation.protocol.session import open_session
+
     from tests.test_multiprocess import _outputs, _run_of
 
     out = tmp_path / "attacked"

@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import pytest
-
-from protocol import keys
-from protocol.keys import KeyExprError
-from protocol.messages import ProtocolError
+from formation.protocol import keys
+from formation.protocol.keys import KeyExprError
+from formation.protocol.messages import ProtocolError
 
 
 def test_every_key_is_under_the_run() -> None:

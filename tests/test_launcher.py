@@ -11,6 +11,8 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
+from formation.protocol import keys, messages
+from formation.protocol.session import open_session
 
 import formation.run as run_module
 from formation.cli import build_parser
@@ -25,8 +27,6 @@ from formation.run import (
     _summarize,
     _verdict,
 )
-from protocol import keys, messages
-from protocol.session import open_session
 from tests.test_multiprocess import _children, _outputs, _pid_of, _run_of, _wait_progress
 from tests.test_run_end import exited, fast_scenario, start, state
 

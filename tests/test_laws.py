@@ -5,12 +5,15 @@ from __future__ import annotations
 import math
 
 import pytest
-from hypothesis import given
-from hypothesis import strategies as st
-
-from agents.core import Gains, LeaderState, Limits, Pose, Slot, Twist, wrap_angle
-from agents.geometry import formation_frame, integrate_unicycle, path_coords, path_point, polar
-from agents.laws import (
+from formation.agents.core import Gains, LeaderState, Limits, Pose, Slot, Twist, wrap_angle
+from formation.agents.geometry import (
+    formation_frame,
+    integrate_unicycle,
+    path_coords,
+    path_point,
+    polar,
+)
+from formation.agents.laws import (
     FollowerMemory,
     arc_to_point,
     follower_step,
@@ -27,6 +30,8 @@ from agents.laws import (
     spacing_recursion,
     theta_d_printed,
 )
+from hypothesis import given
+from hypothesis import strategies as st
 
 LIM = Limits()
 
@@ -265,7 +270,7 @@ def test_printed_otr_is_eq18(k, v_p, sigma, d, psi, d_q, k_1, k_2):
     """P1, P2: omega_f is eq 18; v_f is sign(omega_p) times eq 18 with R_n = rho_f, d of eq 14,
     both from the polar frame of eq 1 (so the printed value itself where omega_p > 0). The
     leader moves (v_p > 0): at rest sign(omega_p) is taken from k, where eq 18 has sign(0) = 0."""
-    from agents.laws import otr_eq18
+    from formation.agents.laws import otr_eq18
 
     if abs(1.0 + k * d) < 0.05:  # the follower at O: no polar radius
         return
@@ -286,7 +291,7 @@ def test_printed_otr_is_eq18(k, v_p, sigma, d, psi, d_q, k_1, k_2):
 def test_printed_otr_clockwise_is_the_mirror_of_counter_clockwise(sigma, d, psi, d_q):
     """P1: on a clockwise turn the printed v_f = R_n omega_f is negative (backwards); with the
     factor sign(omega_p) the command is the mirror image of the counter-clockwise one."""
-    from agents.laws import otr_eq18
+    from formation.agents.laws import otr_eq18
 
     g = Gains(variable_gains=False, laws="printed")
     k = 1 / 12
@@ -307,7 +312,7 @@ def test_printed_otr_clockwise_is_the_mirror_of_counter_clockwise(sigma, d, psi,
 @pytest.mark.parametrize("e", [-1.0, 0.0, 2.0])
 def test_printed_otr_straight_limit_continuous(e):
     """P2: through k = 0 the command is continuous (the printed polar slip k_1 e R_n is not)."""
-    from agents.laws import otr_eq18
+    from formation.agents.laws import otr_eq18
 
     g = Gains(variable_gains=False, k_1=0.1, laws="printed")
     cmds = []
@@ -331,7 +336,7 @@ def test_printed_otr_straight_limit_continuous(e):
 def test_printed_sdr_is_eq21(k, v_p, sigma, d, psi, d_q, l_d):
     """P4-P6: where eq 20's arccos is defined, the printed turn lies in [-pi, pi) and
     |theta^_d - theta_f| < pi/2, the command is eq 21 evaluated in the polar frame of eq 1."""
-    from agents.laws import sdr_eq21
+    from formation.agents.laws import sdr_eq21
 
     T = 1.0
     leader, ego = _state(k, v_p, sigma, d, psi)
@@ -358,7 +363,7 @@ def test_printed_sdr_straight_limit_is_the_side_of_omega_p_le_0():
     """P5: on a straight the speed row is the k -> 0- limit -turn dsigma / T (eta, mu of the
     paper put omega_p = 0 on that side); an aligned follower gets v = 0 (the printed SDR stops
     it on a straight: the measured failure of the printed form)."""
-    from agents.laws import sdr_eq21
+    from formation.agents.laws import sdr_eq21
 
     slot = Slot(2.0, 4.0)
     at = {}
@@ -382,7 +387,7 @@ def test_printed_sdr_straight_limit_is_the_side_of_omega_p_le_0():
 def test_eq17_shortening_keeps_the_arc_and_g_behind(k, sigma, d, psi, v, w):
     """P3: the period's arc ends at or behind the leader's polar ray; the curvature is kept;
     a command that already satisfies eq 17 is unchanged."""
-    from agents.laws import eq17_shorten
+    from formation.agents.laws import eq17_shorten
 
     leader, ego = _state(k, 0.7, sigma, d, psi)
     tw = Twist(v, w)

@@ -16,10 +16,20 @@ def imported_packages(path: Path) -> set[tuple[str, int]]:
     out: set[tuple[str, int]] = set()
     for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
         if isinstance(node, ast.Import):
-            out |= {(a.name.split(".")[0], node.lineno) for a in node.names}
+            out |= {(layer_of(a.name), node.lineno) for a in node.names}
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            out.add((node.module.split(".")[0], node.lineno))
+            out.add((layer_of(node.module), node.lineno))
     return {(m, n) for m, n in out if m in LAYERS}
+
+
+def layer_of(module: str) -> str:
+    """The layer a dotted module name belongs to: ``formation.agents.laws`` -> ``agents`` (the
+    three lower folders install under the distribution's namespace), ``formation.run`` ->
+    ``formation``; a bare ``agents``/``world``/``protocol`` is a stale pre-namespace import."""
+    parts = module.split(".")
+    if parts[0] == "formation" and len(parts) > 1 and parts[1] in LAYERS[:3]:
+        return parts[1]
+    return parts[0] if parts[0] != "formation" else "formation"
 
 
 @pytest.mark.parametrize("package", LAYERS)
@@ -47,3 +57,53 @@ def test_the_world_holds_only_the_world_and_its_log() -> None:
         "ros2server",
         "faultlog",  # the recorder's replay of the run's own fault model (issue 17)
     }
+
+
+def test_no_module_imports_a_bare_generic_top_level_name() -> None:
+    """Issue 34 item 5: ``agents``, ``world`` and ``protocol`` are generic names that other
+    distributions install too (openai-agents installs ``agents``); every import goes through
+    ``formation.``."""
+    bare = [
+        f"{p.relative_to(ROOT)}:{node.lineno}"
+        for top in ("agents", "world", "protocol", "formation", "tests", "bench")
+        for p in sorted((ROOT / top).rglob("*.py"))
+        for node in ast.walk(ast.parse(p.read_text(encoding="utf-8")))
+        if (
+            isinstance(node, ast.ImportFrom)
+            and node.level == 0
+            and node.module
+            and node.module.split(".")[0] in LAYERS[:3]
+        )
+        or (
+            isinstance(node, ast.Import)
+            and any(a.name.split(".")[0] in LAYERS[:3] for a in node.names)
+        )
+    ]
+    assert not bare, bare
+
+
+@pytest.mark.slow
+def test_the_wheel_installs_one_top_level_package(tmp_path: Path) -> None:
+    """The built wheel (what `pip install .` and the image install) holds one top-level package,
+    ``formation``, with the three folders under it: nothing can collide with another
+    distribution's ``agents``, ``world`` or ``protocol``."""
+    import subprocess
+    import sys
+    import zipfile
+
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(tmp_path), str(ROOT)],
+        check=True,
+        capture_output=True,
+    )
+    (wheel,) = tmp_path.glob("*.whl")
+    names = zipfile.ZipFile(wheel).namelist()
+    tops = {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-info")}
+    assert tops == {"formation"}, tops
+    for sub in (
+        "agents/laws.py",
+        "world/server.py",
+        "protocol/codec.py",
+        "world/scenarios/paper-triangle.toml",
+    ):
+        assert f"formation/{sub}" in names, sub

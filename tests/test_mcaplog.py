@@ -19,9 +19,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
-
-from agents.core import Pose, wrap_angle
-from world.mcaplog import LogWriter, channel_schema, read_log, scene_update
+from formation.agents.core import Pose, wrap_angle
+from formation.world.mcaplog import LogWriter, channel_schema, read_log, scene_update
 
 # Foxglove's official schemas: the shared copy beside the checkout when there is one, else the
 # copy the package ships (world/foxglove/schemas/, taken from it unchanged).
@@ -400,7 +399,7 @@ def test_not_an_mcap_file_raises(tmp_path):
 
 _CHILD = r"""
 import json, sys
-from world.mcaplog import LogWriter
+from formation.world.mcaplog import LogWriter
 n = int(sys.argv[2])
 payload = json.dumps({"t": 0.0, "k": 0, "pad": "x" * 80}).encode()
 w = LogWriter(sys.argv[1], {"scenario": "kill"}, chunk_size=4096)
@@ -457,7 +456,7 @@ def test_chunks_close_once_per_simulated_second(tmp_path):
 
 
 def test_scene_from_scenario_obstacles_validates():
-    from world.scenario import Arena, Obstacle
+    from formation.world.scenario import Arena, Obstacle
 
     obstacles = [
         Obstacle(kind="circle", centre=(3.0, 4.0), radius=1.5),

@@ -20,9 +20,8 @@ from collections.abc import Mapping
 from pathlib import Path
 
 import pytest
-
-from protocol import messages as m
-from protocol.faults import corrupt_bytes
+from formation.agents.faults import corrupt_bytes
+from formation.protocol import messages as m
 
 DATA = Path(__file__).parent / "data"
 

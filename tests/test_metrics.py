@@ -9,10 +9,10 @@ import re
 from pathlib import Path
 
 import pytest
+from formation.world.mcaplog import LogWriter, RunLog, read_log
 
 from formation import metrics
 from tests.test_mcaplog import CONTACTS, HANDOVER, Synthetic, write_synthetic_run
-from world.mcaplog import LogWriter, RunLog, read_log
 
 
 @pytest.fixture(scope="module")
@@ -275,12 +275,12 @@ def test_recorder_uses_the_leaders_input_as_the_frame():
     """world.recorder.Derive: e(F) of tick k in the frame of the leader's state of tick k,
     whichever comes first; 'held' when the leader's state of a tick never comes; the logged
     e(F) equals metrics.recompute from /world/poses, /formation/spec and /formation/frame."""
-    from agents.core import Pose, Twist
-    from agents.geometry import formation_error, path_point, slot_path_position
-    from protocol import bundle, keys
-    from protocol import messages as m
-    from world.recorder import Derive
-    from world.scenario import load_scenario
+    from formation.agents.core import Pose, Twist
+    from formation.agents.geometry import formation_error, path_point, slot_path_position
+    from formation.protocol import bundle, keys
+    from formation.protocol import messages as m
+    from formation.world.recorder import Derive
+    from formation.world.scenario import load_scenario
 
     class Sink:
         def __init__(self):

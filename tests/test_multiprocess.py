@@ -16,14 +16,14 @@ import time
 from pathlib import Path
 
 import pytest
+from formation.agents.core import Pose, Slot, Twist
+from formation.agents.geometry import formation_error
+from formation.protocol import bundle, keys, messages
+from formation.protocol.session import ZenohSettings, open_session
+from formation.world.mcaplog import read_log
 
-from agents.core import Pose, Slot, Twist
-from agents.geometry import formation_error
 from formation.metrics import summarize
 from formation.run import free_port
-from protocol import bundle, keys, messages
-from protocol.session import ZenohSettings, open_session
-from world.mcaplog import read_log
 
 pytestmark = pytest.mark.multiprocess
 
@@ -327,8 +327,8 @@ def test_garbage_on_a_robot_key_is_counted_and_the_run_still_converges(tmp_path:
 def test_a_robot_process_imports_neither_mcap_plotting_physics_nor_numpy() -> None:
     code = (
         "import sys\n"
-        "from agents.agent import Agent, AgentConfig\n"
-        "from world.scenario import load_scenario\n"
+        "from formation.agents.agent import Agent, AgentConfig\n"
+        "from formation.world.scenario import load_scenario\n"
         "for rid in ('leader', 'f1'):\n"
         "    Agent(AgentConfig(scenario=load_scenario('paper-triangle'), robot=rid, run_id='x'))\n"
         "print(sorted(m for m in ('mcap', 'matplotlib', 'pymunk', 'numpy') if m in sys.modules))\n"

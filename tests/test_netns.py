@@ -22,9 +22,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
+from formation.protocol import keys
 
 from formation import deploy
-from protocol import keys
 from tests.test_router import REPO, START_TIMEOUT, STOP_TIMEOUT, wait_for
 
 SUBNET = "10.231.0"  # private /24 that exists only inside the test's namespaces
@@ -227,8 +227,9 @@ def _logs(tmp_path: Path) -> str:
 @pytest.mark.parametrize("hosts", [PAPER_HOSTS], indirect=True)
 def test_paper_formation_converges_through_the_router(hosts: Hosts, tmp_path: Path) -> None:
     """The whole runtime, one namespace per process, secured router: the formation converges."""
+    from formation.world.mcaplog import read_log
+
     from formation.metrics import summarize
-    from world.mcaplog import read_log
 
     robots, leader = deploy.scenario_robots("paper-triangle")
     assert sorted(robots) == sorted(["leader", "f1", "f2"])

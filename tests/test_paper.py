@@ -11,10 +11,10 @@ import re
 from pathlib import Path
 
 import pytest
+from formation.world.scenario import load_scenario
 
 from formation import paper
 from formation.paper import report
-from world.scenario import load_scenario
 
 CLAIM_IDS = [
     "1a", "1b", "1c", "2a", "2b", "3a", "3b", "4a", "4b", "4c",
@@ -360,8 +360,9 @@ def test_quick_paper_writes_every_claim_with_a_verdict(quick_run) -> None:
 def test_quick_paper_values_come_from_the_logs(quick_run) -> None:
     """The table's figures agree with the run's own summary and with e(F) recomputed from
     /world/poses alone (formation.metrics.recompute_error)."""
+    from formation.world.mcaplog import read_log
+
     from formation import metrics
-    from world.mcaplog import read_log
 
     rc, out = quick_run
     data = json.loads((out / "paper.json").read_text())
@@ -397,8 +398,9 @@ def test_quick_paper_printed_column_is_what_its_runs_measured(quick_run) -> None
     """The closed loop of each form on the paper's scenario: the printed column's 7a is e(F)
     recomputed from the printed run's /world/poses alone (so a diverging printed form shows as
     'differs', a converging one as 'agrees'), and the runs ran the form they are labelled by."""
+    from formation.world.mcaplog import read_log
+
     from formation import metrics
-    from world.mcaplog import read_log
 
     rc, out = quick_run
     data = json.loads((out / "paper.json").read_text())

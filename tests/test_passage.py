@@ -9,12 +9,9 @@ from dataclasses import dataclass
 from itertools import pairwise
 
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
-
-from agents.core import Pose, Slot
-from agents.geometry import path_point
-from agents.passage import (
+from formation.agents.core import Pose, Slot
+from formation.agents.geometry import path_point
+from formation.agents.passage import (
     PassageMemory,
     PassageParams,
     allowed_offset,
@@ -23,7 +20,9 @@ from agents.passage import (
     select_offset,
     sense_passage,
 )
-from agents.trajectory import ArcSegment, LeaderPlan
+from formation.agents.trajectory import ArcSegment, LeaderPlan
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 LINE = {"f1": Slot(5.0, 5.0)}  # the paper's line formation: the follower abreast, 5 m right
 PARAMS = PassageParams(d_min=1.0, d_max=5.0, margin=1.0, radius=0.25, look_ahead=15.0)
@@ -248,10 +247,11 @@ def test_shape_is_scaled_and_bounded_on_both_sides() -> None:
 
 
 def test_the_recorder_takes_the_sensed_width_only_from_the_leader() -> None:
-    from protocol import bundle, keys, messages
+    from formation.protocol import bundle, keys, messages
+    from formation.world.recorder import Derive
+    from formation.world.scenario import load_scenario
+
     from tests.test_hostile import Kept, tick
-    from world.recorder import Derive
-    from world.scenario import load_scenario
 
     sc = load_scenario("narrow-passage")
     w = Kept()

@@ -13,9 +13,8 @@ import sys
 from pathlib import Path
 
 import pytest
-
-from world.mcaplog import read_log
-from world.scenario import load_scenario
+from formation.world.mcaplog import read_log
+from formation.world.scenario import load_scenario
 
 pytestmark = pytest.mark.multiprocess
 

@@ -7,10 +7,9 @@ import random
 
 import numpy as np
 import pytest
-
-from agents.core import Limits, Pose, Slot, Twist
-from world.physics import BATCH_THRESHOLD, World
-from world.scenario import (
+from formation.agents.core import Limits, Pose, Slot, Twist
+from formation.world.physics import BATCH_THRESHOLD, World
+from formation.world.scenario import (
     ArcSpec,
     Arena,
     FormationSpec,
@@ -331,7 +330,7 @@ def test_step_refuses_fractional_substeps() -> None:
 
 
 def test_every_builtin_scenario_builds_a_world() -> None:
-    from world.scenario import builtin_scenarios
+    from formation.world.scenario import builtin_scenarios
 
     for name in builtin_scenarios():
         scenario = load_scenario(name)

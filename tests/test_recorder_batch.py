@@ -8,12 +8,11 @@ import random
 from collections import defaultdict
 from pathlib import Path
 
+from formation.protocol import bundle, keys, messages
+from formation.world.mcaplog import LogWriter
+from formation.world.recorder import Derive
+from formation.world.scenario import load_scenario
 from mcap.reader import make_reader
-
-from protocol import bundle, keys, messages
-from world.mcaplog import LogWriter
-from world.recorder import Derive
-from world.scenario import load_scenario
 
 RUN = "batch"
 

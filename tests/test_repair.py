@@ -20,15 +20,15 @@ import time
 from pathlib import Path
 
 import pytest
+from formation.protocol.session import open_session
+from formation.world.mcaplog import LogWriteError, LogWriter, read_log
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
 from formation import repair as repair_mod
 from formation import review
 from formation.run import LOG_BYTES_PER_ROBOT_TICK
-from protocol.session import open_session
 from tests.test_multiprocess import _observer, _pid_of, _run_of, _wait_progress
-from world.mcaplog import LogWriteError, LogWriter, read_log
 
 CLI = [sys.executable, "-m", "formation.cli"]
 JS = Path(__file__).resolve().parent / "js"
@@ -399,7 +399,7 @@ def test_a_failed_write_is_one_error_and_leaves_a_repairable_log(tmp_path) -> No
     code = f"""
 import resource, sys
 resource.setrlimit(resource.RLIMIT_FSIZE, (20000, 20000))
-from world.mcaplog import LogWriter, LogWriteError
+from formation.world.mcaplog import LogWriter, LogWriteError
 w = LogWriter({str(tmp_path / "c.mcap")!r}, {{"duration": "9"}})
 n = 0
 try:

@@ -14,10 +14,11 @@ import pytest
 
 matplotlib.use("Agg")  # no display; review builds Figure objects (no pyplot state to close)
 
+from formation.world import mcaplog
+from formation.world.mcaplog import read_log
+
 from formation import metrics, review
 from tests.test_mcaplog import HANDOVER, SLOTS, Synthetic, write_synthetic_run
-from world import mcaplog
-from world.mcaplog import read_log
 
 
 @pytest.fixture(scope="module")
@@ -214,7 +215,7 @@ def test_foxglove_layout_refers_to_recorded_channels():
 
 
 def test_ticks_missing_from_the_log_are_hatched_and_counted(runs, tmp_path):
-    from world.mcaplog import LogWriter
+    from formation.world.mcaplog import LogWriter
 
     full = read_log(runs[0].path)
     gapped = tmp_path / "gapped.mcap"
@@ -361,7 +362,7 @@ def test_every_figure_in_each_format(runs, tmp_path, fmt, magic):
 def _killed_run(path: Path, events: bool = True) -> Path:
     """f1 killed at 60 s and restarted at 70 s (the world server's events), f2 alive; each
     robot's status counters count 2 per tick and restart with f1's process."""
-    from world.mcaplog import LogWriter
+    from formation.world.mcaplog import LogWriter
 
     with LogWriter(str(path), {"scenario": "killed", "control_period": "1.0"}) as w:
         w.write(
@@ -463,7 +464,7 @@ def test_modes_figure_draws_the_outage_as_its_own_bar(tmp_path):
 def _faulty_run(path: Path) -> Path:
     """A run with a partition window (recorded scenario), burst states, per-message drops of
     three causes and a kill."""
-    from world.mcaplog import LogWriter
+    from formation.world.mcaplog import LogWriter
 
     toml = (
         'name = "faulty"\ndescription = "Paper Fig. 9 left: test"\n'
@@ -746,7 +747,7 @@ def test_real_run_with_a_killed_and_a_frozen_robot(tmp_path):
 
 
 def test_an_mcap_without_messages_is_refused_and_nothing_is_made(tmp_path, capsys):
-    from world.mcaplog import MCAP_MAGIC
+    from formation.world.mcaplog import MCAP_MAGIC
 
     bare = tmp_path / "run.mcap"
     bare.write_bytes(MCAP_MAGIC)

@@ -15,8 +15,9 @@ import pytest
 
 matplotlib.use("Agg")
 
+from formation.world.scenario import load_scenario  # noqa: E402
+
 from formation import review  # noqa: E402
-from world.scenario import load_scenario  # noqa: E402
 
 
 @pytest.mark.multiprocess

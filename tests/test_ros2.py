@@ -26,10 +26,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from formation.agents.core import Pose
+from formation.agents.hardware import compose, inverse, odom_to_shared
+from formation.protocol import ros2
 
-from agents.core import Pose
-from agents.hardware import compose, inverse, odom_to_shared
-from protocol import ros2
 from tests.test_router import wait_for
 
 HERE = Path(__file__).parent
@@ -349,7 +349,7 @@ class Router:
     """A zenoh router in the test process on a free loopback port, with a raw subscriber."""
 
     def __init__(self, key: str) -> None:
-        from protocol.session import ZenohSettings, open_session, tcp
+        from formation.protocol.session import ZenohSettings, open_session, tcp
 
         self.port = free_port()
         self.session = open_session(ZenohSettings(mode="router", listen=(tcp(self.port),)))
@@ -380,7 +380,7 @@ def test_independent_peer_drives_and_sees_a_hardware_agent(tmp_path):
     """zenoh-ros2-sdk plays the leader's robot: its odometry moves the agent, which answers on
     cmd_vel with rmw_zenoh's key, attachment and tokens; stale odometry stops the robot."""
     router = Router("0/leader/cmd_vel/**")
-    from protocol import bundle, keys, messages
+    from formation.protocol import bundle, keys, messages
 
     states = []
     out_sub = router.session.declare_subscriber(
@@ -493,7 +493,7 @@ def test_agent_exit_stops_the_robot(tmp_path):
     """SIGINT while the robot moves: the last cmd_vel the robot gets is a zero Twist."""
     import itertools
 
-    from protocol.ros2node import Ros2Node
+    from formation.agents.ros2node import Ros2Node
 
     router = Router("0/leader/cmd_vel/**")
     node = Ros2Node(router.session, ros2.RMW_ZENOH, 0, "/", "robot", itertools.count())
@@ -574,7 +574,7 @@ def test_closed_loop_through_rmw_zenoh_converges(tmp_path):
             return m and (m.group(1), m.group(2))
 
         run_id, port = wait_for(router_line, 30, "the run's router")
-        from protocol.session import ZenohSettings, open_session, tcp
+        from formation.protocol.session import ZenohSettings, open_session, tcp
 
         # a ROS 2 tool's view of the world: /clock and each robot's odometry on rmw_zenoh keys
         watcher = open_session(ZenohSettings(mode="client", connect=(tcp(int(port)),)))
@@ -682,11 +682,10 @@ def short_run(tmp_path_factory):
 
 @pytest.mark.multiprocess
 def test_export_reads_back_as_a_ros2_bag(short_run, tmp_path):
+    from formation.world.mcaplog import read_log
     from mcap.reader import make_reader
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
-
-    from world.mcaplog import read_log
 
     out = tmp_path / "bag.mcap"
     p = formation("export", "--ros2", str(short_run), str(out), log=tmp_path / "log")
@@ -804,8 +803,8 @@ def test_bridge_convention_with_pose_stamped_and_twist_stamped(tmp_path):
     shared frame is the agent's pose as it is; cmd_vel goes out as TwistStamped."""
     import itertools
 
-    from protocol import bundle, keys, messages
-    from protocol.ros2node import Ros2Node
+    from formation.agents.ros2node import Ros2Node
+    from formation.protocol import bundle, keys, messages
 
     router = Router("tb3_0/cmd_vel")
     states = []
@@ -916,7 +915,7 @@ def test_bad_ros2_flags_exit_2_with_one_line(args, flag, tmp_path):
 def test_lockstep_run_serves_odometry_and_clock_on_bridge_keys(tmp_path):
     """``formation run --ros2 bridge`` without external robots: the run completes as usual and
     every tick's /clock and odometry are on zenoh-bridge-ros2dds' keys."""
-    from protocol.session import ZenohSettings, open_session, tcp
+    from formation.protocol.session import ZenohSettings, open_session, tcp
 
     run = formation(
         "run",
@@ -986,7 +985,7 @@ def foxglove_js():
 def test_export_reads_back_with_foxglove_typescript_readers(short_run, tmp_path, foxglove_js):
     """@mcap/core (CRCs validated), @foxglove/rosmsg and rosmsg2-serialization: what Foxglove
     itself uses to open a ROS 2 bag decodes every message to the log's values."""
-    from world.mcaplog import read_log
+    from formation.world.mcaplog import read_log
 
     out = tmp_path / "bag.mcap"
     p = formation("export", "--ros2", str(short_run), str(out), log=tmp_path / "log")

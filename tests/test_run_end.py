@@ -4,7 +4,7 @@ zenoh on loopback, the MCAP log read back with the standard ``mcap`` reader.
 The race of #24 is reproduced deterministically: a foreign client on the run's router holds the
 recorder's liveliness token, which the world waits for after its end, so the real recorder has
 exited while the world is still there (checked in /proc) before the test lets the world go.
-The stress test of many ends runs ``END_RUNS`` ends here; ``bench/bench_run_end.py`` runs 200.
+The stress test of many ends runs ``END_RUNS`` ends here; ``tests/stress_run_end.py`` runs 200.
 """
 
 from __future__ import annotations
@@ -17,10 +17,11 @@ import sys
 from pathlib import Path
 
 import pytest
+from formation.protocol import keys
+from formation.protocol.session import ZenohSettings, open_session
+from formation.world.mcaplog import read_log
 from mcap.reader import make_reader
 
-from protocol import keys
-from protocol.session import ZenohSettings, open_session
 from tests.test_multiprocess import (
     _children,
     _observer,
@@ -30,7 +31,6 @@ from tests.test_multiprocess import (
     _wait_progress,
 )
 from tests.test_router import wait_for
-from world.mcaplog import read_log
 
 pytestmark = pytest.mark.multiprocess
 
@@ -44,7 +44,7 @@ ENDINGS = (
     ["--kill", "leader@0.5", "--force"],
 )
 ROOT = Path(__file__).resolve().parents[1]
-END_RUNS = 12  # ends of a short run in CI (bench/bench_run_end.py: 200)
+END_RUNS = 12  # ends of a short run in CI (tests/stress_run_end.py: 200)
 
 
 def fast_scenario(tmp_path: Path) -> Path:
@@ -194,7 +194,7 @@ def test_no_child_outlives_a_sigkilled_launcher(tmp_path: Path) -> None:
 
 def test_repeated_ends_give_no_wrong_exit_code(tmp_path: Path) -> None:
     """Many ends of a short run (ENDINGS in turn): every one exits 0, and every log read back
-    holds every tick to the end (the exit code is the truth). bench/bench_run_end.py runs the
+    holds every tick to the end (the exit code is the truth). tests/stress_run_end.py runs the
     same 200 times."""
     sc = fast_scenario(tmp_path)
     wrong = []

@@ -1,4 +1,4 @@
-"""The short-range safety layer (agents.agent.safety_filter) over many seeded random starts.
+"""The short-range safety layer (agents.safety.safety_filter) over many seeded random starts.
 
 Issue 17, item 8: the README says no robot, the leader included, closes in on a peer nearer
 than SAFETY_RADIUS (1.2 m). The harness is kinematic: the real Agent objects (leader plan,
@@ -15,20 +15,11 @@ import math
 import random
 
 import pytest
-
-from agents.agent import (
-    SAFETY_RADIUS,
-    Agent,
-    AgentConfig,
-    PeerView,
-    _shares,
-    _side_speed,
-    hold_time,
-    safety_filter,
-)
-from agents.core import LeaderState, Pose, Twist
-from agents.geometry import integrate_unicycle
-from world.scenario import load_scenario
+from formation.agents.agent import Agent, AgentConfig, PeerView
+from formation.agents.core import LeaderState, Pose, Twist
+from formation.agents.geometry import integrate_unicycle
+from formation.agents.safety import SAFETY_RADIUS, _shares, _side_speed, hold_time, safety_filter
+from formation.world.scenario import load_scenario
 
 SUBSTEPS = 8
 SEEDS = 150

@@ -13,16 +13,14 @@ import sys
 from pathlib import Path
 
 import pytest
-
-from agents import agent as agent_mod
-from agents.agent import Agent, AgentConfig, Runner
-from agents.core import Pose
-from protocol import bundle, keys, messages, wire
-from tests.test_mcaplog import check_schema, official
-from world.mcaplog import read_log
-from world.physics import World
-from world.recorder import Derive
-from world.scenario import (
+from formation.agents import agent as agent_mod
+from formation.agents.agent import Agent, AgentConfig, Runner
+from formation.agents.core import Pose
+from formation.protocol import bundle, keys, messages, wire
+from formation.world.mcaplog import read_log
+from formation.world.physics import World
+from formation.world.recorder import Derive
+from formation.world.scenario import (
     Arena,
     FormationSpec,
     Obstacle,
@@ -34,6 +32,8 @@ from world.scenario import (
     builtin_toml,
     parse_scenario,
 )
+
+from tests.test_mcaplog import check_schema, official
 
 ROOT = Path(__file__).resolve().parent.parent
 RUN = "scan"
@@ -439,7 +439,8 @@ def test_hostile_scans_over_real_zenoh_are_believed_by_nobody(tmp_path: Path) ->
     only the world's, and the agents and the recorder count what they refused."""
     import threading
 
-    from protocol.session import open_session
+    from formation.protocol.session import open_session
+
     from tests.test_multiprocess import _outputs, _run_of
 
     text = scanning(

@@ -10,9 +10,8 @@ import sys
 from pathlib import Path
 
 import pytest
-
-from agents.core import Gains, Limits, Pose, Slot
-from world.scenario import (
+from formation.agents.core import Gains, Limits, Pose, Slot
+from formation.world.scenario import (
     Scenario,
     ScenarioError,
     builtin_scenarios,
@@ -471,7 +470,7 @@ d_min = 1.0
     ],
 )
 def test_sensed_shape_fields_are_validated(tmp_path: Path, edit, where: str, expected: str):
-    from world.scenario import builtin_toml
+    from formation.world.scenario import builtin_toml
 
     base = builtin_toml("wide-passage")
     i = base.index("\n[formation.sensed]\n")
@@ -484,7 +483,7 @@ def test_sensed_shape_fields_are_validated(tmp_path: Path, edit, where: str, exp
 
 
 def test_sensed_shape_excludes_a_schedule_and_needs_the_leaders_scanner(tmp_path: Path):
-    from world.scenario import builtin_toml
+    from formation.world.scenario import builtin_toml
 
     text = builtin_toml("narrow-passage")
     sched = "\n[[formation.changes]]\nt = 70.0\nfollowers = { f1 = { d_q = 1.0, l_q = 1.0 } }\n"
@@ -541,7 +540,7 @@ def test_reference_is_up_to_date_and_documents_every_field() -> None:
     doc = (ROOT / "docs" / "scenario-reference.md").read_text(encoding="utf-8")
     generated = reference_markdown()
     assert doc == generated, (
-        "regenerate: python -m world.scenario --reference > docs/scenario-reference.md"
+        "regenerate: python -m formation.world.scenario --reference > docs/scenario-reference.md"
     )
     for line in generated.splitlines():
         if line.startswith("| `"):
@@ -622,7 +621,7 @@ def test_a_binary_file_is_refused_as_not_text(tmp_path: Path) -> None:
 @pytest.mark.parametrize("name", sorted(builtin_scenarios()))
 def test_builtin_toml_loads_back_as_the_builtin(tmp_path: Path, name: str) -> None:
     """`formation scenarios --show NAME` prints this text: a file of it is the same scenario."""
-    from world.scenario import builtin_toml
+    from formation.world.scenario import builtin_toml
 
     text = builtin_toml(name)
     mine = load_scenario(write(tmp_path, text))

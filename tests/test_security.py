@@ -21,9 +21,9 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from formation.protocol import keys
 
 from formation import deploy, router
-from protocol import keys
 from tests.test_router import (
     REPO,
     START_TIMEOUT,

@@ -21,10 +21,9 @@ import time
 from pathlib import Path
 
 import pytest
-
-from protocol import keys
-from protocol.messages import PeerState, decode
-from protocol.session import (
+from formation.protocol import keys
+from formation.protocol.messages import PeerState, decode
+from formation.protocol.session import (
     CLIENT_RUNTIME,
     ZenohSettings,
     add_zenoh_args,

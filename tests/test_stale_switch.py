@@ -16,12 +16,11 @@ import sys
 from pathlib import Path
 
 import pytest
-
-from agents.core import LeaderState, Pose, Slot
-from agents.geometry import formation_frame, offset, polar, predict_leader
-from agents.laws import carry_state
-from world.mcaplog import read_log
-from world.scenario import load_scenario
+from formation.agents.core import LeaderState, Pose, Slot
+from formation.agents.geometry import formation_frame, offset, polar, predict_leader
+from formation.agents.laws import carry_state
+from formation.world.mcaplog import read_log
+from formation.world.scenario import load_scenario
 
 STALE = (1, 2, 3)  # [periods] the leader state the follower holds is this old at the switch
 # arc to arc, both signs (eqs 9-13 are undefined on a straight: O at infinity)

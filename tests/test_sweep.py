@@ -17,12 +17,12 @@ import sys
 from pathlib import Path
 
 import pytest
+from formation.world.scenario import load_scenario
 
 from formation.overrides import CliError
 from formation.sweep import plan, report
 from formation.sweep.plan import Cell
 from tests.test_router import wait_for
-from world.scenario import load_scenario
 
 FORMATION = [sys.executable, "-m", "formation.cli"]
 # A tiny grid whose cells differ (k_l and a 1.5 s latency both change the final e(F)).

@@ -9,10 +9,10 @@ import sys
 from pathlib import Path
 
 import pytest
+from formation.protocol.session import TOPOLOGIES, run_modes
+from formation.world.mcaplog import read_log
 
-from protocol.session import TOPOLOGIES, run_modes
 from tests.test_run_end import fast_scenario
-from world.mcaplog import read_log
 
 CLI = [sys.executable, "-m", "formation.cli"]
 

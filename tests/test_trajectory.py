@@ -5,10 +5,9 @@ from __future__ import annotations
 import math
 
 import pytest
-
-from agents.core import Limits, Pose
-from agents.geometry import integrate_unicycle, path_coords
-from agents.trajectory import (
+from formation.agents.core import Limits, Pose
+from formation.agents.geometry import integrate_unicycle, path_coords
+from formation.agents.trajectory import (
     ArcSegment,
     LeaderMemory,
     LeaderPlan,
@@ -136,8 +135,8 @@ def test_leader_stops_gradually_at_the_end():
 
 
 def _members(**kw):
-    from agents.core import Slot
-    from agents.trajectory import MemberView
+    from formation.agents.core import Slot
+    from formation.agents.trajectory import MemberView
 
     base = {
         "f1": MemberView(Slot(2.0, 4.0), Limits(), 0.0, "ok", "SDR", 0.0, 0.6),
@@ -155,7 +154,7 @@ def test_group_speed_is_what_the_slowest_member_holds_on_its_own_radius(k, v_slo
     curve of its own slot runs at <= margin x its own v_wheel_max, and one of them at it."""
     from dataclasses import replace
 
-    from agents.trajectory import GroupParams, group_speed
+    from formation.agents.trajectory import GroupParams, group_speed
 
     ms = _members()
     ms["f2"] = replace(ms["f2"], limits=Limits(v_wheel_max=v_slow))
@@ -174,7 +173,7 @@ def test_group_speed_is_what_the_slowest_member_holds_on_its_own_radius(k, v_slo
 def test_group_speed_slows_for_stale_stopped_lagging_and_growing_error():
     from dataclasses import replace
 
-    from agents.trajectory import GroupParams, group_speed
+    from formation.agents.trajectory import GroupParams, group_speed
 
     p = GroupParams()
     k = -1 / 12
@@ -210,7 +209,7 @@ def test_group_speed_slows_for_stale_stopped_lagging_and_growing_error():
 
 def test_leader_step_with_group_reaches_the_slow_bound_through_eq5():
     """The soft bound is eq 4's target (a transition of m periods), the hard one binds at once."""
-    from agents.trajectory import GroupSpeed
+    from formation.agents.trajectory import GroupSpeed
 
     plan = LeaderPlan.from_schedule(Pose(0.0, 0.0, 0.0), [ArcSegment(200.0, 0.0)])
     mem = LeaderMemory.initial(0.8)
@@ -239,9 +238,9 @@ def test_the_waypoints_builtin_is_fitted_by_arcs_within_k_max():
     """Eqs 6-8 in use: the built-in ``waypoints`` gives the leader's path as waypoints; the
     plan the leader drives is its arc fit (|k| <= k_max, starting at the leader, ending on the
     last waypoint, every waypoint within 2 m: measured 1.97 m at the hairpin, mean 0.72 m)."""
-    from agents import trajectory
-    from agents.agent import plan_from_path
-    from world.scenario import load_scenario
+    from formation.agents import trajectory
+    from formation.agents.agent import plan_from_path
+    from formation.world.scenario import load_scenario
 
     sc = load_scenario("waypoints")
     assert sc.path.waypoints and not sc.path.schedule

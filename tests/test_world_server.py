@@ -6,7 +6,7 @@ import threading
 import time
 from types import SimpleNamespace
 
-from world.server import RECORDER, Liveliness, await_recorder
+from formation.world.server import RECORDER, Liveliness, await_recorder
 
 PUT, DELETE = "put", "delete"
 

@@ -1,6 +1,6 @@
 """The run's own record of the faults it injected: every receiver's fault model, replayed.
 
-Link faults are drawn on the receiving side, in each agent process (protocol.faults.
+Link faults are drawn on the receiving side, in each agent process (agents.faults.
 FaultInjector), and the agents report what they drew in their outputs. A report is what a robot
 says, and a lying robot may say anything about its own incoming links (issue 17). The fault
 model is deterministic, though: a message's fate is drawn from the random stream of its
@@ -32,8 +32,8 @@ from __future__ import annotations
 
 import math
 
-from protocol.faults import FaultInjector, FaultsConfig
-from protocol.messages import FaultEvent
+from formation.agents.faults import FaultInjector, FaultsConfig
+from formation.protocol.messages import FaultEvent
 
 DELAY = 2  # [ticks] a batch of tick k is offered once tick k + DELAY has come (or at the end)
 
@@ -46,7 +46,7 @@ def _tick_at(t: float, T: float) -> int:
 def readers(scenario) -> dict[str, dict[str, frozenset[str]]]:
     """For each robot with an agent process: the peers it listens to and the frame kinds it
     reads from each (agents.agent)."""
-    from agents.agent import _FROM_FOLLOWER, _FROM_LEADER, _FROM_PEER, Agent, AgentConfig
+    from formation.agents.agent import _FROM_FOLLOWER, _FROM_LEADER, _FROM_PEER, Agent, AgentConfig
 
     out: dict[str, dict[str, frozenset[str]]] = {}
     for r in scenario.robots:
@@ -129,7 +129,7 @@ class FaultLog:
         return "up"
 
     def _sender_down(self, src: str, t: float) -> bool:
-        from agents.agent import process_down
+        from formation.agents.agent import process_down
 
         return process_down(self.faults, src, t)
 

@@ -38,13 +38,12 @@ from dataclasses import dataclass, field
 from importlib import resources
 from typing import Any, Protocol
 
+from formation.agents.core import Pose
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.records import Channel, Chunk, Message, Metadata, Schema
 from mcap.stream_reader import breakup_chunk
 from mcap.writer import CompressionType, Writer
-
-from agents.core import Pose
 
 log = logging.getLogger(__name__)
 
@@ -315,7 +314,7 @@ _ANY_SCHEMA = ("formation.Json", {"type": "object", "description": "JSON message
 
 
 def _foxglove_schema(name: str) -> dict[str, Any]:
-    path = resources.files("world").joinpath("foxglove", "schemas", f"{name}.json")
+    path = resources.files("formation.world").joinpath("foxglove", "schemas", f"{name}.json")
     return json.loads(path.read_text(encoding="utf-8"))
 
 

@@ -32,9 +32,8 @@ from typing import Literal
 import numpy as np
 import pymunk
 import pymunk.batch
-
-from agents.core import Pose, Twist, wrap_angle
-from world.scenario import Obstacle, RobotSpec, Scenario
+from formation.agents.core import Pose, Twist, wrap_angle
+from formation.world.scenario import Obstacle, RobotSpec, Scenario
 
 __all__ = ["BATCH_THRESHOLD", "Contact", "GRAVITY", "TRACTION", "World"]
 

@@ -27,9 +27,9 @@ import time
 from collections import deque
 from dataclasses import dataclass
 
-from agents.core import Pose, Slot, Twist
-from agents.geometry import curvature_of
-from protocol import bundle, keys, messages, wire
+from formation.agents.core import Pose, Slot, Twist
+from formation.agents.geometry import curvature_of
+from formation.protocol import bundle, keys, messages, wire
 
 log = logging.getLogger("formation.recorder")
 
@@ -116,9 +116,9 @@ class Derive:
         external: tuple[str, ...] = (),
         batched: bool = DERIVE_BATCHED,
     ) -> None:
-        from agents.geometry import formation_error
-        from world.faultlog import FaultLog
-        from world.mcaplog import TF_CHANNEL, frame_transforms, laser_scan
+        from formation.agents.geometry import formation_error
+        from formation.world.faultlog import FaultLog
+        from formation.world.mcaplog import TF_CHANNEL, frame_transforms, laser_scan
 
         self.tf_channel, self.frame_transforms, self.laser_scan = (
             TF_CHANNEL,
@@ -670,7 +670,7 @@ def main(cfg: RecorderConfig, session) -> int:
     """Record the run until the world ends it, SIGINT/SIGTERM, or idle_timeout."""
     # The recorder runs at normal priority: a starved recorder does not read its socket, and
     # the router's puts to it then wait (measured: nice 10 made 16 robots 40% slower).
-    from world.mcaplog import LogWriteError
+    from formation.world.mcaplog import LogWriteError
 
     sc = cfg.scenario
     stop = threading.Event()
@@ -706,8 +706,7 @@ def main(cfg: RecorderConfig, session) -> int:
 
 def _record(cfg: RecorderConfig, session, stop: threading.Event, meta: dict) -> int:
     import zenoh
-
-    from world.mcaplog import LogWriter
+    from formation.world.mcaplog import LogWriter
 
     sc = cfg.scenario
     written = 0

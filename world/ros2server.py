@@ -18,10 +18,10 @@ import math
 import threading
 from dataclasses import dataclass
 
-from agents.core import Pose, Twist
-from agents.hardware import CMD_VEL, compose, inverse
-from protocol import ros2
-from protocol.ros2node import Ros2Node
+from formation.agents.core import Pose, Twist
+from formation.agents.hardware import CMD_VEL, compose, inverse
+from formation.agents.ros2node import Ros2Node
+from formation.protocol import ros2
 
 log = logging.getLogger("formation.world.ros2")
 

@@ -6,12 +6,12 @@ limits, the leader's path, the formation shape and its scheduled changes, obstac
 control period T, the physics rate, gains, fault settings and zenoh settings.
 
 The loader is generic over dataclass fields and their type hints, so configuration classes
-owned by other modules (``agents.core.Gains``, ``protocol.faults.FaultsConfig``, ...) can grow
+owned by other modules (``agents.core.Gains``, ``agents.faults.FaultsConfig``, ...) can grow
 fields without changes here. Every error names the file, the field path and what was
 expected: ``"<file>: <field.path>: expected ..., got ..."``; an unknown key is refused with the
 closest known key suggested.
 
-This module is pure (stdlib, ``agents.core``, ``protocol.faults``, ``protocol.session``,
+This module is pure (stdlib, ``agents.core``, ``agents.faults``, ``protocol.session``,
 ``protocol.messages`` for the wire's bounds): the robot processes import it. It never imports
 pymunk, zenoh, numpy or mcap.
 """
@@ -35,10 +35,23 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from agents.core import Gains, Limits, Pose, Slot, wrap_angle
-from protocol.faults import FaultsConfig, GilbertElliott, LinkFault, Partition, ProcessFault
-from protocol.messages import COUNT_MAX, DIST_MAX, POS_MAX, SCAN_BEAMS_MAX, TICK_MAX, TIME_MAX
-from protocol.session import ZenohSettings
+from formation.agents.core import Gains, Limits, Pose, Slot, wrap_angle
+from formation.agents.faults import (
+    FaultsConfig,
+    GilbertElliott,
+    LinkFault,
+    Partition,
+    ProcessFault,
+)
+from formation.protocol.messages import (
+    COUNT_MAX,
+    DIST_MAX,
+    POS_MAX,
+    SCAN_BEAMS_MAX,
+    TICK_MAX,
+    TIME_MAX,
+)
+from formation.protocol.session import ZenohSettings
 
 __all__ = [
     "Arena",
@@ -259,7 +272,7 @@ class Scenario:
     obstacles: tuple[Obstacle, ...] = ()  # static obstacles
     arena: Arena | None = None  # arena walls; none: an open plane
     sensing: Sensing = Sensing()  # measurement noise and the obstacle sensor
-    faults: FaultsConfig = FaultsConfig()  # network and process faults (protocol.faults)
+    faults: FaultsConfig = FaultsConfig()  # network and process faults (agents.faults)
     zenoh: ZenohSettings = ZenohSettings()  # zenoh session settings (protocol.session)
     source: str = ""  # (not in the file) the file path, or "builtin:<name>"
     text: str = ""  # (not in the file) the TOML text, recorded in the log
@@ -557,7 +570,7 @@ def _coerce_dataclass(cls: type, value: Any, path: str) -> Any:
             raise _Bad(_join(path, name), rng.describe(), _show(v))
     try:
         return cls(**kwargs)
-    except (ValueError, TypeError) as exc:  # the class validates itself (e.g. protocol.faults)
+    except (ValueError, TypeError) as exc:  # the class validates itself (e.g. agents.faults)
         raise _Bad(path or "<top>", f"valid {cls.__name__} settings", str(exc)) from None
 
 
@@ -1007,7 +1020,7 @@ def _validate_sensed(s: Scenario) -> Scenario:
 def _shape_slots(f: FormationSpec, followers: tuple[str, ...]) -> dict[str, Slot]:
     """Slots from agents.geometry.formation_slots(shape, n, offset, spacing), in follower order."""
     try:
-        from agents.geometry import formation_slots  # noqa: PLC0415 (optional, pure)
+        from formation.agents.geometry import formation_slots  # noqa: PLC0415 (optional, pure)
     except ImportError as exc:
         raise _Bad(
             "formation.shape", "explicit slots (no shape helper is available)", repr(f.shape)
@@ -1042,7 +1055,7 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
 
 
 def _builtin_dir() -> Any:
-    return importlib.resources.files("world").joinpath("scenarios")
+    return importlib.resources.files("formation.world").joinpath("scenarios")
 
 
 def builtin_scenarios() -> dict[str, str]:
@@ -1224,15 +1237,15 @@ _SECTIONS: tuple[tuple[str, type, str], ...] = (
     ("[[obstacles]]", Obstacle, "obstacles[i]"),
     ("[arena]", Arena, "arena"),
     ("[sensing]", Sensing, "sensing"),
-    ("[faults]", FaultsConfig, "faults (protocol.faults.FaultsConfig)"),
-    ("[[faults.links]]", LinkFault, "faults.links[i] (protocol.faults.LinkFault)"),
+    ("[faults]", FaultsConfig, "faults (agents.faults.FaultsConfig)"),
+    ("[[faults.links]]", LinkFault, "faults.links[i] (agents.faults.LinkFault)"),
     (
         "[faults.links.burst]",
         GilbertElliott,
-        "faults.links[i].burst (protocol.faults.GilbertElliott)",
+        "faults.links[i].burst (agents.faults.GilbertElliott)",
     ),
-    ("[[faults.partitions]]", Partition, "faults.partitions[i] (protocol.faults.Partition)"),
-    ("[[faults.processes]]", ProcessFault, "faults.processes[i] (protocol.faults.ProcessFault)"),
+    ("[[faults.partitions]]", Partition, "faults.partitions[i] (agents.faults.Partition)"),
+    ("[[faults.processes]]", ProcessFault, "faults.processes[i] (agents.faults.ProcessFault)"),
     ("[zenoh]", ZenohSettings, "zenoh (protocol.session.ZenohSettings)"),
 )
 
@@ -1291,12 +1304,13 @@ def reference_markdown() -> str:
     out = [
         "# Scenario file reference",
         "",
-        "<!-- Generated by `python -m world.scenario --reference` from the dataclasses in",
-        "world/scenario.py, agents/core.py, protocol/faults.py and protocol/session.py;",
+        "<!-- Generated by `python -m formation.world.scenario --reference` from the dataclasses",
+        "in world/scenario.py, agents/core.py, agents/faults.py and protocol/session.py;",
         "tests/test_scenario.py checks that this file is up to date. Do not edit by hand. -->",
         "",
-        "A scenario is a TOML file; `world.scenario.load_scenario(name_or_path)` loads a built-in",
-        "scenario by name (see `world/scenarios/`) or a file by path. Units are SI (m, s, rad).",
+        "A scenario is a TOML file; `formation.world.scenario.load_scenario(name_or_path)` loads",
+        "a built-in scenario by name (see `world/scenarios/`) or a file by path. Units are SI",
+        "(m, s, rad).",
         "An unknown key is an error that suggests the closest known key; every error reads",
         "`<file>: <field.path>: expected ..., got ...`.",
         "",
@@ -1343,7 +1357,7 @@ def reference_markdown() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m world.scenario [--reference | --list | <name-or-path>]``."""
+    """``python -m formation.world.scenario [--reference | --list | <name-or-path>]``."""
     args = sys.argv[1:] if argv is None else argv
     if args == ["--reference"]:
         sys.stdout.write(reference_markdown())

@@ -40,9 +40,9 @@ import threading
 import time
 from dataclasses import dataclass
 
-from agents.core import Twist
-from protocol import bundle, keys, messages, wire
-from protocol.session import direct, lossless
+from formation.agents.core import Twist
+from formation.protocol import bundle, keys, messages, wire
+from formation.protocol.session import direct, lossless
 
 log = logging.getLogger("formation.world")
 
@@ -269,8 +269,7 @@ def await_recorder(
 def main(cfg: ServerConfig, session) -> int:
     """Run the world until the scenario's duration; 0 on a complete run."""
     import zenoh
-
-    from world.physics import World
+    from formation.world.physics import World
 
     sc = cfg.scenario
     run = cfg.run_id
@@ -314,7 +313,7 @@ def main(cfg: ServerConfig, session) -> int:
     token = session.liveliness().declare_token(keys.alive(run, "world", "world"))
     ros2 = None
     if cfg.ros2 is not None:
-        from world.ros2server import Ros2Server
+        from formation.world.ros2server import Ros2Server
 
         ros2 = Ros2Server(session, cfg.ros2, robots)
 

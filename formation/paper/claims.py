@@ -137,7 +137,7 @@ def gains_in_effect(m: Measured, f: str, t_end: float | None) -> dict[str, float
     and the run's [control]. Eq 18 (the printed form) uses them as they are; the pursuit form
     uses k_1 in the polar slip and k_2 only through the offset step min(k_2 T, 1) of its target
     G (docs/control-extensions.md, X3), so its ``step`` and how often it sits at 1 are given."""
-    from agents.laws import otr_gains
+    from formation.agents.laws import otr_gains
 
     end = m.t_eval if t_end is None else min(t_end, m.t_eval)
     modes, e_d = m.law_mode.get(f, []), m.law_e_d.get(f, [])
@@ -891,8 +891,8 @@ def rigid_floors(m: Measured) -> tuple[list[float], list[float]]:
     """At each sample, e(F) and e_F_fixed [m] of the run's desired shape held rigid in the
     leader's frame, in the sample's frame (agents.geometry.rigid_floor): what the baselines,
     which hold straight-segment slots, cannot go below. NaN where the frame is unknown."""
-    from agents.core import Slot
-    from agents.geometry import rigid_floor
+    from formation.agents.core import Slot
+    from formation.agents.geometry import rigid_floor
 
     fl, flx = [], []
     cache: dict[tuple, tuple[float, float]] = {}

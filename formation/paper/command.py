@@ -321,7 +321,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CliError as e:
         print(f"formation paper: error: {e}", file=sys.stderr)
         return 2
-    from world.scenario import ScenarioError, load_scenario
+    from formation.world.scenario import ScenarioError, load_scenario
 
     out = Path(ns.out).resolve()
     exps = experiments(ns.baselines, ns.quick, form_runs(forms))

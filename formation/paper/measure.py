@@ -82,7 +82,7 @@ def check_run(mcap: str, scenario: Any) -> str | None:
     """What makes a completed run unusable, or None: a robot that never sent a status, or a
     leader that never moved (the world ran, but the robots did not take part)."""
     from formation import metrics
-    from world.mcaplog import read_log
+    from formation.world.mcaplog import read_log
 
     rl = read_log(mcap, exclude=("/wire/",))
     silent = [

@@ -302,12 +302,14 @@ def variant_text(base_text: str, exp: Experiment, duration: float | None = None)
 
 def builtin_text(name: str) -> str:
     """The text of a built-in scenario file."""
-    return resources.files("world").joinpath("scenarios", f"{name}.toml").read_text("utf-8")
+    return (
+        resources.files("formation.world").joinpath("scenarios", f"{name}.toml").read_text("utf-8")
+    )
 
 
 def write_variants(exps: Sequence[Experiment], out: Path, quick: bool = False) -> dict[str, Path]:
     """Write every experiment's scenario file into ``out`` and check it loads."""
-    from world.scenario import load_scenario
+    from formation.world.scenario import load_scenario
 
     out.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {}

@@ -159,7 +159,7 @@ def _item(seq: list, key: str, where: str) -> int:
 
 def set_field(sc, path: str, value: Any):
     """Scenario ``sc`` with the field at dotted ``path`` set to ``value``, re-validated."""
-    from world.scenario import ScenarioError, with_overrides
+    from formation.world.scenario import ScenarioError, with_overrides
 
     keys = path.split(".")
     top = keys[0]

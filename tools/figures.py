@@ -6,7 +6,7 @@ A measured block sits between two marker comments in a Markdown file::
     ... written by this module, never by hand ...
     <!-- /figures -->
 
-``python3 dev.py figures`` (or ``python -m formation.figures``) runs what each block needs
+``python3 dev.py figures`` (or ``python -m tools.figures``) runs what each block needs
 (real ``formation run`` / ``formation paper`` / ``formation sweep`` runs: processes over zenoh,
 the pymunk world) and replaces the text between its markers; ``--check`` writes nothing and
 exits 1 if a block differs from a fresh run; ``--only NAME`` regenerates some blocks. Runs go
@@ -53,7 +53,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-log = logging.getLogger("formation.figures")
+log = logging.getLogger("tools.figures")
 
 ROOT = Path(__file__).resolve().parents[1]
 FILES = ("README.md", "docs/paper-comparison.md", "docs/control-extensions.md")
@@ -220,8 +220,9 @@ def _cell_text(c: Mapping[str, str]) -> str:
 def block_frames(work: Path) -> str:
     """The triangle's time to converge in the frame of the leader's input and in the measured
     frame, networked (the run of run-sample, or a fresh one) and on the kinematic loop."""
+    from formation.world.mcaplog import read_log
+
     from formation import metrics
-    from world.mcaplog import read_log
 
     mcap = work / "runs" / "paper-triangle" / "run.mcap"
     if not mcap.exists():
@@ -251,13 +252,14 @@ def _ticks(s) -> str:
 
 
 def kinematic_triangle() -> dict[str, object]:
-    """The paper-triangle scenario on agents.kinematic (followers see the leader one period
+    """The paper-triangle scenario on tools.kinematic (followers see the leader one period
     late, as over the network): strict/graced/measured-frame times to converge."""
-    from agents.core import Limits
-    from agents.kinematic import paper_triangle_starts, settle_time, simulate
-    from agents.trajectory import ArcSegment, LeaderPlan
+    from formation.agents.core import Limits
+    from formation.agents.trajectory import ArcSegment, LeaderPlan
+    from formation.world.scenario import load_scenario
+
     from formation import metrics
-    from world.scenario import load_scenario
+    from tools.kinematic import paper_triangle_starts, settle_time, simulate
 
     sc = load_scenario("paper-triangle")
     st = paper_triangle_starts()
@@ -289,9 +291,9 @@ def kinematic_triangle() -> dict[str, object]:
 
 def block_circles(work: Path) -> str:
     """Wedges on circles of both signs over the network: e(F) from CIRCLE_FROM on."""
-    from agents.core import Slot
-    from world.mcaplog import read_log
-    from world.scenario import load_scenario
+    from formation.agents.core import Slot
+    from formation.world.mcaplog import read_log
+    from formation.world.scenario import load_scenario
 
     w5 = {"f1": Slot(2.0, 4.0), "f2": Slot(-2.0, 4.0), "f3": Slot(4.0, 8.0), "f4": Slot(-4.0, 8.0)}
     w9 = dict(load_scenario("wedge-9").formation.followers)
@@ -322,8 +324,8 @@ def block_circles(work: Path) -> str:
 def circle_scenario(name: str, slots: Mapping, k: float, e_2: float) -> str:
     """A scenario: the leader 20 m straight then on a circle of curvature k [1/m], the
     followers starting in their straight slots (TOML text)."""
-    from agents.core import Pose
-    from agents.geometry import path_point, slot_path_position
+    from formation.agents.core import Pose
+    from formation.agents.geometry import path_point, slot_path_position
 
     out = [
         f'name = "{name}"',
@@ -407,8 +409,9 @@ def _m(v: float | None) -> str:
 def block_leader_slows(work: Path) -> str:
     """The leader of the paper (eqs 4-5, slowing for its formation) on paper-triangle: f2 with
     v_wheel_max = 0.8 m/s, a 15 s cut of the leader's links, and Table 1 as it is."""
+    from formation.world.mcaplog import read_log
+
     from formation.paper.plan import builtin_text
-    from world.mcaplog import read_log
 
     base = builtin_text("paper-triangle")
     slow = base.replace(
@@ -457,18 +460,19 @@ TABLE1_RUNS = ("triangle-variable", "triangle-constant", "triangle-r1to3", "tria
 
 def kinematic_measured(name: str, delayed: bool):
     """The paper's experiment ``name`` (formation.paper.plan) on the kinematic loop
-    (agents.kinematic, the leader slowing for its formation as in the processes; followers one
+    (tools.kinematic, the leader slowing for its formation as in the processes; followers one
     period late when ``delayed``), as a formation.paper Measured: the claims of ``formation
     paper`` judge it by the same criteria as the networked runs."""
     import dataclasses
 
-    from agents.core import Limits
-    from agents.kinematic import paper_triangle_starts, simulate
-    from agents.trajectory import ArcSegment, GroupParams, LeaderPlan
+    from formation.agents.core import Limits
+    from formation.agents.trajectory import ArcSegment, GroupParams, LeaderPlan
+    from formation.world.scenario import load_scenario
+
     from formation import metrics
     from formation.paper.measure import Measured, leader_arrival
     from formation.paper.plan import paper_experiments
-    from world.scenario import load_scenario
+    from tools.kinematic import paper_triangle_starts, simulate
 
     exp = next(e for e in paper_experiments() if e.name == name)
     sc = load_scenario(exp.base)
@@ -529,10 +533,11 @@ def kinematic_measured(name: str, delayed: bool):
 def block_table1_loops(work: Path) -> str:
     """The claims of the triangle (Table 1) on the kinematic loop (same tick / one period late)
     and over the network (the runs of ``formation paper``), pursuit form, judged alike."""
+    from formation.world.scenario import load_scenario
+
     from formation.paper.claims import build_claims
     from formation.paper.measure import measure
     from formation.paper.plan import RunResult
-    from world.scenario import load_scenario
 
     _paper(work)
     loops: dict[str, dict] = {}
@@ -686,8 +691,8 @@ _CARRIED = re.compile(
 def _heading_off(run, f: str, i: int) -> float:
     """[rad] follower f's heading off the reference direction at its own polar angle, tick i
     (the leader's input's frame), wrapped by the project's wrap_angle."""
-    from agents.core import Pose, wrap_angle
-    from agents.geometry import path_coords, path_heading
+    from formation.agents.core import Pose, wrap_angle
+    from formation.agents.geometry import path_coords, path_heading
 
     lead = Pose(*(float(x) for x in run.poses[run.ids[0]][i]))
     v, w = (float(x) for x in run.twists[run.ids[0]][i])
@@ -709,19 +714,19 @@ def _spans(times: Sequence[float], gap: float = 1.5) -> str:
 
 
 def printed_kinematic() -> dict[str, float | str]:
-    """paper-triangle with ``laws = "printed"`` on the kinematic loop (agents.kinematic, the
+    """paper-triangle with ``laws = "printed"`` on the kinematic loop (tools.kinematic, the
     leader state of the same tick, the leader's own limits: the setup of
     tests/test_closed_loop.py::test_printed_form_on_paper_triangle_oscillates_in_otr_and_stops_in_sdr_on_straights):
     what the text's list of failures quotes."""
     import dataclasses
 
     import numpy as np
+    from formation.agents.core import Limits
+    from formation.agents.laws import otr_gains
+    from formation.agents.trajectory import ArcSegment, LeaderPlan
+    from formation.world.scenario import load_scenario
 
-    from agents.core import Limits
-    from agents.kinematic import paper_triangle_starts, simulate
-    from agents.laws import otr_gains
-    from agents.trajectory import ArcSegment, LeaderPlan
-    from world.scenario import load_scenario
+    from tools.kinematic import paper_triangle_starts, simulate
 
     sc = load_scenario("paper-triangle")
     sched = [ArcSegment(a.length, a.k) for a in sc.path.schedule]
@@ -806,7 +811,7 @@ def printed_text(m: Mapping[str, float | str], net: Mapping[str, float] | None =
         for f, (span, ta, la, tb, lb) in sorted(m["stand"].items())
     ]
     lines = [
-        "Kinematic loop (`agents.kinematic.simulate`, the leader state of the same tick):",
+        "Kinematic loop (`tools.kinematic.simulate`, the leader state of the same tick):",
         f"- eq 18 on the first (clockwise) arc: f2's offset goes from {m['f2_d0']:.1f} m through "
         f"d_q = {m['f2_dq']:g} m to {m['f2_dmax']:+.1f} m at {m['f2_t_dmax']:g} s (its heading "
         f"up to {m['f2_head']:.2f} rad off the reference direction, at {m['f2_head_at']}); "
@@ -904,14 +909,14 @@ def carried_in_logs(texts: Sequence[str]) -> dict[str, tuple[int, float]]:
 
 
 def carry_kinematic() -> list[tuple[str, bool, int, float]]:
-    """Eqs 9-13 in the kinematic loop (agents.kinematic's carry_err) on CARRY_PATHS, same tick
+    """Eqs 9-13 in the kinematic loop (tools.kinematic's carry_err) on CARRY_PATHS, same tick
     and one period late: (path, delayed, carried ticks, largest difference [m])."""
     import numpy as np
+    from formation.agents.core import Gains, Limits
+    from formation.agents.trajectory import ArcSegment, LeaderPlan
+    from formation.world.scenario import load_scenario
 
-    from agents.core import Gains, Limits
-    from agents.kinematic import paper_triangle_starts, simulate
-    from agents.trajectory import ArcSegment, LeaderPlan
-    from world.scenario import load_scenario
+    from tools.kinematic import paper_triangle_starts, simulate
 
     st = paper_triangle_starts()
     slots = dict(load_scenario("paper-triangle").formation.followers)
@@ -971,8 +976,8 @@ def waypoint_fit(
     LeaderPlan.from_waypoints, or with other ``samples_per_arc`` / ``look_ahead``): counts,
     largest |k|, arcs at k_max, each waypoint's distance to the fitted path (sampled every
     ``step`` m) and the end's distance to the last waypoint."""
-    from agents.trajectory import LeaderPlan
-    from world.scenario import load_scenario
+    from formation.agents.trajectory import LeaderPlan
+    from formation.world.scenario import load_scenario
 
     sc = load_scenario(name)
     leader = next(r for r in sc.robots if r.role == "leader")

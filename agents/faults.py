@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from fnmatch import fnmatchcase
 from typing import Literal
 
-from protocol.messages import ID_PATTERN, FaultEvent
+from formation.protocol.messages import ID_PATTERN, FaultEvent
 
 JitterDist = Literal["uniform", "normal", "exponential"]
 JITTER_DISTS = ("uniform", "normal", "exponential")

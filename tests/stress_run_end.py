@@ -10,8 +10,8 @@
   0.2 and latency 0.2 s + jitter 0.1 s on every agent link, 240 s, the same seed every time;
   exit code, wall time, final e(F), whether ``/world/poses`` is identical to the first run's.
 
-    python bench/bench_run_end.py ends [--runs 200]
-    python bench/bench_run_end.py wedge12 [--runs 5]
+    python tests/stress_run_end.py ends [--runs 200]
+    python tests/stress_run_end.py wedge12 [--runs 5]
 
 Prints one line per run and a tally; exits 1 when any exit code was wrong.
 """
@@ -29,7 +29,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from world.mcaplog import read_log  # noqa: E402
+from formation.world.mcaplog import read_log  # noqa: E402
 
 CLI = [sys.executable, "-m", "formation.cli"]
 # how the short runs end, in turn: plainly; a robot killed and restarted near the end; one

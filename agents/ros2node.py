@@ -17,8 +17,8 @@ import logging
 import threading
 import time
 
-from protocol import ros2
-from protocol.session import direct
+from formation.protocol import ros2
+from formation.protocol.session import direct
 
 log = logging.getLogger("formation.ros2")
 

@@ -21,11 +21,10 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
-
-from agents.core import Gains, LeaderState, Limits, Pose, Slot, Twist
-from agents.geometry import formation_error, integrate_unicycle, predict_leader
-from agents.laws import FollowerMemory, follower_step
-from agents.trajectory import (
+from formation.agents.core import Gains, LeaderState, Limits, Pose, Slot, Twist
+from formation.agents.geometry import formation_error, integrate_unicycle, predict_leader
+from formation.agents.laws import FollowerMemory, follower_step
+from formation.agents.trajectory import (
     GroupParams,
     LeaderMemory,
     LeaderParams,
@@ -223,9 +222,9 @@ def _carry_error(c, ego: Pose, leader: LeaderState, k_old: float, slot: Slot, l_
     """[m] the state carried by eqs 9-13 against the new frame's polar coordinates recomputed
     from the poses: the follower (d, rho_f, theta_f), the leader (rho_p, theta_p) and the
     desired position of the old frame (rho_d; theta_d is eq 20 on it, as eq 12 says)."""
-    from agents.core import wrap_angle
-    from agents.geometry import formation_frame, path_coords, path_point, polar
-    from agents.laws import slot_sigma
+    from formation.agents.core import wrap_angle
+    from formation.agents.geometry import formation_frame, path_coords, path_point, polar
+    from formation.agents.laws import slot_sigma
 
     fr = formation_frame(leader.pose, leader.curvature)
     rho_f, theta_f = polar(fr, ego.x, ego.y)
