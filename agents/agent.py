@@ -1,22 +1,30 @@
-"""The robot process: inputs -> estimate -> law -> command, one process per robot.
+"""The robot process: inputs -> observation -> law -> command, one process per robot.
 
 Each control tick the world publishes the measured poses (``clock``). An agent answers every
 tick with one output on ``robot/<id>/out`` (protocol.bundle): its state for its peers, its
 command for the world and its status for the log; the leader's also holds its leader state
 and, at the start and on every shape change, the formation spec.
 
-Lockstep determinism although agents talk to each other directly: a message sent during tick k
-is due no earlier than tick k+1. At tick k an agent first waits (bounded, wall clock) until it
-holds the tick-(k-1) message of every live peer it listens to, then hands the messages, in a
-fixed order, to its fault injector, which decides in simulated time what is delivered. Arrival
-races between processes therefore never change a run; only a wall-clock deadline firing can.
+The rooms of a robot process:
 
-Robots that survive a bad network (issue: fault injection):
+- :mod:`formation.agents.engine`: the tick engine (a tick's arrival, the wait for the previous
+  tick's peer messages, the forced step; its threading rules);
+- :mod:`formation.agents.peers`: the knowledge of peers (held messages, the fault model, the
+  newest state of each);
+- this module: the :class:`Agent` (what it knows -> the law's :class:`Observation`, the law
+  chosen through :mod:`formation.agents.registry`, then the stages every law goes through),
+  :func:`outputs` (one tick's output) and :func:`main` (the process: handshake, main thread).
+
+Robots that survive a bad network (issue: fault injection), around any law:
 - delay compensation: the held leader state is predicted forward along its arc to the present
   (exact for the paper's piecewise-constant (v, omega) between curvature switches);
 - degradation by the age of the leader state: ``ok`` -> ``stale`` (keep predicting) ->
   ``slow`` (speed scaled down linearly) -> ``stop``;
-- a short-range safety layer that slows or stops a robot heading into a near peer.
+- a short-range safety layer (agents.safety) that slows or stops a robot heading into a near
+  peer.
+
+A law that raises or returns a bad command ends the process with :data:`EXIT_LAW` and, as the
+last line of its log, :attr:`LawFailure.line` (docs/laws.md).
 
 This module imports neither pymunk, mcap nor plotting (an agent process stays small).
 """
@@ -25,25 +33,37 @@ from __future__ import annotations
 
 import logging
 import math
-import queue
 import signal
+import sys
 import threading
 import time
-from dataclasses import dataclass, field
+import types
+from dataclasses import dataclass
 
+from formation.agents import engine, registry
+from formation.agents.api import Command, GroupBounds, Observation, Report, Setup
 from formation.agents.core import LeaderState, Limits, Pose, Slot, Twist
-from formation.agents.faults import FaultInjector, FaultsConfig
+from formation.agents.engine import SCAN_HOLD, Runner  # noqa: F401 - the engine's, re-exported
+from formation.agents.faults import FaultsConfig
 from formation.agents.geometry import integrate_unicycle
+from formation.agents.guard import COORDS, EXIT_LAW, LawFailure, command_fault
+from formation.agents.peers import (  # noqa: F401 - re-exported for the tools and tests
+    _FROM_FOLLOWER,
+    _FROM_LEADER,
+    _FROM_PEER,
+    NEIGHBOURS,
+    Knowledge,
+    Peers,
+    PeerView,
+    process_down,
+)
 from formation.agents.safety import hold_time, safety_filter
-from formation.protocol import bundle, keys, messages, wire
+from formation.protocol import bundle, keys, messages
 from formation.protocol.session import direct, lossless
 
 log = logging.getLogger("formation.agent")
 
-NEIGHBOURS = 3  # followers whose state a follower listens to (nearest slots)
-HELLO_PERIOD = 0.05  # [s wall] between two hello requests (and answers) of one agent
-PENDING_MAX = 20_000  # peer messages held for later ticks, at most (a hostile peer's bound)
-SCAN_HOLD = 4  # scans held for ticks not yet answered, at most (the next tick's is one)
+HELLO_PERIOD = engine.HELLO_PERIOD
 
 
 @dataclass(frozen=True, slots=True)
@@ -70,220 +90,6 @@ class Counters:
     rejected: int = 0  # valid messages their key's owner may not send (protocol.wire)
 
 
-class Runner:
-    """Tick processing driven by arrivals, on zenoh's callback thread.
-
-    A tick is processed the moment its inputs are complete: when it arrives and every
-    expected tick-(k-1) peer message is already held (the common case: a peer publishes its
-    state before its command, and the world sends tick k only after every command of tick
-    k-1), else when the last missing peer message arrives or a peer it waits for leaves.
-    Only if none of that happens within ``wait_peers`` does the main thread process the tick
-    without it (counted as late). No thread hand-off on the hot path: the callback that
-    completes a tick computes and publishes the answer.
-
-    All state is guarded by one lock, and no zenoh call is ever made while holding it: a zenoh
-    thread blocked on it while holding zenoh's own locks would deadlock a put.
-    """
-
-    def __init__(self, agent: Agent, publish) -> None:
-        self.agent = agent
-        self.publish = publish  # (tick, ego) -> list of (publisher, payload); called locked
-        self.lock = threading.Lock()
-        self.tick: messages.Tick | None = None  # received, not yet answered
-        self.tick_wall = 0.0  # [s wall] when it came
-        self.last_k = -1  # newest tick answered
-        self.last_tick_wall = time.monotonic()
-        self.gone: set[str] = set()
-        self.failed: BaseException | None = None
-        self.stopped = threading.Event()
-        self.held: messages.Tick | None = None  # the newest tick out of the window (resync)
-        # the scans taken from the world for ticks not yet answered, by tick (SCAN_HOLD at most)
-        self.scans_in: dict[int, messages.Scan] = {}
-
-    # -- zenoh callbacks (each catches everything: an exception would be lost in zenoh) ----
-    def on_tick(self, sample) -> None:
-        self._guarded(self._tick, sample.payload.to_bytes())
-
-    def on_scan(self, sample) -> None:
-        """The world's scan for this robot, on its own scan key (protocol.keys.scan)."""
-        self._guarded(self._scan, sample.payload.to_bytes())
-
-    def on_output(self, sample, src: str) -> None:
-        """A listened peer's output (protocol.bundle) on ``output(run, src)``."""
-        self._guarded(self._peer, (src, sample.payload.to_bytes()))
-
-    def on_alive(self, sample) -> None:
-        parts = str(sample.key_expr).split("/")
-        if len(parts) < 2 or parts[-2] != "agent":
-            return
-        self._guarded(self._alive, (parts[-1], sample.kind == _DELETE))
-
-    def _guarded(self, fn, arg) -> None:
-        try:
-            out = fn(arg)
-            if out:
-                for pub, payload in out:
-                    pub.put(payload)
-        except Exception as exc:  # noqa: BLE001 - reported by the main thread, which exits 1
-            log.exception("%s: failure in the tick path", self.agent.id)
-            self.failed = exc
-            self.stopped.set()
-
-    def _tick(self, raw: bytes):
-        a = self.agent
-        try:
-            m = messages.Tick.decode(raw)
-        except messages.ProtocolError:
-            with self.lock:
-                a.counters.invalid += 1
-            return None
-        with self.lock:
-            if not m.poses.keys() <= a.robots:
-                a.counters.rejected += 1
-                return None
-            now = time.monotonic()
-            if a.ticks.verdict(m.k, m.t, now) is not None:
-                # out of the window (protocol.wire.Ticks): not a tick of the world's sequence,
-                # unless no tick comes for the resync time (then the main thread takes it)
-                a.counters.rejected += 1
-                if wire.tick_time_ok(m.k, m.t, a.T) and m.k <= a.ticks.K:
-                    self.held = m
-                return None
-            return self._take(m, now)
-
-    def _scan(self, raw: bytes):
-        """Take a scan: valid, this robot's and its scanner's (protocol.wire.scan_verdict),
-        of a tick of the run not yet answered and not already held; else counted and never
-        used. At most SCAN_HOLD are held: a flood of scans for later ticks cannot push out
-        the one of the next tick (the lowest ticks are kept)."""
-        a = self.agent
-        try:
-            m = messages.Scan.decode(raw)
-        except messages.ProtocolError:
-            with self.lock:
-                a.counters.invalid += 1
-            return None
-        with self.lock:
-            held = self.scans_in
-            why = wire.scan_verdict(m, a.id, a.spec.scanner)
-            if why is None:
-                if m.k <= self.last_k or m.k in held:
-                    why = wire.REPEAT
-                elif m.k > a.ticks.K or not wire.tick_time_ok(m.k, m.t, a.T):
-                    why = wire.TICK
-                elif len(held) >= SCAN_HOLD:
-                    latest = max(held)
-                    if m.k > latest:
-                        why = wire.TICK
-                    else:
-                        del held[latest]
-                        a.counters.rejected += 1  # the one it replaces
-            if why is not None:
-                a.counters.rejected += 1
-                return None
-            held[m.k] = m
-            # a tick that came first waits for its scan: it may go now
-            return self._step(force=False) if self.tick is not None else None
-
-    def _take(self, m: messages.Tick, now: float):
-        """Take tick ``m`` (locked): a newer tick replaces one still waiting (the newest
-        wins)."""
-        self.agent.ticks.take(m.k, now)
-        self.held = None
-        self.tick = m
-        self.tick_wall = self.last_tick_wall = now
-        return self._step(force=False)
-
-    def _peer(self, arg: tuple[str, bytes]):
-        src, raw = arg
-        try:
-            frames = bundle.unpack(raw)
-        except messages.ProtocolError:
-            with self.lock:
-                self.agent.counters.invalid += 1
-            return None
-        with self.lock:
-            self.agent.absorb(frames, src)
-            return self._step(force=False) if self.tick is not None else None
-
-    def _alive(self, arg: tuple[str, bool]):
-        ident, deleted = arg
-        with self.lock:
-            if deleted:
-                self.gone.add(ident)
-            else:
-                self.gone.discard(ident)
-            return self._step(force=False) if self.tick is not None else None
-
-    # -- the main thread -------------------------------------------------------------------
-    def run_expired(self, wait_peers: float) -> None:
-        """Process a tick whose peer messages did not all come within ``wait_peers``."""
-        self._guarded(self._expired, wait_peers)
-
-    def _expired(self, wait_peers: float):
-        with self.lock:
-            held, now = self.held, time.monotonic()
-            if held is not None and self.agent.ticks.verdict(held.k, held.t, now) is None:
-                log.warning(
-                    "%s: no tick in the window for %.1f s: taking tick %d",
-                    self.agent.id,
-                    now - self.agent.ticks.taken_wall,
-                    held.k,
-                )
-                return self._take(held, now)
-            if self.tick is None or now - self.tick_wall < wait_peers:
-                return None
-            return self._step(force=True)
-
-    # -- locked ----------------------------------------------------------------------------
-    def _step(self, force: bool):
-        a, tick = self.agent, self.tick
-        rec = tick.poses.get(a.id)
-        if rec is None:  # not in this tick (not yet spawned): nothing to answer
-            self.tick = None
-            self.last_k = tick.k
-            return None
-        first = self.last_k < 0
-        scan = self.scans_in.get(tick.k)
-        # its scan comes just before the tick (world.server): waited for like a peer's message
-        no_scan = scan is None and a.spec.scanner is not None
-        missing = a.missing(tick.k, tick.t, first, self.gone)
-        if missing or no_scan:
-            if not force:
-                return None
-            a.counters.late += 1
-        if no_scan:
-            log.warning("%s: tick %d: no scan", a.id, tick.k)
-        if missing:
-            log.warning(
-                "%s: tick %d: no tick-%d message from %s",
-                a.id,
-                tick.k,
-                tick.k - 1,
-                sorted(missing),
-            )
-        self.tick = None
-        self.last_k = tick.k
-        for k in [j for j in self.scans_in if j <= tick.k]:
-            del self.scans_in[k]
-        a.scan = scan
-        if scan is not None:
-            a.scans += 1
-        a.take_due(tick.t, tick.k)
-        return self.publish(tick, Pose(rec.x, rec.y, rec.yaw))
-
-
-_DELETE = None  # zenoh.SampleKind.DELETE, bound in main() (zenoh is imported lazily)
-
-
-def process_down(faults: FaultsConfig, robot: str, t: float) -> bool:
-    """Whether a scheduled process fault has ``robot`` down (killed or frozen) at sim time t."""
-    for f in faults.processes:
-        if f.robot == robot and f.at <= t and (f.until is None or t < f.until):
-            return True
-    return False
-
-
 def degrade_level(age: float, faults: FaultsConfig) -> str:
     """The degradation level for a leader state of this age [s]."""
     if age <= faults.stale_after:
@@ -307,36 +113,12 @@ def degrade(twist: Twist, age: float, faults: FaultsConfig) -> tuple[Twist, str]
     return Twist(twist.v * scale, twist.omega * scale), level
 
 
-@dataclass(slots=True)
-class PeerView:
-    """The newest delivered state of one peer."""
-
-    t: float
-    pose: Pose
-    v: float
-    omega: float
-
-
-@dataclass(slots=True)
-class Knowledge:
-    """What an agent holds from the network, in simulated time."""
-
-    leader: LeaderState | None = None
-    peers: dict[str, PeerView] = field(default_factory=dict)
-    status: dict[str, messages.AgentStatus] = field(default_factory=dict)  # leader: followers'
-    group: messages.GroupStateMsg | None = None  # follower: the leader's group state
-    slots: dict[str, Slot] = field(default_factory=dict)
-    spec_t: float = -math.inf
-
-
 class Agent:
-    """One robot's mind: the control law between the wire and its command."""
+    """One robot's mind: what it knows, its law, and the stages around the law."""
 
     def __init__(self, cfg: AgentConfig) -> None:
-        from formation.agents import laws, trajectory  # the pure control library
+        from formation.agents import trajectory
 
-        self._laws = laws
-        self._trajectory = trajectory
         sc = cfg.scenario
         self.cfg = cfg
         self.sc = sc
@@ -354,305 +136,170 @@ class Agent:
         self.scan: messages.Scan | None = None
         self.scans = 0  # ticks answered with their scan
         self.robots = frozenset(r.id for r in sc.robots)
+        from formation.protocol import wire
+
         self.ticks = wire.Ticks(T=self.T, K=wire.last_tick(sc.duration, self.T))
-        self.know = Knowledge(slots=dict(sc.formation.followers))
-        self.injector = (
-            FaultInjector(self.faults, sc.seed, self.id) if self._has_link_faults() else None
-        )
-        self.listen = self._listened()
-        self.pending: dict[tuple[str, str, int], tuple[bytes, object]] = {}
-        self.fault_events: list = []
-        self._decoded: dict[int, tuple[bytes, object]] = {}
+        self.peers = Peers(sc, self.id, self.counters, self.ticks)
         self.next_change = 0
+        self.plan = plan_from_path(trajectory, sc.path, self.spec.start) if self.is_leader else None
+        self.law_name = registry.law_name(sc, self.id)
+        self.mode_label = registry.label(self.law_name)
+        self.setup = Setup(
+            robot=self.id,
+            role=self.spec.role,
+            leader=sc.leader,
+            T=self.T,
+            limits=self.limits,
+            gains=sc.control,
+            seed=sc.seed,
+            stale_after=self.faults.stale_after,
+            slow_after=self.faults.slow_after,
+            stop_after=self.faults.stop_after,
+            limits_of=types.MappingProxyType({r.id: r.limits for r in sc.robots}),
+            plan=self.plan,
+            v_path=sc.path.v_max if self.is_leader else None,
+        )
+        try:
+            self.law = registry.build(self.law_name, self.spec.role, self.setup)
+        except Exception as exc:  # noqa: BLE001 - the law's own failure, reported in one line
+            raise LawFailure(self.id, self.law_name, None, None, exc) from exc
         if self.is_leader:
-            self.plan = plan_from_path(trajectory, sc.path, self.spec.start)
-            self.leader_params = trajectory.LeaderParams(v_p_max=sc.path.v_max)
-            self.memory = trajectory.LeaderMemory.initial()
-            self.group_params = trajectory.GroupParams(
-                stale_after=self.faults.stale_after,
-                # a follower unheard for slow_after is slowing down by its own degradation
-                stop_after=self.faults.slow_after,
-                e_2=sc.control.e_2,
-            )
-            self._e_F_prev: float | None = None
+            self._lead_prev = Twist(0.0, 0.0)  # the law's last command (v, v k) for eq 3
+            self._curvature = 0.0  # [1/m] published with the leader state
+            self._progress = 0.0  # [m] the law's info["s"]: its arc length on the plan
             self._group_msg: messages.GroupStateMsg | None = None
+            self._reason = "free"
             self._init_passage(sc)
-        else:
-            self.memory = laws.FollowerMemory.initial()
-            self._k_held: float | None = None  # curvature of the leader state used last
-            self.carried = (0, 0.0)  # (switches carried by eqs 9-13, largest |d - d(poses)|)
-            self.law = getattr(self.spec, "law", "paper")
-            if self.law != "paper":
-                from formation.agents import baselines
 
-                # Desai's law is continuous-time, held here for one control period T: its
-                # heading loop gain per period, v T / d for the offset point d, must stay below
-                # about 1 or the held command overshoots every period (measured on
-                # paper-triangle, T = 1 s: d = 0.3 m never converges, d = v_max T at 101 s).
-                self.desai_gains = baselines.DesaiGains(
-                    d=max(baselines.DesaiGains().d, self.limits.v_max * self.T)
-                )
-                self.gradient_gains = baselines.GradientGains()
+    # -- what the peers' module holds (the names the tools and tests use) ------------------
+    @property
+    def know(self) -> Knowledge:
+        return self.peers.know
 
-    def _has_link_faults(self) -> bool:
-        return bool(self.faults.links or self.faults.partitions)
+    @property
+    def listen(self) -> tuple[str, ...]:
+        """The peers this robot listens to (agents.peers.listened)."""
+        return self.peers.listen
 
-    def _listened(self) -> tuple[str, ...]:
-        """The peers whose messages this agent needs each tick: its leader and its neighbours.
+    @listen.setter
+    def listen(self, ids: tuple[str, ...]) -> None:
+        self.peers.listen = tuple(ids)
 
-        Neighbours are the NEIGHBOURS followers whose slots lie nearest to this follower's
-        slot in the desired shape (the peers the safety layer and the gradient law need), so
-        the traffic grows with N, not N^2.
-        """
-        if self.is_leader:
-            # the leader hears its followers (their state and status): it slows for them
-            return tuple(sorted(self.sc.followers))
-        from formation.agents.geometry import slot_body_position
+    @property
+    def pending(self) -> dict:
+        return self.peers.pending
 
-        slots = self.sc.formation.followers
-        mine = slot_body_position(slots[self.id])
-        others = [f for f in self.sc.followers if f != self.id and f in slots]
-        others.sort(key=lambda f: (math.dist(mine, slot_body_position(slots[f])), f))
-        return (self.sc.leader, *sorted(others[:NEIGHBOURS]))
-
-    # -- receiving -------------------------------------------------------------------------
     def absorb(self, frames, src: str) -> None:
-        """Decode the frames of ``src``'s output that this agent uses into ``pending``.
-
-        From the leader its leader state and the spec, from a peer its state; the rest of an
-        output (command, status, faults) is not for peers. A frame that fails to decode is
-        counted as invalid; one that the key's owner may not send (protocol.wire: a kind not
-        of its role, another sender than the key's, a tick beyond the run) is rejected.
-        """
-        c = self.counters
-        if src not in self.listen:
-            c.rejected += 1
-            return
-        if src == self.sc.leader:
-            wanted = _FROM_LEADER
-        else:
-            wanted = _FROM_FOLLOWER if self.is_leader else _FROM_PEER
-        allowed = wire.frames_of(src, self.sc.leader)
-        for raw in frames:
-            kind = bundle.kind_of(raw)
-            if kind is None:
-                c.invalid += 1
-                continue
-            cls = wanted.get(kind)
-            if cls is None:
-                if kind not in allowed:  # a tick, an event, a leader state of a follower...
-                    c.rejected += 1
-                continue
-            try:
-                msg = cls.decode(raw)
-            except messages.ProtocolError:
-                c.invalid += 1
-                continue
-            if kind == "spec":
-                if msg.leader != src:
-                    c.rejected += 1
-                    continue
-                k = int(round(msg.t / self.T))  # not tick-stamped: the tick of its time
-            else:
-                if msg.src != src:
-                    c.rejected += 1
-                    continue
-                k = msg.k
-            if k > self.ticks.K or len(self.pending) >= PENDING_MAX:
-                c.rejected += 1
-                continue
-            self.pending[(src, kind, k)] = (raw, msg)
-
-    def expected(self, k_prev: int, t_prev: float, gone: set[str]) -> set[tuple[str, str]]:
-        """The (src, kind) messages of tick k_prev this agent waits for."""
-        need: set[tuple[str, str]] = set()
-        if k_prev < 0:
-            return need
-        for src in self.listen:
-            if src in gone or process_down(self.faults, src, t_prev):
-                continue
-            need.add((src, "leader" if src == self.sc.leader else "peer"))
-        return need
-
-    def missing(self, k: int, t: float, first: bool, gone: set[str]) -> set[tuple[str, str]]:
-        """The expected tick-(k-1) messages not yet held (none at an agent's first tick).
-
-        At its first tick (the run's, or a restarted agent's) an agent holds no earlier
-        message and waits for none.
-        """
-        if first:
-            return set()
-        need = self.expected(k - 1, t - self.T, gone)
-        if not need:
-            return need
-        have = {(s, kind) for (s, kind, kk) in self.pending if kk == k - 1}
-        return need - have
+        self.peers.absorb(frames, src)
 
     def take_due(self, t: float, k: int) -> None:
-        """Hand every held message older than tick k, in a fixed order, to the fault model;
-        deliver what it says is due at t."""
-        ready = sorted(key for key in self.pending if key[2] < k)
-        self.counters.received += len(ready)  # counted here, not on arrival: no race
-        if self.injector is None:
-            for key in ready:
-                raw, msg = self.pending.pop(key)
-                self.deliver(key[0], key[1], msg)
-            return
-        for key in ready:
-            raw, msg = self.pending.pop(key)
-            if process_down(self.faults, key[0], msg.t):
-                continue
-            self.injector.offer(key[0], key[1], msg.t, raw)
-            self._decoded[id(raw)] = (raw, msg)
-        for d in self.injector.due(t):
-            kept = self._decoded.get(id(d.payload))
-            if kept is not None and kept[0] is d.payload:
-                msg = kept[1]
-            else:
-                try:
-                    msg = messages.decode(d.payload)
-                except messages.ProtocolError:
-                    self.counters.invalid += 1
-                    continue
-            self.deliver(d.src, d.kind, msg)
-        self._decoded.clear()
-        for ev in self.injector.drain_events():
-            self.fault_events.append(ev)
-            if ev.kind in ("drop", "partition"):
-                self.counters.dropped += 1
+        self.peers.take_due(t, k)
 
-    def deliver(self, src: str, kind: str, msg) -> None:
-        """Take a delivered message into what the agent knows (newest by send time wins)."""
-        if kind == "leader":
-            if self.know.leader is None or msg.t >= self.know.leader.t:
-                self.know.leader = LeaderState(
-                    Pose(msg.x, msg.y, msg.yaw), msg.v, msg.omega, msg.curvature, msg.t
-                )
-            self.know.peers[src] = PeerView(msg.t, Pose(msg.x, msg.y, msg.yaw), msg.v, msg.omega)
-        elif kind == "peer":
-            held = self.know.peers.get(src)
-            if held is None or msg.t >= held.t:
-                self.know.peers[src] = PeerView(
-                    msg.t, Pose(msg.x, msg.y, msg.yaw), msg.v, msg.omega
-                )
-        elif kind == "status":
-            held = self.know.status.get(src)
-            if held is None or msg.t >= held.t:
-                self.know.status[src] = msg
-        elif kind == "group":
-            if self.know.group is None or msg.t >= self.know.group.t:
-                self.know.group = msg
-        elif kind == "spec" and msg.t >= self.know.spec_t:
-            self.know.spec_t = msg.t
-            self.know.slots = {
-                fid: Slot(float(d), float(l)) for fid, (d, l) in msg.followers.items()
-            }
+    def others_now(self, t: float) -> dict[str, Pose]:
+        return self.peers.others_now(t)
 
     # -- deciding --------------------------------------------------------------------------
-    def others_now(self, t: float) -> dict[str, Pose]:
-        """Peers' poses predicted to sim time t from their last delivered states."""
-        out = {}
-        for pid, pv in self.know.peers.items():
-            age = t - pv.t
-            if age > self.faults.stop_after:
-                continue
-            out[pid] = (
-                Pose(*integrate_unicycle(pv.pose, pv.v, pv.omega, age))
-                if self.faults.compensation
-                else pv.pose
-            )
-        return out
-
     def decide(self, k: int, t: float, ego: Pose) -> tuple[Twist, dict]:
         """The command for this tick and the status fields."""
         if self.is_leader:
-            return self._decide_leader(t, ego)
-        return self._decide_follower(t, ego)
+            return self._decide_leader(k, t, ego)
+        return self._decide_follower(k, t, ego)
 
-    def _decide_leader(self, t: float, ego: Pose) -> tuple[Twist, dict]:
-        """The leader's period (Sec. 3.1, eqs 4-5), slowing for what its followers report."""
-        tr = self._trajectory
-        outer = max((abs(s.d_q) for s in self.know.slots.values()), default=0.0)
-        members, e_F = self._members(t, ego)
-        e_prev, self._e_F_prev = self._e_F_prev, e_F
-
-        def group(k_p: float, v_hat: float):
-            return tr.group_speed(k_p, v_hat, self.limits, members, e_F, e_prev, self.group_params)
-
-        out = tr.leader_step(
-            self.plan, ego, self.memory, self.limits, self.T, outer, self.leader_params, group
+    def _observe(self, k: int, t: float, ego: Pose, **what) -> Observation:
+        return Observation(
+            robot=self.id,
+            k=k,
+            t=t,
+            T=self.T,
+            pose=ego,
+            limits=self.limits,
+            slots=types.MappingProxyType(self.know.slots),
+            peers=self.peers.observed(t),
+            **what,
         )
-        self.memory = out.memory
-        self._curvature = out.curvature
-        g = out.group
-        heard = sum(
-            1
-            for fid, m in members.items()
-            if fid in self.know.status and m.age <= self.group_params.stale_after
+
+    def _step_law(self, obs: Observation) -> Command:
+        """The law's step; a raise or a bad command is a :class:`LawFailure` (the traceback
+        in this robot's log)."""
+        try:
+            cmd = self.law.step(obs)
+        except Exception as exc:  # noqa: BLE001 - any failure of the law ends the run
+            raise LawFailure(self.id, self.law_name, obs.k, obs.t, exc) from exc
+        why = command_fault(cmd)
+        if why is not None:
+            raise LawFailure(self.id, self.law_name, obs.k, obs.t, ValueError(why))
+        return cmd
+
+    def _decide_leader(self, k: int, t: float, ego: Pose) -> tuple[Twist, dict]:
+        """The leader's period (its law: the paper's, Sec. 3.1, eqs 4-5, slowing for what its
+        followers report), then the safety layer; the group state it publishes."""
+        e_F = self._leader_error(t, ego)
+        know = self.know
+        reports = {
+            fid: Report(t - st.t, st.mode, st.degraded, st.l) for fid, st in know.status.items()
+        }
+        cmd = self._step_law(
+            self._observe(
+                k, t, ego, slot=None, leader=None, leader_age=None, e_F=e_F, reports=reports
+            )
         )
+        curvature = cmd.curvature
+        if curvature is None:
+            curvature = cmd.omega / cmd.v if cmd.v != 0.0 else 0.0
+        self._lead_prev = Twist(cmd.v, cmd.v * curvature)
+        self._curvature = curvature
+        info = dict(cmd.info)
+        self._progress = info.get("s", self._progress)
+        g = cmd.group
+        if g is None:  # a law that bounds nothing: free at its own speed
+            v = min(max(cmd.v, 0.0), messages.SPEED_MAX)
+            g = GroupBounds(v, v, "free", 1.0)
+        stale = self.faults.stale_after
+        heard = sum(1 for fid in know.slots if fid in reports and reports[fid].age <= stale)
         self._group_msg = messages.GroupStateMsg(
             src=self.id,
             k=int(round(t / self.T)),
             t=t,
             e_F=e_F,
-            v_cap=0.0 if g is None else g.v_cap,
-            v_slow=0.0 if g is None else g.v_slow,
-            reason="stopped" if g is None else g.reason,  # None: the end of the plan
-            factor=0.0 if g is None else g.factor,
+            v_cap=g.v_cap,
+            v_slow=g.v_slow,
+            reason=g.reason,
+            factor=min(max(g.factor, 0.0), 1.0),
             heard=heard,
         )
-        if g is not None and g.reason != getattr(self, "_reason", "free"):
+        if g.reason != self._reason:
             log.info("%s: t=%.1f group speed %s (x%.2f)", self.id, t, g.reason, g.factor)
-        self._reason = "stopped" if g is None else g.reason
+            self._reason = g.reason
+        coords = [info.pop(c, 0.0) for c in COORDS]
         status = {
-            "mode": "LEAD",
-            "d": 0.0,
-            "l": 0.0,
-            "e_d": 0.0,
-            "e_l": 0.0,
+            "mode": cmd.mode or "LEAD",
+            **dict(zip(COORDS, coords, strict=True)),
             "e_F": e_F,
             "leader_age": 0.0,
             "degraded": "ok",
+            "info": info,
         }
         # the leader yields too: the safety layer's reciprocity needs both of a pair to keep to
-        # their side (its plan's speed, eq 5's memory, is the plan's, not the layer's)
-        return self._safe(t, ego, out.twist), status
+        # their side (its law's speed, eq 5's memory, is the law's, not the layer's)
+        return self._safe(t, ego, Twist(cmd.v, cmd.omega)), status
 
-    def _members(self, t: float, ego: Pose):
-        """What the leader holds of each follower (agents.trajectory.MemberView) and e(F) of
-        eq 3 from their reported poses predicted to t (None unless every follower is fresh)."""
+    def _leader_error(self, t: float, ego: Pose) -> float | None:
+        """e(F) of eq 3 from the followers' states predicted to t (None unless every follower
+        is fresh), with the leader's last command as its motion."""
         from formation.agents.geometry import formation_error
 
-        tr = self._trajectory
-        members = {}
+        know = self.know
         poses = {self.id: ego}
-        fresh = True
-        for fid, slot in self.know.slots.items():
-            st = self.know.status.get(fid)
-            pv = self.know.peers.get(fid)
-            # never heard: as old as the run (a follower may take a tick to start)
-            age = t if st is None else t - st.t
-            lag = 0.0 if st is None or st.l is None else st.l - slot.l_q
-            members[fid] = tr.MemberView(
-                slot=slot,
-                limits=self.sc.robot(fid).limits,
-                age=age,
-                degraded="ok" if st is None else st.degraded,
-                mode="WAIT" if st is None else st.mode,
-                lag=lag,
-                v=0.0 if pv is None else pv.v,
-            )
+        for fid in know.slots:
+            pv = know.peers.get(fid)
             if pv is None or t - pv.t > self.faults.stale_after:
-                fresh = False
-            else:
-                poses[fid] = Pose(*integrate_unicycle(pv.pose, pv.v, pv.omega, t - pv.t))
-        e_F = None
-        if fresh and self.know.slots:
-            prev = Twist(self.memory.v, self.memory.v * getattr(self, "_curvature", 0.0))
-            e_F = formation_error(poses, self.id, prev, self.know.slots, matrices=False).e_F
-        return members, e_F
+                return None
+            poses[fid] = Pose(*integrate_unicycle(pv.pose, pv.v, pv.omega, t - pv.t))
+        if not know.slots:
+            return None
+        return formation_error(poses, self.id, self._lead_prev, know.slots, matrices=False).e_F
 
-    def _decide_follower(self, t: float, ego: Pose) -> tuple[Twist, dict]:
+    def _decide_follower(self, k: int, t: float, ego: Pose) -> tuple[Twist, dict]:
         lead = self.know.leader
         slot = self.know.slots.get(self.id)
         if lead is None or slot is None:
@@ -669,27 +316,28 @@ class Agent:
             return Twist(0.0, 0.0), status
         age = t - lead.t
         est = self._predict(lead, t) if self.faults.compensation else lead
-        e_F = self._formation_error(t)
         # Fig. 2's e(F): the formation's from the leader, or the pair's fallback (None)
-        e_F_source = None
-        if self.law == "paper":
-            e_F_source = "pair" if e_F is None else "formation"
-            k_before = self._k_held
-            out = self._laws.follower_step(
-                ego, est, slot, self.sc.control, self.limits, self.memory, self.T, e_F, k_before
-            )
-            self.memory = out.memory
-            self._k_held = est.curvature
-            if out.carried is not None:
-                self._check_carried(out.carried.d, ego, est)
-            twist, mode = out.twist, out.mode
-            d, l, e_d, e_l = out.d, out.l, out.e_d, out.e_l
-        else:
-            twist, mode, d, l, e_d, e_l = self._baseline(ego, est, slot, t)
-        twist, level = degrade(twist, age, self.faults)
+        e_F = self._formation_error(t)
+        obs = self._observe(k, t, ego, slot=slot, leader=est, leader_age=age, e_F=e_F)
+        cmd = self._step_law(obs)
+        info = dict(cmd.info)
+        coords = [info.pop(c, None) for c in COORDS]
+        if None in coords:  # eq 2 from the leader state, for a law that does not say
+            from formation.agents.geometry import offset
+
+            d = offset(est.pose, est.curvature, (ego.x, ego.y))
+            l = math.hypot(ego.x - est.pose.x, ego.y - est.pose.y)  # noqa: E741
+            mine = (d, l, abs(d - slot.d_q), abs(l - slot.l_q))
+            coords = [m if c is None else c for c, m in zip(coords, mine, strict=True)]
+        d, l, e_d, e_l = coords  # noqa: E741
+        mode = cmd.mode or self.mode_label
+        twist, level = degrade(Twist(cmd.v, cmd.omega), age, self.faults)
         if level == "stop":
             mode = "STOP"
         twist = self._safe(t, ego, twist)
+        e_F_source = None
+        if getattr(self.law, "status_e_F_source", False):
+            e_F_source = "pair" if e_F is None else "formation"
         status = {
             "mode": mode,
             "d": d,
@@ -700,6 +348,7 @@ class Agent:
             "leader_age": age,
             "degraded": level,
             "e_F_source": e_F_source,
+            "info": info,
         }
         return twist, status
 
@@ -716,15 +365,6 @@ class Agent:
         finite = math.isfinite(twist.v) and math.isfinite(twist.omega)  # else outputs() stops
         self._last_twist = (twist.v, twist.omega) if finite else (0.0, 0.0)  # as peers hold it
         return twist
-
-    def _check_carried(self, d_carried: float, ego: Pose, est: LeaderState) -> None:
-        """Eqs 9-13 in the loop: the offset carried across the switch against the poses."""
-        from formation.agents.geometry import offset
-
-        err = abs(d_carried - offset(est.pose, est.curvature, (ego.x, ego.y)))
-        self.carried = (self.carried[0] + 1, max(self.carried[1], err))
-        if err > 1e-6:
-            log.warning("%s: eqs 9-13 carried d off the poses by %.3g m", self.id, err)
 
     def _formation_error(self, t: float) -> float | None:
         """Fig. 2's e(F): the formation's, as the leader aggregates and publishes it, while
@@ -743,29 +383,6 @@ class Agent:
         from formation.agents.geometry import predict_leader
 
         return predict_leader(lead, t)
-
-    def _baseline(self, ego: Pose, lead: LeaderState, slot: Slot, t: float):
-        from formation.agents import baselines
-        from formation.agents.geometry import offset
-
-        if self.law == "desai":
-            twist = baselines.desai_step(ego, lead, slot, self.desai_gains, self.limits, self.T)
-        else:
-            peers = {pid: p for pid, p in self.others_now(t).items() if pid != self.sc.leader}
-            twist = baselines.gradient_step(
-                ego,
-                self.id,
-                lead,
-                peers,
-                self.know.slots,
-                self.sc.leader,
-                self.gradient_gains,
-                self.limits,
-                self.T,
-            )
-        d = offset(lead.pose, lead.curvature, (ego.x, ego.y))
-        l = math.hypot(ego.x - lead.pose.x, ego.y - lead.pose.y)
-        return twist, self.law.upper(), d, l, abs(d - slot.d_q), abs(l - slot.l_q)
 
     def _init_passage(self, sc) -> None:
         """The sensed shape ([formation.sensed], agents.passage): its parameters and memory,
@@ -804,7 +421,7 @@ class Agent:
             self.scan,
             ego,
             self.plan,
-            self.memory.s,
+            self._progress,
             self.base_slots,
             self.passage,
             self.passage_mem,
@@ -847,15 +464,6 @@ def plan_from_path(trajectory, path, start: Pose):
         segs = [trajectory.ArcSegment(a.length, a.k) for a in path.schedule]
         return trajectory.LeaderPlan.from_schedule(start, segs)
     return trajectory.LeaderPlan.from_waypoints(start, path.waypoints, path.k_max)
-
-
-_FROM_LEADER = {
-    "leader": messages.LeaderStateMsg,
-    "spec": messages.FormationSpecMsg,
-    "group": messages.GroupStateMsg,
-}
-_FROM_PEER = {"peer": messages.PeerState}
-_FROM_FOLLOWER = {"peer": messages.PeerState, "status": messages.AgentStatus}  # to the leader
 
 
 def outputs(agent: Agent, pubs: dict, tick: messages.Tick, ego: Pose) -> list:
@@ -908,7 +516,8 @@ def outputs(agent: Agent, pubs: dict, tick: messages.Tick, ego: Pose) -> list:
     # the faults of the links into this robot, in its own output (protocol.wire: dst = the
     # key's robot); what does not fit goes with the next tick's
     room = bundle.MAX_FRAMES - len(frames) - 1
-    faults, agent.fault_events = agent.fault_events[:room], agent.fault_events[room:]
+    held = agent.peers.fault_events
+    faults, agent.peers.fault_events = held[:room], held[room:]
     frames.extend(ev.encode() for ev in faults)
     c = agent.counters
     c.sent += len(frames) + 1  # messages, the status included
@@ -948,10 +557,13 @@ def main(cfg: AgentConfig, session) -> int:
     """
     import zenoh
 
-    global _DELETE
-    _DELETE = zenoh.SampleKind.DELETE
+    engine._DELETE = zenoh.SampleKind.DELETE
     run, me = cfg.run_id, cfg.robot
-    agent = Agent(cfg)
+    try:
+        agent = Agent(cfg)
+    except LawFailure as failure:
+        log.error("%s: the law could not be built", me, exc_info=failure.__cause__)
+        return _law_failed(failure)
     ended = threading.Event()  # SIGINT/SIGTERM, or the world has ended the run
     world_said_end = threading.Event()
     world_gone = threading.Event()
@@ -966,7 +578,7 @@ def main(cfg: AgentConfig, session) -> int:
             world_said_end.set()
 
     def on_world_token(sample) -> None:
-        if sample.kind == _DELETE:
+        if sample.kind == engine._DELETE:
             world_gone.set()
         else:
             world_gone.clear()
@@ -994,61 +606,8 @@ def main(cfg: AgentConfig, session) -> int:
     subs.append(
         session.liveliness().declare_subscriber(keys.alive_all(run), direct(runner.on_alive))
     )
-    # Hello handshake (protocol.messages.Hello): request until the hello of every listened
-    # peer has come, answer every request (also mid-run, for a restarted peer), and declare the
-    # token (ready) only then, so every route exists before this agent's first tick.
-    heard: set[str] = set()
-    heard_cond = threading.Condition()
-    answers: queue.SimpleQueue = queue.SimpleQueue()
-    pub_hello = session.declare_publisher(keys.hello(run, me))
-    request = messages.Hello(src=me).encode()
-    answer = messages.Hello(src=me, reply=True).encode()
-
-    def on_hello(sample) -> None:
-        # runs on a zenoh thread: no zenoh call and no lock that a zenoh caller may hold here
-        try:
-            h = messages.Hello.decode(sample.payload.to_bytes())
-        except messages.ProtocolError:
-            return
-        if h.src == me:
-            return
-        if not h.reply:
-            answers.put(h.src)
-        with heard_cond:
-            heard.add(h.src)
-            heard_cond.notify_all()
-
-    def answerer() -> None:
-        # one answer per HELLO_PERIOD at most, however many requests came: with N agents
-        # starting at once, answering each request would be O(N^2) messages per period
-        while not ended.is_set():
-            try:
-                answers.get(timeout=0.5)
-            except queue.Empty:
-                continue
-            pub_hello.put(answer)
-            ended.wait(HELLO_PERIOD)
-            while True:
-                try:
-                    answers.get_nowait()
-                except queue.Empty:
-                    break
-
-    threading.Thread(target=answerer, name="hello-answers", daemon=True).start()
-    subs.append(session.declare_subscriber(keys.hello_all(run), direct(on_hello)))
-    deadline = time.monotonic() + cfg.idle_timeout
-    while not ended.is_set():
-        with heard_cond:
-            missing = set(agent.listen) - heard
-        if not missing:
-            break
-        if time.monotonic() > deadline:
-            log.error("%s: no hello from %s", me, sorted(missing))
-            return 3
-        pub_hello.put(request)  # never while holding heard_cond (a zenoh thread may want it)
-        with heard_cond:
-            heard_cond.wait_for(lambda: set(agent.listen) <= heard, HELLO_PERIOD)
-    pub_hello.put(request)  # the recorder and the world may still be listening for it
+    if not engine.handshake(session, run, me, agent.listen, ended, cfg.idle_timeout, subs):
+        return 3
     if agent.spec.scanner is not None:  # before the clock: a tick's scan comes before it
         subs.append(session.declare_subscriber(keys.scan(run, me), direct(runner.on_scan)))
     subs.append(session.declare_subscriber(keys.clock(run), direct(runner.on_tick)))
@@ -1072,14 +631,17 @@ def main(cfg: AgentConfig, session) -> int:
         token.undeclare()
         for s in subs:
             s.undeclare()
+    if isinstance(runner.failed, LawFailure):
+        return _law_failed(runner.failed)  # its traceback logged by the engine
     if runner.failed is not None:
         log.error("%s: stopped by %r", me, runner.failed)
         return 1
     log.info("agent %s done at tick %d", me, runner.last_k)
     if agent.spec.scanner is not None:
         log.info("%s: answered %d ticks with their scan", me, agent.scans)
-    if not agent.is_leader:
-        n, worst = agent.carried
+    carried = getattr(agent.law, "carried", None)  # the paper's follower law's check
+    if carried is not None:
+        n, worst = carried
         log.info(
             "%s: eqs 9-13 carried the state across %d switches, max |d - d(poses)| %.3g m",
             me,
@@ -1087,3 +649,13 @@ def main(cfg: AgentConfig, session) -> int:
             worst,
         )
     return rc
+
+
+def _law_failed(failure: LawFailure) -> int:
+    """The end of an agent whose law failed: the one-line reason as the log's last line (the
+    launcher reports it; the CLI adds nothing after it), exit :data:`EXIT_LAW`."""
+    for h in logging.getLogger().handlers:
+        h.flush()
+    sys.stderr.write(failure.line + "\n")
+    sys.stderr.flush()
+    return EXIT_LAW

@@ -113,3 +113,4 @@ class Gains:
     r_n_max: float = 20.0  # [m] R_n bound of the OTR polar slip on near-straight arcs (eq 18)
     look_ahead: float = 2.0  # [m] aim point beyond the period's target G (Fig. 3, X10)
     laws: LawForm = "pursuit"  # "printed": (v, omega) of eqs 18 and 21; "pursuit": of their targets
+    law: str = ""  # every follower's law, over its own (docs/laws.md); "": each robot's own law

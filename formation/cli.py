@@ -694,7 +694,8 @@ def main(argv: list[str] | None = None) -> int:
             import resource
 
             ru = resource.getrusage(resource.RUSAGE_SELF)
-            log.info(
+            # an agent whose law failed (exit 5) has its one-line reason as its log's last line
+            (log.debug if ns.command == "agent" and rc == 5 else log.info)(
                 "%s exit %d peak_rss_mb=%.1f cpu_s=%.2f",
                 ns.command,
                 rc,

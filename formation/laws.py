@@ -7,19 +7,23 @@ name; docs/laws.md is the guide.
 from formation.agents.api import (
     Command,
     FollowerLaw,
+    GroupBounds,
     LawFactory,
     LeaderLaw,
     Observation,
     PeerState,
+    Report,
     Setup,
 )
 
 __all__ = [
     "Command",
     "FollowerLaw",
+    "GroupBounds",
     "LawFactory",
     "LeaderLaw",
     "Observation",
     "PeerState",
+    "Report",
     "Setup",
 ]

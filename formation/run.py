@@ -47,6 +47,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from formation import lifeline
+from formation.agents.guard import EXIT_LAW
 from formation.overrides import override_argv
 from formation.protocol import keys, messages
 from formation.protocol.session import direct, run_modes
@@ -524,6 +525,9 @@ def _watch_run(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, 
             c = children[rid]
             if rid in gone and not c.expected_exit and not c.reported:
                 c.reported = True
+                if gone[rid] == EXIT_LAW:  # its law failed: the run ends on its one line
+                    reason = _law_failure(c.log_path, rid)
+                    break
                 with prog.lock:
                     t = prog.t
                 if gone[rid] == 0:  # an agent leaves with exit 0 only at the world's end
@@ -532,6 +536,8 @@ def _watch_run(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, 
                     msg = f"robot {rid} died (exit {gone[rid]}) at t={t:.1f} s"
                 deaths.append(msg)
                 log.error("%s; the run goes on without it (log: %s)", msg, c.log_path)
+        if reason is not None:
+            break
         now = time.monotonic()
         if show and now - last_show > 0.5:
             last_show = now
@@ -600,6 +606,17 @@ def _watch_run(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, 
         _say(f"formation: run failed: {reason}", sys.stderr)
         return _code(stop) if reason == "interrupted" else 1
     return 0
+
+
+def _law_failure(log_path: Path, rid: str) -> str:
+    """The one-line reason of an agent whose law failed: its log's last ``law failed:`` line
+    (agents.guard.LawFailure; the traceback stays in the log)."""
+    try:
+        lines = log_path.read_text(errors="replace").splitlines()
+    except OSError:
+        lines = []
+    found = [line for line in lines if line.startswith("law failed: ")]
+    return found[-1] if found else f"robot {rid}: its law failed (exit {EXIT_LAW}; see {log_path})"
 
 
 def _write_whole(path: Path, text: str) -> None:

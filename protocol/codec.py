@@ -48,7 +48,7 @@ from typing import Any
 from formation.protocol import messages as m
 
 MAGIC = m.BINARY_MAGIC
-BINARY_VERSION = 2
+BINARY_VERSION = 3  # 3: the status's mode as an identifier and its info (a law's numbers)
 _HEAD = struct.Struct("<2sBB")  # magic, version, kind code
 _HEAD_LEN = _HEAD.size
 _CRC = struct.Struct("<I")
@@ -80,6 +80,7 @@ TEXT = WireType("text")
 POSES = WireType("poses", width=5)
 SLOTS = WireType("slots", width=2)
 MODES = WireType("modes", values=m.MODES)
+INFO = WireType("info")  # a law's numbers: u8 count, then (key as an id, f64) pairs
 
 
 def choice(values: tuple[str, ...]) -> WireType:
@@ -303,6 +304,22 @@ def _read_modes(data: bytes, o: int, end: int, name: str) -> tuple[dict, int]:
     return out, e
 
 
+def _read_info(data: bytes, o: int, end: int, name: str) -> tuple[dict, int]:
+    if o >= end:
+        raise _truncated(name)
+    n, o = data[o], o + 1
+    out = {}
+    for _ in range(n):
+        key, o = _read_id(data, o, end, name)
+        if o + 8 > end:
+            raise _truncated(name)
+        out[key] = _f64(1).unpack_from(data, o)[0]
+        o += 8
+    if len(out) != n:
+        raise m.ValidationError(f"{name} names a key twice")
+    return m._info(out, name), o
+
+
 def _reader_of_floats(check: m.Check, limit: int, name: str) -> Callable:
     col = (_bounds(check, name),)
 
@@ -357,6 +374,15 @@ def _write_modes(modes: Mapping[str, str]) -> bytes:
     return _ids_block(modes) + bytes(_MODE_INDEX[v] for v in modes.values())
 
 
+def _write_info(info: Mapping[str, float]) -> bytes:
+    if len(info) > 255:
+        raise ValueError("an info holds at most 255 keys")
+    parts = [bytes((len(info),))]
+    for key, v in info.items():
+        parts += [_write_id(key), _f64(1).pack(v)]
+    return b"".join(parts)
+
+
 def _write_floats(values) -> bytes:
     return len(values).to_bytes(2, "little") + _f64(len(values)).pack(*values)
 
@@ -401,6 +427,10 @@ def _json_modes(modes: Mapping[str, str]) -> str:
     return "{" + ",".join(f'"{rid}":"{mode}"' for rid, mode in modes.items()) + "}"
 
 
+def _json_info(info: Mapping[str, float]) -> str:
+    return "{" + ",".join(f'"{key}":{v!r}' for key, v in info.items()) + "}"
+
+
 def _json_floats(values) -> str:
     return "[" + ",".join(map(repr, values)) + "]"
 
@@ -427,6 +457,7 @@ _TO_JSON = {
     "poses": "{poses(@)}",
     "slots": "{slots(@)}",
     "modes": "{modes(@)}",
+    "info": "{info(@)}",
     "floats": "{floats(@)}",
 }
 
@@ -438,6 +469,7 @@ _VARIABLE = {
     "poses": (_read_poses, _write_poses),
     "slots": (_read_slots, _write_slots),
     "modes": (_read_modes, _write_modes),
+    "info": (_read_info, _write_info),
 }
 
 
@@ -466,6 +498,7 @@ def layout(cls: type[m.Message], code: int, **wire_types: WireType) -> None:
         "poses": _json_poses,
         "slots": _json_slots,
         "modes": _json_modes,
+        "info": _json_info,
         "floats": _json_floats,
         "cls": cls,
         "twin": m._slots_twin(cls),
@@ -662,10 +695,10 @@ layout(
 )  # fmt: skip
 layout(
     m.AgentStatus, 7,
-    src=ID, k=INT, t=FLOAT, mode=choice(m.MODES), d=OPT_FLOAT, l=OPT_FLOAT, e_d=OPT_FLOAT,
+    src=ID, k=INT, t=FLOAT, mode=ID, d=OPT_FLOAT, l=OPT_FLOAT, e_d=OPT_FLOAT,
     e_l=OPT_FLOAT, e_F=OPT_FLOAT, leader_age=OPT_FLOAT, degraded=choice(m.DEGRADED),
     received=INT, dropped=INT, invalid=INT, safety_acts=INT, compensation=BOOL, sent=INT,
-    rejected=INT, e_F_source=opt_choice(m.E_F_SOURCES),
+    rejected=INT, e_F_source=opt_choice(m.E_F_SOURCES), info=INFO,
 )  # fmt: skip
 layout(m.FormationSpecMsg, 8, t=FLOAT, leader=ID, followers=SLOTS)
 layout(m.FaultEvent, 9, t=FLOAT, kind=ID, src=LINK_END, dst=LINK_END, detail=TEXT)

@@ -28,7 +28,7 @@ import math
 import re
 import zlib
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar, Self
 
 SCHEMA_VERSION = 1  # of the JSON layout; the binary layout's is protocol.codec.BINARY_VERSION
@@ -50,7 +50,11 @@ TIME_MAX = 1.0e9  # [s] simulated time, 0 <= t
 TICK_MAX = 2**53  # largest tick index k
 COUNT_MAX = 2**53  # largest counter
 
-MODES = ("ALIGN", "OTR", "SDR", "STOP", "LEAD", "WAIT", "DESAI", "GRADIENT")
+# the modes of the built-in laws; "LAW" stands for any other word of a law's own in a Progress
+# (a status carries the law's word itself: an identifier)
+MODES = ("ALIGN", "OTR", "SDR", "STOP", "LEAD", "WAIT", "DESAI", "GRADIENT", "LAW")
+INFO_MAX = 16  # most numbers in a status's info (a law's Command.info)
+INFO_KEY_MAX_LEN = 32  # longest key of a status's info
 DEGRADED = ("ok", "stale", "slow", "stop")
 # Which e(F) a follower's Fig. 2 switched on: the formation's, aggregated and published by the
 # leader (GroupStateMsg), or its own pair's share (the fallback while it holds none fresh).
@@ -705,6 +709,31 @@ class LeaderStateMsg(Message):
 
 _opt_dist = _optional(_dist)
 _mode = _choice(MODES)
+
+
+def _info(x: Any, name: str) -> dict[str, float]:
+    """A law's numbers to log: at most INFO_MAX keys, each an identifier of at most
+    INFO_KEY_MAX_LEN characters, each value a finite number (as a float)."""
+    if type(x) is not dict:
+        raise ValidationError(f"{name} must be an object of key -> number")
+    if len(x) > INFO_MAX:
+        raise ValidationError(f"{name} holds {len(x)} keys, more than {INFO_MAX}")
+    out = {}
+    for key, v in x.items():
+        if (
+            type(key) is not str
+            or not 0 < len(key) <= INFO_KEY_MAX_LEN
+            or not _ID_RE.fullmatch(key)
+        ):
+            raise ValidationError(
+                f"{name} keys must be identifiers of 1 to {INFO_KEY_MAX_LEN} [A-Za-z0-9_-]"
+            )
+        if type(v) not in (int, float) or not math.isfinite(v):
+            raise ValidationError(f"{name}[{key}] must be a finite number")
+        out[key] = float(v)
+    return out
+
+
 # why a leader bounds its speed (agents.trajectory.group_speed)
 GROUP_REASONS = ("free", "limits", "lagging", "error", "stale", "stopped")
 
@@ -755,7 +784,7 @@ class AgentStatus(Message):
     src: str
     k: int
     t: float  # [s]
-    mode: str  # "ALIGN" | "OTR" | "SDR" | "STOP" | "LEAD" | "WAIT"
+    mode: str  # the law's word: "ALIGN" | "OTR" | "SDR" | "STOP" | "LEAD" | "WAIT" | ...
     d: float | None  # [m] offset to the leader's reference trajectory (eq 2)
     l: float | None  # noqa: E741  [m] spacing distance to the leader (eq 3)
     e_d: float | None  # [m] d - d_q
@@ -771,11 +800,12 @@ class AgentStatus(Message):
     sent: int = 0  # messages the agent published
     rejected: int = 0  # valid messages its key's owner may not send (protocol.wire)
     e_F_source: str | None = None  # follower: the e(F) Fig. 2 switched on (E_F_SOURCES)
+    info: dict[str, float] = field(default_factory=dict)  # the law's numbers (Command.info)
     _CHECKS: ClassVar[dict[str, Check]] = {
         "src": _ident,
         "k": _tick,
         "t": _time,
-        "mode": _mode,
+        "mode": _ident,  # the law's word (Command.mode): a built-in's of MODES, or its own
         "d": _opt_dist,
         "l": _opt_dist,
         "e_d": _opt_dist,
@@ -791,7 +821,9 @@ class AgentStatus(Message):
         "sent": _count,
         "rejected": _count,
         "e_F_source": _optional(_choice(E_F_SOURCES)),
+        "info": _info,
     }
+    _OUT: ClassVar[dict[str, Callable[[Any], Any]]] = {"info": dict}
 
 
 @_register

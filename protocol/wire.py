@@ -114,16 +114,28 @@ class Ticks:
     taken_wall: float | None = None  # [s wall] when it was taken (or first checked)
 
     def verdict(self, k: int, t: float, now: float) -> str | None:
-        """None to take tick (k, t) at wall time ``now``, else the reason to reject it."""
+        """None to take tick (k, t) at wall time ``now``, else the reason to reject it; a tick
+        of the run (index and time) arms the resync clock first (:meth:`arm`)."""
         if k > self.K or not tick_time_ok(k, t, self.T):
             return TICK
+        self.arm(now)
+        return self.check(k, t, now)
+
+    def arm(self, now: float) -> None:
+        """Start the resync clock at wall time ``now`` unless it runs (a tick was taken or
+        seen): call it for a tick of the run before :meth:`check`."""
         if self.taken_wall is None:
             self.taken_wall = now
+
+    def check(self, k: int, t: float, now: float) -> str | None:
+        """:meth:`verdict` without changing anything (the clock is not armed here)."""
+        if k > self.K or not tick_time_ok(k, t, self.T):
+            return TICK
         if self.last < 0 and (self.first is None or k == self.first):
             return None
         if self.last < k <= self.last + self.window:
             return None
-        if now - self.taken_wall >= self.resync:
+        if self.taken_wall is not None and now - self.taken_wall >= self.resync:
             return None
         return REPEAT if k <= self.last else TICK
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import pytest
 from formation.agents import agent as agent_mod
+from formation.agents import engine as engine_mod
 from formation.agents.agent import Agent, AgentConfig, Runner
 from formation.protocol import bundle, keys, messages
 from formation.world.scenario import load_scenario
@@ -161,7 +162,7 @@ def test_a_peer_that_leaves_is_not_waited_for(monkeypatch: pytest.MonkeyPatch) -
     runner.on_tick(sample(tick(sc, 1)))
     assert [c.k for c in commands(sent)] == [0]
     gone = Sample(keys.alive(RUN, "agent", "f2"), Payload(b""), kind="delete")
-    monkeypatch.setattr(agent_mod, "_DELETE", "delete")
+    monkeypatch.setattr(engine_mod, "_DELETE", "delete")
     runner.on_alive(gone)
     assert [c.k for c in commands(sent)] == [0, 1]
     assert a.counters.late == 0

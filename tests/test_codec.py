@@ -92,7 +92,7 @@ def test_every_resealed_truncation_and_extension_is_refused(kind: str) -> None:
 
 def test_unknown_version_and_kind_code() -> None:
     data = bytearray(SAMPLES["cmd"].encode())
-    for version in (0, 1, 3, 255):
+    for version in (0, 1, 2, 4, 255):
         data[2] = version
         with pytest.raises(m.VersionError):
             m.decode(reseal(data))
@@ -164,6 +164,9 @@ def frame_of(kind: str, **fields: object) -> bytes:
     return dataclasses.replace(SAMPLES[kind], **fields).encode(check=False)
 
 
+VERSION = codec.BINARY_VERSION
+
+
 def test_hostile_ids_and_id_blocks() -> None:
     for src in ("f 1", "f,1", "f/1", "", "x" * 65, "caf\u00e9"):
         try:
@@ -176,7 +179,7 @@ def test_hostile_ids_and_id_blocks() -> None:
     p = m.PoseRecord(0.0, 0.0, 0.0, 0.0, 0.0)
     for ids in (["a", "a"], ["a b"], ["a", ""], ["x" * 65]):
         block = ",".join(ids).encode()
-        body = struct.pack("<2sBBqdHH", codec.MAGIC, 2, 1, 1, 0.1, len(ids), len(block))
+        body = struct.pack("<2sBBqdHH", codec.MAGIC, VERSION, 1, 1, 0.1, len(ids), len(block))
         data = codec.forge(body + block + struct.pack(f"<{5 * len(ids)}d", *[0.0] * 5 * len(ids)))
         with pytest.raises(m.ValidationError):
             m.decode(data)
@@ -187,7 +190,7 @@ def test_hostile_ids_and_id_blocks() -> None:
         assert patched != good
         with pytest.raises(m.MalformedError):
             m.decode(reseal(patched))
-    many = struct.pack("<2sBBqdHH", codec.MAGIC, 2, 1, 1, 0.1, m.MAX_ROBOTS + 1, 0)
+    many = struct.pack("<2sBBqdHH", codec.MAGIC, VERSION, 1, 1, 0.1, m.MAX_ROBOTS + 1, 0)
     with pytest.raises(m.ValidationError, match="more than"):
         m.decode(codec.forge(many))
     assert len(codec._ids_cache) <= codec._IDS_CACHE_MAX
@@ -207,11 +210,20 @@ def test_booleans_choices_masks_and_text() -> None:
     status[mask_at] &= ~1  # d absent, but its 8 bytes are not 0
     with pytest.raises(m.MalformedError, match="absent"):
         m.decode(reseal(status))
-    mode_at = HEAD + 1 + 8 + 8  # mask, k, t
-    status = bytearray(SAMPLES["status"].encode())
-    status[mode_at] = len(m.MODES)
+    status = SAMPLES["status"].encode()  # its mode, a law's word: an identifier
+    assert b"\x03SDR" in status
     with pytest.raises(m.ValidationError, match="mode"):
-        m.decode(reseal(status))
+        m.decode(reseal(status.replace(b"\x03SDR", b"\x03S R")))
+    # its info: a count, then (key, f64) pairs; a count beyond the pairs, a key twice, a NaN
+    info = status[status.index(b"\x04gain") - 1 : -4]
+    assert info[0] == 2
+    for bad, err in (
+        (bytes((3,)) + info[1:], m.MalformedError),
+        (info[:1] + info[1:14] + info[1:14], m.ValidationError),
+        (info[:6] + struct.pack("<d", math.nan) + info[14:], m.ValidationError),
+    ):
+        with pytest.raises(err):
+            m.decode(reseal(status.replace(info, bad)))
     with pytest.raises(m.ValidationError):
         m.decode(frame_of("fault", detail="x" * (m.TEXT_MAX_LEN + 1)))
     ev = frame_of("event", detail="ok!")
@@ -241,7 +253,9 @@ def test_encode_refuses_what_the_layout_cannot_hold() -> None:
     with pytest.raises(m.EncodeError):
         dataclasses.replace(SAMPLES["cmd"], src="x" * 300).encode(check=False)
     with pytest.raises(m.EncodeError):
-        dataclasses.replace(SAMPLES["status"], mode="DANCE").encode(check=False)
+        dataclasses.replace(SAMPLES["status"], mode="D" * 300).encode(check=False)
+    with pytest.raises(m.EncodeError):
+        dataclasses.replace(SAMPLES["status"], info={"gain": "high"}).encode(check=False)
     with pytest.raises(m.EncodeError):
         dataclasses.replace(SAMPLES["cmd"], k=2**64).encode(check=False)
     with pytest.raises(m.EncodeError):  # check=True: the JSON checks' exact types (no bool)
@@ -317,6 +331,9 @@ def value_of(cls: type[m.Message], name: str, wt: codec.WireType, hostile: bool)
         return st.dictionaries(ids, st.tuples(floats, l_q), max_size=3)
     if wt is codec.MODES:
         return st.dictionaries(ids, st.sampled_from(m.MODES), max_size=3)
+    if wt is codec.INFO:
+        keys = ids | st.just("k" * (m.INFO_KEY_MAX_LEN + 1)) if hostile else VALID_IDS
+        return st.dictionaries(keys, floats, max_size=m.INFO_MAX + 1 if hostile else 3)
     raise AssertionError(wt)
 
 

@@ -9,8 +9,8 @@ time. So the recorder, which logs every robot's output, replays each receiver's 
 what that receiver takes and derives the injected faults itself, as the agents would:
 
 - a receiver takes, at each tick k it processes, every message of its listened peers (the kinds
-  it reads from each, agents.agent) of an earlier tick, in the order (src, kind, k), and none
-  of a sender scheduled down at the message's send time (agents.agent.Agent.take_due);
+  it reads from each, agents.peers) of an earlier tick, in the order (src, kind, k), and none
+  of a sender scheduled down at the message's send time (agents.peers.Peers.take_due);
 - the process faults come from the scenario's schedule, at the first tick at or after their
   time (world.server): a killed receiver processes no tick until its restart, loses the
   messages it held, and restarts with a fresh fault model taking messages of its restart tick
@@ -45,18 +45,17 @@ def _tick_at(t: float, T: float) -> int:
 
 def readers(scenario) -> dict[str, dict[str, frozenset[str]]]:
     """For each robot with an agent process: the peers it listens to and the frame kinds it
-    reads from each (agents.agent)."""
-    from formation.agents.agent import _FROM_FOLLOWER, _FROM_LEADER, _FROM_PEER, Agent, AgentConfig
+    reads from each (agents.peers)."""
+    from formation.agents.peers import _FROM_FOLLOWER, _FROM_LEADER, _FROM_PEER, listened
 
     out: dict[str, dict[str, frozenset[str]]] = {}
     for r in scenario.robots:
-        a = Agent(AgentConfig(scenario=scenario, robot=r.id, run_id="faultlog"))
         reads = {}
-        for src in a.listen:
+        for src in listened(scenario, r.id):
             if src == scenario.leader:
                 reads[src] = frozenset(_FROM_LEADER)
             else:
-                reads[src] = frozenset(_FROM_FOLLOWER if a.is_leader else _FROM_PEER)
+                reads[src] = frozenset(_FROM_FOLLOWER if r.role == "leader" else _FROM_PEER)
         out[r.id] = reads
     return out
 
@@ -129,7 +128,7 @@ class FaultLog:
         return "up"
 
     def _sender_down(self, src: str, t: float) -> bool:
-        from formation.agents.agent import process_down
+        from formation.agents.peers import process_down
 
         return process_down(self.faults, src, t)
 

@@ -415,8 +415,8 @@ class Derive:
         self.faultlog.take(rid, fk, k, msg.t, frame)
         if fk == "status":
             self.w.write(f"/agents/{rid}/status", msg.t, logged)
-            if msg.mode != "LEAD":
-                self.modes[rid] = msg.mode
+            if msg.mode != "LEAD":  # a law's own word is "LAW" in the progress line
+                self.modes[rid] = msg.mode if msg.mode in messages.MODES else "LAW"
         elif fk == "passage":  # the leader's sensed width (agents.passage), for review
             self.w.write(f"/agents/{rid}/passage", msg.t, logged)
         elif fk == "leader":  # the leader's own key (checked above): its input, e(F)'s frame

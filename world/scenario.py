@@ -77,7 +77,6 @@ __all__ = [
 ]
 
 Role = Literal["leader", "follower"]
-Law = Literal["paper", "desai", "gradient"]
 ObstacleKind = Literal["circle", "polygon", "segment"]
 
 
@@ -146,7 +145,7 @@ class RobotSpec:
     start: Pose  # initial pose: {x, y, yaw} (world frame) or {rho, theta, lam} (formation frame)
     limits: Limits = Limits()  # wheel base, wheel speed and acceleration limits, footprint radius
     mass: float = 10.0  # [kg] body mass
-    law: Law = "paper"  # follower law: the paper's OTR/SDR scheme, or a baseline
+    law: str = "paper"  # its law: "paper", "desai", "gradient" or "package.module:Name" (laws.md)
     scanner: Scanner | None = None  # a planar range scanner ([robots.scanner]); none: no scan
 
 
@@ -785,6 +784,23 @@ def _check_bounds(s: Scenario) -> None:
                 )
 
 
+def _check_laws(s: Scenario) -> None:
+    """Every robot's law resolves (agents.registry), [control] law for every follower."""
+    from formation.agents import registry
+
+    def check(path: str, name: str, role: str, robot: str) -> None:
+        try:
+            registry.check(name, role)
+        except registry.LawError as e:
+            raise _Bad(path, f"a {role} law", f"{name!r} for robot {robot}: {e}") from None
+
+    for i, r in enumerate(s.robots):
+        if r.role == "follower" and s.control.law:
+            check("control.law", s.control.law, "follower", r.id)
+        else:
+            check(f"robots[{i}].law", r.law, r.role, r.id)
+
+
 def _validate(s: Scenario) -> Scenario:
     """Ranges and cross-field rules; returns the scenario with derived fields resolved."""
     _check_ranges(s, "")
@@ -807,6 +823,7 @@ def _validate(s: Scenario) -> Scenario:
             "leader", f"the id of the robot whose role is 'leader' ({leaders[0]!r})", repr(s.leader)
         )
     s = dataclasses.replace(s, leader=leaders[0])
+    _check_laws(s)
 
     # Starts given in formation coordinates resolve against the formation origin.
     robots = tuple(
