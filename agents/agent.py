@@ -563,7 +563,7 @@ def main(cfg: AgentConfig, session) -> int:
         agent = Agent(cfg)
     except LawFailure as failure:
         log.error("%s: the law could not be built", me, exc_info=failure.__cause__)
-        return _law_failed(failure)
+        return report_law_failure(failure)
     ended = threading.Event()  # SIGINT/SIGTERM, or the world has ended the run
     world_said_end = threading.Event()
     world_gone = threading.Event()
@@ -632,7 +632,7 @@ def main(cfg: AgentConfig, session) -> int:
         for s in subs:
             s.undeclare()
     if isinstance(runner.failed, LawFailure):
-        return _law_failed(runner.failed)  # its traceback logged by the engine
+        return report_law_failure(runner.failed)  # its traceback logged by the engine
     if runner.failed is not None:
         log.error("%s: stopped by %r", me, runner.failed)
         return 1
@@ -651,7 +651,7 @@ def main(cfg: AgentConfig, session) -> int:
     return rc
 
 
-def _law_failed(failure: LawFailure) -> int:
+def report_law_failure(failure: LawFailure) -> int:
     """The end of an agent whose law failed: the one-line reason as the log's last line (the
     launcher reports it; the CLI adds nothing after it), exit :data:`EXIT_LAW`."""
     for h in logging.getLogger().handlers:

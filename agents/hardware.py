@@ -27,7 +27,7 @@ import threading
 import time
 from dataclasses import dataclass
 
-from formation.agents.agent import Agent, AgentConfig, outputs
+from formation.agents.agent import Agent, AgentConfig, LawFailure, outputs, report_law_failure
 from formation.agents.core import Pose, wrap_angle
 from formation.agents.ros2node import Ros2Node
 from formation.protocol import bundle, keys, messages, ros2
@@ -163,11 +163,16 @@ def main(cfg: HardwareConfig, session) -> int:
     0 when the duration is reached, the world of the run ends it (a run whose robots are
     served over ROS 2, ``formation run --external``) or on a signal; 3 if no pose came for
     ``idle_timeout``;
-    1 if the decision failed. The robot gets a zero Twist on every way out.
+    5 if its law failed (agents.guard), else 1 if the decision failed. The robot gets a zero
+    Twist on every way out.
     """
     sc = cfg.scenario
     me, run, T = cfg.robot, cfg.run_id, sc.control_period
-    agent = Agent(AgentConfig(scenario=sc, robot=me, run_id=run))
+    try:
+        agent = Agent(AgentConfig(scenario=sc, robot=me, run_id=run))
+    except LawFailure as failure:
+        log.error("%s: the law could not be built", me, exc_info=failure.__cause__)
+        return report_law_failure(failure)
     ended = threading.Event()
 
     def stop(signum, frame) -> None:
@@ -238,6 +243,7 @@ def main(cfg: HardwareConfig, session) -> int:
     rc = 0
     k = -1
     started = time.monotonic()
+    failure: LawFailure | None = None
     try:
         while not ended.is_set():
             now = time.time()
@@ -278,6 +284,9 @@ def main(cfg: HardwareConfig, session) -> int:
             moving = v != 0.0 or omega != 0.0
             for pub, payload in out:
                 pub.put(payload)
+    except LawFailure as e:  # the robot halts; the reason is the log's last line
+        log.exception("%s: failure in the hardware loop", me)
+        failure = e
     except Exception:
         log.exception("%s: failure in the hardware loop", me)
         rc = 1
@@ -294,4 +303,4 @@ def main(cfg: HardwareConfig, session) -> int:
             k,
         )
         node.close()
-    return rc
+    return rc if failure is None else report_law_failure(failure)

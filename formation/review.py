@@ -1262,6 +1262,7 @@ def review(
     dpi: int = 130,
     fmt: str = "png",
     figures: bool = True,
+    info: bool = False,
 ) -> ReviewResult:
     """Summaries of the runs in ``paths`` (folders or MCAP files) and every figure (in
     ``fmt``: png, pdf or svg) in ``out_dir``, runs overlaid and labelled (from ``labels``,
@@ -1287,6 +1288,12 @@ def review(
             out = os.path.join(out_dir, f"{name}.{fmt}")
             fig.savefig(out, dpi=dpi)
             written[name] = out
+        from formation import lawinfo  # the laws' own numbers: with --info, or when present
+
+        if info or lawinfo.has_own_info(runs):
+            out = os.path.join(out_dir, f"info.{fmt}")
+            lawinfo.plot_info(runs, built_in=info).savefig(out, dpi=dpi)
+            written["info"] = out
     return ReviewResult([r.summary for r in runs], written, runs)
 
 
@@ -1406,6 +1413,12 @@ def build_parser() -> argparse.ArgumentParser:
         "(repeatable)",
     )
     ap.add_argument("--no-figures", action="store_true", help="no static figures")
+    ap.add_argument(
+        "--info",
+        action="store_true",
+        help="also draw info (the laws' own numbers, Command.info) when only the built-ins' "
+        "are logged (default: drawn when a law logged numbers of its own)",
+    )
     return ap
 
 
@@ -1427,6 +1440,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             dpi=args.dpi,
             fmt=args.format,
             figures=not args.no_figures,
+            info=args.info,
         )
         movies: list[str] = []
         if args.animate or args.still:
