@@ -883,8 +883,8 @@ def main() -> int:
         nargs="+",
         choices=("tick", "batch"),
         default=["tick", "batch"],
-        help="the recorder's derived work per tick or in batches (world/recorder.py), measured "
-        "side by side in the first topology (default: both)",
+        help="the recorder's derived work per tick or in batches (world/recorder_derive.py), "
+        "measured side by side in the first topology (default: both)",
     )
     ap.add_argument(
         "--frames",

@@ -50,10 +50,20 @@ def test_the_world_holds_only_the_world_and_its_log() -> None:
     assert modules == {
         "__init__",
         "physics",
-        "scenario",
+        "scenario",  # re-exports scenario_model, _load, _checks, _reference (issue 34 item 4)
+        "scenario_model",
+        "scenario_load",
+        "scenario_checks",
+        "scenario_reference",
         "server",
-        "recorder",
-        "mcaplog",
+        "recorder",  # the process; re-exports recorder_intake and recorder_derive
+        "recorder_intake",
+        "recorder_derive",
+        "mcaplog",  # re-exports mcaplog_schemas, _scene, _writer, _reader
+        "mcaplog_schemas",
+        "mcaplog_scene",
+        "mcaplog_writer",
+        "mcaplog_reader",
         "ros2server",
         "faultlog",  # the recorder's replay of the run's own fault model (issue 17)
     }

@@ -1,0 +1,306 @@
+"""The recorder's intake: every wire message checked before it is logged.
+
+A message is logged only if its key's owner may send it (protocol.wire), it decodes and
+validates, its sender is the key's robot, and its tick or time is near the run's; anything else
+is counted by reason (``/wire/rejected``, ``/wire/invalid``, a few records per simulated second
+and the totals once at the end). ``Intake`` is the checking half of
+world.recorder_derive.Derive, which holds the state it reads (the run's newest tick and time,
+the budgets) and writes the derived channels of what was taken.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+from formation.agents.core import Slot
+from formation.protocol import bundle, keys, messages, wire
+
+log = logging.getLogger("formation.recorder")
+
+WINDOW = 100  # [ticks] how far ahead of the newest tick a robot's message may be stamped
+REJECTED = "/wire/rejected"  # the record of rejected messages (protocol.wire)
+FAULT_REPORTS = "/faults/reports"  # the faults robots say were injected on their links
+REJECTS_PER_S = 20  # records of rejections per simulated second, at most
+REJECTS_MAX = 2000  # records of rejections in one log, at most (~0.4 MB)
+KEY_SHOWN = 128  # characters of a rejected key kept in its record
+HELLOS_LOGGED = 8  # hello requests (and answers) logged per process
+# messages per key and simulated second, at most, over the control rate (a robot sends one
+# output per tick; the world a tick, a truth and a few events)
+BUDGET_PER_TICK = 8
+BUDGET_SLACK = 64
+
+
+class Intake:
+    """The checks of the wire messages (a base of Derive: see the module's docstring)."""
+
+    # frames of a robot's output, by kind: the channel each is logged on (as if it had come on
+    # a key of its own); what a robot may send at all is protocol.wire's
+    FRAME_TOPIC = {
+        "cmd": "/wire/robot/{rid}/cmd",
+        "peer": "/wire/robot/{rid}/state",
+        "leader": "/wire/leader/state",
+        "group": "/wire/leader/group",  # GroupStateMsg: the formation's e(F), the slow-down
+        "passage": "/wire/leader/passage",  # PassageMsg: the sensed width, the outer offset
+        "status": "/wire/robot/{rid}/status",
+        "spec": "/wire/formation/spec",
+        "fault": "/wire/robot/{rid}/fault",
+    }
+    # what each key of the world carries (protocol.wire: the key's owner's kinds)
+    WORLD_KEYS = {
+        key: next(cls for cls in messages.MESSAGE_TYPES if cls.KIND == kind)
+        for key, kind in wire.WORLD_KINDS.items()
+    }
+
+    def _key(self, key: str) -> tuple:
+        """(kind, channel, robot or process id) of a key; kind None for a key not of the run
+        or of a robot not in the scenario. Cached for the run's keys only (hostile keys would
+        grow the cache)."""
+        known = self._keys.get(key)
+        if known is not None:
+            return known
+        try:
+            run, kind, rid = keys.parse(key)
+        except ValueError:
+            return (None, None, None)
+        if run != self.run_id and self.run_id is not None:
+            return (None, None, None)
+        if kind == keys.OUTPUT and rid not in self.robots:
+            return (None, None, None)
+        if kind == keys.SCAN and rid not in self.scanners:
+            return (None, None, None)
+        if kind == keys.HELLO and rid not in self.robots and rid != "recorder":
+            return (None, None, None)
+        if kind == keys.ALIVE:
+            return (None, None, None)
+        known = self._keys[key] = (kind, "/wire/" + key.split("/", 2)[-1], rid)
+        return known
+
+    def on(self, key: str, raw: bytes) -> None:
+        """Record one wire message (a robot's output: each of its frames) if its key's owner
+        may send it (protocol.wire); reject it otherwise. Every message is decoded and
+        validated before it is logged: nothing that is not a valid message lands on a
+        channel of its own."""
+        before = self.rejected.total + self.invalid
+        self.unlogged = False
+        self._on(key, raw)
+        if self.rejected.total + self.invalid == before and not self.unlogged:
+            self.accepted += 1
+
+    def _on(self, key: str, raw: bytes) -> None:
+        kind, topic, rid = self._key(key)
+        if kind == keys.PROGRESS:  # the launcher's, derived from this log: not recorded
+            return
+        if kind is None:
+            self.reject(key, wire.KEY, raw)
+            return
+        if kind == keys.HELLO:  # small, and logged only HELLOS_LOGGED times: no budget
+            self.on_hello(key, topic, rid, raw)
+            return
+        if not self.budget.take(key, self.t):
+            self.reject(key, wire.RATE, raw)
+            return
+        if kind != keys.OUTPUT:
+            self.on_world(key, kind, topic, raw, rid)
+            return
+        try:
+            frames = bundle.unpack(raw)
+        except messages.ProtocolError as e:
+            self.write_invalid(key, e, raw)
+            return
+        allowed = wire.frames_of(rid, self.sc.leader)
+        for frame in frames:
+            self.on_frame(key, rid, allowed, frame)
+
+    def on_hello(self, key: str, topic: str, rid: str, raw: bytes) -> None:
+        if len(raw) > wire.HELLO_MAX:
+            self.reject(key, wire.SIZE, raw)
+            return
+        try:
+            h = messages.Hello.decode(raw)
+        except messages.ProtocolError as e:
+            self.write_invalid(key, e, raw)
+            return
+        if h.src != rid:
+            self.reject(key, wire.SENDER, raw)
+            return
+        # the handshake repeats every 50 ms while a process starts: the first few are enough
+        n = self.hellos.get((rid, h.reply), 0)
+        self.hellos[(rid, h.reply)] = n + 1
+        if n < HELLOS_LOGGED:
+            self.w.write(topic, self.t, messages.json_form(raw, h))
+        else:
+            self.unlogged = True
+
+    def on_world(self, key: str, kind: str, topic: str, raw: bytes, rid: str | None) -> None:
+        try:
+            msg = self.WORLD_KEYS[kind].decode(raw)
+        except KeyError:
+            self.reject(key, wire.KEY, raw)
+            return
+        except messages.KindMismatchError:
+            self.reject(key, wire.KIND, raw)
+            return
+        except messages.ProtocolError as e:
+            self.write_invalid(key, e, raw)
+            return
+        if kind in (keys.CLOCK, keys.WORLD_TRUTH):
+            robots = msg.poses if kind == keys.CLOCK else msg.robots
+            if not robots.keys() <= self.robots:
+                self.reject(key, wire.KEY, raw)
+                return
+        if kind == keys.SCAN:
+            self.on_scan(key, topic, raw, rid, msg)
+        elif kind == keys.CLOCK:
+            why = self.ticks.verdict(msg.k, msg.t, time.monotonic())
+            if why is not None:
+                self.reject(key, why, raw)
+                return
+            self.w.write(topic, msg.t, messages.json_form(raw, msg))
+            self.on_tick(msg)
+        elif kind == keys.WORLD_TRUTH:
+            if msg.k != self.k or msg.k <= self.truth_k:
+                self.reject(key, wire.TICK, raw)
+                return
+            self.truth_k = msg.k
+            self.w.write(topic, msg.t, messages.json_form(raw, msg))
+            self.has_truth = True
+            self.on_truth(msg.k, msg.t, msg.robots)
+        elif kind == keys.FAULT_EVENT:
+            # the world's announcements of process faults; a robot's faults come in its output
+            if msg.dst != "world" or msg.kind not in wire.PROCESS_FAULTS:
+                self.reject(key, wire.SENDER, raw)
+                return
+            if not self.time_ok(msg.t):
+                self.reject(key, wire.TIME, raw)
+                return
+            self.w.write(topic, msg.t, messages.json_form(raw, msg))
+            self.write_fault(msg)
+        else:  # WORLD_EVENT
+            if not self.time_ok(msg.t):
+                self.reject(key, wire.TIME, raw)
+                return
+            self.w.write(topic, msg.t, messages.json_form(raw, msg))
+            self.on_world_event(msg)
+
+    def on_scan(self, key: str, topic: str, raw: bytes, rid: str, msg: messages.Scan) -> None:
+        """A robot's scan from the world: its scanner's (protocol.wire.scan_verdict), one per
+        tick, of the tick after the newest (the world puts it just before its tick, on the same
+        link); logged as it came and as a foxglove.LaserScan on ``/agents/<id>/scan``."""
+        why = wire.scan_verdict(msg, rid, self.scanners.get(rid))
+        if why is None:
+            if msg.k <= self.scan_k.get(rid, -1):
+                why = wire.REPEAT
+            elif (
+                msg.k != self.k + 1
+                or msg.k > self.ticks.K
+                or not wire.tick_time_ok(msg.k, msg.t, self.sc.control_period)
+            ):
+                why = wire.TICK
+        if why is not None:
+            self.reject(key, why, raw)
+            return
+        self.scan_k[rid] = msg.k
+        self.w.write(topic, msg.t, messages.json_form(raw, msg))
+        self.w.write(f"/agents/{rid}/scan", msg.t, self.laser_scan(msg.t, msg))
+
+    def time_ok(self, t: float) -> bool:
+        """A simulated time near the run's: at most WINDOW ticks ahead of the newest tick."""
+        return t <= self.t + WINDOW * self.sc.control_period
+
+    def on_frame(self, key: str, rid: str, allowed: frozenset, frame: bytes) -> None:
+        fk = bundle.kind_of(frame)
+        if fk is not None and fk not in allowed:
+            self.reject(key, wire.KIND, frame)
+            return
+        try:
+            msg = messages.decode(frame)
+        except messages.ProtocolError as e:
+            self.write_invalid(key, e, frame)
+            return
+        fk = msg.KIND
+        if fk not in allowed:  # the kind hint lied (not possible for a valid frame; cheap)
+            self.reject(key, wire.KIND, frame)
+            return
+        if fk == "spec":
+            sender = msg.leader
+        elif fk == "fault":
+            sender = msg.dst  # a robot logs the faults of the links into it
+        else:
+            sender = msg.src
+        if sender != rid:
+            self.reject(key, wire.SENDER, frame)
+            return
+        topic = self._topics.get((rid, fk))
+        if topic is None:  # rid is a robot of the scenario, fk a frame kind: bounded
+            topic = self._topics[(rid, fk)] = self.FRAME_TOPIC[fk].format(rid=rid)
+        if fk in ("spec", "fault"):
+            if not self.time_ok(msg.t):
+                self.reject(key, wire.TIME, frame)
+                return
+            if fk == "spec":
+                if msg.t < self.spec_t:
+                    self.reject(key, wire.REPEAT, frame)
+                    return
+                self.spec_t = msg.t
+            self.w.write(topic, msg.t, messages.json_form(frame, msg))
+            if fk == "fault":
+                self.write_fault(msg, FAULT_REPORTS)
+            else:
+                k = int(round(msg.t / self.sc.control_period))  # the tick of its time
+                self.faultlog.take(rid, fk, k, msg.t, frame)
+                slots = {f: Slot(float(d), float(l)) for f, (d, l) in msg.followers.items()}
+                self._derived(self._spec, msg.t, msg.leader, slots)
+            return
+        # tick-stamped: one per tick and kind, newer than the last, near the run's newest tick
+        k = msg.k
+        newest = self.newest.get((rid, fk), -1)
+        if k <= newest:
+            self.reject(key, wire.REPEAT, frame)
+            return
+        if k > self.k + WINDOW or not wire.tick_time_ok(k, msg.t, self.sc.control_period):
+            self.reject(key, wire.TICK, frame)
+            return
+        self.newest[(rid, fk)] = k
+        logged = messages.json_form(frame, msg)
+        self.w.write(topic, msg.t, logged)
+        self.faultlog.take(rid, fk, k, msg.t, frame)
+        if fk == "status":
+            self.w.write(f"/agents/{rid}/status", msg.t, logged)
+            if msg.mode != "LEAD":
+                self.modes[rid] = msg.mode
+        elif fk == "passage":  # the leader's sensed width (agents.passage), for review
+            self.w.write(f"/agents/{rid}/passage", msg.t, logged)
+        elif fk == "leader":  # the leader's own key (checked above): its input, e(F)'s frame
+            self.on_leader(msg)
+
+    def reject(self, key: str, reason: str, raw: bytes) -> None:
+        """Count a rejected message; log a short record of it on REJECTED, at most
+        REJECTS_PER_S per simulated second and REJECTS_MAX in all."""
+        self.rejected.add(reason)
+        if self.reject_records >= REJECTS_MAX or not self.reject_budget.take("", self.t):
+            return
+        self.reject_records += 1
+        self.w.write(REJECTED, self.t, self._reject_record(key, reason, raw))
+
+    def _reject_record(self, key: str, reason: str, raw: bytes) -> dict:
+        return {
+            "t": self.t,
+            "key": key[:KEY_SHOWN],
+            "reason": reason,
+            "kind": (bundle.kind_of(raw) or "")[:32] if isinstance(raw, bytes) else "",
+            "size": len(raw),
+            "rejected": self.rejected.as_dict(),
+        }
+
+    def write_invalid(self, key: str, error: Exception, raw: bytes) -> None:
+        """Count a message that does not decode; log a short record of it (as for rejections,
+        at most REJECTS_PER_S per simulated second and REJECTS_MAX in all)."""
+        self.invalid += 1
+        if self.invalid > REJECTS_MAX or not self.reject_budget.take("invalid", self.t):
+            return
+        self.w.write(
+            "/wire/invalid",
+            self.t,
+            {"key": key[:KEY_SHOWN], "error": str(error)[:200], "size": len(raw)},
+        )
