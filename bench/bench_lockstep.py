@@ -32,7 +32,7 @@ per robot and tick; ``--json`` prints the rows as JSON too.
 Every part runs on one zenoh transport (``--transport``, the project's default: batched), with
 no publisher express, as in the system (protocol/session.py). ``--json PATH`` writes every
 figure (per N: each measurement and the median); the README's table is made from it
-(tools/figures.py, block ``lockstep``).
+(tools/figures.py, block ``lockstep``). The floors' processes are in bench/lockstep_floor.py.
 
     python bench/bench_lockstep.py [--n 3 8 16 32] [--ticks 1000] [--repeat 1]
                                    [--transport batched|low-latency] [--topology router peer]
@@ -48,13 +48,11 @@ import json
 import math
 import os
 import re
-import resource
 import shutil
 import statistics
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -63,12 +61,21 @@ sys.path.insert(0, str(ROOT))
 
 from formation.world.recorder import ENV_DERIVE  # noqa: E402
 
-from formation.run import free_port  # noqa: E402
+from bench.lockstep_floor import (  # noqa: E402  (the floors: bench/lockstep_floor.py)
+    PART,
+    bench_floor,
+    bench_raw,
+    children_cpu_s,
+    floor_agent,
+    floor_recorder,
+    floor_world,
+    ids,
+    raw_agent,
+    raw_world,
+)
 
 PY = sys.executable
 TRANSPORTS = ("batched", "low-latency")
-LOW_LATENCY = False  # the zenoh transport of every part is the low-latency one; set in main()
-SCANS = ("", 0)  # the wire floor's scan delivery ("own" key, "bundle" with the tick) and beams
 
 
 def wedge_scenario(n: int, ticks: int, beams: int = 0) -> str:
@@ -157,7 +164,8 @@ def bench_system(
     with a scanner of ``beams`` beams (0: none)."""
     sc = tmp / f"bench-{n}.toml"
     sc.write_text(
-        wedge_scenario(n, ticks, beams) + f"[zenoh]\nlow_latency = {str(LOW_LATENCY).lower()}\n"
+        wedge_scenario(n, ticks, beams)
+        + f"[zenoh]\nlow_latency = {str(PART.low_latency).lower()}\n"
     )
     out = tmp / f"run-{n}-{topology}-{derive}-{beams}"
     if out.exists():
@@ -202,14 +210,6 @@ def bench_system(
     }
 
 
-def children_cpu_s() -> float:
-    """[s] CPU time (user + system) of this process's children that have ended and been
-    waited for, with theirs: around a part, what all its processes spent, which on a loaded
-    machine says more than its wall-clock rate."""
-    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return ru.ru_utime + ru.ru_stime
-
-
 def world_scan_us(n: int, beams: int, repeat: int = 200) -> float:
     """[us] the world's own work for the scans of one tick, in this process: World.scan and
     Scan.encode for each of the wedge's n robots (what any delivery pays)."""
@@ -243,7 +243,6 @@ def bench_scanner(ns, listen_of) -> int:
     tick and their log bytes per robot and tick; the world's own work for them; and the wire
     floor (with the recorder) delivering them on each robot's own key or in the tick's bundle
     (medians over --repeat)."""
-    global SCANS
     print(
         f"lockstep, 10 Hz control, 100 Hz physics, {ns.ticks} ticks; {os.cpu_count()} cores; "
         f"{ns.transport} transport; scanner: {ns.scanner} beams, full turn, 10 m, on every "
@@ -277,11 +276,11 @@ def bench_scanner(ns, listen_of) -> int:
                 for mode, into_f in floors.items():
                     if mode == "bundle" and n + 1 > 16:  # protocol.bundle.MAX_FRAMES
                         continue
-                    SCANS = (mode, ns.scanner)
+                    PART.scans = (mode, ns.scanner)
                     cpu = children_cpu_s()
                     res = bench_floor(n, ns.ticks, listen)
                     res["cpu_s"] = children_cpu_s() - cpu
-                    SCANS = ("", 0)
+                    PART.scans = ("", 0)
                     if "error" in res:
                         print(f"{n:>3} floor {mode or 'none'} failed: {res['error']}")
                         return 1
@@ -345,347 +344,6 @@ def bench_scanner(ns, listen_of) -> int:
     return 0
 
 
-# -- the bare floor: a world that publishes ticks and waits, trivial agents that answer ---------
-# The same wire pattern as the system, with nothing else: the world's session is the router, a
-# tick with N poses out, each agent's output (one bundle with its command) back, answered and
-# gathered on zenoh's threads (direct callbacks), one wake-up of the world per tick.
-def floor_router(port: int):
-    """The floor world's session: the router of the floor's run on loopback ``port``."""
-    from formation.protocol.session import ZenohSettings, open_session
-
-    listen = (f"tcp/127.0.0.1:{port}",)
-    return open_session(ZenohSettings(mode="router", listen=listen, low_latency=LOW_LATENCY))
-
-
-def floor_world(n: int, ticks: int, port: int, wire: bool) -> None:
-    from formation.protocol import bundle, keys, messages
-    from formation.protocol.session import direct
-
-    run = f"floor-{n}"
-    with floor_router(port) as s:
-        import zenoh
-
-        alive = s.liveliness().declare_subscriber(keys.alive_all(run), history=True)
-        seen = set()
-        deadline = time.monotonic() + 60.0
-        while len(seen) < n + wire:  # the agents, and in the wire floor the recorder
-            smp = alive.try_recv()
-            if smp is None:
-                if time.monotonic() > deadline:
-                    print(json.dumps({"error": f"{len(seen)}/{n + wire} processes alive"}))
-                    return
-                time.sleep(0.01)
-            elif smp.kind == zenoh.SampleKind.PUT:
-                seen.add(str(smp.key_expr))
-        cond = threading.Condition()
-        state = {"k": -1, "got": 0}
-
-        def on_output(smp) -> None:
-            for frame in bundle.unpack(smp.payload.to_bytes()):
-                if bundle.kind_of(frame) == "cmd":
-                    cmd = messages.Command.decode(frame)
-                    with cond:
-                        if cmd.k == state["k"]:
-                            state["got"] += 1
-                            if state["got"] == n:
-                                cond.notify()
-
-        sub = s.declare_subscriber(keys.outputs_all(run), direct(on_output))
-        pub = s.declare_publisher(keys.clock(run))
-        delivery, beams = SCANS
-        pub_scan = [s.declare_publisher(keys.scan(run, r)) for r in ids(n)]
-        poses = {r: messages.PoseRecord(float(i), 0.0, 0.0, 0.0, 0.0) for i, r in enumerate(ids(n))}
-        t0 = time.monotonic()
-        for k in range(ticks):
-            with cond:
-                state["k"], state["got"] = k, 0
-            tick = messages.Tick(k=k, t=k * 0.1, poses=poses).encode(check=False)
-            if delivery == "own":  # each robot's scan on its own key, just before the tick
-                for p, scan in zip(pub_scan, floor_scans(n, k, beams), strict=True):
-                    p.put(scan)
-            elif delivery == "bundle":  # the tick and every robot's scan in one put
-                tick = bundle.pack([tick, *floor_scans(n, k, beams)])
-            pub.put(tick)
-            with cond:
-                if not cond.wait_for(lambda: state["got"] == n, 10.0):
-                    print(json.dumps({"error": f"tick {k}: {state['got']}/{n} commands"}))
-                    return
-        wall = time.monotonic() - t0
-        pub.put(messages.Tick(k=ticks, t=ticks * 0.1, poses=poses).encode())
-        sub.undeclare()
-        print(json.dumps({"ticks_per_s": ticks / wall}), flush=True)
-
-
-# -- the raw floor: the same loop with 8-byte payloads and no codec ---------------------------
-def raw_world(n: int, ticks: int, port: int) -> None:
-    from formation.protocol.session import direct
-
-    run = f"raw-{n}"
-    with floor_router(port) as s:
-        alive = s.liveliness().declare_subscriber(f"{run}/alive/*", history=True)
-        seen: set[str] = set()
-        while len(seen) < n:
-            smp = alive.recv()
-            seen.add(str(smp.key_expr))
-        cond = threading.Condition()
-        state = {"k": -1, "got": 0}
-
-        def on_output(smp) -> None:
-            k = int.from_bytes(smp.payload.to_bytes(), "big")
-            with cond:
-                if k == state["k"]:
-                    state["got"] += 1
-                    if state["got"] == n:
-                        cond.notify()
-
-        sub = s.declare_subscriber(f"{run}/out/*", direct(on_output))
-        pub = s.declare_publisher(f"{run}/tick")
-        t0 = time.monotonic()
-        for k in range(ticks):
-            with cond:
-                state["k"], state["got"] = k, 0
-            pub.put(k.to_bytes(8, "big"))
-            with cond:
-                if not cond.wait_for(lambda: state["got"] == n, 10.0):
-                    print(json.dumps({"error": f"tick {k}: {state['got']}/{n} answers"}))
-                    return
-        wall = time.monotonic() - t0
-        pub.put(ticks.to_bytes(8, "big"))
-        sub.undeclare()
-        print(json.dumps({"ticks_per_s": ticks / wall}), flush=True)
-
-
-def raw_agent(ident: str, n: int, port: int, ticks: int) -> None:
-    from formation.protocol.session import direct
-
-    run = f"raw-{n}"
-    done = threading.Event()
-    with floor_client(port) as s:
-        pub = s.declare_publisher(f"{run}/out/{ident}")
-
-        def on_tick(smp) -> None:
-            payload = smp.payload.to_bytes()
-            if int.from_bytes(payload, "big") >= ticks:
-                done.set()
-            else:
-                pub.put(payload)
-
-        sub = s.declare_subscriber(f"{run}/tick", direct(on_tick))
-        tok = s.liveliness().declare_token(f"{run}/alive/{ident}")
-        done.wait(120)
-        tok.undeclare()
-        sub.undeclare()
-
-
-def collect(
-    world: subprocess.Popen, procs: list[subprocess.Popen], cpu0: float, ticks: int
-) -> dict:
-    """The floor world's result (its last line of output); its clients then get 5 s to end.
-    With the CPU time per tick of all its processes [ms] (``cpu0``: children_cpu_s() before
-    they started; no other child of this script may end meanwhile)."""
-    out, _ = world.communicate(timeout=300)
-    for a in procs:
-        try:
-            a.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            a.kill()
-            a.wait()
-    res = json.loads(out.strip().splitlines()[-1])
-    res["cpu_ms_per_tick"] = 1e3 * (children_cpu_s() - cpu0) / ticks
-    return res
-
-
-def part(*argv: str) -> list[str]:
-    """The command line of a floor's process: this script, in this run's transport."""
-    transport = "low-latency" if LOW_LATENCY else "batched"
-    extra = ["--scan-delivery", f"{SCANS[0]}:{SCANS[1]}"] if SCANS[0] else []
-    return [PY, str(Path(__file__).resolve()), *argv, "--transport", transport, *extra]
-
-
-def floor_scans(n: int, k: int, beams: int) -> list[bytes]:
-    """The scans of tick k of the wire floor's robots: what the world encodes in the system
-    (a few returns among range_max, at the sensor's 0.1 mm resolution)."""
-    from formation.protocol import messages
-
-    ranges = tuple(
-        3.0 + 0.0001 * ((7 * i + k) % 9973) if i % 8 == 0 else 10.0 for i in range(beams)
-    )
-    return [
-        messages.Scan(
-            robot=r,
-            k=k,
-            t=k * 0.1,
-            angle_min=-math.pi,
-            angle_increment=2 * math.pi / beams,
-            range_max=10.0,
-            ranges=ranges,
-        ).encode(check=False)
-        for r in ids(n)
-    ]
-
-
-def bench_raw(n: int, ticks: int) -> dict:
-    port = free_port()
-    cpu0 = children_cpu_s()
-    w = subprocess.Popen(
-        part("--raw-world", str(n), str(ticks), str(port)),
-        stdout=subprocess.PIPE,
-        text=True,
-        cwd=ROOT,
-    )
-    procs = [
-        subprocess.Popen(part("--raw-agent", r, str(n), str(port), str(ticks)), cwd=ROOT)
-        for r in ids(n)
-    ]
-    return collect(w, procs, cpu0, ticks)
-
-
-def floor_client(port: int):
-    """A client session of the floor's router, with the system's client runtime, retried like
-    the CLI's: the router may not listen yet, or turn some of many clients away."""
-    import zenoh
-    from formation.protocol.session import ZenohSettings, open_session, use_client_runtime
-
-    settings = ZenohSettings(
-        mode="client", connect=(f"tcp/127.0.0.1:{port}",), low_latency=LOW_LATENCY
-    )
-    use_client_runtime(settings)
-    deadline = time.monotonic() + 30.0
-    while True:
-        try:
-            return open_session(settings)
-        except zenoh.ZError:
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.2)
-
-
-def floor_agent(
-    ident: str, n: int, port: int, ticks: int, listen: tuple[str, ...], extra: int = 0
-) -> None:
-    """A trivial agent: answers tick k with one output (its state and command, and ``extra``
-    status frames as the real agent's) as soon as it holds the tick-(k-1) output of every peer
-    in ``listen`` (none in the bare floor)."""
-    from formation.protocol import bundle, keys, messages
-    from formation.protocol.session import direct
-
-    run = f"floor-{n}"
-    done = threading.Event()
-    session = floor_client(port)
-    lock = threading.Lock()
-    newest = dict.fromkeys(listen, -1)  # peer -> newest tick of an output held
-    waiting: list = []  # the tick not yet answered, if its peer outputs are not all held
-
-    with session as s:
-        pub = s.declare_publisher(keys.output(run, ident))
-
-        def answer(tick) -> bytes:
-            state = messages.PeerState(
-                src=ident, k=tick.k, t=tick.t, x=0.0, y=0.0, yaw=0.0, v=0.1, omega=0.0
-            )
-            cmd = messages.Command(src=ident, k=tick.k, t=tick.t, v=0.1, omega=0.0)
-            status = messages.AgentStatus(
-                src=ident, k=tick.k, t=tick.t, mode="OTR", d=1.0, l=2.0, e_d=0.0, e_l=0.0, e_F=0.0
-            )
-            frames = [state.encode(check=False), cmd.encode(check=False)]
-            frames += [status.encode(check=False) for _ in range(extra)]
-            return bundle.pack(frames)
-
-        delivery = SCANS[0]
-        index = ids(n).index(ident)
-        scan_k = [-1]  # the tick of the newest scan held
-
-        def ready(k: int) -> bool:
-            if delivery == "own" and k < ticks and scan_k[0] != k:
-                return False
-            return k == 0 or all(v >= k - 1 for v in newest.values())
-
-        def on_tick(smp) -> None:
-            raw = smp.payload.to_bytes()
-            if delivery == "bundle" and raw[:3] == bundle.MAGIC:
-                frames = bundle.unpack(raw)
-                raw = frames[0]
-                scan = messages.Scan.decode(frames[1 + index])  # its own, by its index
-                assert scan.robot == ident
-            tick = messages.Tick.decode(raw)
-            if tick.k >= ticks:
-                done.set()
-                return
-            with lock:
-                if not ready(tick.k):
-                    waiting[:] = [tick]
-                    return
-            pub.put(answer(tick))
-
-        def on_scan(smp) -> None:
-            scan = messages.Scan.decode(smp.payload.to_bytes())
-            with lock:
-                scan_k[0] = scan.k
-                tick = waiting[0] if waiting and ready(waiting[0].k) else None
-                if tick is not None:
-                    waiting.clear()
-            if tick is not None:
-                pub.put(answer(tick))
-
-        def on_peer(smp, src: str) -> None:
-            k = -1
-            for frame in bundle.unpack(smp.payload.to_bytes()):
-                if bundle.kind_of(frame) == "peer":
-                    k = messages.PeerState.decode(frame).k
-            if k < 0:
-                return
-            with lock:
-                newest[src] = max(newest[src], k)
-                tick = waiting[0] if waiting and ready(waiting[0].k) else None
-                if tick is not None:
-                    waiting.clear()
-            if tick is not None:
-                pub.put(answer(tick))
-
-        subs = [
-            s.declare_subscriber(
-                keys.output(run, src), direct(lambda smp, src=src: on_peer(smp, src))
-            )
-            for src in listen
-        ]
-        if delivery == "own":
-            subs.append(s.declare_subscriber(keys.scan(run, ident), direct(on_scan)))
-        subs.append(s.declare_subscriber(keys.clock(run), direct(on_tick)))
-        tok = s.liveliness().declare_token(keys.alive(run, "agent", ident))
-        done.wait(120)
-        tok.undeclare()
-        for sub in subs:
-            sub.undeclare()
-
-
-def floor_recorder(n: int, port: int) -> None:
-    """A trivial recorder: takes every message of the run as the recorder does (zenoh's FIFO
-    channel, drained every 20 ms) and drops it; ends 1 s after the last one."""
-    import zenoh
-    from formation.protocol import keys
-
-    run = f"floor-{n}"
-    with floor_client(port) as s:
-        sub = s.declare_subscriber(keys.everything(run), zenoh.handlers.FifoChannel(1 << 16))
-        tok = s.liveliness().declare_token(keys.alive(run, "recorder", "recorder"))
-        got, last = 0, time.monotonic()
-        while got == 0 or time.monotonic() - last < 1.0:
-            while (sample := sub.try_recv()) is not None:
-                sample.payload.to_bytes()
-                got += 1
-                last = time.monotonic()
-            if time.monotonic() - last > 120.0:
-                break
-            time.sleep(0.02)
-        tok.undeclare()
-        sub.undeclare()
-
-
-def ids(n: int) -> list[str]:
-    """The robots of the wedge scenario: the leader and n-1 followers."""
-    return ["leader"] + [f"f{i}" for i in range(1, n)]
-
-
 def listened(n: int, ticks: int, tmp: Path) -> dict[str, tuple[str, ...]]:
     """Who listens to whom in the system's run of the wedge: the real agents' own choice."""
     from formation.agents.agent import Agent, AgentConfig
@@ -695,40 +353,6 @@ def listened(n: int, ticks: int, tmp: Path) -> dict[str, tuple[str, ...]]:
     sc_path.write_text(wedge_scenario(n, ticks))
     sc = load_scenario(str(sc_path))
     return {r: Agent(AgentConfig(scenario=sc, robot=r, run_id="x")).listen for r in ids(n)}
-
-
-def bench_floor(
-    n: int, ticks: int, listen: dict[str, tuple[str, ...]] | None = None, extra: int = 0
-) -> dict:
-    """The bare floor, or with ``listen`` (who listens to whom) the wire floor; ``extra``
-    status frames in every agent's output on top of its state and command."""
-    port = free_port()
-    cpu0 = children_cpu_s()
-    wire = listen is not None
-    w = subprocess.Popen(
-        part("--floor-world", str(n), str(ticks), str(port), str(int(wire))),
-        stdout=subprocess.PIPE,
-        text=True,
-        cwd=ROOT,
-    )
-    procs = [
-        subprocess.Popen(
-            part(
-                "--floor-agent",
-                r,
-                str(n),
-                str(port),
-                str(ticks),
-                ",".join(listen[r]) if wire else "",
-                str(extra),
-            ),
-            cwd=ROOT,
-        )
-        for r in ids(n)
-    ]
-    if wire:
-        procs.append(subprocess.Popen(part("--floor-recorder", str(n), str(port)), cwd=ROOT))
-    return collect(w, procs, cpu0, ticks)
 
 
 def figures(run: dict, extra: int) -> dict:
@@ -905,10 +529,9 @@ def main() -> int:
     ap.add_argument("--raw-world", nargs=3, help=argparse.SUPPRESS)
     ap.add_argument("--raw-agent", nargs=4, help=argparse.SUPPRESS)
     ns = ap.parse_args()
-    global LOW_LATENCY, SCANS
-    LOW_LATENCY = ns.transport == "low-latency"
+    PART.low_latency = ns.transport == "low-latency"
     mode, _, beams = ns.scan_delivery.partition(":")
-    SCANS = (mode, int(beams))
+    PART.scans = (mode, int(beams))
     if not 0 <= ns.scanner <= 1024:
         ap.error(f"--scanner: expected 1 to 1024 beams, got {ns.scanner}")
     if ns.scanner:

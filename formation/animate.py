@@ -20,7 +20,9 @@ from collections.abc import Sequence
 from typing import Any
 
 from formation import metrics
-from formation.review import MODE_COLORS, RunData, _colors, _draw_obstacles
+from formation.review_data import RunData
+from formation.review_paths import _draw_obstacles
+from formation.review_plots import MODE_COLORS, _colors
 
 log = logging.getLogger(__name__)
 
