@@ -147,7 +147,8 @@ def export(run_path: str, out_path: str) -> dict:
                     continue
                 stamp = round(t * 1e9)
                 if kind != "pose":
-                    v, omega = m.get("v"), m.get("omega")
+                    # the JSON form's "v" is the message version; the speed travels as "speed"
+                    v, omega = m.get("speed"), m.get("omega")
                     if _finite(v, omega):
                         put(f"/{kind}/cmd_vel", ros2.TWIST, t, ros2.Twist.planar(v, omega))
                     continue

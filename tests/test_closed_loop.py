@@ -67,7 +67,9 @@ def test_paper_triangle_converges(delayed, shared_error):
     near_switch = switch | np.r_[False, switch[:-1]]
     assert run.e_F[(run.t > 30.0) & ~near_switch].max() < g.e_2
     t_band = settle_time(run.t, run.e_F < g.e_2)
-    assert t_band < 110.0  # e(F) enters its band and stays there to the end
+    # e(F) enters its band and stays there: at the latest one period after the last curvature
+    # switch (the bound is the plan's, not a past run's)
+    assert t_band <= run.t[switch].max() + 1.0 + 1e-9
     assert run.e_F[-1] < g.e_2
     assert run.min_distance.min() > 1.0
     _never_ahead(run, after=0.0)
@@ -78,8 +80,13 @@ def test_paper_triangle_converges(delayed, shared_error):
         # once handed over, SDR holds the shape; Fig. 2 returns to OTR only for single ticks
         # (at curvature switches, where e(F) of the whole formation leaves its band)
         after = modes[modes.index("SDR") :]
-        assert after.count("OTR") <= 4, after.count("OTR")
         assert "OTR,OTR" not in ",".join(after)
+        # ... and only at switches: every OTR tick after the hand-over is on or next to one
+        # (derived from the leader's plan; the count is the switches', not a past output's)
+        handed = _handover(run, f)
+        # (from 30 s, as e(F)'s band above; measured: f2 has one more at 18 s, in the transient)
+        otr = [i for i, m in enumerate(run.modes[f]) if m == "OTR" and run.t[i] > max(handed, 30.0)]
+        assert all(near_switch[i] or near_switch[min(i + 1, len(near_switch) - 1)] for i in otr)
         assert abs(run.d[f][-1] - SLOTS[f].d_q) < 0.5
         assert abs(run.l[f][-1] - SLOTS[f].l_q) < 0.5
 

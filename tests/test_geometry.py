@@ -22,7 +22,7 @@ from formation.agents.geometry import (
     update_follower_polar_printed,
     update_leader_polar,
 )
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 finite = st.floats(-50.0, 50.0)
@@ -190,8 +190,8 @@ def test_eqs_9_13_against_cartesian(x, y, yaw, k_old, ratio, flip, rel_angle, re
     rho_true, theta_true = polar(new, *f)
     rho_f, theta_f = update_follower_polar(rho_f_old, theta_f_old, old.theta_p, k_old, k_new)
     assert rho_f == pytest.approx(rho_true, rel=1e-9, abs=1e-9)
-    if rho_true < 1e-6:
-        return  # the follower at the new centre: its polar angle is undefined, eq 13 divides by 0
+    # the follower at the new centre: its polar angle is undefined, eq 13 divides by 0
+    assume(rho_true >= 1e-6)
     assert wrap_angle(theta_f - theta_true) == pytest.approx(0.0, abs=1e-7)
     # Eq 13 as printed: rho always; theta where its asin is defined (acute angle at O).
     rho_pr, theta_pr = update_follower_polar_printed(
@@ -333,10 +333,8 @@ def test_formation_error_matches_the_recipe(x, y, yaw, k, d_q, l_q, seed):
         "b": Slot(-0.5 * d_q, max(l_q, 0.5 * abs(d_q) + 0.1) + 1.0),
     }
     for s in slots.values():
-        if 1.0 + k * s.d_q <= 0.05:
-            return
-        if abs(k) * math.sqrt((s.l_q**2 - s.d_q**2) / (1 + k * s.d_q)) >= 1.9:
-            return
+        assume(1.0 + k * s.d_q > 0.05)
+        assume(abs(k) * math.sqrt((s.l_q**2 - s.d_q**2) / (1 + k * s.d_q)) < 1.9)
     rng = np.random.default_rng(seed)
     poses = {"L": Pose(x, y, yaw)}
     for f in slots:
@@ -399,13 +397,16 @@ def test_kinematic_triangle_converges_late_only_through_the_switch_ticks():
     )
     strict = settle_time(run.t, run.e_F <= 0.5)
     measured = settle_time(run.t, run.e_F_measured <= 0.5)
-    assert 95.0 <= strict <= 105.0
     assert measured < 30.0
     late = run.t[(run.t > measured) & (run.e_F > 0.5)]
-    assert 1 <= len(late) <= 3  # single ticks at the switches
     k = run.twists["leader"][:, 1] / np.maximum(run.twists["leader"][:, 0], 1e-9)
     jumps = set(run.t[1:][np.abs(np.diff(k)) > 0.02])
-    assert set(late) <= jumps
+    # the bounds come from the leader's plan, not from a past output: after the measured frame
+    # converges, e(F) leaves its band only on switch ticks, one tick each, so the strict time
+    # is one period after the last switch tick that leaves the band, and no later
+    assert len(late) >= 1 and set(late) <= jumps
+    assert strict == pytest.approx(max(late) + 1.0)
+    assert max(late) <= max(jumps)
 
 
 def test_rigid_floor_is_the_rigid_triangles_error():

@@ -30,7 +30,7 @@ from formation.agents.laws import (
     spacing_recursion,
     theta_d_printed,
 )
-from hypothesis import given
+from hypothesis import assume, given
 from hypothesis import strategies as st
 
 LIM = Limits()
@@ -170,9 +170,18 @@ def test_follower_step_aligns_first_then_regulates():
 
 
 def test_follower_step_is_pure():
+    """Same inputs, same output, also after a call on other inputs in between (no hidden state
+    kept across calls), and the inputs are left as they were (frozen memory, no mutation)."""
+    import copy
+
     leader = LeaderState(Pose(0.0, 0.0, 0.0), 0.7, 0.0, 0.0, 3.0)
     args = (Pose(-3, -2, 0.1), leader, Slot(2.0, 4.0), Gains(), LIM, FollowerMemory(True), 1.0)
-    assert follower_step(*args) == follower_step(*args)
+    before = copy.deepcopy(args)
+    first = follower_step(*args)
+    other = follower_step(Pose(5, 4, -2.0), *args[1:])
+    assert other.twist != first.twist  # the comparison below can tell two outputs apart
+    assert follower_step(*args) == first
+    assert args == before
 
 
 @given(st.floats(-30, 30), st.floats(-30, 30), st.floats(-math.pi, math.pi))
@@ -272,8 +281,7 @@ def test_printed_otr_is_eq18(k, v_p, sigma, d, psi, d_q, k_1, k_2):
     leader moves (v_p > 0): at rest sign(omega_p) is taken from k, where eq 18 has sign(0) = 0."""
     from formation.agents.laws import otr_eq18
 
-    if abs(1.0 + k * d) < 0.05:  # the follower at O: no polar radius
-        return
+    assume(abs(1.0 + k * d) >= 0.05)  # the follower at O: no polar radius
     leader, ego = _state(k, v_p, sigma, d, psi)
     fr = formation_frame(leader.pose, k)
     rho_f, _ = polar(fr, ego.x, ego.y)
@@ -295,8 +303,7 @@ def test_printed_otr_clockwise_is_the_mirror_of_counter_clockwise(sigma, d, psi,
 
     g = Gains(variable_gains=False, laws="printed")
     k = 1 / 12
-    if abs(1.0 + k * d) < 0.05:
-        return
+    assume(abs(1.0 + k * d) >= 0.05)
     ccw, ego = _state(k, 0.7, sigma, d, psi)
     cw, ego_m = _state(-k, 0.7, sigma, -d, -psi)  # mirrored about the leader's heading line
     a, _, _ = otr_eq18(ego, ccw, Slot(d_q, 4.0), g)
@@ -344,10 +351,8 @@ def test_printed_sdr_is_eq21(k, v_p, sigma, d, psi, d_q, l_d):
     rho_f, theta_f = polar(fr, ego.x, ego.y)
     rho_d = abs(1.0 + k * d_q) / abs(k)
     arg = (fr.rho_p**2 + rho_d**2 - l_d**2) / (2.0 * fr.rho_p * rho_d)
-    if abs(arg) >= 1.0 or abs(1.0 + k * d_q) < 0.05 or abs(1.0 + k * d) < 0.05:
-        return
-    if l_d * abs(k) > 1.0:  # more than the half circle behind (X4 clips there)
-        return
+    assume(abs(arg) < 1.0 and abs(1.0 + k * d_q) >= 0.05 and abs(1.0 + k * d) >= 0.05)
+    assume(l_d * abs(k) <= 1.0)  # more than the half circle behind (X4 clips there)
     th_hat = theta_d_printed(fr.theta_p, fr.rho_p, rho_d, l_d, leader.omega) + leader.omega * T
     pr = sdr_printed(th_hat, ego.yaw, theta_f, rho_f, leader.omega, T)
     ours = sdr_eq21(ego, leader, l_d, Slot(d_q, l_d), T)

@@ -682,7 +682,6 @@ def short_run(tmp_path_factory):
 
 @pytest.mark.multiprocess
 def test_export_reads_back_as_a_ros2_bag(short_run, tmp_path):
-    from formation.world.mcaplog import read_log
     from mcap.reader import make_reader
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
@@ -690,16 +689,24 @@ def test_export_reads_back_as_a_ros2_bag(short_run, tmp_path):
     out = tmp_path / "bag.mcap"
     p = formation("export", "--ros2", str(short_run), str(out), log=tmp_path / "log")
     assert p.wait(timeout=60) == 0, (tmp_path / "log").read_text()
-    runlog = read_log(str(short_run))
-    truth = {round(t * 1e9): m["robots"] for t, m in runlog.channels["/world/poses"]}
+    # the expected values come from the run's JSON log read by the standard mcap reader alone
+    # (not the project's reader, not export's code): /world/poses and each robot's command
+    truth: dict[int, dict] = {}
+    cmds: dict[str, dict[int, tuple[float, float]]] = {}
+    with open(short_run, "rb") as f:
+        for _, channel, message in make_reader(f).iter_messages():
+            if channel.topic == "/world/poses":
+                truth[message.log_time] = json.loads(message.data)["robots"]
+            elif channel.topic.startswith("/wire/robot/") and channel.topic.endswith("/cmd"):
+                m = json.loads(message.data)
+                rid = channel.topic.split("/")[3]
+                cmds.setdefault(rid, {})[message.log_time] = (m["speed"], m["omega"])
     robots = sorted(next(iter(truth.values())))
-    cmds = {
-        rid: {
-            round(t * 1e9): (m["v"], m["omega"])
-            for t, m in runlog.channels[f"/wire/robot/{rid}/cmd"]
-        }
-        for rid in robots
-    }
+    assert sorted(cmds) == robots
+    # a moving run: the commanded speeds are not one constant (the version field was exported
+    # as linear.x = 1.0 in every message before; this run's speeds vary)
+    speeds = {v for series in cmds.values() for v, _ in series.values()}
+    assert len(speeds) > 3, speeds
 
     # the profile and the schemas: ros2msg definitions whose RIHS01 (by rosbags) is the type's
     with open(out, "rb") as f:
@@ -741,9 +748,30 @@ def test_export_reads_back_as_a_ros2_bag(short_run, tmp_path):
     }
 
     # rosbags (the rosbag2 reader of the ROS-less world) opens the same file as a bag
+    # and its decoded values, message by message, against the same independent expectation
     with AnyReader([out]) as reader:
         types = {c.topic: c.msgtype for c in reader.connections}
-        n = sum(1 for c, _, raw in reader.messages() if reader.deserialize(raw, c.msgtype))
+        n = 0
+        for c, t, raw in reader.messages():
+            msg = reader.deserialize(raw, c.msgtype)
+            n += 1
+            rid = c.topic.split("/")[1]
+            if c.topic.endswith("/cmd_vel"):
+                assert (msg.linear.x, msg.angular.z) == cmds[rid][t]
+                assert (msg.linear.y, msg.linear.z, msg.angular.x, msg.angular.y) == (0, 0, 0, 0)
+            elif c.topic.endswith("/odom"):
+                r = truth[t][rid]
+                pos = msg.pose.pose.position
+                assert (pos.x, pos.y, pos.z) == (r["x"], r["y"], 0.0)
+                assert (msg.twist.twist.linear.x, msg.twist.twist.angular.z) == (r["v"], r["omega"])
+            else:
+                for tf in msg.transforms:
+                    r = truth[t][tf.child_frame_id.split("/")[0]]
+                    assert (tf.transform.translation.x, tf.transform.translation.y) == (
+                        r["x"],
+                        r["y"],
+                    )
+                    assert tf.header.frame_id == "map"
     assert types["/tf"] == "tf2_msgs/msg/TFMessage"
     assert types[f"/{robots[0]}/odom"] == "nav_msgs/msg/Odometry"
     assert types[f"/{robots[0]}/cmd_vel"] == "geometry_msgs/msg/Twist"
