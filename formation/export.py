@@ -187,6 +187,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         prog="formation export",
         description="A run's log for other tools: --ros2 writes a ROS 2 bag (MCAP, ros2msg/CDR) "
         "with each robot's odometry, cmd_vel and /tf.",
+        epilog="examples:\n"
+        "  formation export --ros2 runs/paper-triangle-1/run.mcap bag.mcap\n"
+        "  formation export --ros2 --force run.mcap bag.mcap   # overwrite bag.mcap\n"
+        "  ros2 bag info bag.mcap                               # rosbag2 reads it (MCAP storage)",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     ap.add_argument("--ros2", action="store_true", help="write a ROS 2 bag (MCAP storage)")
     ap.add_argument("--force", action="store_true", help="overwrite OUT if it exists")

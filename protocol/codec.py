@@ -25,8 +25,8 @@ A decode checks, in this order: bytes, size (<= MAX_PAYLOAD), magic, CRC (Integr
 version (VersionError), kind code (UnknownKindError, KindMismatchError), lengths (exactly the
 frame; MalformedError), then every field (ValidationError). A table's numbers are checked at
 once: their sum is finite only if every one is, then each column's min and max against its
-bounds (C loops over one tuple; numpy would cost every agent ~110 ms and ~15 MB of start, see
-DESIGN.md). A tick's ids block, the same every tick, is parsed once (bounded cache). Poses
+bounds (C loops over one tuple; numpy would cost every agent ~110 ms and ~15 MB of start,
+measured). A tick's ids block, the same every tick, is parsed once (bounded cache). Poses
 decode to a :class:`PoseTable`: the whole table is validated, but a PoseRecord is built only
 for the robot a receiver reads (an agent reads its own).
 

@@ -19,7 +19,7 @@ That saves wake-ups, which are what the per-tick path costs on a small machine. 
 on the low-latency transport, 8 robots 177-212 against 149-170, 16 robots 90-117 against 76-88,
 32 robots 38-44 against 35-37; with express outputs the batched transport was no faster than the
 low-latency one. ``low_latency`` gives the low-latency transport, whose round trip of a message
-alone is the shorter (DESIGN.md).
+alone is the shorter (measured: ~160-240 us against ~220-370 us for a Python ping-pong).
 
 Authentication and access control come from a file of their own (``--auth FILE``, see
 :func:`auth_sections`): a JSON object of zenoh config paths and their values (the user and

@@ -170,6 +170,19 @@ def test_every_command_has_a_description_examples_and_flag_help_with_defaults(na
     assert p.epilog.splitlines()[0].rstrip(":") in text
 
 
+@pytest.mark.parametrize(
+    "name", ["router", "deploy", "paper", "sweep", "export", "repair", "health", "review"]
+)
+def test_every_tool_command_shows_examples_in_its_help(name: str, tmp_path: Path) -> None:
+    """The README says every command has --help; each shows at least one example command line
+    (`formation export --help` had none)."""
+    r = formation(name, "--help", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    at = next(i for i, line in enumerate(lines) if line.lower().startswith("example"))
+    assert any(f"formation {name}" in line for line in lines[at:]), r.stdout
+
+
 def test_health_help_has_a_description_and_examples(tmp_path: Path) -> None:
     r = formation("health", "--help", cwd=tmp_path)
     assert r.returncode == 0

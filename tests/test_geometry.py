@@ -376,10 +376,10 @@ def test_closed_loop_wedges_on_circles_score_below_5_cm(which, radius):
 
 
 def test_kinematic_triangle_converges_late_only_through_the_switch_ticks():
-    """The 27 s (networked) vs ~100 s (kinematic) of the issue: in the frame of the leader's
-    input e(F) leaves its band only on the tick of two curvature switches (61 s, 99 s), so the
-    strict time to converge is 100 s; in the frame of the previous input (what odometry
-    reports, the recorder's former frame) it never does and the same run converges at ~20 s."""
+    """The networked vs kinematic times to converge (docs/paper-comparison.md's frames table):
+    in the frame of the leader's input e(F) leaves its band only on switch ticks, so the strict
+    time to converge is one period after the last of them; in the frame of the previous input
+    (what odometry reports, the recorder's former frame) it never does and converges early."""
     from formation.agents.core import Gains, Limits
     from formation.agents.trajectory import ArcSegment, LeaderPlan
     from formation.world.scenario import load_scenario

@@ -173,7 +173,7 @@ def test_messages_match_rosbags_byte_for_byte(seed):
 
 
 def test_known_sizes():
-    # DESIGN.md: Twist 52 B; an Odometry is 724 B with "odom"/"base_link" frames
+    # rosbags, mcap_ros2 and pycdr2 all give Twist 52 B and Odometry 724 B with these frames
     assert len(ros2.Twist().encode()) == 52
     od = ros2.Odometry(frame_id="odom", child_frame_id="base_link")
     assert len(od.encode()) == 724

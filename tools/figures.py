@@ -56,7 +56,14 @@ from pathlib import Path
 log = logging.getLogger("tools.figures")
 
 ROOT = Path(__file__).resolve().parents[1]
-FILES = ("README.md", "docs/paper-comparison.md", "docs/control-extensions.md")
+FILES = (
+    "README.md",
+    "docs/control-scheme.md",
+    "docs/sweeps.md",
+    "docs/performance.md",
+    "docs/paper-comparison.md",
+    "docs/control-extensions.md",
+)
 _BLOCK = re.compile(r"(<!-- figures:([a-z0-9-]+) -->\n)(.*?)(<!-- /figures -->)", re.S)
 _OPEN = re.compile(r"<!-- figures:([a-z0-9-]+) -->")
 

@@ -10,8 +10,8 @@ e(F) is taken in the frame of the leader's input of the tick (the paper's u_p, S
 recorder logs it; ``e_F_measured`` in the frame of the leader's motion over the period before
 (what a world's odometry reports at the tick: the previous input), the frame the recorder used
 before it read the leader's input. At a curvature switch the two differ for a tick: that tick
-alone made the networked triangle "converge" at 27 s and this loop at 100 s
-(docs/paper-comparison.md).
+alone made the networked triangle "converge" some 75 s earlier than this loop (the frames table
+of docs/paper-comparison.md, `python3 dev.py figures --only frames`).
 """
 
 from __future__ import annotations
