@@ -9,6 +9,7 @@ them), and Ray where it is installed.
 from __future__ import annotations
 
 import csv
+import json
 import os
 import signal
 import socket
@@ -333,6 +334,22 @@ def test_ray_gives_the_same_csvs(local_grid: Path, tmp_path: Path):
 
 @pytest.mark.multiprocess
 @pytest.mark.slow
+def test_a_drain_after_results_gives_no_cell_twice(monkeypatch):
+    """LocalExecutor.results() called again (the sweep's drain after Ctrl-C) yields only what
+    it has not yielded: before, it walked every future again."""
+    from formation.sweep import executors
+
+    monkeypatch.setattr(executors, "run_spec", lambda spec, stop: {"name": spec, "exit": 0})
+    ex = executors.LocalExecutor(jobs=2)
+    try:
+        ex.submit(["a", "b", "c"])
+        first = sorted(r["name"] for r in ex.results())
+        assert first == ["a", "b", "c"]
+        assert list(ex.results(timeout=1.0)) == []
+    finally:
+        ex.close()
+
+
 @pytest.mark.parametrize("executor", ["local", "dask", "ray"])
 def test_ctrl_c_keeps_what_finished_and_resume_runs_the_rest(
     local_grid: Path, tmp_path: Path, executor: str
@@ -360,6 +377,10 @@ def test_ctrl_c_keeps_what_finished_and_resume_runs_the_rest(
     assert proc.returncode == 130, stderr
     assert "Traceback" not in stderr
     assert "--resume" in stderr
+    # each finished cell is in rows.jsonl once (the drain after Ctrl-C walked every future
+    # again and wrote a finished cell twice)
+    names = [json.loads(line)["name"] for line in rows.read_text().splitlines()]
+    assert len(names) == len(set(names)), names
     kept = read_csv(out / "sweep.csv")
     assert 1 <= len(kept) < 4
     assert all(r["exit"] == "0" for r in kept)

@@ -380,7 +380,8 @@ def _main(p: argparse.ArgumentParser, ns: argparse.Namespace, argv: list[str]) -
             print(
                 f"sweep: {n}/{total} runs done"
                 + (f" ({failed} failed)" if failed else "")
-                + f", {_duration(el)} elapsed{_eta(n, total, len(done), el)}",
+                + f", {_duration(el)} elapsed"
+                + ("" if interrupted else _eta(n, total, len(done), el)),
                 flush=True,
             )
 

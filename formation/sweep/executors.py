@@ -47,6 +47,7 @@ class LocalExecutor:
         self._stop = threading.Event()
         self._pool = ThreadPoolExecutor(max_workers=jobs, thread_name_prefix="sweep")
         self._futures: dict = {}
+        self._yielded: set = set()  # futures whose result results() gave already
 
     def describe(self) -> str:
         return f"local, {self.jobs} at a time"
@@ -56,12 +57,14 @@ class LocalExecutor:
             self._futures[self._pool.submit(run_spec, s, self._stop.is_set)] = s
 
     def results(self, timeout: float | None = None) -> Iterator[dict]:
-        pending = set(self._futures)
+        # each cell once: a second call (the drain after Ctrl-C) skips what was yielded already
+        pending = set(self._futures) - self._yielded
         while pending:
             done, pending = wait(pending, timeout=timeout, return_when=FIRST_COMPLETED)
             if not done:
                 return
             for f in done:
+                self._yielded.add(f)
                 if f.cancelled():
                     continue
                 exc = f.exception()
@@ -130,6 +133,7 @@ class DaskExecutor:
         elif not self._sized:
             log.warning("Dask workers without a %r resource: one cell per worker thread", RESOURCE)
         self._futures: dict = {}
+        self._yielded: set = set()  # keys of the futures results() gave already
 
     def describe(self) -> str:
         where = "embedded" if self._cluster is not None else self.address
@@ -152,7 +156,9 @@ class DaskExecutor:
         from distributed import as_completed
 
         try:
-            for f in as_completed(list(self._futures), timeout=timeout):
+            left = [f for f in self._futures if f.key not in self._yielded]  # each cell once
+            for f in as_completed(left, timeout=timeout):
+                self._yielded.add(f.key)
                 if f.status == "cancelled":
                     continue
                 try:
@@ -211,6 +217,7 @@ class RayExecutor:
         self._sized = RESOURCE in ray.cluster_resources()
         self._remote = ray.remote(max_retries=0)(_ray_task)
         self._refs: dict = {}
+        self._yielded: set = set()  # refs results() gave already
         self._stopping = False
 
     def describe(self) -> str:
@@ -226,12 +233,13 @@ class RayExecutor:
 
     def results(self, timeout: float | None = None) -> Iterator[dict]:
         ray = self.ray
-        pending = list(self._refs)
+        pending = [r for r in self._refs if r not in self._yielded]  # each cell once
         while pending:
             done, pending = ray.wait(pending, num_returns=1, timeout=timeout)
             if not done:
                 return
             for ref in done:
+                self._yielded.add(ref)
                 try:
                     yield ray.get(ref)
                 except ray.exceptions.TaskCancelledError:
