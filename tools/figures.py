@@ -16,8 +16,9 @@ faults) except where its text says otherwise, so ``--check`` holds on any machin
 Blocks (name: what it holds, the file it is in):
 
 - ``run-sample``: ``formation run paper-triangle``'s summary (README);
-- ``paper-claims``, ``paper-baselines``: ``formation paper --baselines``'s two tables (README);
-- ``sweep``: ``formation sweep paper-triangle`` over latency x loss, 2 seeds (README);
+- ``paper-claims``, ``paper-baselines``: ``formation paper --baselines``'s two tables
+  (docs/control-scheme.md);
+- ``sweep``: ``formation sweep paper-triangle`` over latency x loss, 2 seeds (docs/sweeps.md);
 - ``frames``: the triangle's time to converge in each frame, networked and kinematic
   (docs/paper-comparison.md);
 - ``circles``: wedges of 5 and 9 robots on circles of both signs, closed loop over the
@@ -34,7 +35,7 @@ Blocks (name: what it holds, the file it is in):
 - ``eqs-9-13``: the state carried across curvature switches, kinematic and networked
   (docs/control-extensions.md);
 - ``arc-fitting``: the waypoints fit of eqs 6-8 and its networked run (docs/control-extensions.md);
-- ``lockstep``: ``bench/bench_lockstep.py --json``'s performance table (README). A
+- ``lockstep``: ``bench/bench_lockstep.py --json``'s performance table (docs/performance.md). A
   measurement of the machine, not deterministic: ``--check`` leaves it out unless named.
 
 Here the markers, the table of blocks and the command; the blocks of the README and
