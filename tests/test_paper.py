@@ -199,6 +199,48 @@ def test_passage_rows_judge_the_sensed_run_and_say_so() -> None:
     assert changed.verdict == paper.DIFFERS  # the leader changed the shape: not rigid
 
 
+def test_the_table_says_what_an_agreement_of_each_row_proves() -> None:
+    """Issue 30 item 2, the rows named there: 4a, 5d and 6a hold whatever the law does (the
+    start poses, Fig. 2 on a 4 m change of d_q, no change on a wide gap); 5a, 5b and 5e measure
+    tracking of the scenario's own targets; 5c and 6b are backed by the safety layer. The table
+    itself carries the column."""
+    from formation.paper.report import format_claims
+    from formation.paper.rows import PROVES
+
+    rows = paper.build_claims({})
+    want = {"4a": "scenario", "5d": "scenario", "6a": "scenario", "5a": "tracking",
+            "5b": "tracking", "5e": "tracking", "5c": "safety", "6b": "safety"}  # fmt: skip
+    got = {r.id: r.proves for r in rows}
+    assert {i: got[i] for i in want} == want
+    assert {got[i] for i in got if i not in want} == {"law"}
+    table = format_claims(rows)
+    assert "an agreement proves" in table.splitlines()[0]
+    for line in [x for x in table.splitlines()[2:] if x.startswith("|")]:
+        cells = [c.strip() for c in line.split("|")]
+        if cells[1] in want:
+            assert cells[4] == PROVES[want[cells[1]]], line
+
+
+def test_a_passage_not_reached_is_not_measured_no_collision_included() -> None:
+    """A run whose follower never reaches the passage proves nothing about passing it: its
+    'no collision' row is 'not measured', like the rows of the passage itself (the quick
+    printed form's 6b said 'agrees' while 6a showed the follower never got there)."""
+    from formation.paper.claims import claims_narrow, claims_wide
+
+    far = _passage_run("wide", 5.0, True, [])
+    far.x["f1"] = [xi - 150.0 for xi in far.x["f1"]]  # the follower stays 150 m behind
+    wide = claims_wide({"wide": far})
+    assert [r.verdict for r in wide] == [paper.NOT_MEASURED, paper.NOT_MEASURED]
+    assert "did not reach the passage" in wide[1].measured
+    far_n = _passage_run("narrow", 1.0, True, [80, 115])
+    far_n.x["f1"] = [xi - 150.0 for xi in far_n.x["f1"]]
+    rows = {r.id: r for r in claims_narrow({"narrow": far_n})}
+    assert rows["5c"].verdict == paper.NOT_MEASURED
+    # reached: judged as before
+    near = {r.id: r for r in claims_wide({"wide": _passage_run("wide", 5.0, True, [])})}
+    assert near["6b"].verdict == paper.AGREES
+
+
 def test_claims_of_failed_runs_are_not_measured() -> None:
     rows = paper.build_claims({})
     assert [r.id for r in rows] == CLAIM_IDS

@@ -280,6 +280,7 @@ def claims_modes(ms: Mapping[str, Measured | None]) -> list[Row]:
             "",
             "the first of OTR/SDR each follower runs (after WAIT and the initial ALIGN)",
             [v],
+            proves="scenario",
         ),
         Row(
             "4b",

@@ -72,6 +72,7 @@ def claims_narrow(ms: Mapping[str, Measured | None]) -> list[Row]:
             f"{SENSED_NOTE}: mean d_1 over the {STEADY_WINDOW:g} s before the leader's first "
             f"change; agrees if within {REG_TOL:g} m of 5 m",
             [n],
+            proves="tracking",
         ),
         Row(
             "5b",
@@ -84,6 +85,7 @@ def claims_narrow(ms: Mapping[str, Measured | None]) -> list[Row]:
             f"shared x-span), beside the width sensed then; agrees if within {REG_TOL:g} m of "
             "1 m; the law's part: rows 5f and 5g",
             [n],
+            proves="tracking",
         ),
         Row(
             "5c",
@@ -93,6 +95,7 @@ def claims_narrow(ms: Mapping[str, Measured | None]) -> list[Row]:
             "",
             "contacts robot-robot and robot-obstacle over the whole run; agrees if 0",
             [n],
+            proves="safety",
         ),
         Row(
             "5d",
@@ -103,6 +106,7 @@ def claims_narrow(ms: Mapping[str, Measured | None]) -> list[Row]:
             f"{SENSED_NOTE}: OTR <-> SDR switches from the first sensed change to the recovery "
             "(or the leader's arrival); agrees if >= 2",
             [n],
+            proves="scenario",
         ),
         Row(
             "5e",
@@ -114,6 +118,7 @@ def claims_narrow(ms: Mapping[str, Measured | None]) -> list[Row]:
             f"arrives, after the sensed recovery; agrees if within {REG_TOL:g} m of 5 m; the "
             "law's part: row 5f",
             [n],
+            proves="tracking",
         ),
     ]
     m = ms.get(n)
@@ -158,9 +163,12 @@ def claims_narrow(ms: Mapping[str, Measured | None]) -> list[Row]:
         }
     else:
         _missing(rows[1], "the follower did not reach the passage")
-    rows[2].measured = _collision_text(m)
-    rows[2].verdict = _verdict(m.collisions_rr + m.collisions_ro == 0)
-    rows[2].values = {"robot_robot": m.collisions_rr, "robot_obstacle": m.collisions_ro}
+    if idx:
+        rows[2].measured = _collision_text(m)
+        rows[2].verdict = _verdict(m.collisions_rr + m.collisions_ro == 0)
+        rows[2].values = {"robot_robot": m.collisions_rr, "robot_obstacle": m.collisions_ro}
+    else:  # a passage that was not reached proves nothing about passing it without contact
+        _missing(rows[2], "the follower did not reach the passage")
     if changes:
         t1 = changes[1] if len(changes) > 1 else m.t_eval
         k = mode_switches(m.modes[f], changes[0], t1)
@@ -195,6 +203,7 @@ def claims_wide(ms: Mapping[str, Measured | None]) -> list[Row]:
             f"the shape (no change) and mean d_1 is within {REG_TOL:g} m of 5 m; the law's "
             "part: row 6c",
             [w],
+            proves="scenario",
         ),
         Row(
             "6b",
@@ -204,6 +213,7 @@ def claims_wide(ms: Mapping[str, Measured | None]) -> list[Row]:
             "",
             "contacts robot-robot and robot-obstacle over the whole run; agrees if 0",
             [w],
+            proves="safety",
         ),
     ]
     m = ms.get(w)
@@ -235,9 +245,12 @@ def claims_wide(ms: Mapping[str, Measured | None]) -> list[Row]:
         }
     else:
         _missing(rows[0], "the follower did not reach the passage")
-    rows[1].measured = _collision_text(m)
-    rows[1].verdict = _verdict(m.collisions_rr + m.collisions_ro == 0)
-    rows[1].values = {"robot_robot": m.collisions_rr, "robot_obstacle": m.collisions_ro}
+    if idx:
+        rows[1].measured = _collision_text(m)
+        rows[1].verdict = _verdict(m.collisions_rr + m.collisions_ro == 0)
+        rows[1].values = {"robot_robot": m.collisions_rr, "robot_obstacle": m.collisions_ro}
+    else:  # a passage that was not reached proves nothing about passing it without contact
+        _missing(rows[1], "the follower did not reach the passage")
     return rows
 
 

@@ -34,6 +34,7 @@ from formation.paper.measure import Measured, check_run, measure
 from formation.paper.plan import (
     FAULT_TEXT,
     FORMS,
+    QUICK_DURATION,
     RUN_TIMEOUT,
     Runner,
     RunResult,
@@ -368,6 +369,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     data = to_json(claims, base_rows, results, exps, figures, ms, ns.quick)
     (out / "paper.json").write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
     (out / "paper.md").write_text(to_markdown(claims, base_rows, figures, out, ns.quick), "utf-8")
+    if ns.quick:  # the table's figures come from shortened runs: say so where they are read
+        shortened = ", ".join(f"{b} {d:g} s" for b, d in sorted(QUICK_DURATION.items()))
+        print(f"--quick: every run shortened ({shortened}); a row may differ from a full run's")
     print(format_claims(claims))
     if base_rows:
         print("\nBaselines (e(F) to the leader's arrival; faults: " + FAULT_TEXT + ")")

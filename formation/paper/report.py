@@ -34,6 +34,7 @@ from formation.paper.plan import (
     baseline_name,
     form_name,
 )
+from formation.paper.rows import PROVES
 
 log = logging.getLogger("formation.paper")
 
@@ -58,18 +59,18 @@ def format_claims(rows: Sequence[Row], criteria: bool = False) -> str:
     rows carry (build_form_claims), else the rows' own; with ``criteria``, the criterion of
     each row as a last column. Below it one line per form: how many claims agree."""
     forms = [f for f in FORMS if rows and f in rows[0].forms]
-    header = ["#", "claim (paper Sec. 4)", "paper"]
+    header = ["#", "claim (paper Sec. 4)", "paper", "an agreement proves"]
     if forms:
         for f in forms:
             header += [f"{f} form: this system", f"{f}: verdict"]
         body = [
-            [r.id, r.claim, r.paper, *[x for f in forms for x in (r.forms[f].measured,
-                                                                   r.forms[f].verdict)]]
+            [r.id, r.claim, r.paper, PROVES[r.proves],
+             *[x for f in forms for x in (r.forms[f].measured, r.forms[f].verdict)]]
             for r in rows
         ]  # fmt: skip
     else:
         header += ["this system", "verdict"]
-        body = [[r.id, r.claim, r.paper, r.measured, r.verdict] for r in rows]
+        body = [[r.id, r.claim, r.paper, PROVES[r.proves], r.measured, r.verdict] for r in rows]
     if criteria:
         header.append("how it is measured")
         for b, r in zip(body, rows, strict=True):

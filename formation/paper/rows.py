@@ -37,6 +37,19 @@ class Row:
     # one cell per law form (plan.FORMS): the row as measured on that form's runs; the fields
     # above are the default form's (plan.DEFAULT_FORM). Filled by build_form_claims.
     forms: dict[str, FormCell] = field(default_factory=dict)
+    # what an "agrees" of this row proves (PROVES): the law's doing, or less
+    proves: str = "law"
+
+
+# What a row's agreement proves, shown in the table itself (issue 30 item 2): "law" rows
+# measure what the law does; the others hold whatever the law does, or are backed by another
+# part of the system, and the table says which.
+PROVES = {
+    "law": "the law",
+    "tracking": "tracking only (the target is the scenario's)",
+    "scenario": "nothing of the law (the scenario fixes it)",
+    "safety": "the safety layer (agents/safety.py), not the law",
+}
 
 
 @dataclass(slots=True)
