@@ -21,7 +21,7 @@ from formation.agents.passage import (
     sense_passage,
 )
 from formation.agents.trajectory import ArcSegment, LeaderPlan
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 LINE = {"f1": Slot(5.0, 5.0)}  # the paper's line formation: the follower abreast, 5 m right
@@ -275,3 +275,92 @@ def test_the_recorder_takes_the_sensed_width_only_from_the_leader() -> None:
     assert messages.PassageMsg.decode(got).width == 3.5
     with pytest.raises(messages.EncodeError):
         messages.PassageMsg("leader", 0, 0.0, -1.0, 0.0, 0.0, 1.0).encode()
+
+
+# --- Feasible shapes (issue 28 item 3, agents.shapes) ---------------------------------------
+
+from formation.agents.shapes import (  # noqa: E402
+    closest_pair,
+    column_slots,
+    feasible,
+    infeasible_pair,
+)
+
+D_S, MARGIN = 1.2, 0.3
+offsets = st.floats(0.0, 6.0)
+spacings = st.floats(0.5, 10.0)
+curvs = st.floats(-0.08, 0.08)
+
+
+def _straight(slot: Slot) -> tuple[float, float]:
+    """The slot on a straight, written out (Sec. 2: l_q the chord, d_q right)."""
+    return (-math.sqrt(max(slot.l_q**2 - slot.d_q**2, 0.0)), -slot.d_q)
+
+
+@settings(max_examples=200, deadline=None, derandomize=True)
+@given(a=offsets, b=offsets, x=spacings)
+def test_two_slots_abreast_are_feasible_iff_their_offsets_differ_by_d_s_plus_margin(
+    a: float, b: float, x: float
+) -> None:
+    assume(abs(abs(a + b) - (D_S + MARGIN)) > 1e-6)  # not on the boundary
+    # both x behind the leader (level), a right and b left: a + b apart
+    shape = {"f1": Slot(a, math.hypot(x, a)), "f2": Slot(-b, math.hypot(x, b))}
+    assert feasible(shape, D_S, MARGIN) == (a + b >= D_S + MARGIN)
+    assert closest_pair(shape).distance == pytest.approx(a + b, abs=1e-9)
+
+
+@settings(max_examples=200, deadline=None, derandomize=True)
+@given(
+    ds=st.lists(st.tuples(st.floats(-5.0, 5.0), spacings), min_size=2, max_size=5),
+    f=st.floats(0.1, 3.0),
+)
+def test_the_closest_pair_on_a_straight_is_the_written_geometrys_and_scales(ds, f) -> None:
+    assume(all(l_q >= abs(d) for d, l_q in ds))
+    shape = {f"f{i}": Slot(d, l_q) for i, (d, l_q) in enumerate(ds)}
+    pts = [_straight(s) for s in shape.values()]
+    brute = min(math.dist(p, q) for i, p in enumerate(pts) for q in pts[i + 1 :])
+    assert closest_pair(shape).distance == pytest.approx(brute, abs=1e-9)
+    scaled = {k: Slot(s.d_q * f, s.l_q * f) for k, s in shape.items()}
+    assert closest_pair(scaled).distance == pytest.approx(f * brute, abs=1e-9)
+    bad = infeasible_pair(shape, D_S, MARGIN)
+    assert (bad is None) == (brute >= D_S + MARGIN - 1e-9)
+    if bad is not None:
+        assert bad.describe().startswith(f"slots {bad.a} and {bad.b}")
+
+
+@settings(max_examples=200, deadline=None, derandomize=True)
+@given(
+    ds=st.lists(st.tuples(st.floats(-4.0, 4.0), spacings), min_size=2, max_size=4),
+    k=curvs,
+)
+def test_a_mirrored_shape_on_the_mirrored_arc_is_as_feasible(ds, k: float) -> None:
+    assume(all(l_q >= abs(d) for d, l_q in ds))
+    shape = {f"f{i}": Slot(d, l_q) for i, (d, l_q) in enumerate(ds)}
+    mirror = {f: Slot(-s.d_q, s.l_q) for f, s in shape.items()}
+    a, b = closest_pair(shape, [k]), closest_pair(mirror, [-k])
+    assert a.distance == pytest.approx(b.distance, abs=1e-6)
+    # checking on more curvatures only ever finds a closer pair
+    assert closest_pair(shape, [0.0, k]).distance <= min(
+        closest_pair(shape, [0.0]).distance, a.distance
+    )
+
+
+@settings(max_examples=200, deadline=None, derandomize=True)
+@given(
+    ds=st.lists(st.tuples(st.floats(-4.0, 4.0), spacings), min_size=1, max_size=5),
+    centre=st.floats(-3.0, 3.0),
+    k=st.floats(-0.03, 0.03),
+)
+def test_a_column_keeps_its_pitch_on_a_straight_and_d_s_on_a_gentle_arc(ds, centre, k) -> None:
+    assume(all(l_q >= abs(d) for d, l_q in ds))
+    shape = {f"f{i}": Slot(d, l_q) for i, (d, l_q) in enumerate(ds)}
+    pitch = D_S + MARGIN + 1.0
+    col = column_slots(shape, centre, pitch)
+    assert set(col) == set(shape)
+    assert all(s.d_q == centre for s in col.values())
+    behind = sorted(-_straight(s)[0] for s in col.values())
+    assert behind[0] >= pitch - 1e-9  # the first one keeps the pitch from the leader too
+    assert all(b - a == pytest.approx(pitch, abs=1e-6) for a, b in pairwise(behind))
+    # the front one stays where the front-most slot was, if that is at least a pitch back
+    assert behind[0] == pytest.approx(max(min(-_straight(s)[0] for s in shape.values()), pitch))
+    assert feasible(col, D_S, MARGIN, [0.0, k])
