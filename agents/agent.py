@@ -430,16 +430,8 @@ class Agent:
         self.passage_mem, self.passage_out = out.memory, out
         if not out.changed:
             return None
-        log.info(
-            "%s: t=%.1f sensed width %.2f m (left %.2f, right %.2f): outer offset %.2f m",
-            self.id,
-            t,
-            out.width,
-            out.left,
-            out.right,
-            out.offset,
-        )
-        return p.scaled_slots(self.base_slots, out.offset)
+        log.info("%s: t=%.1f sensed shape change: %s", self.id, t, out.reason)
+        return out.slots
 
     def spec_due(self, t: float, ego: Pose | None = None) -> dict[str, Slot] | None:
         """The leader's shape change that takes effect at t, if any: sensed from this tick's

@@ -25,6 +25,15 @@ scan instead of a schedule:
    d_min. A narrower D applies at once; a wider one only after the way has allowed it, by
    ``widen`` [m] more than the current D, over ``hold`` [m] of the leader's travel
    (hysteresis in width and distance, so it does not flap).
+5. feasible shapes only (issue 28 item 3, agents.shapes): the scaled shape is kept only while
+   every pair of its slots stays ``d_s + shape_margin`` apart on the plan's curvatures near
+   the leader; where the free width cannot hold the followers abreast so (no D between the
+   feasible one and the allowed one), the shape becomes a column
+   (:func:`agents.shapes.column_slots`): every follower on one line behind the leader, at
+   the offset nearest the path that keeps radius + margin from each side (the gap's centre
+   where the gap is narrower than that), consecutive ones d_s + shape_margin + COLUMN_GAP
+   apart. It goes back to the scaled shape as D widens (the same hysteresis), and moves to
+   a new centre at once where the one in force no longer keeps radius + margin.
 
 Pure: no clock, I/O or logging; simulated quantities are arguments.
 """
@@ -38,6 +47,14 @@ from typing import Protocol
 
 from formation.agents.core import Pose, Slot
 from formation.agents.geometry import path_coords, path_heading, path_point, slot_body_position
+from formation.agents.safety import SAFETY_RADIUS
+from formation.agents.shapes import (
+    COLUMN_GAP,
+    SHAPE_MARGIN,
+    closest_pair,
+    column_slots,
+    infeasible_pair,
+)
 
 __all__ = [
     "PassageMemory",
@@ -82,6 +99,13 @@ class PassageParams:
     cell: float = 0.25  # [m] side of the cells of (sigma, d) in which returns are counted
     confirm: int = 3  # scans returning in a cell that make it an obstacle
     peer_clear: float = 0.6  # [m] points this near a known peer's centre are the peer's
+    d_s: float = SAFETY_RADIUS  # [m] safety distance between two robots' centres
+    shape_margin: float = SHAPE_MARGIN  # [m] kept beyond d_s between two slots
+
+    @property
+    def pitch(self) -> float:
+        """[m] the spacing along the path of consecutive followers of a column."""
+        return self.d_s + self.shape_margin + COLUMN_GAP
 
 
 @dataclass(frozen=True, slots=True)
@@ -93,6 +117,7 @@ class PassageMemory:
     cells: Mapping[tuple[int, int], tuple[int, float]] = field(default_factory=dict)
     wide_since: float | None = None  # [m] arc length from which the way has allowed widening
     range_max: float = math.inf  # [m] the newest scan's range (the clearance of an open side)
+    column: float | None = None  # [m] the column's offset in force (None: the scaled shape)
 
     @classmethod
     def initial(cls, params: PassageParams) -> PassageMemory:
@@ -110,6 +135,8 @@ class PassageOutput:
     right: float  # [m] free clearance right of the path (d > 0 side)
     allowed: float  # [m] the largest D this tick's clearances allow (before [d_min, d_max])
     memory: PassageMemory
+    slots: dict[str, Slot] = field(default_factory=dict)  # the shape to hold from now
+    reason: str = ""  # why the shape changed (empty when it did not)
 
     @property
     def width(self) -> float:
@@ -261,6 +288,43 @@ def rear_extent(slots: Mapping[str, Slot], params: PassageParams) -> float:
     return max(back, 0.0) + params.radius + params.margin
 
 
+def plan_curvatures(plan, lo: float, hi: float) -> list[float]:
+    """[1/m] 0 and the curvatures of the plan's segments that overlap lo <= s <= hi."""
+    ks = {0.0}
+    for s0, _pose, length, k in _segment_starts(plan):
+        if s0 <= hi and s0 + length >= lo:
+            ks.add(float(k))
+    return sorted(ks, key=lambda k: (abs(k), k))
+
+
+def column_offset(left: float, right: float, params: PassageParams) -> float:
+    """[m] the column's offset (d > 0 right): the one nearest the path that keeps radius +
+    margin from both sides' clearances; the middle of the gap where it is narrower than that."""
+    keep = params.radius + params.margin
+    lo, hi = keep - left, right - keep
+    if lo > hi:
+        return 0.5 * (right - left)
+    return min(max(0.0, lo), hi)
+
+
+def feasible_offset(slots: Mapping[str, Slot], params: PassageParams) -> float:
+    """[m] the smallest outer offset D of the scaled shape whose slots keep d_s + shape_margin
+    apart on a straight (distances scale with D); 0 for fewer than two followers."""
+    pair = closest_pair(slots)
+    if pair is None or pair.distance <= 0.0:
+        return 0.0 if pair is None else math.inf
+    return outer_offset(slots) * (params.d_s + params.shape_margin) / pair.distance
+
+
+def _column_rear(slots: Mapping[str, Slot], params: PassageParams) -> float:
+    """[m] the rear extent of the column of ``slots`` (rear_extent's of its slots)."""
+    n = len(slots)
+    if n == 0:
+        return params.rear
+    first = max(max(-slot_body_position(sl)[0] for sl in slots.values()), params.pitch)
+    return max(params.rear, first + (n - 1) * params.pitch + params.radius + params.margin)
+
+
 def sense_passage(
     scan: ScanLike | None,
     pose: Pose,
@@ -271,14 +335,16 @@ def sense_passage(
     memory: PassageMemory,
     peers: Iterable[tuple[float, float]] = (),
 ) -> PassageOutput:
-    """One tick: the clearances across the plan around arc length ``s`` [m] and the outer
-    offset D [m] of the written shape ``slots`` to hold (module docstring, steps 1-4).
+    """One tick: the clearances across the plan around arc length ``s`` [m] and the shape to
+    hold: the written shape ``slots`` scaled to an outer offset D [m], or a column (module
+    docstring, steps 1-5). ``out.slots`` is the shape, ``out.reason`` why it changed.
 
     scan : the leader's scan of this tick, or None (nothing new: the memory decides)
     pose : the leader's measured pose [m, rad]; plan : its agents.trajectory.LeaderPlan
     peers : known centres [m] of the other robots, whose returns are not obstacles
     """
-    lo, hi = s - params.rear, s + params.look_ahead
+    rear = params.rear if memory.column is None else _column_rear(slots, params)
+    lo, hi = s - rear, s + params.look_ahead
     cap = scan.range_max if scan is not None else memory.range_max
     c = params.cell
     cells = {key: v for key, v in memory.cells.items() if (key[0] + 1) * c >= lo}
@@ -289,16 +355,52 @@ def sense_passage(
         cells = dict(sorted(cells.items())[-CELLS_MAX:])
     left, right = clearances(cells, lo, hi, c, params.confirm, cap)
     allowed = allowed_offset(slots, left, right, params)
+    ks = plan_curvatures(plan, lo, hi)
     want = select_offset(allowed, params)
-    offset, wide_since = memory.offset, memory.wide_since
-    if want < offset - 1e-9:
+    # abreast: the scaled shape keeps its pairs apart, and the width allows the smallest D
+    # that does so (one follower: always; it is then held at d_min at the narrowest, step 4)
+    bad = infeasible_pair(scaled_slots(slots, want), params.d_s, params.shape_margin, ks)
+    abreast = bad is None and allowed >= feasible_offset(slots, params) - 1e-9
+    offset, wide_since, column = memory.offset, memory.wide_since, memory.column
+    reason = ""
+    why = f"free width {left + right:.2f} m (left {left:.2f}, right {right:.2f})"
+    if not abreast:
+        centre = column_offset(left, right, params)
+        if column is None or abs(centre - column) > c + 1e-9:
+            what = "abreast needs " + (bad.describe() if bad is not None else f"D >= {want:.2f} m")
+            reason = (
+                f"column at d_q {centre:.2f} m: {why} cannot hold the followers abreast ({what})"
+            )
+            column = centre
+        wide_since = None
+    elif column is not None:  # back from the column as a wider D would be (hysteresis)
+        if allowed >= want + params.widen or want >= params.d_max - 1e-9:
+            if wide_since is None:
+                wide_since = s
+            if s - wide_since >= params.hold - 1e-9:
+                offset, wide_since, column = want, None, None
+                reason = f"abreast again at outer offset {want:.2f} m: {why}"
+        else:
+            wide_since = None
+    elif want < offset - 1e-9:
         offset, wide_since = want, None  # narrowing is never delayed
+        reason = f"outer offset {want:.2f} m: {why}"
     elif want > offset + 1e-9 and allowed >= offset + params.widen:
         if wide_since is None:
             wide_since = s
         if s - wide_since >= params.hold - 1e-9:
             offset, wide_since = want, None
+            reason = f"outer offset {want:.2f} m: {why}"
     else:
         wide_since = None
-    mem = PassageMemory(offset, cells, wide_since, cap)
-    return PassageOutput(offset, offset != memory.offset, left, right, allowed, mem)
+    if column is not None:
+        shape = column_slots(slots, column, params.pitch)
+        out_offset = outer_offset(shape)
+    else:
+        shape = scaled_slots(slots, offset)
+        out_offset = offset
+    mem = PassageMemory(offset, cells, wide_since, cap, column)
+    changed = column != memory.column or (column is None and offset != memory.offset)
+    return PassageOutput(
+        out_offset, changed, left, right, allowed, mem, shape, reason if changed else ""
+    )
