@@ -364,3 +364,78 @@ def test_a_column_keeps_its_pitch_on_a_straight_and_d_s_on_a_gentle_arc(ds, cent
     # the front one stays where the front-most slot was, if that is at least a pitch back
     assert behind[0] == pytest.approx(max(min(-_straight(s)[0] for s in shape.values()), pitch))
     assert feasible(col, D_S, MARGIN, [0.0, k])
+
+
+SCHEDULED = """
+name = "sched"
+duration = 30.0
+[[robots]]
+id = "leader"
+role = "leader"
+start = { x = 0.0, y = 0.0, yaw = 0.0 }
+[[robots]]
+id = "f1"
+role = "follower"
+start = { x = -3.5, y = -2.0, yaw = 0.0 }
+[[robots]]
+id = "f2"
+role = "follower"
+start = { x = -3.5, y = 2.0, yaw = 0.0 }
+[[path.schedule]]
+length = 20.0
+k = 0.0
+[[path.schedule]]
+length = 20.0
+k = K
+[formation.followers]
+f1 = { d_q = 2.0, l_q = 4.0 }
+f2 = { d_q = -2.0, l_q = 4.0 }
+[[formation.changes]]
+t = 5.0
+followers = { f1 = { d_q = 1.0, l_q = 4.0 } }
+[[formation.changes]]
+t = 10.0
+followers = CHANGE
+"""
+
+
+@pytest.mark.parametrize(
+    ("change", "k", "bad"),
+    [
+        ("{ f2 = { d_q = -0.25, l_q = 4.0 } }", "0.0", "on a straight"),  # 1.25 m apart
+        ("{ f2 = { d_q = 1.0, l_q = 5.0 } }", "0.0", "on a straight"),  # 0.87 m, one behind
+        # 2.19 m apart on a straight, one behind the other 2 m right; on the arc of radius
+        # 2.86 m turning right, their curve (radius 0.86 m) cannot hold the chords (eq 20)
+        (
+            "{ f1 = { d_q = 2.0, l_q = 4.0 }, f2 = { d_q = 2.0, l_q = 6.0 } }",
+            "-0.35",
+            "on an arc of k = -0.35",
+        ),
+    ],
+)
+def test_an_infeasible_scheduled_change_is_refused_at_load_naming_it_and_the_pair(
+    tmp_path, change: str, k: str, bad: str
+) -> None:
+    import subprocess
+    import sys
+
+    from formation.world.scenario import ScenarioError, load_scenario
+
+    good = tmp_path / "good.toml"
+    good.write_text(
+        SCHEDULED.replace("CHANGE", "{ f2 = { d_q = -1.0, l_q = 4.0 } }").replace("K", k)
+    )
+    load_scenario(str(good))  # 2 m apart: feasible
+    path = tmp_path / "bad.toml"
+    path.write_text(SCHEDULED.replace("CHANGE", change).replace("K", k))
+    with pytest.raises(ScenarioError, match=r"formation\.changes\[1\].*slots f1 and f2") as e:
+        load_scenario(str(path))
+    assert bad in str(e.value)
+    r = subprocess.run(
+        [sys.executable, "-m", "formation.cli", "run", str(path), "--out", str(tmp_path / "o")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "formation.changes[1]" in r.stderr and "f1 and f2" in r.stderr

@@ -182,3 +182,91 @@ def test_a_passage_the_scenario_does_not_mention_is_handled(tmp_path: Path) -> N
         f = m["robots"]["f1"]
         if 29.75 <= f["x"] <= 36.25:
             assert -2.25 < f["y"] < 1.25
+
+
+TRIANGLE = """
+name = "triangle-gap"
+duration = 90.0
+control_period = 1.0
+physics_rate = 50.0
+
+[[robots]]
+id = "leader"
+role = "leader"
+start = {{ x = 0.0, y = 0.0, yaw = 0.0 }}
+
+[robots.scanner]
+beams = 180
+range_max = 15.0
+
+[[robots]]
+id = "f1"
+role = "follower"
+start = {{ x = -3.464, y = -2.0, yaw = 0.0 }}
+
+[[robots]]
+id = "f2"
+role = "follower"
+start = {{ x = -3.464, y = 2.0, yaw = 0.0 }}
+
+[[path.schedule]]
+length = 85.0
+k = 0.0
+
+[formation.followers]
+f1 = {{ d_q = 2.0, l_q = 4.0 }}
+f2 = {{ d_q = -2.0, l_q = 4.0 }}
+
+[formation.sensed]
+d_min = 0.5
+look_ahead = 12.0
+
+[[obstacles]]
+kind = 'polygon'
+points = [[30.0, {hi}], [36.0, {hi}], [36.0, 6.0], [30.0, 6.0]]
+
+[[obstacles]]
+kind = 'polygon'
+points = [[30.0, -6.0], [36.0, -6.0], [36.0, {lo}], [30.0, {lo}]]
+"""
+
+
+@pytest.mark.parametrize(
+    ("lo", "hi"),
+    [(-1.5, 1.5), (-1.0, 1.0), (-2.5, 0.5)],
+    ids=["3m-centred", "2m-centred", "3m-off-centre"],
+)
+def test_a_triangle_meeting_a_gap_too_narrow_for_it_abreast_passes_in_a_column(
+    tmp_path: Path, lo: float, hi: float
+) -> None:
+    """Issue 28 item 3: the triangle (d_q = +-2 m, l_q = 4 m) meets a gap of 3 m or 2 m,
+    sensed only. Scaled to fit (d_q = +-0.5 m) the two followers would be 1 m apart, under
+    d_s = 1.2 m: the leader announces a column on the gap instead, then the triangle again."""
+    path = tmp_path / "gap.toml"
+    path.write_text(TRIANGLE.format(lo=lo, hi=hi))
+    log, summary = run(str(path), tmp_path / "run")
+    shapes = [(t, m["followers"]) for t, m in log.channels["/formation/spec"]]
+    written = {"f1": {"d_q": 2.0, "l_q": 4.0}, "f2": {"d_q": -2.0, "l_q": 4.0}}
+    assert shapes[0] == (0.0, written) and shapes[-1][1] == written
+    columns = shapes[1:-1]
+    assert columns
+    for t, sl in columns:
+        (d,) = {s["d_q"] for s in sl.values()}  # one line, inside the gap (y = -d_q)
+        assert lo + 0.25 < -d < hi - 0.25, (t, sl)
+        pos = sorted(math.sqrt(s["l_q"] ** 2 - d * d) for s in sl.values())
+        assert pos[1] - pos[0] >= 1.2 + 0.3, (t, sl)  # d_s + margin along the path
+        assert pose_at(log, t, "f1")["x"] < 30.0 - 5.0  # announced before the gap
+    assert pose_at(log, shapes[-1][0], "f2")["x"] > 36.0  # back once through
+    # in the gap: every follower between the blocks; nobody ever under d_s; nobody stalls
+    for t, m in log.channels["/world/poses"]:
+        for rid in ("f1", "f2"):
+            f = m["robots"][rid]
+            if 29.75 <= f["x"] <= 36.25:
+                assert lo + 0.25 < f["y"] < hi - 0.25, (t, rid, f)
+    assert summary["collisions"] == 0
+    assert summary["min_spacing"] >= 1.2
+    end = log.channels["/world/poses"][-1][1]["robots"]
+    assert all(end[rid]["x"] > 60.0 for rid in ("f1", "f2"))
+    # e(F) back in the band after the gap, and in it at the end
+    assert summary["time_to_converge"] is not None and summary["time_to_converge"] <= 85.0
+    assert summary["final_e_F"] <= summary["band"]

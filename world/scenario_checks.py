@@ -179,6 +179,26 @@ def _check_laws(s: Scenario) -> None:
             check(f"robots[{i}].law", r.law, r.role, r.id)
 
 
+def _check_changes_feasible(s: Scenario, f: FormationSpec) -> None:
+    """Each scheduled shape (the slots in force after each change) keeps every pair of slots
+    d_s + SHAPE_MARGIN apart on a straight and on the schedule's arcs (agents.shapes)."""
+    from formation.agents.safety import SAFETY_RADIUS
+    from formation.agents.shapes import SHAPE_MARGIN, infeasible_pair
+
+    d_s = getattr(s, "safety_distance", SAFETY_RADIUS)
+    ks = [0.0, *sorted({a.k for a in s.path.schedule} - {0.0})]
+    shape = dict(f.followers)
+    for i, change in enumerate(f.changes):
+        shape.update(change.followers)
+        pair = infeasible_pair(shape, d_s, SHAPE_MARGIN, ks)
+        if pair is not None:
+            raise _Bad(
+                f"formation.changes[{i}]",
+                f"slots at least d_s + margin = {d_s + SHAPE_MARGIN:g} m apart",
+                pair.describe(),
+            )
+
+
 def _validate(s: Scenario) -> Scenario:
     """Ranges and cross-field rules; returns the scenario with derived fields resolved."""
     _check_ranges(s, "")
@@ -280,6 +300,7 @@ def _validate(s: Scenario) -> Scenario:
                     repr(fid),
                 )
 
+    _check_changes_feasible(s, f)  # issue 28 item 3: every scheduled shape keeps d_s + margin
     if f.sensed is not None:
         s = _validate_sensed(s)
 
