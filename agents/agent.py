@@ -407,6 +407,7 @@ class Agent:
             hold=sensed.hold,
             cell=sensed.cell,
             confirm=sensed.confirm,
+            d_s=getattr(sc, "safety_distance", passage.SAFETY_RADIUS),  # d_s, issue 28
         )
         rear = passage.rear_extent(self.base_slots, params)
         self.passage = passage.PassageParams(**{**_fields(params), "rear": rear})

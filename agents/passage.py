@@ -69,6 +69,10 @@ __all__ = [
     "scan_points",
     "select_offset",
     "sense_passage",
+    "SAFETY_RADIUS",
+    "column_offset",
+    "feasible_offset",
+    "plan_curvatures",
 ]
 
 CELLS_MAX = 4096  # remembered cells at most (the nearest-behind dropped first)

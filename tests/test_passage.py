@@ -3,6 +3,7 @@ discs, the paper's two passages (Sec. 4, Fig. 9) on a straight plan."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import random
 from dataclasses import dataclass
@@ -93,7 +94,7 @@ WIDE = passage(-6.75, 1.5)  # the built-in wide passage's gap: 8.25 m
 PLAN = LeaderPlan.from_schedule(Pose(0.0, 0.0, 0.0), [ArcSegment(200.0, 0.0)])
 
 
-def drive(boxes, x_end=100.0, step=1.0, params=PARAMS, **noise):
+def drive(boxes, x_end=100.0, step=1.0, params=PARAMS, slots=LINE, **noise):
     """The leader along the straight plan, one scan per metre: [(x, output)]."""
     rng = random.Random(noise.pop("seed", 0))
     mem = PassageMemory.initial(params)
@@ -101,7 +102,7 @@ def drive(boxes, x_end=100.0, step=1.0, params=PARAMS, **noise):
     x = 0.0
     while x <= x_end:
         pose = Pose(x, 0.0, 0.0)
-        o = sense_passage(cast(pose, boxes, rng=rng, **noise), pose, PLAN, x, LINE, params, mem)
+        o = sense_passage(cast(pose, boxes, rng=rng, **noise), pose, PLAN, x, slots, params, mem)
         mem = o.memory
         out.append((x, o))
         x += step
@@ -439,3 +440,88 @@ def test_an_infeasible_scheduled_change_is_refused_at_load_naming_it_and_the_pai
     )
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert "formation.changes[1]" in r.stderr and "f1 and f2" in r.stderr
+
+
+# --- The column where the followers cannot pass abreast (issue 28 item 3) -------------------
+
+TRIANGLE = {"f1": Slot(2.0, 4.0), "f2": Slot(-2.0, 4.0)}
+ECHELON_RIGHT = {"f1": Slot(2.0, 4.0), "f2": Slot(4.0, 8.0)}
+ECHELON_LEFT = {f: Slot(-s.d_q, s.l_q) for f, s in ECHELON_RIGHT.items()}
+WEDGE4 = {"f1": Slot(2.0, 4.0), "f2": Slot(-2.0, 4.0), "f3": Slot(4.0, 8.0), "f4": Slot(-4.0, 8.0)}
+
+
+def _params_for(slots) -> PassageParams:
+    from formation.agents.passage import outer_offset, rear_extent
+
+    p = PassageParams(d_min=0.5, d_max=outer_offset(slots), margin=1.0, look_ahead=15.0)
+    return dataclasses.replace(p, rear=rear_extent(slots, p))
+
+
+def _along(slot: Slot) -> float:
+    return math.sqrt(slot.l_q**2 - slot.d_q**2)
+
+
+@pytest.mark.parametrize(
+    ("slots", "gap", "centre"),
+    [
+        # gap y in [lo, hi] (d = -y); keep = radius 0.25 + margin 1 = 1.25 m from each side
+        (TRIANGLE, (-1.5, 1.5), 0.0),  # 3 m centred (the issue's case)
+        (TRIANGLE, (-1.0, 1.0), 0.0),  # 2 m: narrower than 2 keep: the gap's middle
+        (TRIANGLE, (-2.5, 0.5), 0.75),  # 3 m off-centre to the right (d > 0): keep - left
+        (TRIANGLE, (-0.5, 2.5), -0.75),  # ... to the left
+        (ECHELON_RIGHT, (-1.5, 1.5), 0.0),  # both followers right of the leader
+        (ECHELON_LEFT, (-2.5, 0.5), 0.75),  # both left, the gap off to the right
+        (WEDGE4, (-1.5, 1.5), 0.0),  # 4 followers
+        (WEDGE4, (-0.5, 2.5), -0.75),
+    ],
+    ids=[
+        "tri-3m",
+        "tri-2m",
+        "tri-off-right",
+        "tri-off-left",
+        "ech-right",
+        "ech-left-off",
+        "wedge4",
+        "wedge4-off-left",
+    ],
+)
+def test_a_gap_too_narrow_abreast_makes_a_column_on_it_and_back(slots, gap, centre) -> None:
+    from formation.agents.shapes import slot_order
+
+    params = _params_for(slots)
+    run = drive(passage(*gap), x_end=110.0, params=params, slots=slots)
+    shapes = [o.slots for _, o in run]
+    for x, o in run:  # every shape held keeps d_s + margin between every pair of slots
+        assert feasible(o.slots, D_S, MARGIN), (x, o.slots)
+        assert o.changed == bool(o.reason)
+    changes = [(x, o) for x, o in run if o.changed]
+    cols = [(x, o) for x, o in changes if o.memory.column is not None]
+    assert cols and "cannot hold the followers abreast" in cols[0][1].reason
+    assert cols[0][0] <= X0 - 10.0  # announced well before the gap
+    x_col, last = cols[-1]
+    col = last.slots
+    (d,) = {s.d_q for s in col.values()}  # all on one line ...
+    assert d == pytest.approx(centre, abs=0.05)  # ... the gap's
+    # one behind the other in slot order, d_s + margin + COLUMN_GAP = 2.5 m apart
+    behind = [_along(col[f]) for f in slot_order(slots, centre)]
+    assert behind[0] >= 2.5 - 1e-6
+    assert all(b - a == pytest.approx(2.5, abs=1e-6) for a, b in pairwise(behind))
+    # held through the gap (its 10 m, and the column's rear) and then the written shape again
+    back = changes[-1]
+    assert back[1].memory.column is None and "abreast again" in back[1].reason
+    assert back[0] >= X0 + 10.0 + behind[-1]
+    assert shapes[-1] == {f: Slot(s.d_q, s.l_q) for f, s in slots.items()}
+    assert all(o.memory.column is not None for x, o in run if X0 - 5.0 <= x <= X0 + 10.0)
+
+
+@pytest.mark.parametrize("slots", [TRIANGLE, WEDGE4, LINE, {"f1": Slot(-5.0, 5.0)}])
+def test_a_gap_that_holds_the_followers_abreast_only_scales_the_shape(slots) -> None:
+    """6 m centred: the triangle scales to D = 1.5 m (3 m between its followers); a single
+    follower, right or left, has no pair: scaled as ever, never a column."""
+    params = _params_for(slots)
+    gap = (-3.0, 3.0) if slots is not LINE else (-2.25, 1.25)
+    run = drive(passage(*gap), x_end=110.0, params=params, slots=slots)
+    assert all(o.memory.column is None for _, o in run)
+    assert min(o.offset for _, o in run) < params.d_max  # it did narrow
+    assert all(feasible(o.slots, D_S, MARGIN) for _, o in run)
+    assert run[-1][1].slots == slots
