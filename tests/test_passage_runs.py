@@ -257,6 +257,11 @@ def test_a_triangle_meeting_a_gap_too_narrow_for_it_abreast_passes_in_a_column(
         assert pos[1] - pos[0] >= 1.2 + 0.3, (t, sl)  # d_s + margin along the path
         assert pose_at(log, t, "f1")["x"] < 30.0 - 5.0  # announced before the gap
     assert pose_at(log, shapes[-1][0], "f2")["x"] > 36.0  # back once through
+    # each change logged by the leader with its reason
+    said = (tmp_path / "run" / "logs" / "leader.log").read_text()
+    assert said.count("sensed shape change:") == len(shapes) - 1
+    assert "cannot hold the followers abreast (abreast needs slots f1 and f2" in said
+    assert "abreast again at outer offset 2.00 m" in said
     # in the gap: every follower between the blocks; nobody ever under d_s; nobody stalls
     for t, m in log.channels["/world/poses"]:
         for rid in ("f1", "f2"):
