@@ -404,7 +404,7 @@ followers = CHANGE
     ("change", "k", "bad"),
     [
         ("{ f2 = { d_q = -0.25, l_q = 4.0 } }", "0.0", "on a straight"),  # 1.25 m apart
-        ("{ f2 = { d_q = 1.0, l_q = 5.0 } }", "0.0", "on a straight"),  # 0.87 m, one behind
+        ("{ f2 = { d_q = 1.0, l_q = 5.0 } }", "0.0", "on a straight"),  # 1.03 m, one behind
         # 2.19 m apart on a straight, one behind the other 2 m right; on the arc of radius
         # 2.86 m turning right, their curve (radius 0.86 m) cannot hold the chords (eq 20)
         (
