@@ -10,6 +10,7 @@ import json
 import math
 import subprocess
 import sys
+from itertools import pairwise
 from pathlib import Path
 
 import pytest
@@ -186,7 +187,7 @@ def test_a_passage_the_scenario_does_not_mention_is_handled(tmp_path: Path) -> N
 
 TRIANGLE = """
 name = "triangle-gap"
-duration = 90.0
+duration = {duration}
 control_period = 1.0
 physics_rate = 50.0
 
@@ -198,24 +199,13 @@ start = {{ x = 0.0, y = 0.0, yaw = 0.0 }}
 [robots.scanner]
 beams = 180
 range_max = 15.0
-
-[[robots]]
-id = "f1"
-role = "follower"
-start = {{ x = -3.464, y = -2.0, yaw = 0.0 }}
-
-[[robots]]
-id = "f2"
-role = "follower"
-start = {{ x = -3.464, y = 2.0, yaw = 0.0 }}
-
+{robots}
 [[path.schedule]]
-length = 85.0
+length = {length}
 k = 0.0
 
 [formation.followers]
-f1 = {{ d_q = 2.0, l_q = 4.0 }}
-f2 = {{ d_q = -2.0, l_q = 4.0 }}
+{slots}
 
 [formation.sensed]
 d_min = 0.5
@@ -231,22 +221,44 @@ points = [[30.0, -6.0], [36.0, -6.0], [36.0, {lo}], [30.0, {lo}]]
 """
 
 
+SLOTS = {"f1": (2.0, 4.0), "f2": (-2.0, 4.0), "f3": (4.0, 8.0), "f4": (-4.0, 8.0)}
+
+
+def gap_scenario(n: int, lo: float, hi: float) -> str:
+    """The triangle (n = 2) or the wedge of 4 on a straight, at their slots, a gap at x 30-36
+    spanning y in [lo, hi]."""
+    fs = list(SLOTS)[:n]
+    robots = "".join(
+        f'\n[[robots]]\nid = "{f}"\nrole = "follower"\n'
+        f"start = {{ x = {-math.sqrt(SLOTS[f][1] ** 2 - SLOTS[f][0] ** 2):.3f}, "
+        f"y = {-SLOTS[f][0]}, yaw = 0.0 }}\n"
+        for f in fs
+    )
+    slots = "\n".join(f"{f} = {{ d_q = {SLOTS[f][0]}, l_q = {SLOTS[f][1]} }}" for f in fs)
+    duration = 90.0 if n == 2 else 110.0
+    return TRIANGLE.format(
+        lo=lo, hi=hi, robots=robots, slots=slots, duration=duration, length=duration - 5.0
+    )
+
+
 @pytest.mark.parametrize(
-    ("lo", "hi"),
-    [(-1.5, 1.5), (-1.0, 1.0), (-2.5, 0.5)],
-    ids=["3m-centred", "2m-centred", "3m-off-centre"],
+    ("n", "lo", "hi"),
+    [(2, -1.5, 1.5), (2, -1.0, 1.0), (2, -2.5, 0.5), (4, -1.5, 1.5)],
+    ids=["3m-centred", "2m-centred", "3m-off-centre", "4-followers-3m"],
 )
 def test_a_triangle_meeting_a_gap_too_narrow_for_it_abreast_passes_in_a_column(
-    tmp_path: Path, lo: float, hi: float
+    tmp_path: Path, n: int, lo: float, hi: float
 ) -> None:
-    """Issue 28 item 3: the triangle (d_q = +-2 m, l_q = 4 m) meets a gap of 3 m or 2 m,
-    sensed only. Scaled to fit (d_q = +-0.5 m) the two followers would be 1 m apart, under
-    d_s = 1.2 m: the leader announces a column on the gap instead, then the triangle again."""
+    """Issue 28 item 3: the triangle (d_q = +-2 m, l_q = 4 m; or a wedge of 4) meets a gap of
+    3 m or 2 m, sensed only. Scaled to fit (d_q = +-0.5 m) the two front followers would be
+    1 m apart, under d_s = 1.2 m: the leader announces a column on the gap instead, then the
+    written shape again."""
     path = tmp_path / "gap.toml"
-    path.write_text(TRIANGLE.format(lo=lo, hi=hi))
+    path.write_text(gap_scenario(n, lo, hi))
+    fs = list(SLOTS)[:n]
     log, summary = run(str(path), tmp_path / "run")
     shapes = [(t, m["followers"]) for t, m in log.channels["/formation/spec"]]
-    written = {"f1": {"d_q": 2.0, "l_q": 4.0}, "f2": {"d_q": -2.0, "l_q": 4.0}}
+    written = {f: {"d_q": SLOTS[f][0], "l_q": SLOTS[f][1]} for f in fs}
     assert shapes[0] == (0.0, written) and shapes[-1][1] == written
     columns = shapes[1:-1]
     assert columns
@@ -254,24 +266,25 @@ def test_a_triangle_meeting_a_gap_too_narrow_for_it_abreast_passes_in_a_column(
         (d,) = {s["d_q"] for s in sl.values()}  # one line, inside the gap (y = -d_q)
         assert lo + 0.25 < -d < hi - 0.25, (t, sl)
         pos = sorted(math.sqrt(s["l_q"] ** 2 - d * d) for s in sl.values())
-        assert pos[1] - pos[0] >= 1.2 + 0.3, (t, sl)  # d_s + margin along the path
+        assert all(b - a >= 1.2 + 0.3 for a, b in pairwise(pos)), (t, sl)  # d_s + margin
         assert pose_at(log, t, "f1")["x"] < 30.0 - 5.0  # announced before the gap
-    assert pose_at(log, shapes[-1][0], "f2")["x"] > 36.0  # back once through
+    assert all(pose_at(log, shapes[-1][0], f)["x"] > 36.0 for f in fs)  # back once through
     # each change logged by the leader with its reason
     said = (tmp_path / "run" / "logs" / "leader.log").read_text()
     assert said.count("sensed shape change:") == len(shapes) - 1
     assert "cannot hold the followers abreast (abreast needs slots f1 and f2" in said
-    assert "abreast again at outer offset 2.00 m" in said
+    assert f"abreast again at outer offset {max(abs(SLOTS[f][0]) for f in fs):.2f} m" in said
     # in the gap: every follower between the blocks; nobody ever under d_s; nobody stalls
     for t, m in log.channels["/world/poses"]:
-        for rid in ("f1", "f2"):
+        for rid in fs:
             f = m["robots"][rid]
             if 29.75 <= f["x"] <= 36.25:
                 assert lo + 0.25 < f["y"] < hi - 0.25, (t, rid, f)
     assert summary["collisions"] == 0
     assert summary["min_spacing"] >= 1.2
     end = log.channels["/world/poses"][-1][1]["robots"]
-    assert all(end[rid]["x"] > 60.0 for rid in ("f1", "f2"))
+    assert all(end[rid]["x"] > 60.0 for rid in fs)
     # e(F) back in the band after the gap, and in it at the end
-    assert summary["time_to_converge"] is not None and summary["time_to_converge"] <= 85.0
+    assert summary["time_to_converge"] is not None
+    assert summary["time_to_converge"] <= summary["planned"] - 5.0
     assert summary["final_e_F"] <= summary["band"]
