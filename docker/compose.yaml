@@ -20,6 +20,10 @@ x-image: &image
   build:
     context: ..
     dockerfile: docker/Dockerfile
+    args:
+      # the image's base (docker/Dockerfile): the official slim Python 3.11 unless given, e.g.
+      # a base made without a registry (debootstrap + podman import, docs/deployment.md)
+      BASE: ${FORMATION_BASE_IMAGE:-python:3.11-slim-bookworm}
 
 # Fault settings, read by the container's entrypoint (docker/entrypoint.sh); empty: none.
 x-faults: &faults
@@ -82,12 +86,12 @@ services:
         target: credentials.txt
     ports:
       - "${FORMATION_ROUTER_PORT:-7447}:7447"
+    # Healthchecks with spaces in an argument are in the shell form: podman's Docker API
+    # splits an exec form's arguments at spaces (podman 4.3; tests/compose_engine.py).
     healthcheck:
       test:
-        - CMD
-        - python
-        - -c
-        - "import socket; socket.create_connection(('127.0.0.1', 7447), 2).close()"
+        - CMD-SHELL
+        - python -c "import socket; socket.create_connection(('127.0.0.1', 7447), 2).close()"
       interval: 2s
       timeout: 3s
       retries: 10
@@ -227,10 +231,8 @@ services:
     command: [--host, 0.0.0.0, --port, "8786", --no-dashboard]
     healthcheck:
       test:
-        - CMD
-        - python
-        - -c
-        - "import socket; socket.create_connection(('127.0.0.1', 8786), 2).close()"
+        - CMD-SHELL
+        - python -c "import socket; socket.create_connection(('127.0.0.1', 8786), 2).close()"
       interval: 2s
       timeout: 3s
       retries: 10
@@ -260,10 +262,8 @@ services:
     healthcheck:
       # healthy when the scheduler lists a worker on this container's address
       test:
-        - CMD
-        - python
-        - -c
-        - "import socket; from distributed import Client; h = socket.gethostbyname(socket.gethostname()); c = Client('tcp://sweep-scheduler:8786', timeout=5); assert any(w['host'] == h for w in c.scheduler_info()['workers'].values())"
+        - CMD-SHELL
+        - python -c "import socket; from distributed import Client; h = socket.gethostbyname(socket.gethostname()); c = Client('tcp://sweep-scheduler:8786', timeout=5); assert any(w['host'] == h for w in c.scheduler_info()['workers'].values())"
       interval: 5s
       timeout: 10s
       retries: 5

@@ -1,10 +1,10 @@
-"""The container deployment (docker/): the compose file validates and holds what it must.
+"""The container deployment (docker/): the compose file validates, holds what it must, and runs.
 
-There is no Docker engine here: ``docker-compose config`` (Debian's docker-compose package)
-validates and resolves the file; the resolved file is read as data with the YAML library that
-docker-compose itself runs on (its own interpreter), so that this project needs no YAML
-dependency. The services' processes are exercised as processes by the security and namespace
-tests.
+``docker-compose config`` (Debian's docker-compose package) validates and resolves the file; the
+resolved file is read as data with the YAML library that docker-compose itself runs on (its own
+interpreter), so that this project needs no YAML dependency. There is no Docker engine here, but
+podman is one: the tests at the end build the image and bring the compose file up with it, as
+written, through docker-compose (tests/compose_engine.py, docs/deployment.md).
 """
 
 from __future__ import annotations
@@ -16,13 +16,16 @@ import shutil
 import stat
 import subprocess
 import sys
+import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 import zenoh
 
 from formation import deploy
-from tests.test_router import RouterProcess, free_port
+from tests import compose_engine
+from tests.test_router import RouterProcess, free_port, wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 DOCKER = REPO / "docker"
@@ -241,7 +244,9 @@ def test_entrypoint_appends_fault_flags_to_process_commands(tmp_path: Path) -> N
 
 def test_dockerfile_is_slim_python_311_non_root_one_image() -> None:
     text = (DOCKER / "Dockerfile").read_text()
-    assert re.search(r"^FROM python:3\.11-slim", text, re.MULTILINE)
+    # the official slim image unless the build is given another base (the engine test's)
+    assert re.search(r"^ARG BASE=python:3\.11-slim", text, re.MULTILINE)
+    assert re.findall(r"^FROM (\S+)", text, re.MULTILINE) == ["${BASE}"]
     users = re.findall(r"^USER (\S+)", text, re.MULTILINE)
     assert users and users[-1] not in ("root", "0")
     assert "pip install ." in text
@@ -377,3 +382,263 @@ def test_the_services_run_each_with_only_its_own_secret(tmp_path: Path) -> None:
     assert codes == dict.fromkeys(PROCESS_USERS, 0), logs
     log = read_log(str(tmp_path / "cmp.mcap"))
     assert [round(t) for t, _ in log.channels["/world/poses"]] == [0, 1, 2, 3]
+
+
+# -- the compose file brought up by a real engine ----------------------------------------------
+# podman as root (tests/compose_engine.py): the image built from docker/Dockerfile on a base
+# made without a registry, with the project's wheels fetched here; docker-compose drives the
+# compose file as written through podman's Docker API. A short paper-triangle, its MCAP read
+# back by two readers and compared with `formation run`'s; a robot container killed and
+# restarted mid-run; the sweep profile's Dask cluster. The steps' wall times: TIMES, printed.
+
+ENGINE_WHY = compose_engine.why_not()
+PROJECT = "formationtest"
+IMAGE = "formation-zenoh:0.1.0"  # the compose file's image
+SEED, DURATION = "3", "20"  # a short paper-triangle: 21 ticks
+EXPECTED_SECRETS = {
+    "router": {f"{SECRETS}/{deploy.ROUTER_FILE}", f"{SECRETS}/{deploy.CREDENTIALS_FILE}"},
+    **{name: {f"{SECRETS}/{user}.json5"} for name, user in PROCESS_USERS.items()},
+}
+
+
+@pytest.fixture(scope="module")
+def engine(tmp_path_factory) -> Iterator[compose_engine.Compose]:
+    """podman's Docker API and the project's image, built by `docker-compose build`."""
+    if ENGINE_WHY is not None:
+        pytest.skip(ENGINE_WHY)
+    work = tmp_path_factory.mktemp("engine")
+    podman = compose_engine.Podman(work)
+    base = podman.base_image()
+    compose_file = compose_engine.build_context(work / "ctx")
+    podman.start_service()
+    c = compose_engine.Compose(podman, compose_file, PROJECT, base)
+    try:
+        c("down", "-v", "--remove-orphans", check=False)  # a run killed before its own down
+        # the image of the same context and base, from an earlier session: reused (tagged)
+        cached = (
+            f"localhost/formation-zenoh-cache:{compose_engine.context_digest(work / 'ctx', base)}"
+        )
+        if podman.image_exists(cached):
+            podman("tag", cached, f"docker.io/library/{IMAGE}")  # compat API: short names
+            compose_engine.TIMES["image build"] = 0.0
+        else:
+            t0 = time.monotonic()
+            c("build", timeout=1800)
+            compose_engine.TIMES["image build"] = round(time.monotonic() - t0, 1)
+            podman("tag", IMAGE, cached)
+        yield c
+    finally:
+        c("--profile", "sweep", "down", "-v", "--remove-orphans", check=False)
+        podman.stop_service()
+        print(f"\ncompose test wall times [s]: {compose_engine.TIMES}", file=sys.stderr)
+
+
+@pytest.fixture
+def stack(engine: compose_engine.Compose) -> Iterator[compose_engine.Compose]:
+    """The engine with the healthchecks driven; `down -v` after the test whatever happened."""
+    health = compose_engine.HealthDriver(engine.podman, PROJECT)
+    health.start()
+    engine.health = health
+    try:
+        yield engine
+    finally:
+        health.stop()
+        engine("--profile", "sweep", "down", "-v", "--remove-orphans", check=False)
+
+
+def _deploy_and_up(c: compose_engine.Compose, env: dict[str, str]) -> dict[str, dict]:
+    """The deploy profile's secrets, then `up -d`: the containers, by service."""
+    c("--profile", "deploy", "run", "--rm", "-T", "deploy", env=env)
+    secrets = c.file.parent / "secrets"
+    clients = secrets / deploy.CLIENTS_DIR
+    files = [secrets / deploy.ROUTER_FILE, secrets / deploy.CREDENTIALS_FILE,
+             *(clients / f"{u}.json5" for u in PROCESS_USERS.values())]  # fmt: skip
+    for f in files:  # handed to the image's user, readable by it alone
+        st = f.stat()
+        assert (st.st_uid, stat.S_IMODE(st.st_mode)) == (10001, 0o600), f
+    t0 = time.monotonic()
+    c("up", "-d", env=env, timeout=600)
+    compose_engine.TIMES.setdefault("up -d", round(time.monotonic() - t0, 1))
+    return c.containers()
+
+
+def _check_gate_and_secrets(c: compose_engine.Compose, containers: dict[str, dict]) -> None:
+    """Every process started only once the router's healthcheck had passed; each container
+    mounts only its own secrets; all are on the project's network, which the DNS names."""
+    assert set(containers) == {"router", *PROCESS_USERS}
+    healthy = [t for t, name, code, _ in c.health.results if name == "router" and code == 0]
+    assert healthy, f"the router never passed its healthcheck: {c.health.results}"
+    for name, info in containers.items():
+        mounts = {m["Destination"] for m in info["Mounts"]}
+        assert {m for m in mounts if m.startswith(SECRETS)} == EXPECTED_SECRETS[name], name
+        assert set(info["NetworkSettings"]["Networks"]) == {f"{PROJECT}_default"}, name
+        if name != "router":
+            started = _wall(info["State"]["StartedAt"])
+            assert started > healthy[0], f"{name} started before the router was healthy"
+
+
+def _wall(stamp: str) -> float:
+    """podman's RFC 3339 time with nanoseconds, as a Unix time."""
+    from datetime import datetime
+
+    date, _, rest = stamp.partition(".")
+    frac = "".join(ch for ch in rest[:9] if ch.isdigit())
+    zone = rest[len(frac):].strip() or "Z"  # fmt: skip
+    zone = zone.replace("Z", "+00:00").split(" ")[0]
+    return datetime.fromisoformat(f"{date}.{frac[:6]}{zone}").timestamp()
+
+
+def _reference(tmp_path: Path, *extra: str) -> Path:
+    """The same scenario by `formation run` on this machine (lockstep, same seed)."""
+    out = tmp_path / "ref"
+    r = subprocess.run(
+        [sys.executable, "-m", "formation.cli", "run", "paper-triangle", "--seed", SEED,
+         "--duration", DURATION, "--out", str(out), *extra],
+        capture_output=True, text=True, timeout=240, stdin=subprocess.DEVNULL,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    return out
+
+
+def _compared(summary) -> dict:
+    """What a run's summary says of the formation (not where or how it was recorded)."""
+    keep = ("leader", "followers", "t_start", "t_end", "final_e_F", "max_e_F",
+            "time_to_converge", "collisions", "min_spacing", "min_spacing_pair", "messages",
+            "modes", "handover", "faults", "ticks_missing", "switch_times")  # fmt: skip
+    data = json.loads(summary.to_json())
+    return {k: data[k] for k in keep}
+
+
+@pytest.mark.multiprocess
+@pytest.mark.slow
+@pytest.mark.timeout(1800)
+def test_compose_up_runs_the_scenario_in_containers(
+    stack: compose_engine.Compose, tmp_path: Path
+) -> None:
+    from formation.world.mcaplog import read_log
+
+    from formation.review import load_run
+    from tests.test_repair import foxglove_read, mcap_messages
+
+    c = stack
+    env = {"FORMATION_RUN_ID": "cmp", "FORMATION_SEED": SEED, "FORMATION_DURATION": DURATION,
+           "FORMATION_REALTIME": "4", "FORMATION_ROUTER_PORT": str(free_port())}  # fmt: skip
+    t0 = time.monotonic()
+    containers = _deploy_and_up(c, env)
+    _check_gate_and_secrets(c, containers)
+    codes = {name: c.wait_exited(name, timeout=300) for name in PROCESS_USERS}
+    compose_engine.TIMES["compose run"] = round(time.monotonic() - t0, 1)
+    assert codes == dict.fromkeys(PROCESS_USERS, 0), {n: c.logs(n)[-800:] for n in codes}
+    assert c.containers()["router"]["State"]["Running"]  # until `down`
+    mcap = tmp_path / "cmp.mcap"
+    shutil.copy2(c.volume("recordings") / "cmp.mcap", mcap)
+    c("down", "-v")
+    assert c.leftovers() == {"containers": [], "networks": [], "volumes": []}
+
+    # the log reads back with the standard reader and with Foxglove's
+    standard = mcap_messages(mcap)
+    foxglove = foxglove_read(mcap)
+    assert foxglove["messages"] == len(standard)
+    counts: dict[str, int] = {}
+    for topic, _, _ in standard:
+        counts[topic] = counts.get(topic, 0) + 1
+    assert foxglove["channels"] == counts
+    assert counts["/world/poses"] == int(DURATION) + 1
+    # the same run as `formation run`'s: the same poses at every tick, the same summary
+    ref = _reference(tmp_path)
+    here, there = read_log(str(mcap)), read_log(str(ref / "run.mcap"))
+    assert here.channels["/world/poses"] == there.channels["/world/poses"]
+    ours, theirs = load_run(str(mcap)).summary, load_run(str(ref / "run.mcap")).summary
+    assert _compared(ours) == _compared(theirs)
+
+
+def _wait_health(c: compose_engine.Compose, service: str, count: int = 1, timeout: float = 180):
+    """Until ``count`` containers of ``service`` have passed their healthcheck."""
+    assert c.health is not None
+
+    def passed() -> bool:
+        ok = {cid for _, name, code, cid in c.health.results if name == service and code == 0}
+        return len(ok) >= count
+
+    wait_for(passed, timeout, f"{count} healthy {service} container(s)", poll=0.5)
+
+
+@pytest.mark.multiprocess
+@pytest.mark.slow
+@pytest.mark.timeout(1800)
+def test_a_robot_container_killed_and_restarted_rejoins_the_run(
+    stack: compose_engine.Compose, tmp_path: Path
+) -> None:
+    """The restart story on containers: f1's container SIGKILLed mid-run (`docker-compose
+    kill`), then started again (`docker-compose start`): the world goes on without it (its
+    liveliness is gone, so it is not waited for), the new process rejoins through the start
+    handshake and answers every tick to the end; every process exits 0."""
+    from formation.world.mcaplog import read_log
+
+    from formation.review import load_run
+
+    c = stack
+    env = {"FORMATION_RUN_ID": "flt", "FORMATION_SEED": SEED, "FORMATION_DURATION": "60",
+           "FORMATION_REALTIME": "2", "FORMATION_ROUTER_PORT": str(free_port())}  # fmt: skip
+    containers = _deploy_and_up(c, env)
+    _check_gate_and_secrets(c, containers)
+    # f1 has acted on tick 1: its log says so (deterministic: this seed switches Fig. 2 at 1 s)
+    wait_for(lambda: "f1: t=1.0" in c.logs("f1"), 180, "f1 at tick 1", poll=0.5)
+    c("kill", "f1", env=env)
+    assert c.wait_exited("f1", timeout=60) == 137  # SIGKILL
+    c("start", "f1", env=env)
+    codes = {name: c.wait_exited(name, timeout=300) for name in PROCESS_USERS}
+    world_log = c.logs("world")
+    assert codes == dict.fromkeys(PROCESS_USERS, 0), {n: c.logs(n)[-800:] for n in codes}
+    mcap = tmp_path / "flt.mcap"
+    shutil.copy2(c.volume("recordings") / "flt.mcap", mcap)
+    c("down", "-v")
+    assert c.leftovers() == {"containers": [], "networks": [], "volumes": []}
+
+    missed = re.search(r"ticks not answered while up: (\{.*\})", world_log)
+    assert missed, world_log[-2000:]
+    assert set(json.loads(missed.group(1))) == {"f1"}  # only f1, for a while
+    log = read_log(str(mcap))
+    ticks = [round(t) for t, _ in log.channels["/world/poses"]]
+    assert ticks == list(range(61))  # the run went on to its end
+    f1 = sorted({round(t) for t, _ in log.channels["/wire/robot/f1/state"]})
+    gap = sorted(set(ticks) - set(f1))
+    assert gap and gap[0] > 0 and f1[-1] == 60, f1  # answered, then not, then to the end
+    summary = load_run(str(mcap)).summary
+    assert len(summary.incarnations["f1"]) == 2  # two processes: its counters restarted
+    assert len(summary.incarnations["f2"]) == 1
+
+
+@pytest.mark.multiprocess
+@pytest.mark.slow
+@pytest.mark.timeout(1800)
+def test_the_sweep_profile_runs_on_a_dask_scheduler_and_two_worker_containers(
+    stack: compose_engine.Compose, tmp_path: Path
+) -> None:
+    """`--profile sweep`: the scheduler and two workers as containers (`up --scale`), the sweep
+    as their client (`run sweep ...`, the compose file's own form): its CSVs are the local
+    executor's, to the byte."""
+    c = stack
+    grid = ["paper-triangle", "--set", "duration=20", "--set", "control.k_l=1,2", "--seeds", "1"]
+    local = tmp_path / "local"
+    r = subprocess.run(
+        [sys.executable, "-m", "formation.cli", "sweep", *grid, "--out", str(local),
+         "--jobs", "2"],
+        capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL,
+    )  # fmt: skip
+    assert r.returncode == 0 and "sweep: 2/2 runs done" in r.stdout, r.stderr[-2000:]
+    t0 = time.monotonic()
+    c("--profile", "sweep", "up", "-d", "--scale", "sweep-worker=2", "sweep-worker")
+    _wait_health(c, "sweep-worker", count=2)
+    out = c("--profile", "sweep", "run", "--rm", "-T", "sweep", "sweep", *grid,
+            "--executor", "dask", "--address", "tcp://sweep-scheduler:8786", "--shared-out",
+            "--out", "/data/s", timeout=600)  # fmt: skip
+    compose_engine.TIMES["compose sweep"] = round(time.monotonic() - t0, 1)
+    assert "tcp://sweep-scheduler:8786, 2 worker(s)" in out.stdout, out.stdout[-2000:]
+    assert "sweep: 2/2 runs done" in out.stdout
+    there = c.volume("recordings") / "s"
+    for name in ("sweep.csv", "cells.csv"):
+        assert (there / name).read_text() == (local / name).read_text(), name
+    assert len(os.listdir(there / "runs")) == 2
+    c("--profile", "sweep", "down", "-v")
+    assert c.leftovers() == {"containers": [], "networks": [], "volumes": []}
