@@ -249,7 +249,7 @@ def test_dockerfile_is_slim_python_311_non_root_one_image() -> None:
     assert re.findall(r"^FROM (\S+)", text, re.MULTILINE) == ["${BASE}"]
     users = re.findall(r"^USER (\S+)", text, re.MULTILINE)
     assert users and users[-1] not in ("root", "0")
-    assert "pip install ." in text
+    assert re.search(r"pip install .*\"\.\[dask\]\"", text)  # the package, from the source
     assert "entrypoint.sh" in text
     pyproject = (REPO / "pyproject.toml").read_text()
     assert '"eclipse-zenoh==1.10.2"' in pyproject
@@ -431,6 +431,7 @@ def engine(tmp_path_factory) -> Iterator[compose_engine.Compose]:
         c("--profile", "sweep", "down", "-v", "--remove-orphans", check=False)
         podman.stop_service()
         print(f"\ncompose test wall times [s]: {compose_engine.TIMES}", file=sys.stderr)
+        (compose_engine.CACHE / "times.json").write_text(json.dumps(compose_engine.TIMES) + "\n")
 
 
 @pytest.fixture
