@@ -709,7 +709,17 @@ class Agent:
         others = self.others_now(t)
         motion = {pid: (pv.v, pv.omega) for pid, pv in self.know.peers.items() if pid in others}
         twist, acted = safety_filter(
-            ego, twist, others, T=self.T, motion=motion, own=self._last_twist, hold=self.hold
+            ego,
+            twist,
+            others,
+            self.sc.safety_distance,
+            T=self.T,
+            motion=motion,
+            own=self._last_twist,
+            hold=self.hold,
+            limits=self.limits,
+            ages={pid: t - self.know.peers[pid].t for pid in others},
+            speeds={pid: self.sc.robot(pid).limits.v_wheel_max for pid in others},
         )
         if acted:
             self.counters.safety_acts += 1

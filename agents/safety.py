@@ -1,20 +1,38 @@
-"""The safety layer between any law and the wheels: a robot never closes in on a peer nearer
-than ``SAFETY_RADIUS``, also against a command a peer holds until ``command_timeout``.
+"""The safety layer between any law and the wheels: safe and live (issue 28, item 1).
 
-Pure: a function of the robot's pose, its law's command, the peers' predicted poses and their
-last commands. Imports only :mod:`formation.agents.core` and :mod:`formation.agents.geometry`.
+Safe: the centre distance of two robots that hear each other never falls below the safety
+distance d_s (``Scenario.safety_distance``, 1.2 m by default), also when one of them keeps its
+last command until ``command_timeout`` (:func:`hold_time`), with the wheel limits. Live: a robot
+whose law is blocked by a peer turns away, backs out or goes round it, by the right-hand rule
+that both robots of a pair apply to the same numbers. Minimally invasive: the law's (v, omega)
+passes unchanged whenever it keeps the constraints (nothing near: always).
+
+Pure: a function of the robot's pose, its law's command, its limits, the peers' predicted poses,
+their last commands and ages. Imports only :mod:`formation.agents.core` and
+:mod:`formation.agents.geometry`. The reasoning and the measured figures against the
+Robotarium's barrier certificates and ORCA: docs/control-extensions.md.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from dataclasses import dataclass
 
-from formation.agents.core import Pose, Twist, wrap_angle
+from formation.agents.core import Limits, Pose, Twist, wrap_angle
 from formation.agents.geometry import integrate_unicycle
 
-SAFETY_RADIUS = 1.2  # [m] centre distance under which a robot may not close in on a peer
-SAFETY_SLOW = 2.0  # [m] centre distance under which closing speed is scaled down
+SAFETY_RADIUS = 1.2  # [m] default safety distance d_s between two robots' centres
+SAFETY_SHARE_FLOOR = 0.05  # [m/s] approach rate every robot's share is computed with at least
+SAFETY_SAMPLES = 16  # samples of the distance to a held command over the hold time
+BLOCKED = 0.8  # the law is blocked when the filter leaves less than this share of its speed
+APPROACHING = 0.2  # a blocking peer coming at ego at this share of the law's speed: keep right
+STRAIGHT_AT = 0.1  # [rad] a law heading this straight at a blocking peer: keep right
+DETOUR_MARGIN = 0.6  # [m] the detour aims this far outside d_s, on the peer's right
+# fractions of omega_max tried besides the law's own omega (both signs)
+OMEGA_GRID = (0.0, 0.04, 0.1, 0.2, 0.35, 0.5, 0.7, 1.0)
+SPEED_STEPS = 8  # fractions of a speed tried against a held command
+TURN_WEIGHT = 1.0  # [m] a change of omega costs as much as this times it of speed
 
 
 def hold_time(T: float, command_timeout: float) -> float:
@@ -22,6 +40,18 @@ def hold_time(T: float, command_timeout: float) -> float:
     the next command does not come (a dropped or late tick, a killed robot), each further period
     until the command is older than ``command_timeout`` [s] (world.server's watchdog)."""
     return T * (math.floor(command_timeout / T + 1e-9) + 1)
+
+
+@dataclass(frozen=True, slots=True)
+class _Near:
+    """A peer the command could come near within the hold time."""
+
+    phi: float  # [rad] bearing of the peer from ego now
+    d0: float  # [m] its distance now
+    room: float  # [m] ego's share of the room d0 - floor
+    floor: float  # [m] min(d_s, d0)
+    recede: float  # [m/s] the peer's last speed away from ego along the bearing
+    track: tuple[tuple[float, float], ...] | None  # its held command, sampled; None: standing
 
 
 def safety_filter(
@@ -33,68 +63,228 @@ def safety_filter(
     motion: Mapping[str, tuple[float, float]] | None = None,
     own: tuple[float, float] | None = None,
     hold: float | None = None,
+    *,
+    limits: Limits | None = None,
+    ages: Mapping[str, float] | None = None,
+    deaf: frozenset[str] = frozenset(),
+    speeds: Mapping[str, float] | None = None,
 ) -> tuple[Twist, bool]:
-    """Short-range collision avoidance: never close in on a peer nearer than ``radius`` [m].
+    """The command nearest to the law's ``twist`` that keeps every peer at ``radius`` (d_s).
 
-    Only the forward speed is limited (the heading law keeps its intent); a peer behind the
-    robot never stops it. Every robot runs it, the leader too, each on its own pose and its
-    peers' poses predicted to now. Three stages:
+    ego: this robot's pose; others: the peers' poses predicted to now; motion: their last
+    commands (v [m/s], omega [rad/s]) as they published them; own: this robot's last command
+    (as its peers hold it); T [s] the control period (1 s without it); hold [s]: how long the
+    world may apply one command (:func:`hold_time`; T without it); limits: the wheels (Table 1
+    without them); ages [s]: of each peer's state (0 without them); deaf: peers that do not hear
+    this robot (it takes all the room to them); speeds [m/s]: each peer's top speed (this
+    robot's without them). The constraints on a command (v, omega):
 
-    1. within SAFETY_SLOW of a peer ahead, the speed is scaled down linearly to 0 at ``radius``;
-    2. with the control period ``T`` [s] (the command is held for T), reciprocal: of the room
-       d0 - floor to each peer (d0 their distance now, floor = min(radius, d0)) the robot takes
-       a share and its arc held for T approaches the peer by no more than that share, the
-       largest such speed in closed form (:func:`_approach`). The peer takes the rest likewise,
-       so whatever the two decide for the period their distance stays at floor or more. The
-       shares are agreed without a word: both compute them from the same numbers, each robot's
-       last motion (``own`` for this one, ``motion`` for the peer) as the approach it would
-       make in T (:func:`_shares`; half each without ``own``), so a robot that follows a peer
-       driving away gets nearly all the room. Standing keeps within any share: the stage
-       always has an answer;
-    3. a peer that misses a tick drives its last command on (the world applies it for up to
-       ``hold`` [s], :func:`hold_time`; T without it) and cannot take its share anew: the speed
-       is further cut (in steps of 1/SAFETY_STEPS) until the arc held for ``hold`` keeps floor
-       or more, sampled SAFETY_SAMPLES times, to the peer going on along its last ``motion``
-       (v [m/s], omega [rad/s]). A robot's own command held across its own missed tick is not
-       covered (against a peer that stands then, only stage 1 and the last share hold).
+    1. wheels: |v| + |omega| b/2 <= v_wheel_max;
+    2. reciprocal, against a peer that decides anew: the pair splits the room d0 - min(d_s, d0)
+       (d0 their distance now) by shares both compute from the same numbers (:func:`_shares`),
+       and the arc of (v, omega) held for the whole hold time approaches the peer (along their
+       bearing now) by no more than this robot's share, or than the room less the most the
+       peer can approach at its top speed, whichever is larger. The peer keeps to its own, so
+       the two stay in two half-planes min(d_s, d0) apart, whatever each decides, and also if
+       either of them misses its next tick and the world drives its command on;
+    3. held, against a peer that may miss this tick: its last command driven on for what is
+       left of its hold time (hold - age, then standing: the watchdog) keeps min(d_s, d0) from
+       the arc held for the hold time, sampled SAFETY_SAMPLES times. Standing always keeps 2
+       and, when the peer's last command kept 2 at its tick, 3 as well.
 
-    Without stages 2-3 a robot at 1.3 m moving at 1 m/s for T = 1 s ends inside the radius;
-    without the reciprocity of stage 2 two robots that both change course within the period
-    (neither can foresee the other's new command) close in on each other.
+    The law's command is returned unchanged when it keeps 1-3. Else the filter takes, over
+    omega in {the law's} + OMEGA_GRID x omega_max (both signs) and both directions of travel,
+    the speed closest to the law's that keeps 2 (closed form: the approach of an arc at a fixed
+    omega is linear in its speed, :func:`_approach`) and 3 (the largest of SPEED_STEPS
+    fractions), and of those the command nearest to the law's: (v - v_law)^2 + (TURN_WEIGHT
+    (omega - omega_law))^2 (the velocity of a point TURN_WEIGHT ahead: a robot slows behind a
+    peer rather than swerve; going round is the rule below).
+
+    Live: when that leaves the robot less than BLOCKED of the law's forward speed, or turns it
+    by more than (1 - BLOCKED) of that speed over TURN_WEIGHT (two robots abreast that want to
+    swap sides), because of a peer that does not drive away from it at the law's speed (the
+    peer that binds the law's arc hardest, :func:`_blocker`), the robot goes round that peer
+    (:func:`_detour`): the law's command is replaced by the law's speed along the tangent to a
+    circle DETOUR_MARGIN outside d_s round the peer, on the side the law turns to, and on the
+    right (the right-hand rule) when the peer comes at it or the law heads straight at it;
+    that command is filtered the same way. Two robots that block each other head on both keep
+    right and pass. When no command keeps 3 (a peer's held command comes at it), the one that
+    keeps the most distance is taken (it turns away or backs out).
 
     Returns the filtered command and whether the layer acted.
     """
-    v = twist.v
-    acted = False
-    for p in others.values():
-        dx, dy = p.x - ego.x, p.y - ego.y
-        dist = math.hypot(dx, dy)
-        if dist >= SAFETY_SLOW or dist == 0.0:
-            continue
-        # closing rate per unit forward speed: cosine of the bearing of the peer
-        closing = math.cos(wrap_angle(math.atan2(dy, dx) - ego.yaw))
-        if v * closing <= 0.0:
-            continue
-        if dist <= radius:
-            v_allowed = 0.0
-        else:
-            v_allowed = abs(v) * (dist - radius) / (SAFETY_SLOW - radius)
-        if abs(v) > v_allowed:
-            v = math.copysign(v_allowed, v)
-            acted = True
-    if T is not None and v != 0.0 and others:
-        v_side = _side_speed(ego, v, twist.omega, others, radius, T, motion or {}, own)
-        held_for = T if hold is None else max(T, hold)
-        v_held = _held_speed(ego, v_side, twist.omega, others, radius, held_for, motion or {})
-        if v_held != v:
-            v, acted = v_held, True
-    if not acted:
+    if not (math.isfinite(twist.v) and math.isfinite(twist.omega)):
+        return twist, False  # the agent stops on it and says why
+    T = 1.0 if T is None else T
+    H = T if hold is None else max(T, hold)
+    lim = Limits() if limits is None else limits
+    motion = motion or {}
+    ages = ages or {}
+    top = {} if speeds is None else speeds
+    near = _near_peers(ego, others, radius, T, H, motion, own, ages, deaf, lim, top)
+    if not near:
         return twist, False
-    return Twist(v, twist.omega), True
+    law = _wheels(twist, lim)  # the arc the world drives (it keeps the curvature likewise)
+    if _keeps(ego, law.v, law.omega, near, H, lim):
+        return twist, False
+    best = _nearest(ego, law, near, H, lim)
+    turned = TURN_WEIGHT * abs(best.omega - law.omega) > (1.0 - BLOCKED) * law.v
+    if law.v > 1e-6 and (best.v < BLOCKED * law.v or turned):
+        blocker = _blocker(ego, law, near, H, law.v)
+        if blocker is not None:
+            want = _detour(ego, law, blocker, radius, T, lim)
+            best = _nearest(ego, want, near, H, lim)
+    return best, True
 
 
-SAFETY_STEPS = 16  # fractions of the speed tried by the held-command stage
-SAFETY_SAMPLES = 16  # samples of the distance over the hold time
+def _wheels(tw: Twist, lim: Limits) -> Twist:
+    """Scaled (v and omega together) so that both wheels keep v_wheel_max."""
+    need = abs(tw.v) + 0.5 * abs(tw.omega) * lim.wheel_base
+    if need <= lim.v_wheel_max or need == 0.0:
+        return tw
+    f = lim.v_wheel_max / need
+    return Twist(tw.v * f, tw.omega * f)
+
+
+def _near_peers(ego, others, radius, T, H, motion, own, ages, deaf, lim, top) -> list[_Near]:
+    out = []
+    times = [H * j / SAFETY_SAMPLES for j in range(1, SAFETY_SAMPLES + 1)]
+    for pid, p in others.items():
+        dx, dy = p.x - ego.x, p.y - ego.y
+        d0 = math.hypot(dx, dy)
+        if d0 == 0.0:
+            continue
+        pv, pw = motion.get(pid, (0.0, 0.0))
+        floor = min(radius, d0)
+        if pid in deaf:
+            share = 1.0
+        elif own is None:
+            share = 0.5
+        else:
+            share = _shares(ego, own, p, (pv, pw), T)
+        room = d0 - floor
+        theirs = max(top.get(pid, lim.v_wheel_max), abs(pv)) * H  # the most it can approach
+        mine = max(share * room, room - theirs)
+        if mine >= lim.v_wheel_max * H and room > (lim.v_wheel_max + abs(pv)) * H:
+            continue  # neither 2 nor 3 can bind within the hold time
+        phi = math.atan2(dy, dx)
+        left = max(0.0, H - ages.get(pid, 0.0))  # what is left of its hold time
+        track = None
+        if pv != 0.0 and left > 0.0:
+            track = tuple(integrate_unicycle(p, pv, pw, min(tau, left))[:2] for tau in times)
+        recede = pv * math.cos(wrap_angle(p.yaw - phi))
+        out.append(_Near(phi, d0, mine, floor, recede, track))
+    return out
+
+
+def _bound(ego: Pose, s: float, omega: float, near: list[_Near], H: float, lim: Limits) -> float:
+    """The largest speed [m/s] in direction s (+1 forward, -1 back) at turn rate omega that
+    keeps the wheels and constraint 2 to every peer (closed form)."""
+    speed = lim.v_wheel_max - 0.5 * abs(omega) * lim.wheel_base
+    if speed <= 0.0:
+        return 0.0
+    for n in near:
+        if n.room >= speed * H:
+            continue  # out of reach at this speed
+        g = _approach(ego.yaw, s, omega, n.phi, H)
+        if g * speed > n.room:
+            speed = n.room / g
+    return speed
+
+
+def _held_margin(ego: Pose, v: float, omega: float, near: list[_Near], H: float) -> float:
+    """The smallest distance minus floor [m] between the arc held for H and every peer's held
+    command (constraint 3); inf without one."""
+    worst = math.inf
+    for n in near:
+        if n.track is None:
+            continue
+        for j, (bx, by) in enumerate(n.track, start=1):
+            x, y, _ = integrate_unicycle(ego, v, omega, H * j / SAFETY_SAMPLES)
+            worst = min(worst, math.hypot(x - bx, y - by) - n.floor)
+    return worst
+
+
+def _keeps(ego: Pose, v: float, omega: float, near: list[_Near], H: float, lim: Limits) -> bool:
+    if v != 0.0 and abs(v) > _bound(ego, math.copysign(1.0, v), omega, near, H, lim) + 1e-12:
+        return False
+    return _held_margin(ego, v, omega, near, H) >= -1e-9
+
+
+def _nearest(ego: Pose, want: Twist, near: list[_Near], H: float, lim: Limits) -> Twist:
+    """The command keeping 1-3 nearest to ``want`` in wheel speeds (see :func:`safety_filter`);
+    the one that keeps the most distance to a held command when none keeps 3."""
+    w_max = 2.0 * lim.v_wheel_max / lim.wheel_base
+    half = TURN_WEIGHT
+    omegas = {max(-w_max, min(w_max, want.omega))}
+    for f in OMEGA_GRID:
+        omegas.update((f * w_max, -f * w_max))
+    cands = []
+    for w in omegas:
+        fwd = _bound(ego, 1.0, w, near, H, lim)
+        back = _bound(ego, -1.0, w, near, H, lim)
+        v = min(max(want.v, -back), fwd)
+        cands.append(((v - want.v) ** 2 + (half * (w - want.omega)) ** 2, v, w, fwd, back))
+    cands.sort()
+    held = any(n.track is not None for n in near)
+    if not held:
+        _, v, w, _, _ = cands[0]
+        return Twist(v, w)
+    best: tuple[float, float, float] | None = None
+    for cost, v, w, _, _ in cands:
+        if best is not None and cost >= best[0]:
+            break  # a slower speed only costs more
+        for i in range(SPEED_STEPS, -1, -1):
+            vi = v * i / SPEED_STEPS
+            if _held_margin(ego, vi, w, near, H) >= -1e-9:
+                c = (vi - want.v) ** 2 + (half * (w - want.omega)) ** 2
+                if best is None or c < best[0]:
+                    best = (c, vi, w)
+                break
+    if best is not None:
+        return Twist(best[1], best[2])
+    # no command keeps 3: the one that keeps the most distance (turn away, back out)
+    flee = max(
+        (_held_margin(ego, v, w, near, H), v, w)
+        for _, _, w, fwd, back in cands
+        for v in (fwd, -back, 0.0)
+    )
+    return Twist(flee[1], flee[2])
+
+
+def _blocker(ego: Pose, law: Twist, near: list[_Near], H: float, v: float) -> _Near | None:
+    """The peer that binds the law's arc hardest, if it leaves less than BLOCKED of the law's
+    speed v and does not drive away from ego at v or more; None otherwise."""
+    worst, who = math.inf, None
+    for n in near:
+        g = _approach(ego.yaw, 1.0, law.omega, n.phi, H)
+        allowed = math.inf if g <= 1e-12 else n.room / g
+        if allowed < worst:
+            worst, who = allowed, n
+    if who is None or worst >= BLOCKED * v or who.recede >= v:
+        return None
+    return who
+
+
+def _detour(ego: Pose, law: Twist, n: _Near, radius: float, T: float, lim: Limits) -> Twist:
+    """The law's speed along the tangent from ego to the circle of radius d_s + DETOUR_MARGIN
+    round the blocking peer (along the circle's tangent once inside it), turning to that heading
+    within the period: on the side the law turns to (its chord over T, against the bearing of
+    the peer), and on the right (the right-hand rule) when the peer comes at ego (its last
+    motion approaches ego at APPROACHING of the law's speed or more) or the law heads straight
+    at it (within STRAIGHT_AT). Full speed within 45 deg of the heading, none beyond 90 deg
+    (turn first)."""
+    side = wrap_angle(ego.yaw + 0.5 * law.omega * T - n.phi)  # > 0: the law passes on the left
+    if -n.recede >= APPROACHING * law.v or abs(side) < STRAIGHT_AT:
+        left = False
+    else:
+        left = side > 0.0
+    off = math.asin(min(1.0, (radius + DETOUR_MARGIN) / n.d0))
+    aim = n.phi + off if left else n.phi - off
+    alpha = wrap_angle(aim - ego.yaw)
+    a = abs(alpha)
+    taper = 1.0 if a <= math.pi / 4.0 else max(0.0, (math.pi / 2.0 - a) / (math.pi / 4.0))
+    return _wheels(Twist(law.v * taper, alpha / T), lim)
 
 
 def _approach(yaw: float, s: float, omega: float, phi: float, T: float) -> float:
@@ -118,9 +308,6 @@ def _approach(yaw: float, s: float, omega: float, phi: float, T: float) -> float
     return max(0.0, *(s * (math.sin(psi + omega * t) - math.sin(psi)) / omega for t in ts))
 
 
-SAFETY_SHARE_FLOOR = 0.05  # [m/s] approach rate every robot's share is computed with at least
-
-
 def _shares(
     ego: Pose, own: tuple[float, float], peer: Pose, theirs: tuple[float, float], T: float
 ) -> float:
@@ -137,85 +324,3 @@ def _shares(
         peer.yaw, math.copysign(1.0, theirs[0]), theirs[1], back, T
     )
     return mine / (mine + yours)
-
-
-def _side_speed(
-    ego: Pose,
-    v: float,
-    omega: float,
-    others: Mapping[str, Pose],
-    radius: float,
-    T: float,
-    motion: Mapping[str, tuple[float, float]],
-    own: tuple[float, float] | None,
-) -> float:
-    """Stage 2 of :func:`safety_filter`: the largest speed of v's sign, at most |v| [m/s],
-    whose arc held for T [s] approaches every peer by at most its share of the room
-    (d0 - floor, d0 the distance now, floor = min(radius, d0)). The approach is linear in the
-    speed at a fixed omega."""
-    s = math.copysign(1.0, v)
-    speed = abs(v)
-    for pid, p in others.items():
-        d0 = math.hypot(p.x - ego.x, p.y - ego.y)
-        if d0 == 0.0:
-            continue
-        room = d0 - min(radius, d0)
-        share = 0.5 if own is None else _shares(ego, own, p, motion.get(pid, (0.0, 0.0)), T)
-        if share * room >= speed * T:  # out of reach within the period
-            continue
-        g = _approach(ego.yaw, s, omega, math.atan2(p.y - ego.y, p.x - ego.x), T)
-        if g * speed > share * room:
-            speed = share * room / g
-    return s * speed
-
-
-def _held_speed(
-    ego: Pose,
-    v: float,
-    omega: float,
-    others: Mapping[str, Pose],
-    radius: float,
-    T: float,
-    motion: Mapping[str, tuple[float, float]],
-) -> float:
-    """A speed of (v, v (n-1)/n, ..., 0), found by bisection, whose arc, held for T [s] (the
-    hold time), keeps each moving peer, going on along its last motion, at min(radius, its
-    distance now) or more (stage 3 of :func:`safety_filter`); 0 if only standing does
-    (standing is taken to keep: a peer whose command is renewed stops for a standing robot by
-    its own layer)."""
-    if v == 0.0:
-        return v
-    near = []
-    for pid, p in others.items():
-        pv, pw = motion.get(pid, (0.0, 0.0))
-        if pv == 0.0:  # a standing peer: stage 2 keeps it
-            continue
-        d0 = math.hypot(p.x - ego.x, p.y - ego.y)
-        if d0 < radius + (abs(v) + abs(pv)) * T:  # reachable within the hold time
-            near.append((p, pv, pw, min(radius, d0)))
-    if not near:
-        return v
-    times = [T * j / SAFETY_SAMPLES for j in range(1, SAFETY_SAMPLES + 1)]
-    tracks = [
-        ([integrate_unicycle(p, pv, pw, tau)[:2] for tau in times], floor)
-        for p, pv, pw, floor in near
-    ]
-
-    def keeps(i: int) -> bool:
-        mine = [integrate_unicycle(ego, v * i / SAFETY_STEPS, omega, tau)[:2] for tau in times]
-        return all(
-            math.dist(a, b) >= floor - 1e-9
-            for track, floor in tracks
-            for a, b in zip(mine, track, strict=True)
-        )
-
-    if keeps(SAFETY_STEPS):
-        return v
-    lo, hi = 0, SAFETY_STEPS  # bisection: keeps(lo) assumed (standing), not keeps(hi)
-    while hi - lo > 1:
-        mid = (lo + hi) // 2
-        if keeps(mid):
-            lo = mid
-        else:
-            hi = mid
-    return v * lo / SAFETY_STEPS

@@ -273,6 +273,7 @@ class Scenario:
     arena: Arena | None = None  # arena walls; none: an open plane
     sensing: Sensing = Sensing()  # measurement noise and the obstacle sensor
     faults: FaultsConfig = FaultsConfig()  # network and process faults (agents.faults)
+    safety_distance: float = 1.2  # [m] d_s: least centre distance of two robots (agents.safety)
     zenoh: ZenohSettings = ZenohSettings()  # zenoh session settings (protocol.session)
     source: str = ""  # (not in the file) the file path, or "builtin:<name>"
     text: str = ""  # (not in the file) the TOML text, recorded in the log
@@ -337,6 +338,7 @@ _RANGES: dict[tuple[type, str], _Range] = {
     (Scenario, "control_period"): _POSITIVE,
     (Scenario, "physics_rate"): _POSITIVE,
     (Scenario, "seed"): _NON_NEGATIVE,
+    (Scenario, "safety_distance"): _POSITIVE,
     (RobotSpec, "mass"): _POSITIVE,
     (Limits, "wheel_base"): _POSITIVE,
     (Limits, "v_wheel_max"): _POSITIVE,
