@@ -33,7 +33,11 @@ from formation.agents.geometry import (
 )
 
 MODES = ("ALIGN", "OTR", "SDR")
-YIELD_BAND = 0.3  # [m] a follower ahead of its target farther off its lateral line yields
+# A follower ahead of its target, within YIELD_PATH of the leader's path (in the way of the
+# leader behind it: the default d_s 1.2 m and a margin) and farther than YIELD_BAND off its own
+# lateral line, yields to that line instead of waiting (pursue, issue 28)
+YIELD_PATH = 1.5  # [m]
+YIELD_BAND = 0.3  # [m]
 
 
 def sign(x: float) -> float:
@@ -399,10 +403,11 @@ def pursue(
     (sigma_t + look_ahead, d_t); curvature kappa = 2 sin(alpha)/|FA| (alpha: bearing of A).
     Its length is the one whose end reaches the target's polar ray sigma_t (solved by a few
     fixed-point steps on the path coordinates of the arc's end); 0 when the follower is already
-    level with or ahead of the target (it waits for the target to come), unless it stands off
-    the target's lateral line by more than YIELD_BAND: then it yields, the one-period arc to the
-    point of that line level with it (:func:`arc_to_point`), so that it does not stand in the way
-    of the robots behind it (issue 28; the lines of a shape's slots are apart). A follower on the
+    level with or ahead of the target (it waits for the target to come), unless it stands in
+    the leader's way (within YIELD_PATH of its path) and off the target's lateral line by more
+    than YIELD_BAND: then it yields, the one-period arc to the point of that line level with it
+    (:func:`arc_to_point`), so that the leader coming behind is not held up (issue 28: else each
+    waits for the other). A follower on the
     target's own parallel curve, aligned with it, drives exactly that curve to the target (the
     printed laws, eqs 18 and 21, where they are defined). With look_ahead = 0 this is the
     one-period arc through the target (:func:`arc_to_point`), whose heading alternates +-2 alpha
@@ -420,7 +425,7 @@ def pursue(
     kappa = 2.0 * math.sin(alpha) / dist
     sigma_f, d_f = path_coords(leader.pose, k, ego.x, ego.y)
     s = _arc_length_to(ego, kappa, leader, sigma_t, sigma_f)
-    if s == 0.0 and abs(d_f - d_t) > YIELD_BAND:  # ahead and in the way: yield (issue 28)
+    if s == 0.0 and abs(d_f) < YIELD_PATH and abs(d_f - d_t) > YIELD_BAND:  # issue 28: yield
         return arc_to_point(ego, *path_point(leader.pose, k, sigma_f, d_t), dt)
     taper = _taper(alpha)
     v = taper * s / dt

@@ -26,7 +26,7 @@ SAFETY_RADIUS = 1.2  # [m] default safety distance d_s between two robots' centr
 SAFETY_SHARE_FLOOR = 0.05  # [m/s] approach rate every robot's share is computed with at least
 SAFETY_SAMPLES = 16  # samples of the distance to a held command over the hold time
 BLOCKED = 0.8  # the law is blocked when the filter leaves less than this share of its speed
-APPROACHING = 0.2  # a blocking peer coming at ego at this share of the law's speed: keep right
+STANDING = 0.1  # [m/s] a blocking peer slower than this is gone round on the law's side
 STRAIGHT_AT = 0.1  # [rad] a law heading this straight at a blocking peer: keep right
 DETOUR_MARGIN = 0.6  # [m] the detour aims this far outside d_s, on the peer's right
 # fractions of omega_max tried besides the law's own omega (both signs)
@@ -51,6 +51,7 @@ class _Near:
     room: float  # [m] ego's share of the room d0 - floor
     floor: float  # [m] min(d_s, d0)
     recede: float  # [m/s] the peer's last speed away from ego along the bearing
+    speed: float  # [m/s] the peer's last speed
     track: tuple[tuple[float, float], ...] | None  # its held command, sampled; None: standing
 
 
@@ -76,8 +77,8 @@ def safety_filter(
     (as its peers hold it); T [s] the control period (1 s without it); hold [s]: how long the
     world may apply one command (:func:`hold_time`; T without it); limits: the wheels (Table 1
     without them); ages [s]: of each peer's state (0 without them); deaf: peers that do not hear
-    this robot (it takes all the room to them); speeds [m/s]: each peer's top speed (this
-    robot's without them). The constraints on a command (v, omega):
+    this robot (they do not yield: it keeps clear of their top speed alone); speeds [m/s]: each
+    peer's top speed (this robot's without them). The constraints on a command (v, omega):
 
     1. wheels: |v| + |omega| b/2 <= v_wheel_max;
     2. reciprocal, against a peer that decides anew: the pair splits the room d0 - min(d_s, d0)
@@ -105,11 +106,12 @@ def safety_filter(
     swap sides), because of a peer that does not drive away from it at the law's speed (the
     peer that binds the law's arc hardest, :func:`_blocker`), the robot goes round that peer
     (:func:`_detour`): the law's command is replaced by the law's speed along the tangent to a
-    circle DETOUR_MARGIN outside d_s round the peer, on the side the law turns to, and on the
-    right (the right-hand rule) when the peer comes at it or the law heads straight at it;
-    that command is filtered the same way. Two robots that block each other head on both keep
-    right and pass. When no command keeps 3 (a peer's held command comes at it), the one that
-    keeps the most distance is taken (it turns away or backs out).
+    circle DETOUR_MARGIN outside d_s round the peer: on the side the law turns to round a peer
+    that stands, on the right (the right-hand rule) round one that moves (both robots of a
+    pair apply it alike); that command is filtered the same way. Two robots that block each
+    other head on both keep right and pass; abreast, the one on the right draws ahead. When no
+    command keeps 3 (a peer's held command comes at it), the one that keeps the most distance
+    is taken (it turns away or backs out).
 
     Returns the filtered command and whether the layer acted.
     """
@@ -157,7 +159,7 @@ def _near_peers(ego, others, radius, T, H, motion, own, ages, deaf, lim, top) ->
         pv, pw = motion.get(pid, (0.0, 0.0))
         floor = min(radius, d0)
         if pid in deaf:
-            share = 1.0
+            share = 0.0  # it does not yield: the room is what its top speed leaves
         elif own is None:
             share = 0.5
         else:
@@ -173,7 +175,7 @@ def _near_peers(ego, others, radius, T, H, motion, own, ages, deaf, lim, top) ->
         if pv != 0.0 and left > 0.0:
             track = tuple(integrate_unicycle(p, pv, pw, min(tau, left))[:2] for tau in times)
         recede = pv * math.cos(wrap_angle(p.yaw - phi))
-        out.append(_Near(phi, d0, mine, floor, recede, track))
+        out.append(_Near(phi, d0, mine, floor, recede, abs(pv), track))
     return out
 
 
@@ -269,16 +271,14 @@ def _blocker(ego: Pose, law: Twist, near: list[_Near], H: float, v: float) -> _N
 def _detour(ego: Pose, law: Twist, n: _Near, radius: float, T: float, lim: Limits) -> Twist:
     """The law's speed along the tangent from ego to the circle of radius d_s + DETOUR_MARGIN
     round the blocking peer (along the circle's tangent once inside it), turning to that heading
-    within the period: on the side the law turns to (its chord over T, against the bearing of
-    the peer), and on the right (the right-hand rule) when the peer comes at ego (its last
-    motion approaches ego at APPROACHING of the law's speed or more) or the law heads straight
-    at it (within STRAIGHT_AT). Full speed within 45 deg of the heading, none beyond 90 deg
-    (turn first)."""
+    within the period. Round a moving peer on its right as ego sees it (the right-hand rule,
+    which both robots of a pair apply alike: head on both keep right and pass; abreast, the one
+    on the right draws ahead and the one on the left drops behind); round a peer slower than
+    STANDING on the side the law turns to (its chord over T against the peer's bearing) unless
+    the law heads within STRAIGHT_AT of it. Full speed within 45 deg of the heading, none
+    beyond 90 deg (turn first)."""
     side = wrap_angle(ego.yaw + 0.5 * law.omega * T - n.phi)  # > 0: the law passes on the left
-    if -n.recede >= APPROACHING * law.v or abs(side) < STRAIGHT_AT:
-        left = False
-    else:
-        left = side > 0.0
+    left = n.speed < STANDING and side > STRAIGHT_AT
     off = math.asin(min(1.0, (radius + DETOUR_MARGIN) / n.d0))
     aim = n.phi + off if left else n.phi - off
     alpha = wrap_angle(aim - ego.yaw)
