@@ -439,6 +439,7 @@ def _arc_length_to(
     k = leader.curvature
     s = 0.0
     sig = sigma_f
+    behind = sigma_t > sigma_f  # then the arc's length is > 0
     for _ in range(6):
         gap = sigma_t - sig
         if abs(gap) < 1e-6:
@@ -451,7 +452,9 @@ def _arc_length_to(
         rate = math.cos(rel) / max(1.0 + k * d_end, 0.1)
         if rate < 0.2:
             rate = 0.2
-        s = max(s + gap / rate, 0.0)
+        # an overshoot on a tight arc may not step back past half the arc (issue 28: the step
+        # from the clamped rate threw s to 0, and a follower behind its target stood for good)
+        s = max(s + gap / rate, 0.5 * s if behind else 0.0)
         if s == 0.0:
             break
         x, y = path_point(ego, kappa, s, 0.0)

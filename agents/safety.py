@@ -26,7 +26,9 @@ SAFETY_RADIUS = 1.2  # [m] default safety distance d_s between two robots' centr
 SAFETY_SHARE_FLOOR = 0.05  # [m/s] approach rate every robot's share is computed with at least
 SAFETY_SAMPLES = 16  # samples of the distance to a held command over the hold time
 BLOCKED = 0.8  # the law is blocked when the filter leaves less than this share of its speed
-STANDING = 0.1  # [m/s] a blocking peer slower than this is gone round on the law's side
+APPROACHING = 0.2  # a blocking peer coming at ego at this share of the law's speed: keep right
+STANDING = 0.1  # [m/s] a blocking peer abreast this fast or faster: keep right
+ABREAST = math.pi / 4  # [rad] a peer beside ego, heading its way within this: abreast
 STRAIGHT_AT = 0.1  # [rad] a law heading this straight at a blocking peer: keep right
 DETOUR_MARGIN = 0.6  # [m] the detour aims this far outside d_s, on the peer's right
 # fractions of omega_max tried besides the law's own omega (both signs)
@@ -52,6 +54,7 @@ class _Near:
     floor: float  # [m] min(d_s, d0)
     recede: float  # [m/s] the peer's last speed away from ego along the bearing
     speed: float  # [m/s] the peer's last speed
+    yaw: float  # [rad] the peer's heading
     track: tuple[tuple[float, float], ...] | None  # its held command, sampled; None: standing
 
 
@@ -106,9 +109,10 @@ def safety_filter(
     swap sides), because of a peer that does not drive away from it at the law's speed (the
     peer that binds the law's arc hardest, :func:`_blocker`), the robot goes round that peer
     (:func:`_detour`): the law's command is replaced by the law's speed along the tangent to a
-    circle DETOUR_MARGIN outside d_s round the peer: on the side the law turns to round a peer
-    that stands, on the right (the right-hand rule) round one that moves (both robots of a
-    pair apply it alike); that command is filtered the same way. Two robots that block each
+    circle DETOUR_MARGIN outside d_s round the peer, on the side the law turns to, or on the
+    right (the right-hand rule, which both robots of a pair apply alike) when the law heads
+    straight at it or the peer comes at ego or drives abreast; that command is filtered the
+    same way. Two robots that block each
     other head on both keep right and pass; abreast, the one on the right draws ahead. When no
     command keeps 3 (a peer's held command comes at it), the one that keeps the most distance
     is taken (it turns away or backs out).
@@ -175,7 +179,7 @@ def _near_peers(ego, others, radius, T, H, motion, own, ages, deaf, lim, top) ->
         if pv != 0.0 and left > 0.0:
             track = tuple(integrate_unicycle(p, pv, pw, min(tau, left))[:2] for tau in times)
         recede = pv * math.cos(wrap_angle(p.yaw - phi))
-        out.append(_Near(phi, d0, mine, floor, recede, abs(pv), track))
+        out.append(_Near(phi, d0, mine, floor, recede, abs(pv), p.yaw, track))
     return out
 
 
@@ -271,14 +275,20 @@ def _blocker(ego: Pose, law: Twist, near: list[_Near], H: float, v: float) -> _N
 def _detour(ego: Pose, law: Twist, n: _Near, radius: float, T: float, lim: Limits) -> Twist:
     """The law's speed along the tangent from ego to the circle of radius d_s + DETOUR_MARGIN
     round the blocking peer (along the circle's tangent once inside it), turning to that heading
-    within the period. Round a moving peer on its right as ego sees it (the right-hand rule,
-    which both robots of a pair apply alike: head on both keep right and pass; abreast, the one
-    on the right draws ahead and the one on the left drops behind); round a peer slower than
-    STANDING on the side the law turns to (its chord over T against the peer's bearing) unless
-    the law heads within STRAIGHT_AT of it. Full speed within 45 deg of the heading, none
-    beyond 90 deg (turn first)."""
+    within the period. On the side the law turns to (its chord over T against the peer's
+    bearing); on the peer's right as ego sees it (the right-hand rule, which both robots of a
+    pair apply alike) when the law heads within STRAIGHT_AT of the peer, when the peer comes at
+    ego (APPROACHING), or when it drives abreast of ego (ABREAST, STANDING): head on both keep
+    right and pass; abreast, the one on the right draws ahead and the one on the left drops
+    behind. Full speed within 45 deg of the heading, none beyond 90 deg (turn first)."""
     side = wrap_angle(ego.yaw + 0.5 * law.omega * T - n.phi)  # > 0: the law passes on the left
-    left = n.speed < STANDING and side > STRAIGHT_AT
+    bearing = abs(wrap_angle(n.phi - ego.yaw))
+    abreast = ABREAST < bearing < math.pi - ABREAST and abs(wrap_angle(n.yaw - ego.yaw)) < ABREAST
+    coming = -n.recede >= APPROACHING * law.v
+    if coming or abs(side) < STRAIGHT_AT or (abreast and n.speed >= STANDING):
+        left = False  # the right-hand rule
+    else:
+        left = side > 0.0
     off = math.asin(min(1.0, (radius + DETOUR_MARGIN) / n.d0))
     aim = n.phi + off if left else n.phi - off
     alpha = wrap_angle(aim - ego.yaw)
