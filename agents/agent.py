@@ -550,14 +550,15 @@ class Agent:
 
     # -- deciding --------------------------------------------------------------------------
     def others_now(self, t: float) -> dict[str, Pose]:
-        """Peers' poses predicted to sim time t from their last delivered states."""
+        """Peers' poses predicted to sim time t from their last delivered states (along their
+        last command for no longer than the hold time: the world's watchdog stops it then)."""
         out = {}
         for pid, pv in self.know.peers.items():
             age = t - pv.t
             if age > self.faults.stop_after:
                 continue
             out[pid] = (
-                Pose(*integrate_unicycle(pv.pose, pv.v, pv.omega, age))
+                Pose(*integrate_unicycle(pv.pose, pv.v, pv.omega, min(age, self.hold)))
                 if self.faults.compensation
                 else pv.pose
             )
