@@ -30,7 +30,7 @@ APPROACHING = 0.2  # a blocking peer coming at ego at this share of the law's sp
 STANDING = 0.1  # [m/s] a blocking peer abreast this fast or faster: keep right
 ABREAST = math.pi / 4  # [rad] a peer beside ego, heading its way within this: abreast
 STRAIGHT_AT = 0.1  # [rad] a law heading this straight at a blocking peer: keep right
-DETOUR_MARGIN = 0.6  # [m] the detour aims this far outside d_s, on the peer's right
+DETOUR_MARGIN = 0.6  # [m] a detour keeps to a circle this far outside d_s round the peer
 # fractions of omega_max tried besides the law's own omega (both signs)
 OMEGA_GRID = (0.0, 0.04, 0.1, 0.2, 0.35, 0.5, 0.7, 1.0)
 SPEED_STEPS = 8  # fractions of a speed tried against a held command
