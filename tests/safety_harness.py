@@ -207,7 +207,7 @@ def run_kinematic(
             e_F = formation_error(pose, leader, cmd[leader], slots, matrices=False).e_F
             if e_F < e_2 and band_at == math.inf:
                 band_at = t
-            s = agents[leader].memory.s
+            s = agents[leader]._progress  # [m] the leader law's arc length on its plan
             if s > s_prev + 1e-3 or agents[leader].plan.length - s < 0.05:
                 stuck = 0.0
             else:
