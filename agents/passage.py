@@ -33,7 +33,9 @@ scan instead of a schedule:
    the offset nearest the path that keeps radius + margin from each side (the gap's centre
    where the gap is narrower than that), consecutive ones d_s + shape_margin + COLUMN_GAP
    apart. It goes back to the scaled shape as D widens (the same hysteresis), and moves to
-   a new centre at once where the one in force no longer keeps radius + margin.
+   a new centre at once where the one in force no longer keeps radius + margin. The column
+   comes in two specs: first staggered (each follower at its column distance behind, at its
+   own offset), then, ``stagger`` [m] of the leader's travel later, merged onto the line.
 
 Pure: no clock, I/O or logging; simulated quantities are arguments.
 """
@@ -105,6 +107,7 @@ class PassageParams:
     peer_clear: float = 0.6  # [m] points this near a known peer's centre are the peer's
     d_s: float = SAFETY_RADIUS  # [m] safety distance between two robots' centres
     shape_margin: float = SHAPE_MARGIN  # [m] kept beyond d_s between two slots
+    stagger: float = 3.0  # [m] leader travel from a column's stagger to its merge
 
     @property
     def pitch(self) -> float:
@@ -122,6 +125,8 @@ class PassageMemory:
     wide_since: float | None = None  # [m] arc length from which the way has allowed widening
     range_max: float = math.inf  # [m] the newest scan's range (the clearance of an open side)
     column: float | None = None  # [m] the column's offset in force (None: the scaled shape)
+    staged: float = 0.0  # [m] arc length at which the column was announced (staggered)
+    merged: bool = False  # the column's followers are on its line (its second stage)
 
     @classmethod
     def initial(cls, params: PassageParams) -> PassageMemory:
@@ -134,7 +139,7 @@ class PassageOutput:
     """One tick of the selector."""
 
     offset: float  # [m] outer offset D to hold from now
-    changed: bool  # D differs from the previous tick's
+    changed: bool  # the shape (slots) differs from the previous tick's
     left: float  # [m] free clearance left of the path (capped at the scanner's range)
     right: float  # [m] free clearance right of the path (d > 0 side)
     allowed: float  # [m] the largest D this tick's clearances allow (before [d_min, d_max])
@@ -366,6 +371,7 @@ def sense_passage(
     bad = infeasible_pair(scaled_slots(slots, want), params.d_s, params.shape_margin, ks)
     abreast = bad is None and allowed >= feasible_offset(slots, params) - 1e-9
     offset, wide_since, column = memory.offset, memory.wide_since, memory.column
+    staged = memory.staged
     reason = ""
     why = f"free width {left + right:.2f} m (left {left:.2f}, right {right:.2f})"
     if not abreast:
@@ -375,6 +381,8 @@ def sense_passage(
             reason = (
                 f"column at d_q {centre:.2f} m: {why} cannot hold the followers abreast ({what})"
             )
+            if column is None:
+                staged = s
             column = centre
         wide_since = None
     elif column is not None:  # back from the column as a wider D would be (hysteresis)
@@ -397,14 +405,21 @@ def sense_passage(
             reason = f"outer offset {want:.2f} m: {why}"
     else:
         wide_since = None
+    merged = column is not None and s - staged >= params.stagger - 1e-9
+    if merged and not memory.merged and not reason:
+        reason = f"column merged onto d_q {column:.2f} m ({params.stagger:g} m after its stagger)"
     if column is not None:
-        shape = column_slots(slots, column, params.pitch)
+        shape = column_slots(slots, column, params.pitch, merged)
         out_offset = outer_offset(shape)
     else:
         shape = scaled_slots(slots, offset)
         out_offset = offset
-    mem = PassageMemory(offset, cells, wide_since, cap, column)
-    changed = column != memory.column or (column is None and offset != memory.offset)
+    mem = PassageMemory(offset, cells, wide_since, cap, column, staged, merged)
+    if memory.column is not None:  # the shape in force before this tick
+        before = column_slots(slots, memory.column, params.pitch, memory.merged)
+    else:
+        before = scaled_slots(slots, memory.offset)
+    changed = shape != before  # (a new centre while staggered changes no slot)
     return PassageOutput(
         out_offset, changed, left, right, allowed, mem, shape, reason if changed else ""
     )

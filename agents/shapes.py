@@ -116,13 +116,23 @@ def slot_order(slots: Mapping[str, Slot], centre: float = 0.0) -> list[str]:
     )
 
 
-def column_slots(slots: Mapping[str, Slot], centre: float, pitch: float) -> dict[str, Slot]:
+def column_slots(
+    slots: Mapping[str, Slot], centre: float, pitch: float, merged: bool = True
+) -> dict[str, Slot]:
     """Every follower of ``slots`` on the line of offset ``centre`` [m] (d_q = centre, eq 14:
     > 0 right), in :func:`slot_order`: the first where the front-most slot was behind the
     leader on a straight (at least ``pitch`` [m] behind), each next one ``pitch`` further
-    back along the path; l_q = the chord from the leader, hypot(behind, centre)."""
+    back along the path; l_q = the chord from the leader, hypot(behind, centre).
+
+    ``merged=False``: the column's first stage, staggered: each follower already that far
+    behind but still at its own offset d_q (so that no two merge onto the line level with
+    each other)."""
     order = slot_order(slots, centre)
     if not order:
         return {}
     first = max(-slot_body_position(slots[order[0]])[0], pitch)
-    return {fid: Slot(centre, math.hypot(first + i * pitch, centre)) for i, fid in enumerate(order)}
+    out = {}
+    for i, fid in enumerate(order):
+        d = centre if merged else slots[fid].d_q
+        out[fid] = Slot(d, math.hypot(first + i * pitch, d))
+    return out

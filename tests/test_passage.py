@@ -498,7 +498,16 @@ def test_a_gap_too_narrow_abreast_makes_a_column_on_it_and_back(slots, gap, cent
     cols = [(x, o) for x, o in changes if o.memory.column is not None]
     assert cols and "cannot hold the followers abreast" in cols[0][1].reason
     assert cols[0][0] <= X0 - 10.0  # announced well before the gap
+    # first staggered: each follower already a pitch behind the one before, at its own d_q ...
+    x_stag, stag = cols[0]
+    behind = [_along(stag.slots[f]) for f in slot_order(slots, centre)]
+    assert all(stag.slots[f].d_q == slots[f].d_q for f in slots)
+    assert all(b - a == pytest.approx(2.5, abs=1e-6) for a, b in pairwise(behind))
+    # ... then merged onto the line, `stagger` of the leader's travel later, before the gap
     x_col, last = cols[-1]
+    assert "merged" in next(o.reason for x, o in cols if o.memory.merged)
+    assert next(x for x, o in cols if o.memory.merged) == pytest.approx(x_stag + 3.0)
+    assert x_col <= X0 - 5.0
     col = last.slots
     (d,) = {s.d_q for s in col.values()}  # all on one line ...
     assert d == pytest.approx(centre, abs=0.05)  # ... the gap's

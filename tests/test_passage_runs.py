@@ -235,7 +235,7 @@ def gap_scenario(n: int, lo: float, hi: float) -> str:
         for f in fs
     )
     slots = "\n".join(f"{f} = {{ d_q = {SLOTS[f][0]}, l_q = {SLOTS[f][1]} }}" for f in fs)
-    duration = 90.0 if n == 2 else 110.0
+    duration = 90.0 if n == 2 else 140.0
     return TRIANGLE.format(
         lo=lo, hi=hi, robots=robots, slots=slots, duration=duration, length=duration - 5.0
     )
@@ -261,9 +261,14 @@ def test_a_triangle_meeting_a_gap_too_narrow_for_it_abreast_passes_in_a_column(
     written = {f: {"d_q": SLOTS[f][0], "l_q": SLOTS[f][1]} for f in fs}
     assert shapes[0] == (0.0, written) and shapes[-1][1] == written
     columns = shapes[1:-1]
-    assert columns
-    for t, sl in columns:
-        (d,) = {s["d_q"] for s in sl.values()}  # one line, inside the gap (y = -d_q)
+    assert len(columns) >= 2
+    # first staggered (each at its own d_q), then on one line inside the gap (y = -d_q)
+    t, sl = columns[0]
+    assert all(sl[f]["d_q"] == written[f]["d_q"] for f in fs)
+    pos = sorted(math.sqrt(s["l_q"] ** 2 - s["d_q"] ** 2) for s in sl.values())
+    assert all(b - a >= 1.2 + 0.3 for a, b in pairwise(pos)), (t, sl)
+    for t, sl in columns[1:]:
+        (d,) = {s["d_q"] for s in sl.values()}
         assert lo + 0.25 < -d < hi - 0.25, (t, sl)
         pos = sorted(math.sqrt(s["l_q"] ** 2 - d * d) for s in sl.values())
         assert all(b - a >= 1.2 + 0.3 for a, b in pairwise(pos)), (t, sl)  # d_s + margin
