@@ -423,7 +423,7 @@ class Agent:
             hold=sensed.hold,
             cell=sensed.cell,
             confirm=sensed.confirm,
-            d_s=getattr(sc, "safety_distance", passage.SAFETY_RADIUS),  # d_s, issue 28
+            d_s=sc.safety_distance,  # d_s (issue 28 item 3: feasible shapes)
         )
         rear = passage.rear_extent(self.base_slots, params)
         self.passage = passage.PassageParams(**{**_fields(params), "rear": rear})

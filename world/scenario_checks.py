@@ -182,10 +182,9 @@ def _check_laws(s: Scenario) -> None:
 def _check_changes_feasible(s: Scenario, f: FormationSpec) -> None:
     """Each scheduled shape (the slots in force after each change) keeps every pair of slots
     d_s + SHAPE_MARGIN apart on a straight and on the schedule's arcs (agents.shapes)."""
-    from formation.agents.safety import SAFETY_RADIUS
     from formation.agents.shapes import SHAPE_MARGIN, infeasible_pair
 
-    d_s = getattr(s, "safety_distance", SAFETY_RADIUS)
+    d_s = s.safety_distance
     ks = [0.0, *sorted({a.k for a in s.path.schedule} - {0.0})]
     shape = dict(f.followers)
     for i, change in enumerate(f.changes):
