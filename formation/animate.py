@@ -4,7 +4,7 @@ Each frame shows the robots as oriented bodies (to scale, drawn no smaller than 
 minimum) with their trails, the obstacles and arena walls, the formation links (leader to
 each follower), the simulated time, e(F) (eq 3) and each follower's mode, a dead or frozen
 process shown as such. The view follows the formation at one fixed scale. GIF always
-(matplotlib's PillowWriter: pillow is a dependency of matplotlib), MP4 as well where ffmpeg
+(pillow, a dependency of matplotlib), MP4 as well where ffmpeg
 is installed. Everything comes from the run's MCAP log (:func:`formation.review.load_run`).
 
 ``formation review RUN --animate [--speed X] [--still T]``.
@@ -13,9 +13,12 @@ is installed. Everything comes from the run's MCAP log (:func:`formation.review.
 from __future__ import annotations
 
 import bisect
+import contextlib
+import io
 import logging
 import math
 import os
+import time
 from collections.abc import Sequence
 from typing import Any
 
@@ -247,31 +250,114 @@ def still(r: RunData, t: float, path: str, dpi: int = 110) -> str:
     return path
 
 
+class _Progress:
+    """Frames n of N on a stream: a counter rewritten in place on a terminal, else a line every
+    ``every`` seconds of wall time (and the last frame always)."""
+
+    def __init__(self, stream, total: int, what: str, every: float = 5.0):
+        self.stream, self.total, self.what, self.every = stream, total, what, every
+        self.tty = bool(getattr(stream, "isatty", lambda: False)())
+        self.t0 = self.shown = time.monotonic()
+
+    def __call__(self, n: int) -> None:
+        if self.stream is None:
+            return
+        now = time.monotonic()
+        last = n == self.total
+        if not last and now - self.shown < (0.2 if self.tty else self.every):
+            return
+        self.shown = now
+        text = f"{self.what}: frame {n} of {self.total} ({now - self.t0:.0f} s)"
+        if self.tty:
+            self.stream.write("\r" + text + ("\n" if last else ""))
+        else:
+            self.stream.write(text + "\n")
+        self.stream.flush()
+
+
+def _gif_writer(fps: int):
+    """A GIF writer (matplotlib's writer protocol) that quantizes each frame as it comes, with
+    pillow's fast octree to 256 colours: matplotlib's PillowWriter leaves it to pillow's GIF
+    save, which quantizes every RGBA frame at the end (~0.09 s a frame here, 2.5 ms this way)."""
+    from matplotlib.animation import AbstractMovieWriter
+    from PIL import Image
+
+    class GifWriter(AbstractMovieWriter):
+        def setup(self, fig, outfile, dpi=None):
+            super().setup(fig, outfile, dpi=dpi)
+            self.frames: list[Any] = []
+
+        def grab_frame(self, **savefig_kwargs):
+            buf = io.BytesIO()
+            self.fig.savefig(buf, **{**savefig_kwargs, "format": "rgba", "dpi": self.dpi})
+            rgba = Image.frombuffer("RGBA", self.frame_size, buf.getbuffer(), "raw", "RGBA", 0, 1)
+            self.frames.append(rgba.convert("RGB").quantize(256, Image.Quantize.FASTOCTREE))
+
+        def finish(self):
+            first, *rest = self.frames
+            ms = int(1000 / self.fps)
+            first.save(self.outfile, save_all=True, append_images=rest, duration=ms, loop=0)
+
+    return GifWriter(fps=fps)
+
+
+def _freeze_layout(scene: _Scene, times: Sequence[float], samples: int = 9) -> None:
+    """Lay the figure out once and keep that layout: the constrained layout would otherwise be
+    solved again (and the figure drawn twice) on every frame, and the axes would shift with
+    the width of their tick labels. The axes get the box that fits the layouts of ``samples``
+    frames spread over ``times`` [s] (tick labels of every width seen), not only the first."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.transforms import Bbox
+
+    FigureCanvasAgg(scene.fig)
+    picks = sorted({round(i * (len(times) - 1) / max(1, samples - 1)) for i in range(samples)})
+    x0 = y0 = 0.0
+    x1 = y1 = 1.0
+    for i in picks:
+        scene.draw(times[i])
+        scene.fig.draw_without_rendering()
+        box = scene.ax.get_position(original=True)
+        x0, y0, x1, y1 = max(x0, box.x0), max(y0, box.y0), min(x1, box.x1), min(y1, box.y1)
+    scene.fig.set_layout_engine(None)  # not "none": a placeholder that savefig lays out again
+    scene.ax.set_position(Bbox([[x0, y0], [x1, y1]]))
+
+
 def animate(
-    r: RunData, out_dir: str, speed: float = 10.0, fps: int = FPS, dpi: int = 80
+    r: RunData,
+    out_dir: str,
+    speed: float = 10.0,
+    fps: int = FPS,
+    dpi: int = 80,
+    progress=None,
 ) -> list[str]:
     """The run's animation in ``out_dir``: ``animation.gif`` (always) and ``animation.mp4``
-    where ffmpeg is available; ``speed`` simulated seconds per second of video."""
-    from matplotlib.animation import FFMpegWriter, PillowWriter, writers
+    where ffmpeg is available; ``speed`` simulated seconds per second of video, ``fps`` frames
+    per second of video. Each frame moves the artists of one figure (drawn once per frame, for
+    every file); ``progress``, a text stream (stderr), is told frames n of N."""
+    from matplotlib.animation import FFMpegWriter, writers
 
     times = frame_times(r, speed, fps)
     if not times:
         return []
-    out = []
-    makers: list[tuple[str, Any]] = [("gif", PillowWriter(fps=fps))]
+    makers: list[tuple[str, Any]] = [("gif", _gif_writer(fps))]
     if writers.is_available("ffmpeg"):
         makers.append(("mp4", FFMpegWriter(fps=fps, codec="h264")))
     else:
         log.info("animation: no ffmpeg here, GIF only")
-    for ext, writer in makers:
-        scene = _Scene(r, dpi=dpi)
-        path = os.path.join(out_dir, f"animation.{ext}")
-        with writer.saving(scene.fig, path, dpi):
-            for t in times:
-                scene.draw(t)
+    scene = _Scene(r, dpi=dpi)
+    _freeze_layout(scene, times)
+    paths = [os.path.join(out_dir, f"animation.{ext}") for ext, _ in makers]
+    names = " and ".join(os.path.basename(p) for p in paths)
+    tell = _Progress(progress, len(times), f"animation {names}")
+    with contextlib.ExitStack() as stack:
+        for (_, writer), path in zip(makers, paths, strict=True):
+            stack.enter_context(writer.saving(scene.fig, path, dpi))
+        for n, t in enumerate(times, 1):
+            scene.draw(t)
+            for _, writer in makers:
                 writer.grab_frame()
-        out.append(path)
-    return out
+            tell(n)
+    return paths
 
 
 def frames_of(path: str) -> int:

@@ -39,6 +39,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from formation import metrics
+from formation.animate import FPS
 
 # The parts, re-exported: `from formation.review import load_run, plot_paths, ...` keeps working.
 from formation.review_data import (  # noqa: F401
@@ -104,6 +105,41 @@ PLOTTERS = {
 }
 
 
+def read_runs(
+    paths: Sequence[str], labels: Sequence[str] | None = None, band: float | None = None
+) -> list[RunData]:
+    """The runs in ``paths`` (folders or MCAP files) read for review, labelled (from
+    ``labels``, else the runs' metadata and what differs between them)."""
+    if labels is not None and len(labels) != len(paths):
+        raise ReviewError(f"--label: {len(labels)} labels for {len(paths)} runs")
+    mcaps = [resolve_run(p) for p in paths]
+    runs = [
+        load_run(p, labels[i] if labels is not None else None, band) for i, p in enumerate(mcaps)
+    ]
+    for p, r in zip(mcaps, runs, strict=True):
+        if not r.log.messages_read:
+            raise ReviewError(f"{p}: no messages in this MCAP file (not a run's log)")
+    if labels is None:
+        _unique_labels(runs)
+    return runs
+
+
+def write_figures(
+    runs: Sequence[RunData], out_dir: str, dpi: int = 130, fmt: str = "png"
+) -> dict[str, str]:
+    """Every figure of ``runs`` (overlaid) in ``out_dir`` (made if need be), in ``fmt``."""
+    if fmt not in FORMATS:
+        raise ReviewError(f"--format: {fmt!r} is not one of {', '.join(FORMATS)}")
+    check_out_dir(out_dir)  # the inputs are good: now the folder may be made
+    written: dict[str, str] = {}
+    for name, plot in PLOTTERS.items():
+        fig = plot(runs)
+        out = os.path.join(out_dir, f"{name}.{fmt}")
+        fig.savefig(out, dpi=dpi)
+        written[name] = out
+    return written
+
+
 def review(
     paths: Sequence[str],
     out_dir: str,
@@ -116,28 +152,31 @@ def review(
     """Summaries of the runs in ``paths`` (folders or MCAP files) and every figure (in
     ``fmt``: png, pdf or svg) in ``out_dir``, runs overlaid and labelled (from ``labels``,
     else the runs' metadata and what differs between them)."""
-    if labels is not None and len(labels) != len(paths):
-        raise ReviewError(f"--label: {len(labels)} labels for {len(paths)} runs")
     if fmt not in FORMATS:
         raise ReviewError(f"--format: {fmt!r} is not one of {', '.join(FORMATS)}")
-    mcaps = [resolve_run(p) for p in paths]
-    runs = [
-        load_run(p, labels[i] if labels is not None else None, band) for i, p in enumerate(mcaps)
-    ]
-    for p, r in zip(mcaps, runs, strict=True):
-        if not r.log.messages_read:
-            raise ReviewError(f"{p}: no messages in this MCAP file (not a run's log)")
-    if labels is None:
-        _unique_labels(runs)
-    written: dict[str, str] = {}
-    if figures:
-        check_out_dir(out_dir)  # the inputs are good: now the folder may be made
-        for name, plot in PLOTTERS.items():
-            fig = plot(runs)
-            out = os.path.join(out_dir, f"{name}.{fmt}")
-            fig.savefig(out, dpi=dpi)
-            written[name] = out
+    runs = read_runs(paths, labels, band)
+    written = write_figures(runs, out_dir, dpi, fmt) if figures else {}
     return ReviewResult([r.summary for r in runs], written, runs)
+
+
+def stills_of(runs: Sequence[RunData], times: Sequence[float], out_dir: str) -> list:
+    """``(run, t, path)`` of each ``--still T``: every run's frame at each T, in
+    ``animation-tT.png`` (``animation-tT-runN.png``, N = 1, 2, ... in order, for several runs).
+    A T outside a run's span [s] is refused with one line naming ``--still`` and the span."""
+    out = []
+    for t in times:
+        for i, r in enumerate(runs, 1):
+            t0, t1 = r.summary.t_start, r.summary.t_end
+            if t0 is None or t1 is None:
+                raise ReviewError(f"--still {t:g}: run {r.label} has no poses to draw")
+            if not t0 - 1e-9 <= t <= t1 + 1e-9:
+                which = f" of {r.label}" if len(runs) > 1 else ""
+                raise ReviewError(
+                    f"--still {t:g}: outside the run's span{which}, {t0:g} to {t1:g} s"
+                )
+            name = f"animation-t{t:g}.png" if len(runs) == 1 else f"animation-t{t:g}-run{i}.png"
+            out.append((r, t, os.path.join(out_dir, name)))
+    return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -248,12 +287,19 @@ def build_parser() -> argparse.ArgumentParser:
         help="animation: simulated seconds per second of video (default 10)",
     )
     ap.add_argument(
+        "--fps",
+        type=_positive_int,
+        default=FPS,
+        help="animation: frames per second of video, a frame every SPEED/FPS simulated seconds "
+        "(default 10: one a second at --speed 10; fewer frames draw faster)",
+    )
+    ap.add_argument(
         "--still",
         type=_time,
         action="append",
         metavar="T",
-        help="also write the animation's frame at simulated time T [s] as animation-tT.png "
-        "(repeatable)",
+        help="also write the animation's frame at simulated time T [s] (within the run) as "
+        "animation-tT.png, each run's for several runs (repeatable)",
     )
     ap.add_argument("--no-figures", action="store_true", help="no static figures")
     return ap
@@ -269,25 +315,23 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise ReviewError(f"--label: {len(args.label)} labels for {len(args.runs)} runs")
         out = args.out if args.out is not None else default_out(args.runs)
         check_out_dir(out, create=False)  # made once the runs are read
-        result = review(
-            args.runs,
-            out,
-            args.label,
-            args.band,
-            dpi=args.dpi,
-            fmt=args.format,
-            figures=not args.no_figures,
-        )
+        runs = read_runs(args.runs, args.label, args.band)
+        stills = stills_of(runs, args.still or (), out)  # refused before anything is written
+        figures = {} if args.no_figures else write_figures(runs, out, args.dpi, args.format)
+        result = ReviewResult([r.summary for r in runs], figures, runs)
         movies: list[str] = []
-        if args.animate or args.still:
+        if args.animate or stills:
             from formation import animate
 
-            run = result.runs[0]
             check_out_dir(out)
-            for t in args.still or ():
-                movies.append(animate.still(run, t, os.path.join(out, f"animation-t{t:g}.png")))
+            for run, t, path in stills:
+                movies.append(animate.still(run, t, path))
             if args.animate:
-                movies.extend(animate.animate(run, out, speed=args.speed))
+                movies.extend(
+                    animate.animate(
+                        runs[0], out, speed=args.speed, fps=args.fps, progress=sys.stderr
+                    )
+                )
     except ReviewError as e:
         print(f"formation review: error: {e}", file=sys.stderr)
         return 2

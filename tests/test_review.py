@@ -669,15 +669,70 @@ def test_animation_frame_shows_time_error_modes_and_the_dead_robot(tmp_path):
 
 
 def test_cli_animate_writes_the_gif_and_stills(run_dir, capsys):
-    rc = review.main([str(run_dir), "--animate", "--speed", "40", "--still", "30", "--no-figures"])
+    from formation import animate
+
+    argv = ["--animate", "--speed", "40", "--fps", "2", "--still", "30", "--no-figures"]
+    rc = review.main([str(run_dir), *argv])
     assert rc == 0
-    out = capsys.readouterr().out
+    captured = capsys.readouterr()
+    out = captured.out
+    # a frame every 40/2 = 20 s of the 120 s run: 7 frames, and the count told on stderr
+    assert animate.frames_of(str(run_dir / "figures" / "animation.gif")) == 7
+    assert captured.err.splitlines()[-1].startswith("animation animation.gif: frame 7 of 7")
     figs = run_dir / "figures"
     want = ["animation-t30.png", "animation.gif"]
     if shutil.which("ffmpeg"):  # MP4 too where ffmpeg exists
         want.append("animation.mp4")
     assert sorted(p.name for p in figs.iterdir()) == want
     assert f"animation {figs / 'animation.gif'}" in out
+
+
+def test_animation_tells_frames_n_of_N_and_its_one_layout_keeps_the_text_inside(tmp_path):
+    """issue 32 item 3: the animation drew in silence, laying the figure out again each frame;
+    now it is laid out once (from frames spread over the run) and counts its frames."""
+    import io
+
+    from formation import animate
+
+    res = review.review([str(_killed_run(tmp_path / "k.mcap"))], str(tmp_path), figures=False)
+    told = io.StringIO()
+    animate.animate(res.runs[0], str(tmp_path), speed=20.0, fps=5, dpi=40, progress=told)
+    lines = told.getvalue().splitlines()
+    assert lines and lines[-1].startswith("animation animation.gif: frame 26 of 26")
+    scene = animate._Scene(res.runs[0], dpi=40)
+    times = animate.frame_times(res.runs[0], speed=20.0, fps=5)
+    animate._freeze_layout(scene, times)
+    assert scene.fig.get_layout_engine() is None  # not laid out again on each frame
+    for t in times[::3]:
+        scene.draw(t)
+        assert _text_outside(scene.fig) == [], t
+
+
+def test_a_still_outside_the_runs_span_is_refused_naming_the_flag_and_the_span(run_dir, capsys):
+    """issue 32 item 5: --still 999 on a 120 s run drew its last tick, named the file t999
+    and exited 0."""
+    assert review.main([str(run_dir), "--still", "999"]) == 2
+    err = _one_line_error(capsys)
+    assert "--still 999" in err and "0 to 120 s" in err
+    assert not (run_dir / "figures").exists()  # refused before anything is written
+
+
+def test_a_still_of_several_runs_draws_each_runs_frame(runs, tmp_path, capsys):
+    short = write_synthetic_run(tmp_path / "short.mcap", tau=30.0, duration=60.0, label="short")
+    out = tmp_path / "out"
+    argv = [runs[0].path, short.path, "--still", "30", "--still", "60", "--no-figures"]
+    assert review.main([*argv, "--out", str(out)]) == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert names == [f"animation-t{t}-run{i}.png" for t in (30, 60) for i in (1, 2)]
+    assert (out / "animation-t30-run1.png").read_bytes() != (
+        out / "animation-t30-run2.png"
+    ).read_bytes()
+    capsys.readouterr()
+    argv = [runs[0].path, short.path, "--still", "90", "--no-figures"]
+    assert review.main([*argv, "--out", str(tmp_path / "o2")]) == 2
+    err = _one_line_error(capsys)
+    assert "--still 90" in err and "short" in err and "0 to 60 s" in err
+    assert not (tmp_path / "o2").exists()
 
 
 # ---------------------------------------------------------------------------------------------
