@@ -317,7 +317,7 @@ def plot_paths(runs: Sequence[RunData], snapshots: int = 8):
     from matplotlib.figure import Figure
 
     nrun_rows = math.ceil(n / ncols)
-    fig = Figure(figsize=(width * ncols, sum(row_h) * nrun_rows + 1.4), layout="constrained")
+    fig = Figure(figsize=(width * ncols, sum(row_h) * nrun_rows + 1.4), layout="compressed")
     grid = fig.subplots(
         nrun_rows * len(row_h), ncols, squeeze=False, height_ratios=row_h * nrun_rows
     )

@@ -184,13 +184,19 @@ def _fig_legend(fig, axes, extra: Sequence[Any] = (), ncols: int = 4, skip=None)
 
 def _mark_switches(ax, runs: Sequence[RunData], legend: set[str]) -> None:
     """The leader's curvature switches (formation.metrics.curvature_switches) as thin
-    dash-dotted lines on a time axis, one legend entry per run."""
-    for r in runs:
-        lab = f"{r.label}: curvature switch" if len(runs) > 1 else "curvature switch"
+    lines on a time axis, one legend entry per run: grey and dash-dotted for one run; dotted in
+    each run's own colour (that of its curves) when runs are overlaid, apart from the
+    dash-dotted time to converge."""
+    many = len(runs) > 1
+    colors = _colors(len(runs)) if many else ["0.45"]
+    ls, lw = (":", 0.9) if many else ("-.", 0.7)
+    for j, r in enumerate(runs):
+        lab = f"{r.label}: curvature switch" if many else "curvature switch"
+        color = colors[j % len(colors)]
         for ts in r.summary.switch_times:
             first = lab not in legend
             legend.add(lab)
-            ax.axvline(ts, color="0.45", lw=0.7, ls="-.", alpha=0.7, label=lab if first else None)
+            ax.axvline(ts, color=color, lw=lw, ls=ls, alpha=0.7, label=lab if first else None)
 
 
 def _desired_steps(r: RunData, fid: str, key: str) -> tuple[list[float], list[float]]:
@@ -283,9 +289,14 @@ def _per_follower(runs: Sequence[RunData], what: str):
         ax.grid(True, alpha=0.3)
     axes[-1][0].set_xlabel("time t [s]")
     sym_q = desired.replace("_", "_{") + "}"
-    want = Line2D([], [], color="black", lw=1.1, ls="--", label=f"desired ${sym_q}$")
+    # the keys of the dashed and dotted lines: in the run's colour (as drawn), grey for several
+    key_color = colors[0] if len(runs) == 1 else "0.35"
+    each = "" if len(runs) == 1 else ", each run's colour"
+    want = Line2D([], [], color=key_color, lw=1.1, ls="--", label=f"desired ${sym_q}${each}")
     if widths:  # beside d_q: the free width the leader sensed ahead (right axis)
-        sensed = Line2D([], [], color="black", lw=1.0, ls=":", label="sensed width (right axis)")
+        sensed = Line2D(
+            [], [], color=key_color, lw=1.0, ls=":", label=f"sensed width (right axis){each}"
+        )
         want = [want, sensed]
     else:
         want = [want]

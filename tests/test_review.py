@@ -620,6 +620,85 @@ def _text_outside(fig) -> list[str]:
     return bad
 
 
+def test_overlaid_runs_curvature_switches_are_drawn_in_each_runs_colour(runs, tmp_path):
+    """issue 32 item 7: both runs' switch entries of an overlay's error.png were one grey."""
+    from matplotlib.colors import to_rgba
+
+    res = review.review([runs[0].path, runs[1].path], str(tmp_path), figures=False)
+    res.runs[0].summary.switch_times = [30.0, 70.0]  # the synthetic arcs have no switch
+    res.runs[1].summary.switch_times = [50.0]
+    ax = review.plot_error(res.runs).axes[0]
+    colour = {}
+    for r in res.runs:
+        (curve,) = [ln for ln in ax.get_lines() if ln.get_label().startswith(f"{r.label}: e(F)")]
+        (switch,) = [
+            ln for ln in ax.get_lines() if ln.get_label() == f"{r.label}: curvature switch"
+        ]
+        assert to_rgba(switch.get_color()) == to_rgba(curve.get_color()), r.label
+        colour[r.label] = to_rgba(switch.get_color())
+    assert len(set(colour.values())) == 2
+
+
+def test_the_desired_lines_key_is_drawn_as_the_desired_lines_are(runs, tmp_path):
+    """issue 32 item 7: offsets.png's legend showed a black dashed d_q where the plot drew the
+    run's blue."""
+    from matplotlib.colors import to_rgba
+
+    res = review.review([runs[0].path, runs[1].path], str(tmp_path), figures=False)
+    for rs in (res.runs[:1], res.runs):
+        fig = review.plot_offsets(rs)
+        (legend,) = fig.legends
+        keys = dict(
+            zip([t.get_text() for t in legend.get_texts()], legend.legend_handles, strict=True)
+        )
+        (want,) = [h for lab, h in keys.items() if lab.startswith("desired")]
+        dashed = [ln for ln in fig.axes[0].get_lines() if ln.get_linestyle() == "--"]
+        drawn = {to_rgba(ln.get_color(), alpha=1.0) for ln in dashed}
+        if len(rs) == 1:
+            assert drawn == {to_rgba(want.get_color())}
+        else:  # one key for several colours: neutral, and says so
+            assert len(drawn) == 2 and to_rgba(want.get_color()) not in drawn
+            assert "each run's colour" in [lab for lab in keys if lab.startswith("desired")][0]
+
+
+def _tall_run(path: Path, height: float, width: float, label: str) -> str:
+    """A leader and a follower on a half sine wave ``height`` x ``width`` [m]: a taller than
+    wide path, as paper-triangle's."""
+    from formation.world.mcaplog import LogWriter
+
+    with LogWriter(str(path), {"scenario": "tall", "label": label, "control_period": "1.0"}) as w:
+        slots = {"f1": {"d_q": 2.0, "l_q": 4.0}}
+        w.write("/formation/spec", 0.0, {"t": 0.0, "leader": "L", "followers": slots})
+        for k in range(101):
+            x, y = width * math.sin(math.pi * k / 100), height * k / 100
+            robots = {
+                r: {"x": x + dx, "y": y, "yaw": 0.0, "v": 1.0, "omega": 0.0}
+                for r, dx in (("L", 0.0), ("f1", -2.0))
+            }
+            w.write("/world/poses", float(k), {"t": float(k), "robots": robots})
+    return str(path)
+
+
+def test_the_paths_panel_titles_stay_clear_of_the_main_title(tmp_path):
+    """issue 32 item 7: in an overlay's paths.png a run's panel title overlapped the title
+    (two tall paths of different shapes, as two runs of paper-triangle)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    paths = [
+        _tall_run(tmp_path / "a.mcap", 75, 65, "a"),
+        _tall_run(tmp_path / "b.mcap", 60, 70, "b"),
+    ]
+    res = review.review(paths, str(tmp_path), figures=False)
+    fig = review.plot_paths(res.runs)
+    FigureCanvasAgg(fig).draw()
+    renderer = fig.canvas.get_renderer()
+    top = fig._suptitle.get_window_extent(renderer)
+    titles = [ax.title for ax in fig.axes if ax.get_visible() and ax.get_title()]
+    assert [title.get_text() for title in titles] == ["a", "b"]
+    for title in titles:
+        assert title.get_window_extent(renderer).y1 <= top.y0, title.get_text()
+
+
 def test_no_text_is_clipped_at_the_figure_edge(runs, tmp_path):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
