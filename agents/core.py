@@ -1,4 +1,5 @@
-"""Typed state shared by the control laws, the world and the processes, and the one angle helper.
+"""Typed state shared by the control laws, the world and the processes, the one angle helper,
+and the one plural of a count in what the processes print (:func:`plural`).
 
 Units are SI throughout: metres, seconds, radians. The world frame is right-handed:
 x east, y north, yaw counter-clockwise from x. Every angle difference in the project goes
@@ -28,6 +29,17 @@ def wrap_angle(a: float) -> float:
     NaN and inf propagate as NaN (never silently mapped to a valid angle).
     """
     return (a + math.pi) % TWO_PI - math.pi
+
+
+def plural(n: int, noun: str, nouns: str | None = None) -> str:
+    """``n`` and ``noun`` in the number ``n`` asks for: ``plural(1, "seed")`` is "1 seed",
+    ``plural(2, "seed")`` "2 seeds", ``plural(0, "switch")`` "0 switches"; ``nouns`` is the
+    plural where adding "s" (or "es" after s, x, ch, sh) is wrong."""
+    if n == 1:
+        return f"{n} {noun}"
+    if nouns is None:
+        nouns = noun + ("es" if noun.endswith(("s", "x", "ch", "sh")) else "s")
+    return f"{n} {nouns}"
 
 
 @dataclass(frozen=True, slots=True)

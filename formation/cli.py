@@ -303,7 +303,7 @@ def _process_examples(cmd: str, extra: str) -> str:
     )
     return (
         "example (`formation run` starts one per process; by hand, e.g. in a container):\n"
-        f"  formation {cmd} paper-triangle --run-id lab1 {extra}{zenoh}\n"
+        f"  formation {cmd} paper-triangle --run-id lab1 {extra}\\\n      {zenoh}\n"
     )
 
 

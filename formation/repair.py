@@ -475,9 +475,9 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="formation repair",
         description="Rewrite a cut MCAP log (a recorder killed mid-run: no summary section, a "
-        "cut chunk) into a complete one that any MCAP reader opens, keeping every message, "
-        "schema, channel, metadata and attachment that survived, and report what was lost. "
-        "The input is never written to. Exit 0 when OUT was written, 2 for bad input.",
+        "cut chunk)\ninto a complete one that any MCAP reader opens, keeping every message, "
+        "schema,\nchannel, metadata and attachment that survived, and report what was lost. "
+        "The input\nis never written to. Exit 0 when OUT was written, 2 for bad input.",
         epilog="examples:\n  formation repair runs/paper-triangle-1/run.mcap\n"
         "  formation repair cut.mcap -o whole.mcap --force",
         formatter_class=argparse.RawDescriptionHelpFormatter,

@@ -39,6 +39,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from formation import metrics
+from formation.agents.core import plural
 from formation.animate import FPS
 
 # The parts, re-exported: `from formation.review import load_run, plot_paths, ...` keeps working.
@@ -111,7 +112,9 @@ def read_runs(
     """The runs in ``paths`` (folders or MCAP files) read for review, labelled (from
     ``labels``, else the runs' metadata and what differs between them)."""
     if labels is not None and len(labels) != len(paths):
-        raise ReviewError(f"--label: {len(labels)} labels for {len(paths)} runs")
+        raise ReviewError(
+            f"--label: {plural(len(labels), 'label')} for {plural(len(paths), 'run')}"
+        )
     mcaps = [resolve_run(p) for p in paths]
     runs = [
         load_run(p, labels[i] if labels is not None else None, band) for i, p in enumerate(mcaps)
@@ -312,7 +315,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         for p in args.runs:
             resolve_run(p)
         if args.label is not None and len(args.label) != len(args.runs):
-            raise ReviewError(f"--label: {len(args.label)} labels for {len(args.runs)} runs")
+            raise ReviewError(
+                f"--label: {plural(len(args.label), 'label')} for {plural(len(args.runs), 'run')}"
+            )
         out = args.out if args.out is not None else default_out(args.runs)
         check_out_dir(out, create=False)  # made once the runs are read
         runs = read_runs(args.runs, args.label, args.band)

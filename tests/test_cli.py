@@ -170,6 +170,44 @@ def test_every_command_has_a_description_examples_and_flag_help_with_defaults(na
     assert p.epilog.splitlines()[0].rstrip(":") in text
 
 
+@pytest.mark.parametrize(
+    "name", ["run", "scenarios", "world", "agent", "recorder", "health", *cli.PASSTHROUGH]
+)
+def test_every_commands_help_fits_100_columns(name: str, monkeypatch, capsys) -> None:
+    """issue 32 item 8: `formation repair --help` printed its description as one line of 313
+    characters (a raw description is never wrapped by argparse)."""
+    monkeypatch.setenv("COLUMNS", "100")
+    with pytest.raises(SystemExit) as e:
+        cli.main([name, "--help"])
+    assert e.value.code == 0
+    text = capsys.readouterr().out
+    assert "usage: formation" in text
+    long = [line for line in text.splitlines() if len(line) > 100]
+    assert not long, long
+
+
+@pytest.mark.parametrize(
+    "n, noun, nouns, text",
+    [
+        (1, "seed", None, "1 seed"),
+        (2, "seed", None, "2 seeds"),
+        (0, "switch", None, "0 switches"),
+        (1, "switch", None, "1 switch"),
+        (1, "process", None, "1 process"),
+        (3, "process", None, "3 processes"),
+        (2, "box", None, "2 boxes"),
+        (2, "mesh", None, "2 meshes"),
+        (4, "entry", "entries", "4 entries"),
+        (1, "entry", "entries", "1 entry"),
+    ],
+)
+def test_plural_names_a_count_in_the_number_it_asks_for(n, noun, nouns, text) -> None:
+    """issue 32 item 8: "2 points x 1 seeds", "waiting for 1 processes", "each of 0 switches"."""
+    from formation.agents.core import plural
+
+    assert plural(n, noun, nouns) == text
+
+
 def test_health_help_has_a_description_and_examples(tmp_path: Path) -> None:
     r = formation("health", "--help", cwd=tmp_path)
     assert r.returncode == 0

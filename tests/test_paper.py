@@ -471,3 +471,21 @@ def test_quick_paper_marks_what_each_row_proves(quick_run) -> None:
         assert b["floor_steady"] is not None and b["floor_steady"] < 0.1, b  # mostly straight
     md = (out / "paper.md").read_text()
     assert "By construction" in md and "Rigid floor" in md
+
+
+def test_the_convergence_claim_counts_its_switches_in_words():
+    """issue 32 item 8: "grace 10 s after each of 0 switches" (and "each of 1 switches")."""
+    from formation.paper.claims import claims_convergence
+    from tools.figures import kinematic_measured
+
+    m = kinematic_measured("triangle-constant", delayed=True)
+    inside = [t for t in m.switches if t <= m.t_eval]
+    assert len(inside) >= 2  # the triangle's leader switches its curvature three times
+    for switches, words in (
+        ([], "after no switch;"),
+        (inside[:1], "after the 1 switch;"),
+        (inside[:2], "after each of 2 switches;"),
+    ):
+        m_n = dataclasses.replace(m, switches=switches)
+        row = claims_convergence({"triangle-variable": m_n})[0]
+        assert words in row.measured, row.measured

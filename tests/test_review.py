@@ -344,7 +344,7 @@ def test_bad_flag_values_are_refused_at_parse_naming_the_flag(run_dir, capsys, a
 
 def test_labels_of_another_count_are_refused(run_dir, capsys):
     assert review.main([str(run_dir), "--label", "a", "--label", "b"]) == 2
-    assert "--label: 2 labels for 1 runs" in _one_line_error(capsys)
+    assert _one_line_error(capsys).rstrip().endswith("--label: 2 labels for 1 run")  # not "runs"
 
 
 @pytest.mark.parametrize("fmt, magic", [("pdf", b"%PDF"), ("svg", b"<?xml"), ("png", b"\x89PNG")])

@@ -40,7 +40,7 @@ import threading
 import time
 from dataclasses import dataclass
 
-from formation.agents.core import Twist
+from formation.agents.core import Twist, plural
 from formation.protocol import bundle, keys, messages, wire
 from formation.protocol.session import direct, lossless
 
@@ -323,7 +323,7 @@ def main(cfg: ServerConfig, session) -> int:
     needed = {("agent", r) for r in robots if r not in external}
     if cfg.expect_recorder:
         needed.add(RECORDER)
-    log.info("world: waiting for %d processes of run %s", len(needed), run)
+    log.info("world: waiting for %s of run %s", plural(len(needed), "process"), run)
     if not alive.wait_for(lambda a: needed <= a, cfg.start_timeout):
         missing = sorted(f"{role}/{i}" for role, i in needed - alive.snapshot())
         log.error("world: not alive after %.0f s: %s", cfg.start_timeout, ", ".join(missing))

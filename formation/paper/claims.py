@@ -10,6 +10,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
+from formation.agents.core import plural
 from formation.paper.claims_passage import (  # noqa: F401  (re-exported: claims._in_passage, ...)
     PAPER_D,
     PAPER_D_PASSAGE,
@@ -352,6 +353,11 @@ def converged(m: Measured) -> tuple[float | None, float | None]:
     return graced, settling_time(m.t, m.e_F, m.band, m.t_eval)
 
 
+def _each_switch(n: int) -> str:
+    """Where the grace window applies: "each of 3 switches", "the 1 switch", "no switch"."""
+    return {0: "no switch", 1: "the 1 switch"}.get(n, f"each of {plural(n, 'switch')}")
+
+
 def claims_convergence(ms: Mapping[str, Measured | None]) -> list[Row]:
     """Sec. 4 conclusion: e(F) converges (below its permitted band e_2) (rows 7a-7c)."""
     rows = []
@@ -380,7 +386,7 @@ def claims_convergence(ms: Mapping[str, Measured | None]) -> list[Row]:
         n_sw = sum(1 for t in m.switches if t <= m.t_eval)
         row.measured = (
             f"{'at ' + _s(tc) if tc is not None else 'never'} (strict {_s(strict)}; grace "
-            f"{m.grace:g} s after each of {n_sw} switches; e_2 {m.band:g} m; steady "
+            f"{m.grace:g} s after {_each_switch(n_sw)}; e_2 {m.band:g} m; steady "
             f"e(F) {_m(steady)})"
         )
         row.verdict = _verdict(tc is not None)

@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 
+from formation.agents.core import plural
 from formation.paper.measure import (
     Measured,
     abs_error,
@@ -164,7 +165,7 @@ def claims_narrow(ms: Mapping[str, Measured | None]) -> list[Row]:
     if changes:
         t1 = changes[1] if len(changes) > 1 else m.t_eval
         k = mode_switches(m.modes[f], changes[0], t1)
-        rows[3].measured = f"{k} switches in {changes[0]:g}-{t1:g} s ({how} changes)"
+        rows[3].measured = f"{plural(k, 'switch')} in {changes[0]:g}-{t1:g} s ({how} changes)"
         rows[3].verdict = _judged(m, k >= 2)
         rows[3].values = {"switches": k, "t0": changes[0], "t1": t1}
     else:

@@ -29,6 +29,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from formation.agents.core import plural
 from formation.paper.claims import build_baselines, build_claims, build_form_claims
 from formation.paper.measure import Measured, check_run, measure
 from formation.paper.plan import (
@@ -331,7 +332,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"formation paper: error: {e}", file=sys.stderr)
         return 2
     progress = Progress(len(exps), len(figure_sets(ns.baselines, ns.quick, forms)))
-    print(f"formation paper: {len(exps)} runs, {ns.jobs} at a time -> {out}", flush=True)
+    print(f"formation paper: {plural(len(exps), 'run')}, {ns.jobs} at a time -> {out}", flush=True)
     loaded = {e.name: load_scenario(str(scenarios[e.name])) for e in exps}
 
     def check(res: RunResult) -> str | None:

@@ -30,6 +30,7 @@ import tarfile
 import time
 from pathlib import Path
 
+from formation.agents.core import plural
 from formation.overrides import CliError
 from formation.sweep import executors, plan, report
 from formation.sweep.plan import Axis
@@ -349,7 +350,8 @@ def _main(p: argparse.ArgumentParser, ns: argparse.Namespace, argv: list[str]) -
     failed = 0
     try:
         print(
-            f"sweep: {total} runs of {sc0.name} ({len(points)} points x {len(seeds)} seeds)"
+            f"sweep: {total} runs of {sc0.name} ({plural(len(points), 'point')} x "
+            f"{plural(len(seeds), 'seed')})"
             + (f", {len(done)} done before" if done else "")
             + f" on {ex.describe()} -> {out}",
             flush=True,
