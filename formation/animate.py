@@ -7,7 +7,7 @@ process shown as such. The view follows the formation at one fixed scale. GIF al
 (pillow, a dependency of matplotlib), MP4 as well where ffmpeg
 is installed. Everything comes from the run's MCAP log (:func:`formation.review.load_run`).
 
-``formation review RUN --animate [--speed X] [--still T]``.
+``formation review RUN --animate [--speed X] [--fps N] [--still T]``.
 """
 
 from __future__ import annotations
