@@ -128,9 +128,10 @@ def read_runs(
 
 
 def write_figures(
-    runs: Sequence[RunData], out_dir: str, dpi: int = 130, fmt: str = "png"
+    runs: Sequence[RunData], out_dir: str, dpi: int = 130, fmt: str = "png", info: bool = False
 ) -> dict[str, str]:
-    """Every figure of ``runs`` (overlaid) in ``out_dir`` (made if need be), in ``fmt``."""
+    """Every figure of ``runs`` (overlaid) in ``out_dir`` (made if need be), in ``fmt``; the
+    laws' own numbers (``info``) with ``info``, or when a law logged numbers of its own."""
     if fmt not in FORMATS:
         raise ReviewError(f"--format: {fmt!r} is not one of {', '.join(FORMATS)}")
     check_out_dir(out_dir)  # the inputs are good: now the folder may be made
@@ -140,6 +141,12 @@ def write_figures(
         out = os.path.join(out_dir, f"{name}.{fmt}")
         fig.savefig(out, dpi=dpi)
         written[name] = out
+    from formation import lawinfo  # the laws' own numbers: with --info, or when present
+
+    if info or lawinfo.has_own_info(runs):
+        out = os.path.join(out_dir, f"info.{fmt}")
+        lawinfo.plot_info(runs, built_in=info).savefig(out, dpi=dpi)
+        written["info"] = out
     return written
 
 
@@ -151,6 +158,7 @@ def review(
     dpi: int = 130,
     fmt: str = "png",
     figures: bool = True,
+    info: bool = False,
 ) -> ReviewResult:
     """Summaries of the runs in ``paths`` (folders or MCAP files) and every figure (in
     ``fmt``: png, pdf or svg) in ``out_dir``, runs overlaid and labelled (from ``labels``,
@@ -158,7 +166,7 @@ def review(
     if fmt not in FORMATS:
         raise ReviewError(f"--format: {fmt!r} is not one of {', '.join(FORMATS)}")
     runs = read_runs(paths, labels, band)
-    written = write_figures(runs, out_dir, dpi, fmt) if figures else {}
+    written = write_figures(runs, out_dir, dpi, fmt, info) if figures else {}
     return ReviewResult([r.summary for r in runs], written, runs)
 
 
@@ -305,6 +313,12 @@ def build_parser() -> argparse.ArgumentParser:
         "animation-tT.png, each run's for several runs (repeatable)",
     )
     ap.add_argument("--no-figures", action="store_true", help="no static figures")
+    ap.add_argument(
+        "--info",
+        action="store_true",
+        help="also draw info (the laws' own numbers, Command.info) when only the built-ins' "
+        "are logged (default: drawn when a law logged numbers of its own)",
+    )
     return ap
 
 
@@ -322,7 +336,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         check_out_dir(out, create=False)  # made once the runs are read
         runs = read_runs(args.runs, args.label, args.band)
         stills = stills_of(runs, args.still or (), out)  # refused before anything is written
-        figures = {} if args.no_figures else write_figures(runs, out, args.dpi, args.format)
+        figures = (
+            {} if args.no_figures else write_figures(runs, out, args.dpi, args.format, args.info)
+        )
         result = ReviewResult([r.summary for r in runs], figures, runs)
         movies: list[str] = []
         if args.animate or stills:
