@@ -185,7 +185,7 @@ def export(run_path: str, out_path: str) -> dict:
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         prog="formation export",
-        description="A run's log for other tools: --ros2 writes a ROS 2 bag (MCAP, ros2msg/CDR) "
+        description="A run's log for other tools: --ros2 writes a ROS 2 bag (MCAP, ros2msg/CDR)\n"
         "with each robot's odometry, cmd_vel and /tf.",
         epilog="examples:\n"
         "  formation export --ros2 runs/paper-triangle-1/run.mcap bag.mcap\n"
