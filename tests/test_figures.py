@@ -239,7 +239,8 @@ def test_the_eqs_9_13_block_reads_the_followers_log_lines():
 
 def test_the_arc_fitting_block_formats_the_fit_and_the_run():
     fit = {"waypoints": 36, "arcs": 18, "k_abs_max": 0.12796, "k_max": 0.15, "dist_max": 1.9699,
-           "dist_mean": 0.7175, "end": 1e-14, "length": 173.478}  # fmt: skip
+           "dist_mean": 0.7175, "end": 1e-14, "length": 173.478, "eq6_n": 2,
+           "fitted_points": 37, "samples": 37}  # fmt: skip
     s = {"time_to_converge": 10.0, "time_to_converge_strict": None, "final_e_F": 0.0002,
          "collisions_robot_robot": 0, "collisions_robot_obstacle": 2}  # fmt: skip
     text = figures.waypoint_text(fit, s)
@@ -247,14 +248,20 @@ def test_the_arc_fitting_block_formats_the_fit_and_the_run():
     assert "within 1.97 m of the fitted path (mean 0.72 m)" in text
     assert "from 10 s (strict never), final 0.000 m, collisions r-r / r-o 0 / 2." in text
     assert "Networked" not in figures.waypoint_text(fit, None)
+    assert "Eq 6 gives N = 2 samples" in text and "eq 6 has no effect here" in text
+    assert "eq 6's N decides" in figures.waypoint_text({**fit, "eq6_n": 40, "samples": 40}, s)
     real = figures.waypoint_fit()  # the fit itself is cheap: the built-in's own numbers
     assert real["k_abs_max"] <= real["k_max"] + 1e-12 and real["end"] < 1e-6
     assert 0.0 < real["dist_mean"] <= real["dist_max"]
+    # the leader fits its start and the 36 waypoints of the scenario file
+    assert real["fitted_points"] == 37
+    assert real["samples"] == max(real["eq6_n"], real["fitted_points"], 3)
 
 
 def test_the_arc_fitting_table_has_one_row_per_variant_and_five_columns():
     fit = {"waypoints": 3, "arcs": 2, "k_abs_max": 0.1, "k_max": 0.15, "dist_max": 1.0,
-           "dist_mean": 0.5, "end": 0.0, "length": 10.0, "at_k_max": 0}  # fmt: skip
+           "dist_mean": 0.5, "end": 0.0, "length": 10.0, "at_k_max": 0, "eq6_n": 2,
+           "fitted_points": 4, "samples": 4}  # fmt: skip
     variants = [
         {**fit, "samples_per_arc": 2, "look_ahead": 1},
         {**fit, "samples_per_arc": 5, "look_ahead": 0, "at_k_max": 6, "end": 39.04},

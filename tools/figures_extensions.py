@@ -90,6 +90,7 @@ def block_leader_slows(work: Path) -> str:
         "| --- | --- | --- | --- | --- |",
     ]
     out = work / "leader"
+    free = total = 0
     for label, tag, text, flags in runs:
         s = _variant_run(out, tag, text, *flags)
         rl = read_log(str(out / tag / "run.mcap"))
@@ -104,12 +105,21 @@ def block_leader_slows(work: Path) -> str:
         for _, m in rl.channels.get("/wire/leader/group", []):
             reasons[str(m.get("reason"))] = reasons.get(str(m.get("reason")), 0) + 1
         why = ", ".join(f"{k} {n}" for k, n in sorted(reasons.items(), key=lambda x: -x[1]))
+        free += reasons.get("free", 0)
+        total += sum(reasons.values())
         rows.append(
             f"| {label} | {_t(s['time_to_converge'])} ({_t(s['time_to_converge_strict'])}) | "
             f"{_m(max(err) if err else None)} | "
             + (f"{sum(v) / len(v):.3f} m/s" if v else "-")
             + f" | {why or '-'} |"
         )
+    # issue 30 item 4: eq 4's own speed ("free": no bound of the formation below it) against
+    # the ticks on which a bound of the formation set the leader's speed instead
+    rows.append(
+        f"\nEq 4 set the leader's speed (reason `free`) on {free} of the {total} ticks of these "
+        "runs; on the others a bound of the formation was lower (`limits`: the slowest "
+        "member's speed on its own radius; the rest as named)."
+    )
     return "\n".join(rows) + "\n"
 
 
@@ -531,7 +541,7 @@ def waypoint_fit(
     LeaderPlan.from_waypoints, or with other ``samples_per_arc`` / ``look_ahead``): counts,
     largest |k|, arcs at k_max, each waypoint's distance to the fitted path (sampled every
     ``step`` m) and the end's distance to the last waypoint."""
-    from formation.agents.trajectory import LeaderPlan
+    from formation.agents.trajectory import LeaderPlan, _polyline_curvatures, sample_count
     from formation.world.scenario import load_scenario
 
     sc = load_scenario(name)
@@ -544,7 +554,15 @@ def waypoint_fit(
     dist = [min(math.hypot(p.x - x, p.y - y) for p in pts) for x, y in sc.path.waypoints]
     end = pts[-1]
     wx, wy = sc.path.waypoints[-1]
+    # eq 6's N on the points the leader fits (its start, then the waypoints), and the count
+    # fit_arcs resamples to: max(N, the points, samples_per_arc + 1) (issue 30 item 4)
+    fitted = [(leader.start.x, leader.start.y), *sc.path.waypoints]
+    l_k = sum(math.dist(a, b) for a, b in zip(fitted, fitted[1:], strict=False))
+    eq6 = sample_count(l_k, _polyline_curvatures(fitted))
     return {
+        "eq6_n": eq6,
+        "fitted_points": len(fitted),
+        "samples": max(eq6, len(fitted), samples_per_arc + 1),
         "waypoints": len(sc.path.waypoints),
         "arcs": len(plan.segments),
         "k_abs_max": max(abs(s.k) for s in plan.segments),
@@ -568,7 +586,16 @@ def waypoint_text(
         f"{fit['waypoints']:g} waypoints fitted by {fit['arcs']:g} arcs ({fit['length']:.1f} m), "
         f"|k| <= {fit['k_abs_max']:.3f} 1/m (k_max = {fit['k_max']:g} 1/m); every waypoint "
         f"within {fit['dist_max']:.2f} m of the fitted path (mean {fit['dist_mean']:.2f} m); "
-        f"the path ends {fit['end']:.2f} m from the last waypoint."
+        f"the path ends {fit['end']:.2f} m from the last waypoint.",
+        f"Eq 6 gives N = {fit['eq6_n']:g} samples for this path; the fit resamples to "
+        f"{fit['samples']:g} ("
+        + (
+            "eq 6's N decides"
+            if fit["samples"] == fit["eq6_n"]
+            else f"the {fit['fitted_points']:g} points, start and waypoints, decide: eq 6 has "
+            "no effect here"
+        )
+        + ").",
     ]
     if s is not None:
         lines.append(
