@@ -171,12 +171,15 @@ def _live_view(address: str, name: str):
 
 def cmd_run(ns: argparse.Namespace) -> int:
     if ns.live is not None:
-        from formation.live import LiveAddressError, parse_address
+        from formation.live import LiveAddressError, parse_address, port_taken
 
         try:
-            parse_address(ns.live)
+            host, port = parse_address(ns.live)
         except LiveAddressError as e:
             raise CliError(f"--live: {e}") from None
+        taken = port_taken(host, port)  # refused before any process starts (issue 32 item 2)
+        if taken is not None:
+            raise CliError(f"--live {ns.live}: port {port} cannot be served: {taken}")
     sc = load_with_overrides(ns.scenario or DEFAULT_SCENARIO, ns)
     never = faults_outside(sc, ns)
     if never:
@@ -410,7 +413,8 @@ def build_parser() -> argparse.ArgumentParser:
             "(pymunk, the clock), the MCAP recorder and one process per robot. Shows progress, "
             "prints a summary, and writes run.mcap, summary.json and logs/ into the run's folder. "
             "Exit 0 only for a run that completed and was recorded; 1 for a failed run; 2 for bad "
-            "input; 130 on Ctrl-C."
+            "input; 130 on Ctrl-C. With --expect converge, 1 also for a run that did not "
+            "converge in its band or stalled."
         ),
         epilog=RUN_EXAMPLES,
         formatter_class=fmt,
@@ -437,6 +441,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="pace simulated time to the wall clock x FACTOR (default: as fast as it goes)",
     )
     r.add_argument("--quiet", action="store_true", help="no progress line (default: shown)")
+    r.add_argument(
+        "--expect",
+        choices=("converge",),
+        help="'converge': exit 1 also when e(F) did not end in the band or a robot stalled (made "
+        "no progress for 20 s while e(F) was above e_2; summary.json's 'stalled'), so that a "
+        "CI can rely on the exit code (default: the exit code says only whether the run "
+        "completed and was recorded)",
+    )
     r.add_argument(
         "--insecure",
         action="store_true",

@@ -28,6 +28,7 @@ log = logging.getLogger("formation.lifeline")
 ENV_FD = "FORMATION_LIFELINE_FD"
 ENV_PARENT = "FORMATION_LAUNCHER_PID"
 ENV_SIGNAL = "FORMATION_PDEATHSIG"
+ENV_GRACE = "FORMATION_LIFELINE_GRACE"
 PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 GRACE = 10.0  # [s wall] from the launcher's death to SIGKILL, for a clean stop
 
@@ -55,8 +56,12 @@ def tie(env=os.environ) -> None:
     if parent.isdigit() and os.getppid() != int(parent):
         os._exit(1)  # the launcher died before the prctl: nothing would ever stop this process
     fd = env.get(ENV_FD, "")
+    try:
+        grace = float(env.get(ENV_GRACE, GRACE))
+    except ValueError:
+        grace = GRACE
     if fd.isdigit():
-        threading.Thread(target=_watch, args=(int(fd), GRACE), name="lifeline", daemon=True).start()
+        threading.Thread(target=_watch, args=(int(fd), grace), name="lifeline", daemon=True).start()
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -18,6 +18,7 @@ from __future__ import annotations
 import ipaddress
 import logging
 import re
+import socket
 import threading
 import time
 from collections.abc import Callable
@@ -57,6 +58,21 @@ def parse_address(text: str) -> tuple[str, int]:
         except ValueError:
             raise LiveAddressError(f"host {host!r} is not an IP address or localhost") from None
     return host, port
+
+
+def port_taken(host: str, port: int) -> str | None:
+    """Why ``host``:``port`` cannot be served (None: it can, or port 0, which picks a free one):
+    a bind, as the server binds (SO_REUSEADDR), released at once."""
+    if port == 0:
+        return None
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError as e:
+            return e.strerror or str(e)
+    return None
 
 
 def is_loopback(host: str) -> bool:

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from formation.agents.core import Gains, Pose, Slot, Twist
+from formation.stall import STALL_AFTER, find_stalls, stalls_text
 from formation.world.mcaplog import RunLog, check_contract
 
 POSES = "/world/poses"
@@ -118,6 +119,8 @@ class RunSummary:
     # shown beside the injected ones, never counted as injected
     fault_reports: int = 0
     fault_reports_by_kind: dict[str, int] = field(default_factory=dict)
+    # robots that made no progress while e(F) was above the band (formation.stall)
+    stalled: list[dict] = field(default_factory=list)
 
     def to_json(self) -> str:
         """The summary as JSON (NaN written as null)."""
@@ -202,6 +205,9 @@ def format_tables(summaries: list[RunSummary]) -> str:
     if any(s.outages for s in summaries):
         rows.append(("outages", [outages_text(s) for s in summaries]))
     rows.append(("log gaps", [gaps_text(s) for s in summaries]))
+    rows.append(
+        (f"stalled (>= {STALL_AFTER:g} s)", [stalls_text(s.stalled) or "none" for s in summaries])
+    )
     if any(s.truncated or s.seconds_lost for s in summaries):
         rows.append(("log lost", [_loss(s) for s in summaries]))
     w0 = max(len(r[0]) for r in rows)
@@ -838,6 +844,7 @@ def summarize(
         rejected=rejected_counts(log),
         messages_invalid=log.messages_invalid,
         fig2_fallback={f: fig2_fallback_share(log, f) for f in followers},
+        stalled=find_stalls(log, band, outs),
     )
 
 

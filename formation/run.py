@@ -36,7 +36,6 @@ import logging
 import os
 import re
 import secrets
-import select
 import signal
 import socket
 import subprocess
@@ -46,19 +45,35 @@ import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from formation import lifeline
+from formation.fleet import (
+    SIGNALS,
+    Child,
+    Fleet,
+    StatusPipe,
+    Stop,
+    due_faults,
+    finish,
+    schedule_of,
+)
 from formation.overrides import override_argv
 from formation.protocol import keys, messages
 from formation.protocol.session import direct, run_modes
-from formation.world.server import STATUS_FD  # the world's private pipe to the launcher
+from formation.runend import (
+    LAW_FAILED,
+    LOSS_CHECKS,
+    Event,
+    Facts,
+    RunEnd,
+    State,
+    law_line,
+    recorder_event,
+    world_end,
+)
+from formation.world.server import END_FD, STATUS_FD  # the world's pipe; the recorder's notice
 
 log = logging.getLogger("formation.run")
 
-STOP_GRACE = 5.0  # [s wall] for a process to exit after SIGINT before SIGKILL
-END_GRACE = 60.0  # [s wall] after the world's end, for the recorder to write the rest and close
-STALLED = 30.0  # [s wall] without progress: a recorder that exits then was starved, not broken
 LISTEN_WAIT = 30.0  # [s wall] for the world to say where its router listens
-SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 # The log's size before a run, for the free-space check: robots x ticks x this. Measured on
 # real logs (the file's size / (robots x ticks of /world/poses)): paper-triangle 200 s at
 # T = 1 s 2,198 B (1,325,469 B; its /scene paths grow to 100 s of trail), the same at T = 0.1 s
@@ -116,44 +131,6 @@ def run_id_for(name: str, seed: int) -> str:
 
 
 @dataclass
-class Child:
-    name: str
-    argv: list[str]
-    log_path: Path
-    proc: subprocess.Popen | None = None
-    expected_exit: bool = False  # a scheduled kill
-    frozen: bool = False
-    reported: bool = False
-
-    def start(self, env: dict, fds: tuple[int, ...] = (), group: int | None = None) -> None:
-        """Start the process, its output appended to its log; in process group ``group`` (0:
-        a group of its own), with the descriptors ``fds`` inherited."""
-        fh = open(self.log_path, "ab")
-        try:
-            self.proc = subprocess.Popen(
-                self.argv,
-                stdout=fh,
-                stderr=subprocess.STDOUT,
-                stdin=subprocess.DEVNULL,
-                env=env,
-                pass_fds=fds,
-                process_group=group,
-            )
-        finally:
-            fh.close()
-
-    def alive(self) -> bool:
-        return self.proc is not None and self.proc.poll() is None
-
-    def signal(self, sig: int) -> None:
-        if self.alive():
-            try:
-                self.proc.send_signal(sig)
-            except ProcessLookupError:
-                pass
-
-
-@dataclass
 class Progress:
     """What the launcher hears of the run, for its progress line (the recorder's summary on the
     wire: shown, never acted on)."""
@@ -163,140 +140,6 @@ class Progress:
     modes: dict[str, str] = field(default_factory=dict)
     e_F: float | None = None  # [m] the recorder's newest e(F)
     advanced: float = field(default_factory=time.monotonic)  # [s wall] when t last grew
-
-
-class StatusPipe:
-    """The launcher's end of the world's private pipe: one JSON object a line."""
-
-    def __init__(self, fd: int) -> None:
-        os.set_blocking(fd, False)
-        self.fd = fd
-        self.buf = b""
-        self.eof = False
-
-    def drain(self) -> list[dict]:
-        """Every complete line written so far (all of it: it reads until the pipe is empty)."""
-        while not self.eof:
-            try:
-                chunk = os.read(self.fd, 65536)
-            except BlockingIOError:
-                break
-            if not chunk:
-                self.eof = True
-                break
-            self.buf += chunk
-        *lines, self.buf = self.buf.split(b"\n")
-        out = []
-        for raw in lines:
-            try:
-                msg = json.loads(raw)
-            except ValueError:
-                log.warning("the world's pipe: not a JSON line: %r", raw[:80])
-                continue
-            if isinstance(msg, dict):
-                out.append(msg)
-        return out
-
-    def wait(self, timeout: float) -> None:
-        """Until something can be read, at most ``timeout`` [s wall]."""
-        if self.eof:
-            time.sleep(timeout)  # nothing more will come; this only paces the watch loop
-        else:
-            select.select([self.fd], [], [], timeout)
-
-    def close(self) -> None:
-        os.close(self.fd)
-
-
-@dataclass
-class Stop:
-    """The signals the launcher got (SIGINT, SIGTERM, SIGHUP): the first one, and whether more
-    came (then the stop does not wait out its graces)."""
-
-    signum: int | None = None
-    count: int = 0
-
-    def __call__(self, signum, frame) -> None:
-        self.count += 1
-        if self.signum is None:
-            self.signum = signum
-
-    @property
-    def hurry(self) -> bool:
-        return self.count > 1
-
-
-def schedule_of(sc) -> list[tuple[float, str, str]]:
-    """The scenario's process faults as (t [s] simulated, kind, robot), in the order the world
-    announces them: the only faults the launcher carries out."""
-    faults = sc.faults.processes
-    return sorted(
-        [(f.at, "kill" if f.kind == "kill" else "freeze", f.robot) for f in faults]
-        + [
-            (f.until, "restart" if f.kind == "kill" else "resume", f.robot)
-            for f in faults
-            if f.until is not None
-        ]
-    )
-
-
-class Fleet:
-    """The run's processes, tied to the launcher (:mod:`formation.lifeline`) in one process
-    group led by the world."""
-
-    def __init__(self, children: dict[str, Child], env: dict) -> None:
-        self.children = children
-        self.env = env
-        self.lifeline_r, self.lifeline_w = os.pipe()  # neither is inherited unless passed
-        self.group: int | None = None
-        self.auth = None  # the run's auth files (formation.deploy.LocalAuth); None: insecure
-
-    def start(self, c: Child, extra_fds: tuple[int, ...] = (), extra_env: dict | None = None):
-        env = dict(self.env)
-        env.update(extra_env or {})
-        # a robot is SIGKILLed when the launcher dies (a frozen one acts on nothing else); the
-        # world and the recorder get SIGTERM, to end the run and close the log, then SIGKILL
-        # from their lifeline watcher if that takes longer than lifeline.GRACE
-        pdeath = signal.SIGTERM if c.name in ("world", "recorder") else signal.SIGKILL
-        env.update(
-            {
-                lifeline.ENV_FD: str(self.lifeline_r),
-                lifeline.ENV_PARENT: str(os.getpid()),
-                lifeline.ENV_SIGNAL: str(int(pdeath)),
-            }
-        )
-        fds = (self.lifeline_r, *extra_fds)
-        try:
-            c.start(env, fds, 0 if self.group is None else self.group)
-        except PermissionError:  # the group's leader and members are all gone
-            c.start(env, fds, 0)
-        if self.group is None:
-            self.group = c.proc.pid
-
-    def any_alive(self) -> bool:
-        return any(c.alive() for c in self.children.values())
-
-    def kill_all(self) -> None:
-        """SIGKILL whatever is left (the last resort: the launcher itself failed)."""
-        alive = [c for c in self.children.values() if c.alive()]
-        if alive and self.group is not None:
-            try:  # the group exists while a member does: its id cannot be another's
-                os.killpg(self.group, signal.SIGKILL)
-            except OSError:
-                pass
-        for c in alive:
-            c.signal(signal.SIGKILL)
-            try:
-                c.proc.wait(timeout=STOP_GRACE)
-            except subprocess.TimeoutExpired:
-                log.error("%s (pid %d) survived SIGKILL", c.name, c.proc.pid)
-
-    def close(self) -> None:
-        for fd in (self.lifeline_r, self.lifeline_w):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
 
 
 def launch(sc, ns) -> int:
@@ -364,7 +207,7 @@ def launch(sc, ns) -> int:
     t_start = time.monotonic()
     log.info("run %s: %s, seed %d, %d robots -> %s", run, sc.name, seed, len(sc.robots), out)
     try:
-        return _launch(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start)
+        return _launch(Launch(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start))
     except Exception as e:  # the OS failing the launcher, or a bug: never orphan the fleet
         if isinstance(e, OSError | subprocess.SubprocessError):
             log.error("the launcher failed: %s", e)
@@ -401,18 +244,36 @@ def _insecure(ns) -> str | None:
     return None
 
 
-def _launch(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start) -> int:
-    children = fleet.children
+@dataclass
+class Launch:
+    """What the watch of a run works with: its scenario and flags, its names and paths, the
+    argv every process shares, its processes, its signals and the world's pipe."""
+
+    sc: object  # world.scenario.Scenario
+    ns: object  # the command's flags (argparse.Namespace)
+    run: str
+    out: Path
+    mcap_path: Path
+    common: list[str]  # scenario, run id and overrides: every process's
+    base: list[str]  # the interpreter and formation.lifeline
+    fleet: Fleet
+    stop: Stop
+    t_start: float  # [s wall]
+    status: StatusPipe | None = None
+
+
+def _launch(ctx: Launch) -> int:
+    children = ctx.fleet.children
     status_r, status_w = os.pipe()
     try:
-        fleet.start(children["world"], (status_w,), {STATUS_FD: str(status_w)})
+        ctx.fleet.start(children["world"], (status_w,), {STATUS_FD: str(status_w)})
     finally:
         os.close(status_w)  # the world holds the only write end: end of file = the world left
-    status = StatusPipe(status_r)
+    ctx.status = StatusPipe(status_r)
     try:
-        return _watch_run(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, status)
+        return _watch_run(ctx)
     finally:
-        status.close()
+        ctx.status.close()
 
 
 def _listening(status: StatusPipe, world: Child, stop: Stop) -> tuple[str | None, list[dict]]:
@@ -432,25 +293,50 @@ def _listening(status: StatusPipe, world: Child, stop: Stop) -> tuple[str | None
     return None, []
 
 
-def _watch_run(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, status) -> int:
-    import zenoh
-
-    from formation.protocol.session import open_session
-
-    children = fleet.children
-    auth = fleet.auth  # the run's auth files (formation.deploy.local_run); None: insecure
-    endpoint, early = _listening(status, children["world"], stop)
+def _watch_run(ctx: Launch) -> int:
+    """The run from the world's start to the launcher's exit code: what the launcher sees, as
+    the events of :mod:`formation.runend`'s state machine, which decides the reason and code."""
+    machine = RunEnd()
+    children = ctx.fleet.children
+    endpoint, early = _listening(ctx.status, children["world"], ctx.stop)
     if endpoint is None:
-        _finish(fleet, ended=False, stop=stop)
-        why = (
-            "interrupted"
-            if stop.signum is not None
-            else f"the world never said where its router listens; see {children['world'].log_path}"
-        )
-        print(f"formation: run failed: {why}", file=sys.stderr)
-        return _code(stop) if stop.signum is not None else 1
+        finish(ctx.fleet, ended=False, stop=ctx.stop)
+        if ctx.stop.signum is not None:
+            machine.on(Event.SIGNAL, signum=ctx.stop.signum)
+        else:
+            machine.on(Event.NO_ROUTER, world_log=children["world"].log_path)
+        print(f"formation: run failed: {machine.reason}", file=sys.stderr)
+        return machine.exit_code()
+    machine.on(Event.LISTENING)
     # where to attach to the run (a subscriber, a viewer): the world's session is its router
-    log.info("run %s: router listening on %s", run, endpoint)
+    log.info("run %s: router listening on %s", ctx.run, endpoint)
+    notice = _start_rest(ctx, endpoint)
+    prog = Progress()
+    session, subs = _progress_session(ctx, endpoint, prog)
+    try:
+        end, deaths = _watch(ctx, machine, prog, early, notice)
+    finally:
+        os.close(notice)
+    signals = ctx.stop.count
+    late = finish(ctx.fleet, ended=machine.ended, stop=ctx.stop)
+    if ctx.stop.count > signals:
+        machine.on(Event.SIGNAL, signum=ctx.stop.signum)  # it shortened the graces
+    machine.on(Event.STOPPED)
+    # the world's last tick, measured: its end line, also when it was stopped (the recorder
+    # died, a signal) and wrote it only during the stop (issue 17: truthful loss)
+    last = end if end is not None else next((m for m in ctx.status.drain() if "end" in m), None)
+    for s in subs:
+        s.undeclare()
+    if session is not None:
+        session.close()
+    return _conclude(ctx, machine, prog, end, last, late, deaths)
+
+
+def _start_rest(ctx: Launch, endpoint: str) -> int:
+    """Start the recorder and the robots' processes, clients of the world's router at
+    ``endpoint``; the write end of the recorder's end notice (END_FD)."""
+    ns, fleet, children = ctx.ns, ctx.fleet, ctx.fleet.children
+    auth = fleet.auth  # the run's auth files (formation.deploy.local_run); None: insecure
     connect = ["--mode", run_modes(getattr(ns, "topology", None))[1], "--connect", endpoint]
     from formation import ros2cli
 
@@ -462,128 +348,227 @@ def _watch_run(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, 
 
     children["recorder"] = Child(
         "recorder",
-        [*base, "recorder", *common, "--out", str(mcap_path), *live, *connect, *own("recorder")]
+        [*ctx.base, "recorder", *ctx.common, "--out", str(ctx.mcap_path), *live, *connect]
+        + own("recorder")
         + [f"--external={rid}" for rid in sorted(external)],
-        out / "logs" / "recorder.log",
+        ctx.out / "logs" / "recorder.log",
     )
-    for r in sc.robots:
+    for r in ctx.sc.robots:
         if r.id in external:
             continue
         children[r.id] = Child(
             r.id,
-            [*base, "agent", *common, "--robot", r.id, *connect, *own(r.id)],
-            out / "logs" / f"{r.id}.log",
+            [*ctx.base, "agent", *ctx.common, "--robot", r.id, *connect, *own(r.id)],
+            ctx.out / "logs" / f"{r.id}.log",
         )
-    for name, c in children.items():
-        if name != "world":
-            c.log_path.write_bytes(b"")
-            fleet.start(c)
-    reason = None
-    deaths: list[str] = []
-    prog = Progress()
-    session = None
-    subs = []
+    notice_r, notice_w = os.pipe()
+    try:
+        for name, c in children.items():
+            if name == "recorder":
+                c.log_path.write_bytes(b"")
+                fleet.start(c, (notice_r,), {END_FD: str(notice_r)})
+            elif name != "world":
+                c.log_path.write_bytes(b"")
+                fleet.start(c)
+    except BaseException:
+        os.close(notice_w)
+        raise
+    finally:
+        os.close(notice_r)
+    return notice_w
+
+
+def _progress_session(ctx: Launch, endpoint: str, prog: Progress):
+    """The launcher's own session on the run's router, for the progress line only (the run
+    goes on without it): (session, subscribers), (None, []) when it cannot be opened."""
+    import zenoh
+
+    from formation.protocol.session import open_session
+
+    auth = ctx.fleet.auth
     try:
         # the scenario's session settings, as its processes have them, on the run's router
-        mine = replace(sc.zenoh, mode="client", connect=(endpoint,), listen=())
+        mine = replace(ctx.sc.zenoh, mode="client", connect=(endpoint,), listen=())
         session = open_session(mine, None if auth is None else str(auth.clients["launcher"]))
-        subs = _subscribe(session, run, prog)
-    except zenoh.ZError as e:  # the progress line only: the run goes on without it
+    except zenoh.ZError as e:
         log.warning("no progress line: cannot open a zenoh session: %s", e)
-    pending = schedule_of(sc)
+        return None, []
+    try:
+        return session, _subscribe(session, ctx.run, prog)
+    except zenoh.ZError as e:
+        log.warning("no progress line: %s", e)
+        return session, []
+
+
+def _robots(ctx: Launch) -> list[str]:
+    from formation import ros2cli
+
+    external = ros2cli.external(ctx.ns)
+    return [r.id for r in ctx.sc.robots if r.id not in external]
+
+
+def _watch(ctx: Launch, machine: RunEnd, prog: Progress, lines: list[dict], notice: int):
+    """Watch the running run until the state machine leaves RUNNING; (the world's end line or
+    None, the robots that died or left meanwhile)."""
+    children, stop, status = ctx.fleet.children, ctx.stop, ctx.status
+    pending = schedule_of(ctx.sc)
     end: dict | None = None
-    show = not ns.quiet
+    deaths: list[str] = []
+    show = not ctx.ns.quiet
     last_show = 0.0
-    robots = [r.id for r in sc.robots if r.id not in external]
-    lines = early
-    while True:
+    robots = _robots(ctx)
+    while machine.state is State.RUNNING:
         # what has exited, seen before the world's lines are read: an exit seen here happened
         # before every line read below that says the run ended (it was written before the
         # world's end event, which is what the others leave on)
         exited = [(c, c.proc, c.proc.poll()) for c in children.values() if c.proc is not None]
         for msg in lines + status.drain():
             if "fault" in msg:
-                pending = _due_faults(fleet, pending, msg, deaths)
+                pending = due_faults(ctx.fleet, pending, msg, deaths)
+                machine.on(Event.FAULT)
             elif "end" in msg and end is None:
                 end = msg
         lines = []
-        if end is not None:
-            break  # the run's end: the end sequence takes over (_finish)
-        if stop.signum is not None:
-            reason = "interrupted"
-            break
         gone = {c.name: rc for c, proc, rc in exited if rc is not None and c.proc is proc}
-        if "world" in gone:
-            break  # without an end line: judged below
-        if "recorder" in gone:
-            with prog.lock:
-                stalled, t_last = time.monotonic() - prog.advanced, prog.t
-            reason = _recorder_gone(children["recorder"], children["world"], stalled, t_last)
-            break
-        for rid in robots:
-            c = children[rid]
-            if rid in gone and not c.expected_exit and not c.reported:
-                c.reported = True
-                with prog.lock:
-                    t = prog.t
-                if gone[rid] == 0:  # an agent leaves with exit 0 only at the world's end
-                    msg = f"robot {rid} left at t={t:.1f} s, before the run's end"
-                else:
-                    msg = f"robot {rid} died (exit {gone[rid]}) at t={t:.1f} s"
-                deaths.append(msg)
-                log.error("%s; the run goes on without it (log: %s)", msg, c.log_path)
-        now = time.monotonic()
-        if show and now - last_show > 0.5:
-            last_show = now
-            _show(prog, sc)
-        status.wait(0.02)
-    if end is None and reason is None and children["world"].proc.poll() is not None:
-        end = next((m for m in status.drain() if "end" in m), None)  # a last look
-    late = _finish(fleet, ended=end is not None and reason is None, stop=stop)
-    # the world's last tick, measured: its end line, also when it was stopped (the recorder
-    # died, a signal) and wrote it only during the stop (issue 17: truthful loss)
-    last = end if end is not None else next((m for m in status.drain() if "end" in m), None)
-    world_end = _world_end(last)
-    for s in subs:
-        s.undeclare()
-    if session is not None:
-        session.close()
-    wall = time.monotonic() - t_start
-    world_rc = children["world"].proc.returncode
-    if reason is None:
-        reason = _verdict(children, robots, end, world_rc, late, deaths)
-    summary, why_not = _summarize(mcap_path, sc, world_end)
-    if reason is None and summary is None:
-        reason = why_not
-    loss_said = False  # the reason is the log's loss already
-    if reason is None and summary is not None:
-        reason = _log_incomplete(summary, end, children["recorder"], sc.control_period)
-        loss_said = reason is not None
-    if reason is None and deaths:
-        reason = "; ".join(deaths)
+        if end is None and stop.signum is None and "world" in gone:
+            end = next((m for m in status.drain() if "end" in m), None)  # a last look
+        if end is not None:
+            _notify_end(notice)
+            machine.on(Event.WORLD_END)  # the end sequence takes over (_finish)
+        elif stop.signum is not None:
+            machine.on(Event.SIGNAL, signum=stop.signum)
+        elif "world" in gone:
+            machine.on(Event.WORLD_EXIT)  # without an end line: the verdict says why
+        elif "recorder" in gone:
+            _recorder_exit(machine, children["recorder"], children["world"], prog)
+        else:
+            for rid in robots:
+                c = children[rid]
+                if rid in gone and not c.expected_exit and not c.reported:
+                    c.reported = True
+                    _robot_exit(machine, c, gone[rid], prog, deaths)
+            now = time.monotonic()
+            if show and now - last_show > 0.5:
+                last_show = now
+                _show(prog, ctx.sc)
+            status.wait(0.02)
+    return end, deaths
+
+
+def _notify_end(fd: int) -> None:
+    """Tell the recorder that the world's end line came (world.server.END_FD): a foreign token
+    on the world's key (an open router) then cannot hold the log open."""
+    try:
+        os.write(fd, b"end\n")
+    except OSError as e:  # the recorder is gone: the verdict says so
+        log.warning("the recorder's end notice: %s", e)
+
+
+def _robot_exit(machine: RunEnd, c: Child, rc: int, prog: Progress, deaths: list[str]) -> None:
+    with prog.lock:
+        t = prog.t
+    if rc == LAW_FAILED:  # the robot's law failed: the run stops, its log says why
+        machine.on(Event.LAW_FAILED, robot=c.name, line=law_line(c.log_path))
+        log.error("robot %s: its law failed at t=%.1f s (log: %s)", c.name, t, c.log_path)
+        return
+    if rc == 0:  # an agent leaves with exit 0 only at the world's end
+        msg = f"robot {c.name} left at t={t:.1f} s, before the run's end"
+    else:
+        msg = f"robot {c.name} died (exit {rc}) at t={t:.1f} s"
+    deaths.append(msg)
+    machine.on(Event.ROBOT_LEFT)
+    log.error("%s; the run goes on without it (log: %s)", msg, c.log_path)
+
+
+def _recorder_exit(machine: RunEnd, rec: Child, world: Child, prog: Progress) -> None:
+    """The recorder exited before the end: which event it is, with what its reason names."""
+    from formation.world.recorder import WRITE_REASONS
+
+    with prog.lock:
+        stalled, t = time.monotonic() - prog.advanced, prog.t
+    rc = rec.proc.returncode
+    where = rec.argv[rec.argv.index("--out") + 1] if "--out" in rec.argv else "its log"
+    machine.on(
+        recorder_event(rc, stalled),
+        rc=rc,
+        where=where,
+        why=WRITE_REASONS.get(rc, ""),
+        stalled=stalled,
+        t=t,
+        world_log=world.log_path,
+        recorder_log=rec.log_path,
+    )
+
+
+def _facts(
+    children, robots, end, world_rc, late, deaths=(), summary=None, no_summary=None, T=1.0
+) -> Facts:
+    """What the verdict judges, from the processes' exits after the stop."""
+    failed = []
+    for rid in robots:
+        c = children[rid]
+        rc = c.proc.returncode
+        if c.expected_exit or c.reported or rc == 0:
+            continue
+        why = f": {law_line(c.log_path)}" if rc == LAW_FAILED else ""
+        failed.append(f"robot {rid} exited {rc} after the end{why}")
+    rec = children.get("recorder")
+    return Facts(
+        world_log=children["world"].log_path,
+        recorder_log=None if rec is None else rec.log_path,
+        end=end,
+        world_rc=world_rc,
+        recorder_rc=None if rec is None or rec.proc is None else rec.proc.returncode,
+        late=set(late),
+        deaths=list(deaths),
+        failed=failed,
+        summary=summary,
+        no_summary=no_summary,
+        T=T,
+    )
+
+
+def _conclude(ctx: Launch, machine: RunEnd, prog, end, last, late, deaths) -> int:
+    """The verdict, summary.json, the final table and line; the exit code."""
+    sc, out, children = ctx.sc, ctx.out, ctx.fleet.children
+    wall = time.monotonic() - ctx.t_start
+    w_end = world_end(last)
+    summary, why_not = _summarize(ctx.mcap_path, sc, w_end)
+    facts = _facts(
+        children,
+        _robots(ctx),
+        end,
+        children["world"].proc.returncode,
+        late,
+        deaths,
+        summary,
+        why_not,
+        sc.control_period,
+    )
+    facts.expect = getattr(ctx.ns, "expect", None)
+    machine.judged(facts)
     written = False
     if summary is not None:  # first to disk: the terminal may be gone (SIGHUP)
         data = json.loads(summary.to_json())
-        data.update({"run_id": run, "wall_s": round(wall, 3), "deaths": deaths, "failure": reason})
-        data["world_end"] = None if world_end is None else {"k": last["end"], "t": world_end[0]}
-        if reason is not None and not loss_said and summary.truncated:
-            # the one-line reason says what the log lost, measured (issue 17)
-            reason = f"{reason}; {_loss_line(summary)}"
-            data["failure"] = reason
+        data.update({"run_id": ctx.run, "wall_s": round(wall, 3), "deaths": deaths})
+        data["world_end"] = None if w_end is None else {"k": last["end"], "t": w_end[0]}
+        if machine.reason is not None and machine.check not in LOSS_CHECKS and summary.truncated:
+            machine.amend(_loss_line(summary))  # the reason says what the log lost (issue 17)
+        data["failure"] = machine.reason
         try:
             _write_whole(out / "summary.json", json.dumps(data, indent=2) + "\n")
             written = True
         except OSError as e:
             # no summary.json (not a cut one): the summary goes to stderr
-            reason = reason or f"cannot write {out / 'summary.json'}: {e.strerror or e}"
-            data["failure"] = reason
+            machine.set_reason(f"cannot write {out / 'summary.json'}: {e.strerror or e}")
+            data["failure"] = machine.reason
             _say(json.dumps(data, indent=2), sys.stderr)
             _say(
                 f"formation: cannot write {out / 'summary.json'} ({e.strerror or e}): "
                 "the summary above is the run's",
                 sys.stderr,
             )
-    if show:  # the last line from the log itself: the world (the router) may end first
+    if not ctx.ns.quiet:  # the last line from the log itself: the world (the router) may end first
         if summary is not None and summary.t_end is not None:
             with prog.lock:
                 prog.t, prog.e_F = summary.t_end, summary.final_e_F
@@ -595,11 +580,10 @@ def _watch_run(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, 
     if summary is not None:
         _say(summary.format_table())
         if written:
-            _say(f"log: {mcap_path}\nsummary: {out / 'summary.json'}")
-    if reason is not None:
-        _say(f"formation: run failed: {reason}", sys.stderr)
-        return _code(stop) if reason == "interrupted" else 1
-    return 0
+            _say(f"log: {ctx.mcap_path}\nsummary: {out / 'summary.json'}")
+    if machine.reason is not None:
+        _say(f"formation: run failed: {machine.reason}", sys.stderr)
+    return machine.exit_code()
 
 
 def _write_whole(path: Path, text: str) -> None:
@@ -639,31 +623,6 @@ def _say(text: str, file=None) -> None:
         setattr(sys, name, open(os.devnull, "w"))  # open as long as sys.<name> is it
 
 
-def _code(stop: Stop) -> int:
-    """The exit code of a run stopped by a signal: 128 + its number (130 for Ctrl-C)."""
-    return 128 + int(stop.signum or signal.SIGINT)
-
-
-def _due_faults(fleet: Fleet, pending: list, msg: dict, deaths: list[str]) -> list:
-    """Carry out the faults of the launcher's own schedule due by the simulated time of the
-    world's fault line ``msg``; what is left of the schedule."""
-    t = msg.get("t")
-    if isinstance(t, bool) or not isinstance(t, int | float):
-        log.warning("the world's pipe: a fault line without a time: %r", msg)
-        return pending
-    due = [p for p in pending if p[0] <= t + 1e-9]
-    if (msg.get("fault"), msg.get("robot")) not in {(kind, rid) for _, kind, rid in due}:
-        log.warning(
-            "the world announced %s %s at t=%s; not in the launcher's schedule",
-            msg.get("fault"),
-            msg.get("robot"),
-            t,
-        )
-    for _, kind, rid in due:
-        _process_fault(fleet, kind, rid, deaths)
-    return pending[len(due) :]
-
-
 def _subscribe(session, run: str, prog: Progress) -> list:
     """The subscriber for the progress line (the recorder's summary)."""
 
@@ -681,44 +640,6 @@ def _subscribe(session, run: str, prog: Progress) -> list:
     return [session.declare_subscriber(keys.progress(run), direct(on_progress))]
 
 
-def _process_fault(fleet: Fleet, kind: str, rid: str, deaths: list[str]) -> None:
-    c = fleet.children.get(rid)
-    if c is None:
-        return
-    log.info("fault: %s %s", kind, rid)
-    if kind == "kill":
-        c.expected_exit = True
-        c.signal(signal.SIGKILL)
-    elif kind == "restart":
-        if c.proc is not None:
-            try:
-                c.proc.wait(timeout=STOP_GRACE)
-            except subprocess.TimeoutExpired:
-                c.signal(signal.SIGKILL)
-                try:
-                    c.proc.wait(timeout=STOP_GRACE)
-                except subprocess.TimeoutExpired:
-                    msg = f"robot {rid} was not restarted: its killed process is still there"
-                    log.error(msg)
-                    deaths.append(msg)
-                    return
-        c.expected_exit = False
-        c.reported = False
-        try:
-            fleet.start(c)
-        except OSError as e:
-            c.expected_exit = True  # nothing runs to be judged
-            msg = f"robot {rid} could not be restarted: {e}"
-            log.error(msg)
-            deaths.append(msg)
-    elif kind == "freeze":
-        c.frozen = True
-        c.signal(signal.SIGSTOP)
-    elif kind == "resume":
-        c.frozen = False
-        c.signal(signal.SIGCONT)
-
-
 def _show(prog: Progress, sc, final: bool = False) -> None:
     with prog.lock:
         t = prog.t
@@ -731,165 +652,6 @@ def _show(prog: Progress, sc, final: bool = False) -> None:
         sys.stderr.flush()
     elif final:
         print(line, file=sys.stderr)
-
-
-def _wait(c: Child, timeout: float, stop: Stop) -> bool:
-    """Wait for ``c`` to exit, at most ``timeout`` [s wall] (less once a second signal came);
-    whether it has."""
-    if c.proc is None:
-        return True
-    end = time.monotonic() + timeout
-    while True:
-        left = end - time.monotonic()
-        if stop.hurry:
-            left = min(left, 0.0)
-        try:
-            c.proc.wait(timeout=max(0.0, min(left, 0.1)))
-            return True
-        except subprocess.TimeoutExpired:
-            if left <= 0:
-                return False
-
-
-def _stop(c: Child, stop: Stop) -> None:
-    """SIGINT, then SIGKILL after STOP_GRACE."""
-    c.signal(signal.SIGINT)
-    if not _wait(c, STOP_GRACE, stop):
-        log.warning("%s did not stop; killing it", c.name)
-        c.signal(signal.SIGKILL)
-        c.proc.wait(timeout=STOP_GRACE)
-
-
-def _finish(fleet: Fleet, ended: bool, stop: Stop) -> set[str]:
-    """Stop every process in the run's order; the names of those that had to be stopped after
-    the world's end (they did not end by themselves in their grace).
-
-    The world first (told to stop unless it ``ended``: it then publishes its end), the recorder
-    after it (it ends by itself once the world's end has come and gone quiet), the world's exit
-    (it waits for the recorder to leave), then the agents (they leave on the world's end).
-    """
-    children = fleet.children
-    w = children["world"]
-    rec = children.get("recorder")
-    late: set[str] = set()
-    for c in children.values():
-        if c.frozen:
-            c.signal(signal.SIGCONT)
-    if not ended:
-        w.signal(signal.SIGINT)
-    if rec is not None and rec.proc is not None:
-        # a world that died never sent its end: the recorder is told to close the log
-        if not w.alive() and not ended:
-            rec.signal(signal.SIGINT)
-        if not _wait(rec, END_GRACE if ended else STOP_GRACE, stop):
-            late.add(rec.name)
-            _stop(rec, stop)
-    if w.proc is not None and not _wait(w, STOP_GRACE, stop):
-        late.add(w.name)
-        _stop(w, stop)
-    agents = [c for name, c in children.items() if name not in ("world", "recorder")]
-    deadline = time.monotonic() + STOP_GRACE
-    for c in agents:
-        if c.proc is not None and not _wait(c, max(0.0, deadline - time.monotonic()), stop):
-            late.add(c.name)
-    for c in agents:
-        if c.alive():
-            log.info("%s did not leave on the world's end; stopping it", c.name)
-            c.signal(signal.SIGINT)
-    for c in agents:
-        if c.alive() and not _wait(c, STOP_GRACE, stop):
-            log.warning("%s did not stop; killing it", c.name)
-            c.signal(signal.SIGKILL)
-            c.proc.wait(timeout=STOP_GRACE)
-    return late
-
-
-def _verdict(
-    children, robots, end: dict | None, world_rc: int, late: set[str], deaths: list[str] = ()
-) -> str | None:
-    """Why a run that was not interrupted is not complete, judged on the processes' exits after
-    the end sequence (None: it is)."""
-    world_log = children["world"].log_path
-    if end is None:
-        return f"the world stopped early (exit {world_rc}); see {world_log}"
-    if world_rc == 3:
-        return f"robots did not answer the world; see {world_log}"
-    if end.get("complete") is not True:
-        return f"the world stopped early (exit {world_rc}) at t={end.get('t')} s; see {world_log}"
-    if world_rc != 0:  # a world stopped after its end (its wait for the recorder) exits 0
-        return f"the world failed after its end (exit {world_rc}); see {world_log}"
-    if deaths:  # they explain the ticks that went unanswered
-        return "; ".join(deaths)
-    missed = end.get("missed")
-    if isinstance(missed, dict) and missed:
-        return (
-            "; ".join(
-                f"robot {rid} did not answer {n} ticks it was up for"
-                for rid, n in sorted(missed.items())
-            )
-            + f"; see {world_log}"
-        )
-    rec = children["recorder"]
-    if "recorder" in late:
-        return f"the recorder did not close its log after the world's end; see {rec.log_path}"
-    if rec.proc.returncode != 0:
-        return f"the recorder failed (exit {rec.proc.returncode}); see {rec.log_path}"
-    failed = [
-        f"robot {rid} exited {children[rid].proc.returncode} after the end"
-        for rid in robots
-        if not children[rid].expected_exit
-        and not children[rid].reported
-        and children[rid].proc.returncode != 0
-    ]
-    return "; ".join(failed) or None
-
-
-def _log_incomplete(summary, end: dict | None, rec: Child, T: float) -> str | None:
-    """Why the log is not the whole run (None: it is): a gap, or an end before the world's
-    last tick (``T`` [s] the control period)."""
-    from formation.metrics import gaps_text
-
-    if summary.ticks_missing:
-        # the run went on, but its record did not: the log is the run's result
-        return (
-            f"the log is missing {gaps_text(summary)}: the recorder lost its link to the run; "
-            f"see {rec.log_path}"
-        )
-    t_world = end.get("t") if end is not None else None
-    if summary.truncated or (
-        isinstance(t_world, int | float)
-        and (summary.t_end is None or summary.t_end < t_world - T / 2)
-    ):
-        t_log = "-" if summary.t_end is None else f"{summary.t_end:.1f}"
-        return f"the log ends at t={t_log} s, the world's run at t={t_world} s; see {rec.log_path}"
-    return None
-
-
-def _recorder_gone(rec: Child, world: Child, stalled: float, t: float) -> str:
-    """Why the run stops when the recorder has exited before the end. A recorder ends by itself
-    when nothing has come for its idle timeout: then the run had stopped advancing, and the
-    cause is upstream (a world frozen or stuck), not the recorder."""
-    from formation.world.recorder import WRITE_REASONS
-
-    rc = rec.proc.returncode
-    if rc in WRITE_REASONS:  # it stopped cleanly: its log could not be written
-        where = rec.argv[rec.argv.index("--out") + 1] if "--out" in rec.argv else "its log"
-        return f"the recorder could not write {where}: {WRITE_REASONS[rc]} (exit {rc})"
-    if stalled > STALLED:
-        return (
-            f"the run made no progress for {stalled:.0f} s after t={t:.1f} s (the world frozen "
-            f"or stuck?), and the recorder gave up (exit {rc}); see {world.log_path}"
-        )
-    return f"the recorder died (exit {rc}); see {rec.log_path}"
-
-
-def _world_end(line: dict | None) -> tuple[float, str] | None:
-    """(t [s], source) of the world's last tick from its end line (None: it wrote none)."""
-    if line is None:
-        return None
-    t, k = line.get("t"), line.get("end")
-    ok = type(t) in (int, float) and type(k) is int
-    return (float(t), "the world's end line") if ok else None
 
 
 def _summarize(mcap_path: Path, sc, world_end: tuple[float, str] | None = None):

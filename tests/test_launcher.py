@@ -16,17 +16,10 @@ from formation.protocol.session import open_session
 
 import formation.run as run_module
 from formation.cli import build_parser
+from formation.fleet import Child, Fleet, process_fault
 from formation.overrides import load_with_overrides
-from formation.run import (
-    STALLED,
-    Child,
-    Fleet,
-    _log_incomplete,
-    _process_fault,
-    _recorder_gone,
-    _summarize,
-    _verdict,
-)
+from formation.run import Progress, _facts, _recorder_exit, _summarize
+from formation.runend import STALLED, Event, RunEnd, State, judge
 from tests.test_multiprocess import _children, _outputs, _pid_of, _run_of, _wait_progress
 from tests.test_run_end import exited, fast_scenario, start, state
 
@@ -35,6 +28,18 @@ def child(name: str, returncode: int | None = None) -> Child:
     c = Child(name, [], Path(f"logs/{name}.log"))
     c.proc = SimpleNamespace(returncode=returncode)
     return c
+
+
+def _recorder_gone(rec: Child, world: Child, stalled: float, t: float) -> str:
+    """The reason of a run whose recorder exited while it ran, ``stalled`` [s wall] since the
+    run last advanced at ``t`` [s]."""
+    machine = RunEnd()
+    machine.on(Event.LISTENING)
+    prog = Progress(t=t)
+    prog.advanced -= stalled
+    _recorder_exit(machine, rec, world, prog)
+    assert machine.state is State.STOPPING and machine.exit_code() == 1
+    return machine.reason
 
 
 def test_a_recorder_that_gave_up_on_a_stalled_run_points_at_the_world():
@@ -46,6 +51,10 @@ def test_a_recorder_that_gave_up_on_a_stalled_run_points_at_the_world():
 def test_a_recorder_that_died_mid_run_is_named():
     why = _recorder_gone(child("recorder", -9), child("world"), 0.3, 75.0)
     assert why == "the recorder died (exit -9); see logs/recorder.log"
+    rec = child("recorder", 4)
+    rec.argv = ["--out", "x/run.mcap"]
+    why = _recorder_gone(rec, child("world"), 0.3, 75.0)
+    assert why == "the recorder could not write x/run.mcap: no space left on the device (exit 4)"
 
 
 # -- forged events on the run's router: information for the log, never commands ----------------
@@ -175,7 +184,7 @@ def test_a_restart_whose_killed_process_stays_is_reported_not_raised(tmp_path: P
     fleet = Fleet({"f1": c}, {})
     deaths: list[str] = []
     try:
-        _process_fault(fleet, "restart", "f1", deaths)
+        process_fault(fleet, "restart", "f1", deaths)
     finally:
         fleet.close()
     assert deaths == ["robot f1 was not restarted: its killed process is still there"]
@@ -190,7 +199,8 @@ def test_an_error_in_the_launcher_leaves_no_child_running(
     process already started is gone when launch() returns."""
     started: list[int] = []
 
-    def failing_watch(sc, ns, run, out, mcap_path, common, base, fleet, stop, t_start, status):
+    def failing_watch(ctx):
+        fleet, out = ctx.fleet, ctx.out
         for i in range(2):
             c = Child(f"x{i}", [sys.executable, "-c", "import time; time.sleep(60)"], out / "x.log")
             fleet.children[c.name] = c
@@ -218,6 +228,12 @@ def fleet_of(world: int | None, recorder: int | None, **robots: int | None) -> d
 
 
 END = {"end": 200, "t": 20.0, "complete": True}
+WHOLE = SimpleNamespace(ticks_missing=0, truncated=False, t_end=20.0, stalled=[])
+
+
+def _verdict(children, robots, end, world_rc, late, deaths=(), summary=WHOLE) -> str | None:
+    """The verdict of formation.runend on the given exits and a whole log."""
+    return judge(_facts(children, robots, end, world_rc, late, deaths, summary, "none", 0.1))[0]
 
 
 def test_every_exit_0_after_a_complete_end_is_a_complete_run():
@@ -254,16 +270,17 @@ def test_the_verdict_names_what_did_not_end_well():
     killed = fleet_of(0, 0, leader=0, f1=-9)
     killed["f1"].expected_exit = True  # a scheduled kill that the schedule did not restart
     assert _verdict(killed, robots, END, 0, set()) is None
+    assert _verdict(fleet_of(0, 0, leader=0, f1=0), robots, END, 0, set(), (), None) == "none"
 
 
 def test_a_log_that_ends_before_the_world_is_incomplete():
-    full = SimpleNamespace(ticks_missing=0, truncated=False, t_end=20.0)
-    assert _log_incomplete(full, END, child("recorder", 0), 0.1) is None
-    short = SimpleNamespace(ticks_missing=0, truncated=False, t_end=12.3)
-    why = _log_incomplete(short, END, child("recorder", 0), 0.1)
+    robots = ["leader", "f1"]
+    assert _verdict(fleet_of(0, 0, leader=0, f1=0), robots, END, 0, set()) is None
+    short = SimpleNamespace(ticks_missing=0, truncated=False, t_end=12.3, stalled=[])
+    why = _verdict(fleet_of(0, 0, leader=0, f1=0), robots, END, 0, set(), (), short)
     assert why.startswith("the log ends at t=12.3 s, the world's run at t=20.0 s")
-    cut = SimpleNamespace(ticks_missing=0, truncated=True, t_end=20.0)
-    assert _log_incomplete(cut, END, child("recorder", 0), 0.1) is not None
+    cut = SimpleNamespace(ticks_missing=0, truncated=True, t_end=20.0, stalled=[])
+    assert _verdict(fleet_of(0, 0, leader=0, f1=0), robots, END, 0, set(), (), cut) is not None
 
 
 def test_a_summary_that_fails_is_one_line_of_reason(tmp_path: Path, monkeypatch) -> None:

@@ -40,6 +40,7 @@ DRAIN_PERIOD = 0.02  # [s wall] between two batches taken from zenoh's channel
 CHANNEL_CAPACITY = 1 << 16  # samples zenoh may hold for the recorder between two batches
 PROGRESS_PERIOD = 0.25  # [s wall] between two progress summaries for the launcher
 QUIET = 0.3  # [s wall] after the world's end, stop once nothing came for this long
+NOTICE_HOLD = 1.0  # [s wall] after the launcher's end notice, for the world's token to go
 TRAIL = 200  # points kept per robot path in /scene (100 s at TRAIL_STEP)
 LIVE_CHANNELS = (  # declared at the start of a live run (the rest appear with their messages)
     "/world/poses",
@@ -707,6 +708,7 @@ def main(cfg: RecorderConfig, session) -> int:
 def _record(cfg: RecorderConfig, session, stop: threading.Event, meta: dict) -> int:
     import zenoh
     from formation.world.mcaplog import LogWriter
+    from formation.world.server import EndNotice
 
     sc = cfg.scenario
     written = 0
@@ -783,6 +785,7 @@ def _record(cfg: RecorderConfig, session, stop: threading.Event, meta: dict) -> 
         )
         last = last_progress = time.monotonic()
         said_last = False
+        notice, noticed = EndNotice.from_env(), None  # the launcher's word that the world ended
         try:
             while True:
                 batch = drain(CHANNEL_CAPACITY)
@@ -802,6 +805,12 @@ def _record(cfg: RecorderConfig, session, stop: threading.Event, meta: dict) -> 
                         pub_progress.put(derive.progress().encode())
                 if stop.is_set():
                     break
+                if noticed is None and notice.poll():
+                    noticed = now
+                if derive.world_ended and noticed is not None and now - last > QUIET:
+                    if now - noticed > NOTICE_HOLD:  # a foreign token holds the world's key
+                        log.info("recorder: the launcher says the world ended; closing")
+                        break
                 if derive.world_ended and now - last > QUIET and world_gone.is_set():
                     if _world_absent(session, world_key):
                         break

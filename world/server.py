@@ -63,6 +63,15 @@ class ServerConfig:
 RECORDER = ("recorder", "recorder")  # the recorder's (role, id) in liveliness
 STATUS_FD = "FORMATION_STATUS_FD"  # env: the write end of the launcher's pipe (Status)
 RECORDER_LEAVES = 30.0  # [s wall] after the end, for the recorder to close its log and leave
+END_FD = "FORMATION_END_FD"  # env: the read end of the launcher's end notice to the recorder
+# the world's exit codes (formation.runend judges a run on them)
+EXIT = {"complete": 0, "stopped": 1, "not alive": 2, "unanswered": 3}
+EXIT_MEANING = {
+    "complete": "the run reached its last tick and every robot up answered it",
+    "stopped": "stopped before its last tick (a signal, the recorder lost)",
+    "not alive": "a process was not alive before tick 0 (`start_timeout`)",
+    "unanswered": "complete, but a robot never answered a tick or was unresponsive at the end",
+}
 
 
 class Status:
@@ -88,6 +97,32 @@ class Status:
         except OSError as e:
             log.warning("world: the launcher's pipe is gone (%s)", e)
             self.fd = None
+
+
+class EndNotice:
+    """The recorder's end of the launcher's notice that the world wrote its end line (fd in
+    ``FORMATION_END_FD``; none: never). The launcher is the one that knows: the world's end
+    event and its liveliness token on an open router can be forged or held by anyone."""
+
+    def __init__(self, fd: int | None) -> None:
+        self.fd = fd
+        if fd is not None:
+            os.set_blocking(fd, False)
+        self.came = False
+
+    @classmethod
+    def from_env(cls) -> EndNotice:
+        raw = os.environ.get(END_FD, "")
+        return cls(int(raw) if raw.isdigit() else None)
+
+    def poll(self) -> bool:
+        """Whether the notice has come (a launcher gone without it is no notice)."""
+        if self.fd is not None and not self.came:
+            try:
+                self.came = os.read(self.fd, 64).startswith(b"end")
+            except (BlockingIOError, OSError):
+                pass
+        return self.came
 
 
 def listening_endpoints() -> list[str]:
@@ -267,15 +302,8 @@ def await_recorder(
 
 
 def main(cfg: ServerConfig, session) -> int:
-    """Run the world until the scenario's duration; 0 on a complete run."""
-    import zenoh
-    from formation.world.physics import World
-
-    sc = cfg.scenario
-    run = cfg.run_id
-    T = sc.control_period
-    robots = [r.id for r in sc.robots]
-    external = set(cfg.ros2.external) if cfg.ros2 is not None else set()  # driven via ROS 2
+    """Run the world until the scenario's duration; an exit code of :data:`EXIT` (0: a
+    complete run)."""
     stop = threading.Event()
 
     def on_signal(signum, frame) -> None:
@@ -287,132 +315,187 @@ def main(cfg: ServerConfig, session) -> int:
     endpoints = listening_endpoints()
     log.info("world: listening on %s", ", ".join(endpoints) or "-")
     status.send(listening=endpoints)
+    w = WorldRun(cfg, session, stop, status)
+    if not w.started():
+        return EXIT["not alive"]
+    complete, k = w.run()
+    return w.end(k, complete)
 
-    box = Commands(run, [r for r in robots if r not in external])
-    alive = Liveliness(box.wake)
-    alive.bind(zenoh.SampleKind.DELETE)
-    sub_cmd = session.declare_subscriber(keys.outputs_all(run), direct(box.on_sample))
-    sub_alive = session.liveliness().declare_subscriber(
-        keys.alive_all(run), direct(alive.on_sample), history=True
-    )
-    # not express, as no publisher of a run is (protocol.session): fewer writes, fewer wake-ups
-    pub_tick = session.declare_publisher(keys.clock(run), **lossless())
-    pub_truth = session.declare_publisher(keys.world_truth(run), **lossless())
-    pub_event = session.declare_publisher(keys.world_event(run), **lossless())
-    pub_fault = session.declare_publisher(keys.fault_event(run), **lossless())
-    # each scanning robot's scan, on a key of its own (protocol.keys.scan): only that robot
-    # and the recorder take it. Not in a bundle with the tick: that would send every robot's
-    # scans to every robot, hold at most bundle.MAX_FRAMES - 1 of them within MAX_PAYLOAD, and
-    # change what every consumer of the clock decodes; the cost of both ways is measured by
-    # bench/bench_lockstep.py --scanner 64 (its wire floor "own key" and "bundle")
-    pub_scan = {
-        r.id: (session.declare_publisher(keys.scan(run, r.id), **lossless()), r.scanner)
-        for r in sc.robots
-        if r.scanner is not None
-    }
-    token = session.liveliness().declare_token(keys.alive(run, "world", "world"))
-    ros2 = None
-    if cfg.ros2 is not None:
-        from formation.world.ros2server import Ros2Server
 
-        ros2 = Ros2Server(session, cfg.ros2, robots)
+class WorldRun:
+    """One run of the world: its publishers and subscribers, the physics, and what it knows of
+    the robots. :meth:`run` is the tick loop; each tick, in order: the process faults due
+    (:meth:`process_faults`), the recorder's presence, the real-time pacing, the tick's
+    publications (:meth:`publish`), the robots' commands (:meth:`gather`), and the step
+    (:meth:`step`)."""
 
-    def event(t: float, kind: str, **detail) -> None:
-        pub_event.put(messages.WorldEvent(t=t, kind=kind, detail=json.dumps(detail)).encode())
+    def __init__(self, cfg: ServerConfig, session, stop: threading.Event, status: Status):
+        import zenoh
 
-    needed = {("agent", r) for r in robots if r not in external}
-    if cfg.expect_recorder:
-        needed.add(RECORDER)
-    log.info("world: waiting for %d processes of run %s", len(needed), run)
-    if not alive.wait_for(lambda a: needed <= a, cfg.start_timeout):
-        missing = sorted(f"{role}/{i}" for role, i in needed - alive.snapshot())
-        log.error("world: not alive after %.0f s: %s", cfg.start_timeout, ", ".join(missing))
-        status.send(end=0, t=0.0, complete=False)
-        event(0.0, "abort", reason="processes not alive", missing=missing)
-        token.undeclare()
-        return 2
+        self.cfg, self.stop, self.status = cfg, stop, status
+        sc = self.sc = cfg.scenario
+        run = cfg.run_id
+        self.robots = [r.id for r in sc.robots]
+        self.external = set(cfg.ros2.external) if cfg.ros2 is not None else set()  # via ROS 2
+        self.box = Commands(run, [r for r in self.robots if r not in self.external])
+        self.alive = Liveliness(self.box.wake)
+        self.alive.bind(zenoh.SampleKind.DELETE)
+        self.sub_cmd = session.declare_subscriber(keys.outputs_all(run), direct(self.box.on_sample))
+        self.sub_alive = session.liveliness().declare_subscriber(
+            keys.alive_all(run), direct(self.alive.on_sample), history=True
+        )
+        # not express, as no publisher of a run is (protocol.session): fewer writes, wake-ups
+        self.pub_tick = session.declare_publisher(keys.clock(run), **lossless())
+        self.pub_truth = session.declare_publisher(keys.world_truth(run), **lossless())
+        self.pub_event = session.declare_publisher(keys.world_event(run), **lossless())
+        self.pub_fault = session.declare_publisher(keys.fault_event(run), **lossless())
+        # each scanning robot's scan, on a key of its own (protocol.keys.scan): only that robot
+        # and the recorder take it. Not in a bundle with the tick: that would send every
+        # robot's scans to every robot, hold at most bundle.MAX_FRAMES - 1 of them within
+        # MAX_PAYLOAD, and change what every consumer of the clock decodes; the cost of both
+        # ways is measured by bench/bench_lockstep.py --scanner 64 (its wire floor "own key"
+        # and "bundle")
+        self.pub_scan = {
+            r.id: (session.declare_publisher(keys.scan(run, r.id), **lossless()), r.scanner)
+            for r in sc.robots
+            if r.scanner is not None
+        }
+        self.token = session.liveliness().declare_token(keys.alive(run, "world", "world"))
+        self.ros2 = None
+        if cfg.ros2 is not None:
+            from formation.world.ros2server import Ros2Server
 
-    world = World(sc)
-    noisy = sc.sensing.pose_noise_xy > 0.0 or sc.sensing.pose_noise_yaw > 0.0
-    K = int(round(sc.duration / T))
-    faults = sc.faults
-    last_cmd: dict[str, Twist] = {r: Twist(0.0, 0.0) for r in robots}
-    last_cmd_t: dict[str, float] = {r: 0.0 for r in robots}
-    unresponsive: set[str] = set()
-    answered: set[str] = set()  # robots that answered at least one tick
-    missed: dict[str, int] = {}  # ticks a robot was up for and did not answer
-    down: set[str] = set()
-    late = 0
-    pending_faults = sorted(
-        [(f.at, "kill" if f.kind == "kill" else "freeze", f.robot) for f in faults.processes]
-        + [
-            (f.until, "restart" if f.kind == "kill" else "resume", f.robot)
-            for f in faults.processes
-            if f.until is not None
-        ]
-    )
-    t0_wall = time.monotonic()
-    complete = False
-    k = 0
-    for k in range(K + 1):
-        if stop.is_set():
-            break
-        t = k * T
-        while pending_faults and pending_faults[0][0] <= t + 1e-9:
-            _, kind, rid = pending_faults.pop(0)
-            status.send(fault=kind, robot=rid, k=k, t=t)  # the launcher carries it out
-            pub_fault.put(
-                messages.FaultEvent(t=t, kind=kind, src=rid, dst="world", detail="process").encode()
-            )
+            self.ros2 = Ros2Server(session, cfg.ros2, self.robots)
+
+    def event(self, t: float, kind: str, **detail) -> None:
+        msg = messages.WorldEvent(t=t, kind=kind, detail=json.dumps(detail))
+        self.pub_event.put(msg.encode())
+
+    def started(self) -> bool:
+        """Wait for every process of the run to be alive (at most ``start_timeout``), then set
+        up the physics; False: the run is aborted (its end line and event said so)."""
+        cfg, alive = self.cfg, self.alive
+        needed = {("agent", r) for r in self.robots if r not in self.external}
+        if cfg.expect_recorder:
+            needed.add(RECORDER)
+        log.info("world: waiting for %d processes of run %s", len(needed), cfg.run_id)
+        if not alive.wait_for(lambda a: needed <= a, cfg.start_timeout):
+            missing = sorted(f"{role}/{i}" for role, i in needed - alive.snapshot())
+            log.error("world: not alive after %.0f s: %s", cfg.start_timeout, ", ".join(missing))
+            self.status.send(end=0, t=0.0, complete=False)
+            self.event(0.0, "abort", reason="processes not alive", missing=missing)
+            self.token.undeclare()
+            return False
+        from formation.world.physics import World
+
+        sc, robots = self.sc, self.robots
+        self.world = World(sc)
+        self.noisy = sc.sensing.pose_noise_xy > 0.0 or sc.sensing.pose_noise_yaw > 0.0
+        self.last_cmd: dict[str, Twist] = {r: Twist(0.0, 0.0) for r in robots}
+        self.last_cmd_t: dict[str, float] = {r: 0.0 for r in robots}
+        self.unresponsive: set[str] = set()
+        self.answered: set[str] = set()  # robots that answered at least one tick
+        self.missed: dict[str, int] = {}  # ticks a robot was up for and did not answer
+        self.down: set[str] = set()
+        self.late = 0
+        faults = sc.faults.processes
+        self.pending_faults = sorted(
+            [(f.at, "kill" if f.kind == "kill" else "freeze", f.robot) for f in faults]
+            + [
+                (f.until, "restart" if f.kind == "kill" else "resume", f.robot)
+                for f in faults
+                if f.until is not None
+            ]
+        )
+        return True
+
+    def run(self) -> tuple[bool, int]:
+        """The tick loop: (whether the run reached its last tick, the last tick k)."""
+        cfg, sc, stop = self.cfg, self.sc, self.stop
+        T = sc.control_period
+        K = self.K = int(round(sc.duration / T))
+        self.t0_wall = time.monotonic()
+        k = 0
+        for k in range(K + 1):
+            if stop.is_set():
+                break
+            t = k * T
+            self.process_faults(k, t)
+            if cfg.expect_recorder and RECORDER not in self.alive and not self.recorder_back(k, t):
+                break
+            if cfg.realtime:
+                wait = self.t0_wall + t / cfg.realtime - time.monotonic()
+                if wait > 0 and stop.wait(wait):
+                    break
+            self.publish(k, t)
+            got = self.gather(k, t)
+            if k == K:
+                # the last tick's answers are waited for too (and not applied): the router
+                # (this process) then ends only after it has passed every output on to the
+                # recorder
+                return True, k
+            self.step(t, got)
+        return False, k
+
+    def process_faults(self, k: int, t: float) -> None:
+        """Announce the process faults due at tick k (the launcher carries them out) and wait,
+        bounded, for the robot's liveliness to go or come back."""
+        alive, timeout = self.alive, self.cfg.start_timeout
+        while self.pending_faults and self.pending_faults[0][0] <= t + 1e-9:
+            _, kind, rid = self.pending_faults.pop(0)
+            self.status.send(fault=kind, robot=rid, k=k, t=t)  # the launcher carries it out
+            fault = messages.FaultEvent(t=t, kind=kind, src=rid, dst="world", detail="process")
+            self.pub_fault.put(fault.encode())
             log.info("world: t=%.2f %s %s", t, kind, rid)
             if kind == "kill":
-                down.add(rid)
-                world.set_enabled(rid, False)
-                if not alive.wait_for(lambda a, r=rid: ("agent", r) not in a, cfg.start_timeout):
+                self.down.add(rid)
+                self.world.set_enabled(rid, False)
+                if not alive.wait_for(lambda a, r=rid: ("agent", r) not in a, timeout):
                     log.warning("world: %s still alive after its kill", rid)
             elif kind == "freeze":
-                down.add(rid)
-            elif kind == "restart":
-                if not alive.wait_for(lambda a, r=rid: ("agent", r) in a, cfg.start_timeout):
+                self.down.add(rid)
+            else:  # restart, resume: the tick it rejoins at never depends on its link
+                if not alive.wait_for(lambda a, r=rid: ("agent", r) in a, timeout):
                     log.warning("world: %s did not come back", rid)
-                down.discard(rid)
-                world.set_enabled(rid, True)
-            else:  # resume: as a restart, the tick it rejoins at never depends on its link
-                if not alive.wait_for(lambda a, r=rid: ("agent", r) in a, cfg.start_timeout):
-                    log.warning("world: %s did not come back", rid)
-                down.discard(rid)
-        if cfg.expect_recorder and RECORDER not in alive:
-            waited = await_recorder(alive, stop, cfg.start_timeout, t, pub_truth)
-            if waited is None:
-                if not stop.is_set():
-                    event(t, "abort", reason="recorder lost", k=k)
-                break
-            t0_wall += waited  # real-time pacing resumes where it paused, without a rush
-            event(t, "recorder_back", k=k, waited_s=round(waited, 3))
-        if cfg.realtime:
-            wait = t0_wall + t / cfg.realtime - time.monotonic()
-            if wait > 0 and stop.wait(wait):
-                break
+                self.down.discard(rid)
+                if kind == "restart":
+                    self.world.set_enabled(rid, True)
+
+    def recorder_back(self, k: int, t: float) -> bool:
+        """The recorder is gone: wait for it (:func:`await_recorder`); False: it did not come
+        back (the run is aborted)."""
+        waited = await_recorder(self.alive, self.stop, self.cfg.start_timeout, t, self.pub_truth)
+        if waited is None:
+            if not self.stop.is_set():
+                self.event(t, "abort", reason="recorder lost", k=k)
+            return False
+        self.t0_wall += waited  # real-time pacing resumes where it paused, without a rush
+        self.event(t, "recorder_back", k=k, waited_s=round(waited, 3))
+        return True
+
+    def publish(self, k: int, t: float) -> None:
+        """Tick k's scans, the tick (measured poses), the ground truth and the contacts."""
+        world = self.world
         truth = world.poses()
         vel = world.velocities()
         records = {
             r: messages.PoseRecord(p.x, p.y, p.yaw, vel[r].v, vel[r].omega)
             for r, p in truth.items()
         }
-        if ros2 is not None:
-            ros2.publish(t, truth, vel)
-        if noisy:
+        if self.ros2 is not None:
+            self.ros2.publish(t, truth, vel)
+        if self.noisy:
             measured = {
                 r: messages.PoseRecord(p.x, p.y, p.yaw, vel[r].v, vel[r].omega)
                 for r, p in world.measured_poses().items()
             }
         else:
             measured = records
-        box.open(k)
+        self.box.open(k)
         # the scans of tick k go before the tick: on the one link to each robot, in order, so
         # an agent holds its scan when the tick comes (it waits, bounded, if not)
-        for rid, (pub, sc_r) in pub_scan.items():
-            if rid in down:
+        for rid, (pub, sc_r) in self.pub_scan.items():
+            if rid in self.down:
                 continue
             scan = messages.Scan(
                 robot=rid,
@@ -424,21 +507,30 @@ def main(cfg: ServerConfig, session) -> int:
                 ranges=world.scan(rid),
             )
             pub.put(scan.encode(check=False))
-        pub_tick.put(messages.Tick(k=k, t=t, poses=measured).encode(check=False))
-        if noisy:  # without noise the tick is the ground truth: the recorder takes it
-            pub_truth.put(messages.GroundTruth(k=k, t=t, robots=records).encode(check=False))
+        self.pub_tick.put(messages.Tick(k=k, t=t, poses=measured).encode(check=False))
+        if self.noisy:  # without noise the tick is the ground truth: the recorder takes it
+            truth_msg = messages.GroundTruth(k=k, t=t, robots=records)
+            self.pub_truth.put(truth_msg.encode(check=False))
         for c in world.contacts():
-            event(c.t, "contact", a=c.a, b=c.b, impulse=c.impulse, contact=c.kind)
-        deadline = time.monotonic() + cfg.deadline
+            self.event(c.t, "contact", a=c.a, b=c.b, impulse=c.impulse, contact=c.kind)
+
+    def gather(self, k: int, t: float) -> dict[str, messages.Command]:
+        """Tick k's commands of every robot alive, up and responsive, within the deadline
+        (a liveliness change or a signal ends the wait early); who missed it, who is late."""
+        box, alive, down, external = self.box, self.alive, self.down, self.external
+        deadline = time.monotonic() + self.cfg.deadline
         silent_now: list[str] = []
         with box.cond:  # no zenoh call while holding it: its callback takes it
-            while not stop.is_set():
+            while not self.stop.is_set():
                 box.changed = False
                 live = {i for role, i in alive.snapshot() if role == "agent"}
                 expected = frozenset(
                     r
-                    for r in robots
-                    if r in live and r not in down and r not in unresponsive and r not in external
+                    for r in self.robots
+                    if r in live
+                    and r not in down
+                    and r not in self.unresponsive
+                    and r not in external
                 )
                 box.expected = expected
                 if expected <= box.got.keys():
@@ -451,83 +543,101 @@ def main(cfg: ServerConfig, session) -> int:
                     box.cond.wait(min(remaining, 0.1))
             got = {r: c for r, c in box.got.items() if r not in down}
             box.k = -1
-        for r in robots:  # for the launcher: a robot up (not scheduled down) answers every tick
+        for r in self.robots:  # for the launcher: a robot up (not scheduled down) answers
             if r not in down and r not in got and r not in external:  # external: over ROS 2
-                missed[r] = missed.get(r, 0) + 1
+                self.missed[r] = self.missed.get(r, 0) + 1
         for r in silent_now:
-            unresponsive.add(r)
-            late += 1
+            self.unresponsive.add(r)
+            self.late += 1
             log.warning("world: t=%.2f %s unresponsive", t, r)
-            event(t, "unresponsive", robot=r, k=k)
+            self.event(t, "unresponsive", robot=r, k=k)
         for rid in got:
-            if rid in unresponsive:
-                unresponsive.discard(rid)
-                event(t, "responsive", robot=rid, k=k)
-        if k == K:
-            # the last tick's answers are waited for too (and not applied): the router (this
-            # process) then ends only after it has passed every output on to the recorder
-            complete = True
-            break
-        answered.update(got)
+            if rid in self.unresponsive:
+                self.unresponsive.discard(rid)
+                self.event(t, "responsive", robot=rid, k=k)
+        return got
+
+    def step(self, t: float, got: dict[str, messages.Command]) -> None:
+        """Apply the newest command of each robot (the motor controller's watchdog stops one
+        whose command is older than ``command_timeout``) and step the physics by T."""
+        self.answered.update(got)
         for rid, cmd in got.items():
-            last_cmd[rid] = Twist(cmd.v, cmd.omega)
-            last_cmd_t[rid] = t
-        if ros2 is not None:  # the external robots' newest cmd_vel since the last tick
-            for rid, tw in ros2.take_commands().items():
-                answered.add(rid)
-                last_cmd[rid], last_cmd_t[rid] = tw, t
+            self.last_cmd[rid] = Twist(cmd.v, cmd.omega)
+            self.last_cmd_t[rid] = t
+        if self.ros2 is not None:  # the external robots' newest cmd_vel since the last tick
+            for rid, tw in self.ros2.take_commands().items():
+                self.answered.add(rid)
+                self.last_cmd[rid], self.last_cmd_t[rid] = tw, t
+        timeout = self.sc.faults.command_timeout
         applied = {}
-        for rid in robots:
-            if t - last_cmd_t[rid] > faults.command_timeout + 1e-9:
+        for rid in self.robots:
+            if t - self.last_cmd_t[rid] > timeout + 1e-9:
                 applied[rid] = Twist(0.0, 0.0)
             else:
-                applied[rid] = last_cmd[rid]
-        world.apply(applied)
-        world.step(T)
-    silent = sorted(set(robots) - answered) if K > 0 else []
-    with box.cond:
-        rejected = box.rejected.as_dict()
-    if missed:
-        log.warning("world: ticks not answered while up: %s", json.dumps(missed, sort_keys=True))
-    # before anyone can leave on the event
-    status.send(end=k, t=k * T, complete=complete, missed=missed)
-    event(
-        k * T,
-        "end",
-        k=k,
-        complete=complete,
-        invalid=box.invalid,
-        rejected=rejected,
-        unresponsive=late,
-        silent=silent,
-    )
-    if rejected:
-        log.warning("world: rejected %s", rejected)
-    wall = time.monotonic() - t0_wall
-    log.info(
-        "world: %s at t=%.1f s after %.2f s wall", "done" if complete else "stopped", k * T, wall
-    )
-    if ros2 is not None:
-        ros2.close()
-    token.undeclare()
-    if cfg.expect_recorder:
+                applied[rid] = self.last_cmd[rid]
+        self.world.apply(applied)
+        self.world.step(self.sc.control_period)
+
+    def end(self, k: int, complete: bool) -> int:
+        """The end, in order: the launcher's end line, the ``end`` event, the token gone, the
+        recorder waited for (bounded); the exit code."""
+        T = self.sc.control_period
+        silent = sorted(set(self.robots) - self.answered) if self.K > 0 else []
+        with self.box.cond:
+            rejected = self.box.rejected.as_dict()
+        missed = self.missed
+        if missed:
+            log.warning(
+                "world: ticks not answered while up: %s", json.dumps(missed, sort_keys=True)
+            )
+        # before anyone can leave on the event
+        self.status.send(end=k, t=k * T, complete=complete, missed=missed)
+        self.event(
+            k * T,
+            "end",
+            k=k,
+            complete=complete,
+            invalid=self.box.invalid,
+            rejected=rejected,
+            unresponsive=self.late,
+            silent=silent,
+        )
+        if rejected:
+            log.warning("world: rejected %s", rejected)
+        wall = time.monotonic() - self.t0_wall
+        log.info(
+            "world: %s at t=%.1f s after %.2f s wall",
+            "done" if complete else "stopped",
+            k * T,
+            wall,
+        )
+        if self.ros2 is not None:
+            self.ros2.close()
+        self.token.undeclare()
+        if self.cfg.expect_recorder:
+            self.recorder_leaves()
+        self.sub_cmd.undeclare()
+        self.sub_alive.undeclare()
+        if not complete:
+            return EXIT["stopped"]
+        if silent or self.unresponsive:
+            # a run in which a robot never answered, or stopped answering, is not a result
+            log.error(
+                "world: unresponsive at the end: %s; never answered: %s",
+                ", ".join(sorted(self.unresponsive)) or "-",
+                ", ".join(silent) or "-",
+            )
+            return EXIT["unanswered"]
+        return EXIT["complete"]
+
+    def recorder_leaves(self) -> None:
+        """Stay up (the run's router) until the recorder has left, bounded: what is on its way
+        to the log is not cut off. A signal shortens the wait (the recorder has the end event
+        too), never skips it."""
 
         def gone(a) -> bool:
             return RECORDER not in a
 
-        # a signal shortens the wait (the recorder has the end event too), never skips it
-        if not (alive.wait_for(gone, RECORDER_LEAVES, stop) or alive.wait_for(gone, 3.0)):
+        alive = self.alive
+        if not (alive.wait_for(gone, RECORDER_LEAVES, self.stop) or alive.wait_for(gone, 3.0)):
             log.warning("world: the recorder is still there after the end; leaving")
-    sub_cmd.undeclare()
-    sub_alive.undeclare()
-    if not complete:
-        return 1
-    if silent or unresponsive:
-        # a run in which a robot never answered, or stopped answering, is not a result
-        log.error(
-            "world: unresponsive at the end: %s; never answered: %s",
-            ", ".join(sorted(unresponsive)) or "-",
-            ", ".join(silent) or "-",
-        )
-        return 3
-    return 0
