@@ -469,8 +469,8 @@ def build_parser() -> argparse.ArgumentParser:
         const="127.0.0.1:8765",
         metavar="[HOST:]PORT",
         help="watch the run live in Foxglove (Open connection, ws://HOST:PORT); without a value "
-        "127.0.0.1:8765; a host other than loopback only when given, with a warning "
-        "(default: not served)",
+        "127.0.0.1:8765; a host other than loopback only when given, with a warning; a port "
+        "in use is refused before the run starts (exit 2) (default: not served)",
     )
     r.add_argument(
         "--deadline",

@@ -19,14 +19,13 @@ the world's exit, then the agents'. Every exit the launcher sees is judged again
 read after it was seen: a process that exited before the end line existed left early, and one
 that exited 0 after it did its part. No wall-clock race decides the outcome.
 
-Exit 0 only for a complete run: the world reached its end and every robot answered it (the
-world's own exit code), no robot died or left early, the recorder closed a log that has every
-tick up to the world's last, and the summary was written. A signal stops the run cleanly
-(exit 128 + its number: 130 for Ctrl-C); a failure is exit 1 with a one-line reason.
-
-The children die with the launcher, however it dies (:mod:`formation.lifeline`), and share a
-process group of their own, so a terminal's Ctrl-C reaches only the launcher, which stops them
-in order.
+What the launcher sees becomes the events of one state machine, :mod:`formation.runend`
+(its tables are in docs/CONTRACTS.md), which decides the reason and the exit code: exit 0 only
+for a complete run (the world reached its end and every robot answered it, no robot died or
+left early, the recorder closed a log that has every tick up to the world's last, the summary
+was written; with ``--expect converge`` also in the band and without a stall); a signal stops
+the run cleanly (exit 128 + its number: 130 for Ctrl-C); a failure is exit 1 with a one-line
+reason. The processes themselves, and the stop sequence, are :mod:`formation.fleet`'s.
 """
 
 from __future__ import annotations

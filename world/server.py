@@ -331,6 +331,9 @@ class WorldRun:
 
     def __init__(self, cfg: ServerConfig, session, stop: threading.Event, status: Status):
         import zenoh
+        from formation.world.physics import World  # pymunk: before the run's keys are declared
+
+        self.World = World
 
         self.cfg, self.stop, self.status = cfg, stop, status
         sc = self.sc = cfg.scenario
@@ -379,17 +382,16 @@ class WorldRun:
         if cfg.expect_recorder:
             needed.add(RECORDER)
         log.info("world: waiting for %d processes of run %s", len(needed), cfg.run_id)
-        if not alive.wait_for(lambda a: needed <= a, cfg.start_timeout):
+        if not alive.wait_for(lambda a: needed <= a, cfg.start_timeout, self.stop):
             missing = sorted(f"{role}/{i}" for role, i in needed - alive.snapshot())
-            log.error("world: not alive after %.0f s: %s", cfg.start_timeout, ", ".join(missing))
+            why = "stopped" if self.stop.is_set() else f"not alive after {cfg.start_timeout:.0f} s"
+            log.error("world: %s: %s", why, ", ".join(missing))
             self.status.send(end=0, t=0.0, complete=False)
             self.event(0.0, "abort", reason="processes not alive", missing=missing)
             self.token.undeclare()
             return False
-        from formation.world.physics import World
-
         sc, robots = self.sc, self.robots
-        self.world = World(sc)
+        self.world = self.World(sc)
         self.noisy = sc.sensing.pose_noise_xy > 0.0 or sc.sensing.pose_noise_yaw > 0.0
         self.last_cmd: dict[str, Twist] = {r: Twist(0.0, 0.0) for r in robots}
         self.last_cmd_t: dict[str, float] = {r: 0.0 for r in robots}
