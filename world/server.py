@@ -304,6 +304,10 @@ def await_recorder(
 def main(cfg: ServerConfig, session) -> int:
     """Run the world until the scenario's duration; an exit code of :data:`EXIT` (0: a
     complete run)."""
+    # both imported before the router's endpoint is announced, as the run's timing has it
+    import zenoh  # noqa: F401
+    from formation.world.physics import World  # noqa: F401
+
     stop = threading.Event()
 
     def on_signal(signum, frame) -> None:
