@@ -205,9 +205,13 @@ def format_tables(summaries: list[RunSummary]) -> str:
     if any(s.outages for s in summaries):
         rows.append(("outages", [outages_text(s) for s in summaries]))
     rows.append(("log gaps", [gaps_text(s) for s in summaries]))
-    rows.append(
-        (f"stalled (>= {STALL_AFTER:g} s)", [stalls_text(s.stalled) or "none" for s in summaries])
-    )
+    if any(s.stalled for s in summaries):  # formation.stall: shown when a run stalled
+        rows.append(
+            (
+                f"stalled (>= {STALL_AFTER:g} s)",
+                [stalls_text(s.stalled) or "none" for s in summaries],
+            )
+        )
     if any(s.truncated or s.seconds_lost for s in summaries):
         rows.append(("log lost", [_loss(s) for s in summaries]))
     w0 = max(len(r[0]) for r in rows)
