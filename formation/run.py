@@ -467,7 +467,7 @@ def _robot_exit(machine: RunEnd, c: Child, rc: int, prog: Progress, deaths: list
     with prog.lock:
         t = prog.t
     if rc == LAW_FAILED:  # the robot's law failed: the run stops, its log says why
-        machine.on(Event.LAW_FAILED, robot=c.name, line=law_line(c.log_path))
+        machine.on(Event.LAW_FAILED, robot=c.name, line=law_line(c.log_path, c.name))
         log.error("robot %s: its law failed at t=%.1f s (log: %s)", c.name, t, c.log_path)
         return
     if rc == 0:  # an agent leaves with exit 0 only at the world's end
@@ -509,7 +509,7 @@ def _facts(
         rc = c.proc.returncode
         if c.expected_exit or c.reported or rc == 0:
             continue
-        why = f": {law_line(c.log_path)}" if rc == LAW_FAILED else ""
+        why = f": {law_line(c.log_path, c.name)}" if rc == LAW_FAILED else ""
         failed.append(f"robot {rid} exited {rc} after the end{why}")
     rec = children.get("recorder")
     return Facts(

@@ -23,11 +23,11 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from formation.agents.guard import EXIT_LAW as LAW_FAILED  # an agent whose law failed
 from formation.world.server import EXIT as WORLD_EXIT
 from formation.world.server import EXIT_MEANING
 
 STALLED = 30.0  # [s wall] without progress: a recorder that exits then was starved, not broken
-LAW_FAILED = 5  # an agent's exit code: its law raised or returned garbage (agents/agent.py)
 SIGNALLED = -1  # TRANSITIONS' exit code for 128 + the signal's number
 LAW_LINE = "law failed:"  # the prefix of the agent's one-line reason in its log
 
@@ -73,7 +73,7 @@ TRANSITIONS: dict[tuple[State, Event], Row] = {
     (State.RUNNING, Event.FAULT): Row(State.RUNNING),
     # the run goes on without it; the verdict names it
     (State.RUNNING, Event.ROBOT_LEFT): Row(State.RUNNING),
-    (State.RUNNING, Event.LAW_FAILED): Row(State.STOPPING, "robot {robot}: {line}", 1),
+    (State.RUNNING, Event.LAW_FAILED): Row(State.STOPPING, "{line}", 1),
     (State.RUNNING, Event.WORLD_END): Row(State.ENDING),
     (State.RUNNING, Event.SIGNAL): Row(State.STOPPING, "interrupted", SIGNALLED),
     (State.RUNNING, Event.WORLD_EXIT): Row(State.STOPPING),  # the verdict says why
@@ -325,15 +325,18 @@ def recorder_event(rc: int, stalled: float) -> Event:
     return Event.RECORDER_GAVE_UP if stalled > STALLED else Event.RECORDER_DIED
 
 
-def law_line(log_path: Path) -> str:
-    """The agent's one-line reason: the last line of its log with ``law failed:``, from there
-    on (after the logging prefix, if any)."""
+def law_line(log_path: Path, rid: str) -> str:
+    """The one-line reason of robot ``rid`` whose law failed: the last line of its log with
+    ``law failed:`` (agents.guard.LawFailure), from there on (after a logging prefix, if any);
+    the traceback stays in the log."""
     try:
         text = log_path.read_text(errors="replace")
     except OSError:
         text = ""
     found = [ln[ln.index(LAW_LINE) :].strip() for ln in text.splitlines() if LAW_LINE in ln]
-    return found[-1] if found else f"{LAW_LINE} (no reason in {log_path})"
+    if found:
+        return found[-1]
+    return f"robot {rid}: its law failed (exit {LAW_FAILED}; see {log_path})"
 
 
 def world_end(line: dict | None) -> tuple[float, str] | None:

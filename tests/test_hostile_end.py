@@ -197,7 +197,7 @@ def test_an_agent_whose_law_failed_ends_the_run_with_its_line(tmp_path, monkeypa
     assert launch(sc, ns) == 1
     assert time.monotonic() - t0 < 60
     err = capsys.readouterr().err
-    assert "formation: run failed: robot f1: law failed: ValueError: bad slot" in err
+    assert "formation: run failed: law failed: ValueError: bad slot" in err
     assert "Traceback" not in err
     # it failed before tick 0: its log has no tick to summarize, and the reason stays its own
     assert err.count("formation: run failed:") == 1

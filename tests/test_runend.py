@@ -83,9 +83,7 @@ def test_an_agent_whose_law_failed_stops_the_run_with_its_line(tmp_path: Path, l
     deaths: list[str] = []
     _robot_exit(m, c, runend.LAW_FAILED, Progress(t=4.0), deaths)
     assert m.state is State.STOPPING and not m.ended and deaths == []
-    assert (
-        m.reason == "robot f1: law failed: ZeroDivisionError: division by zero in FollowerLaw.step"
-    )
+    assert m.reason == "law failed: ZeroDivisionError: division by zero in FollowerLaw.step"
     m.on(Event.STOPPED)
     m.judged(None)
     assert m.exit_code() == 1
