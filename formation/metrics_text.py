@@ -73,6 +73,15 @@ def format_tables(summaries: list[RunSummary]) -> str:
     if any(s.outages for s in summaries):
         rows.append(("outages", [outages_text(s) for s in summaries]))
     rows.append(("log gaps", [gaps_text(s) for s in summaries]))
+    if any(getattr(s, "stalled", None) for s in summaries):  # formation.stall: when one stalled
+        from formation.stall import STALL_AFTER, stalls_text
+
+        rows.append(
+            (
+                f"stalled (>= {STALL_AFTER:g} s)",
+                [stalls_text(s.stalled) or "none" for s in summaries],
+            )
+        )
     if any(s.truncated or s.seconds_lost for s in summaries):
         rows.append(("log lost", [_loss(s) for s in summaries]))
     w0 = max(len(r[0]) for r in rows)
