@@ -76,6 +76,7 @@ from formation.metrics_text import (  # noqa: F401  (re-exported: metrics._fmt, 
     loss_text,
     outages_text,
 )
+from formation.stall import find_stalls
 from formation.world.mcaplog import RunLog, check_contract
 
 
@@ -140,6 +141,8 @@ class RunSummary:
     # shown beside the injected ones, never counted as injected
     fault_reports: int = 0
     fault_reports_by_kind: dict[str, int] = field(default_factory=dict)
+    # robots that made no progress while e(F) was above the band (formation.stall)
+    stalled: list[dict] = field(default_factory=list)
 
     def to_json(self) -> str:
         """The summary as JSON (NaN written as null)."""
@@ -308,6 +311,7 @@ def summarize(
         rejected=rejected_counts(log),
         messages_invalid=log.messages_invalid,
         fig2_fallback={f: fig2_fallback_share(log, f) for f in followers},
+        stalled=find_stalls(log, band, outs),
     )
 
 
