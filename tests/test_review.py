@@ -344,7 +344,7 @@ def test_bad_flag_values_are_refused_at_parse_naming_the_flag(run_dir, capsys, a
 
 def test_labels_of_another_count_are_refused(run_dir, capsys):
     assert review.main([str(run_dir), "--label", "a", "--label", "b"]) == 2
-    assert "--label: 2 labels for 1 runs" in _one_line_error(capsys)
+    assert _one_line_error(capsys).rstrip().endswith("--label: 2 labels for 1 run")  # not "runs"
 
 
 @pytest.mark.parametrize("fmt, magic", [("pdf", b"%PDF"), ("svg", b"<?xml"), ("png", b"\x89PNG")])
@@ -620,6 +620,85 @@ def _text_outside(fig) -> list[str]:
     return bad
 
 
+def test_overlaid_runs_curvature_switches_are_drawn_in_each_runs_colour(runs, tmp_path):
+    """issue 32 item 7: both runs' switch entries of an overlay's error.png were one grey."""
+    from matplotlib.colors import to_rgba
+
+    res = review.review([runs[0].path, runs[1].path], str(tmp_path), figures=False)
+    res.runs[0].summary.switch_times = [30.0, 70.0]  # the synthetic arcs have no switch
+    res.runs[1].summary.switch_times = [50.0]
+    ax = review.plot_error(res.runs).axes[0]
+    colour = {}
+    for r in res.runs:
+        (curve,) = [ln for ln in ax.get_lines() if ln.get_label().startswith(f"{r.label}: e(F)")]
+        (switch,) = [
+            ln for ln in ax.get_lines() if ln.get_label() == f"{r.label}: curvature switch"
+        ]
+        assert to_rgba(switch.get_color()) == to_rgba(curve.get_color()), r.label
+        colour[r.label] = to_rgba(switch.get_color())
+    assert len(set(colour.values())) == 2
+
+
+def test_the_desired_lines_key_is_drawn_as_the_desired_lines_are(runs, tmp_path):
+    """issue 32 item 7: offsets.png's legend showed a black dashed d_q where the plot drew the
+    run's blue."""
+    from matplotlib.colors import to_rgba
+
+    res = review.review([runs[0].path, runs[1].path], str(tmp_path), figures=False)
+    for rs in (res.runs[:1], res.runs):
+        fig = review.plot_offsets(rs)
+        (legend,) = fig.legends
+        keys = dict(
+            zip([t.get_text() for t in legend.get_texts()], legend.legend_handles, strict=True)
+        )
+        (want,) = [h for lab, h in keys.items() if lab.startswith("desired")]
+        dashed = [ln for ln in fig.axes[0].get_lines() if ln.get_linestyle() == "--"]
+        drawn = {to_rgba(ln.get_color(), alpha=1.0) for ln in dashed}
+        if len(rs) == 1:
+            assert drawn == {to_rgba(want.get_color())}
+        else:  # one key for several colours: neutral, and says so
+            assert len(drawn) == 2 and to_rgba(want.get_color()) not in drawn
+            assert "each run's colour" in [lab for lab in keys if lab.startswith("desired")][0]
+
+
+def _tall_run(path: Path, height: float, width: float, label: str) -> str:
+    """A leader and a follower on a half sine wave ``height`` x ``width`` [m]: a taller than
+    wide path, as paper-triangle's."""
+    from formation.world.mcaplog import LogWriter
+
+    with LogWriter(str(path), {"scenario": "tall", "label": label, "control_period": "1.0"}) as w:
+        slots = {"f1": {"d_q": 2.0, "l_q": 4.0}}
+        w.write("/formation/spec", 0.0, {"t": 0.0, "leader": "L", "followers": slots})
+        for k in range(101):
+            x, y = width * math.sin(math.pi * k / 100), height * k / 100
+            robots = {
+                r: {"x": x + dx, "y": y, "yaw": 0.0, "v": 1.0, "omega": 0.0}
+                for r, dx in (("L", 0.0), ("f1", -2.0))
+            }
+            w.write("/world/poses", float(k), {"t": float(k), "robots": robots})
+    return str(path)
+
+
+def test_the_paths_panel_titles_stay_clear_of_the_main_title(tmp_path):
+    """issue 32 item 7: in an overlay's paths.png a run's panel title overlapped the title
+    (two tall paths of different shapes, as two runs of paper-triangle)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    paths = [
+        _tall_run(tmp_path / "a.mcap", 75, 65, "a"),
+        _tall_run(tmp_path / "b.mcap", 60, 70, "b"),
+    ]
+    res = review.review(paths, str(tmp_path), figures=False)
+    fig = review.plot_paths(res.runs)
+    FigureCanvasAgg(fig).draw()
+    renderer = fig.canvas.get_renderer()
+    top = fig._suptitle.get_window_extent(renderer)
+    titles = [ax.title for ax in fig.axes if ax.get_visible() and ax.get_title()]
+    assert [title.get_text() for title in titles] == ["a", "b"]
+    for title in titles:
+        assert title.get_window_extent(renderer).y1 <= top.y0, title.get_text()
+
+
 def test_no_text_is_clipped_at_the_figure_edge(runs, tmp_path):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
@@ -669,15 +748,70 @@ def test_animation_frame_shows_time_error_modes_and_the_dead_robot(tmp_path):
 
 
 def test_cli_animate_writes_the_gif_and_stills(run_dir, capsys):
-    rc = review.main([str(run_dir), "--animate", "--speed", "40", "--still", "30", "--no-figures"])
+    from formation import animate
+
+    argv = ["--animate", "--speed", "40", "--fps", "2", "--still", "30", "--no-figures"]
+    rc = review.main([str(run_dir), *argv])
     assert rc == 0
-    out = capsys.readouterr().out
+    captured = capsys.readouterr()
+    out = captured.out
+    # a frame every 40/2 = 20 s of the 120 s run: 7 frames, and the count told on stderr
+    assert animate.frames_of(str(run_dir / "figures" / "animation.gif")) == 7
+    assert captured.err.splitlines()[-1].startswith("animation animation.gif: frame 7 of 7")
     figs = run_dir / "figures"
     want = ["animation-t30.png", "animation.gif"]
     if shutil.which("ffmpeg"):  # MP4 too where ffmpeg exists
         want.append("animation.mp4")
     assert sorted(p.name for p in figs.iterdir()) == want
     assert f"animation {figs / 'animation.gif'}" in out
+
+
+def test_animation_tells_frames_n_of_N_and_its_one_layout_keeps_the_text_inside(tmp_path):
+    """issue 32 item 3: the animation drew in silence, laying the figure out again each frame;
+    now it is laid out once (from frames spread over the run) and counts its frames."""
+    import io
+
+    from formation import animate
+
+    res = review.review([str(_killed_run(tmp_path / "k.mcap"))], str(tmp_path), figures=False)
+    told = io.StringIO()
+    animate.animate(res.runs[0], str(tmp_path), speed=20.0, fps=5, dpi=40, progress=told)
+    lines = told.getvalue().splitlines()
+    assert lines and lines[-1].startswith("animation animation.gif: frame 26 of 26")
+    scene = animate._Scene(res.runs[0], dpi=40)
+    times = animate.frame_times(res.runs[0], speed=20.0, fps=5)
+    animate._freeze_layout(scene, times)
+    assert scene.fig.get_layout_engine() is None  # not laid out again on each frame
+    for t in times[::3]:
+        scene.draw(t)
+        assert _text_outside(scene.fig) == [], t
+
+
+def test_a_still_outside_the_runs_span_is_refused_naming_the_flag_and_the_span(run_dir, capsys):
+    """issue 32 item 5: --still 999 on a 120 s run drew its last tick, named the file t999
+    and exited 0."""
+    assert review.main([str(run_dir), "--still", "999"]) == 2
+    err = _one_line_error(capsys)
+    assert "--still 999" in err and "0 to 120 s" in err
+    assert not (run_dir / "figures").exists()  # refused before anything is written
+
+
+def test_a_still_of_several_runs_draws_each_runs_frame(runs, tmp_path, capsys):
+    short = write_synthetic_run(tmp_path / "short.mcap", tau=30.0, duration=60.0, label="short")
+    out = tmp_path / "out"
+    argv = [runs[0].path, short.path, "--still", "30", "--still", "60", "--no-figures"]
+    assert review.main([*argv, "--out", str(out)]) == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert names == [f"animation-t{t}-run{i}.png" for t in (30, 60) for i in (1, 2)]
+    assert (out / "animation-t30-run1.png").read_bytes() != (
+        out / "animation-t30-run2.png"
+    ).read_bytes()
+    capsys.readouterr()
+    argv = [runs[0].path, short.path, "--still", "90", "--no-figures"]
+    assert review.main([*argv, "--out", str(tmp_path / "o2")]) == 2
+    err = _one_line_error(capsys)
+    assert "--still 90" in err and "short" in err and "0 to 60 s" in err
+    assert not (tmp_path / "o2").exists()
 
 
 # ---------------------------------------------------------------------------------------------

@@ -40,7 +40,7 @@ import threading
 import time
 from dataclasses import dataclass
 
-from formation.agents.core import Twist
+from formation.agents.core import Twist, plural
 from formation.protocol import bundle, keys, messages, wire
 from formation.protocol.session import direct, lossless
 
@@ -385,7 +385,7 @@ class WorldRun:
         needed = {("agent", r) for r in self.robots if r not in self.external}
         if cfg.expect_recorder:
             needed.add(RECORDER)
-        log.info("world: waiting for %d processes of run %s", len(needed), cfg.run_id)
+        log.info("world: waiting for %s of run %s", plural(len(needed), "process"), cfg.run_id)
         if not alive.wait_for(lambda a: needed <= a, cfg.start_timeout, self.stop):
             missing = sorted(f"{role}/{i}" for role, i in needed - alive.snapshot())
             why = "stopped" if self.stop.is_set() else f"not alive after {cfg.start_timeout:.0f} s"
