@@ -304,7 +304,7 @@ def _watch_run(ctx: Launch) -> int:
             machine.on(Event.SIGNAL, signum=ctx.stop.signum)
         else:
             machine.on(Event.NO_ROUTER, world_log=children["world"].log_path)
-        print(f"formation: run failed: {machine.reason}", file=sys.stderr)
+        print(_failed_line(machine.reason), file=sys.stderr)
         return machine.exit_code()
     machine.on(Event.LISTENING)
     # where to attach to the run (a subscriber, a viewer): the world's session is its router
@@ -581,8 +581,16 @@ def _conclude(ctx: Launch, machine: RunEnd, prog, end, last, late, deaths) -> in
         if written:
             _say(f"log: {ctx.mcap_path}\nsummary: {out / 'summary.json'}")
     if machine.reason is not None:
-        _say(f"formation: run failed: {machine.reason}", sys.stderr)
+        _say(_failed_line(machine.reason), sys.stderr)
     return machine.exit_code()
+
+
+def _failed_line(reason: str) -> str:
+    """The launcher's last line for a run that did not complete: a signal interrupted it (exit
+    128 + the signal), or it failed (exit 1) for the reason given."""
+    if reason == "interrupted":
+        return "formation: run interrupted"
+    return f"formation: run failed: {reason}"
 
 
 def _write_whole(path: Path, text: str) -> None:

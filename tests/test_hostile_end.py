@@ -47,7 +47,7 @@ def test_two_ctrl_c_exit_130_with_a_log_the_mcap_reader_reads(tmp_path: Path) ->
     p.send_signal(signal.SIGINT)
     stdout, stderr = _outputs(p, 60)
     assert p.returncode == 130, stderr
-    assert "run failed: interrupted" in stderr
+    assert "formation: run interrupted" in stderr and "run failed" not in stderr
     closed_log(out / "run.mcap")
     assert json.loads((out / "summary.json").read_text())["failure"].startswith("interrupted")
 

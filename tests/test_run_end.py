@@ -153,7 +153,7 @@ def test_a_signal_stops_the_run_cleanly(tmp_path: Path, sig: signal.Signals) -> 
     p.send_signal(sig)
     stdout, stderr = _outputs(p, 60)
     assert p.returncode == 128 + sig, stderr
-    assert "run failed: interrupted" in stderr
+    assert "formation: run interrupted" in stderr and "run failed" not in stderr
     assert all(exited(pid) for pid in pids)
     data = json.loads((out / "summary.json").read_text())
     assert data["failure"] == "interrupted" and 2.0 <= data["t_end"] < 60.0
