@@ -1,127 +1,76 @@
-"""The binary wire layout: fixed struct layouts per message kind, CRC-32 per frame (issue 22).
+"""The two layouts of every message kind, compiled from its one declaration (issues 22, 34).
 
-A message kind with a layout here is encoded by ``Message.encode`` in this layout; a kind
-without one keeps the JSON layout of :mod:`protocol.messages` (the fallback), and both decode
-through ``messages.decode``. The JSON layout stays the documented form of every message: the
-recorder transcodes binary frames to it (``Message.encode_json``), so the MCAP log holds the
-same JSON as before (``_BIN_TO_JSON``, compiled here too, writes it from a decoded frame
-without the JSON encoder's object walk). Validation is that of the JSON decoder, field for
-field, with the same bounds (read from each message's own ``_CHECKS``) and identifier rules.
+A kind is declared once in :mod:`protocol.messages`: a dataclass whose every field names its
+type (:mod:`protocol.fields`), e.g. ``v: float = field(SPEED)``. :func:`compile_kind` builds
+from that declaration, as ``dataclasses`` builds ``__init__``, straight-line functions of each
+layout: the JSON layout's ``to_obj`` and ``_from_obj`` (with the fields' checks) and, for a
+kind with a binary kind code, the binary encoder, decoder and the transcoder of a decoded frame
+to the JSON the log holds. ``python -m formation.protocol.codec --show KIND`` prints what is
+generated for a kind; a traceback through it shows its lines.
 
 Frame layout (``BINARY_VERSION`` 2; the JSON layout is ``SCHEMA_VERSION`` 1), little-endian::
 
     magic b"FM" | version u8 | kind code u8 | [mask u8] | scalars | variable parts | CRC-32 u32
 
-- *scalars*, in field order, one ``struct`` record: ``FLOAT`` f64, ``INT`` i64, ``BOOL`` u8
-  (0 or 1), ``choice(values)`` u8 (the index in ``values``), ``OPT_FLOAT`` f64 with its bit in
-  the mask (bit i: the i-th optional field is present; absent: 0.0, None when decoded);
-- *variable parts*, in field order: ``ID`` and ``LINK_END`` u8 length + ASCII; ``TEXT`` u16
-  length + UTF-8; the tables ``POSES`` (x, y, yaw, v, omega), ``SLOTS`` (d_q, l_q) and
-  ``MODES``: u16 count n, u16 length + the ids joined by ``,``, then n x width f64 (row per
-  robot) or, for MODES, n u8 indices into ``messages.MODES``;
+- *scalars*, in field order, one ``struct`` record: a real f64, an integer i64, a boolean u8 (0
+  or 1), a choice u8 (the index of its value), an optional choice u8 (255: none), an optional
+  real f64 with its bit in the mask (bit i: the i-th optional real is present; absent: 0.0);
+- *variable parts*, in field order: an identifier (``ID``, ``LINK_END``) u8 length + ASCII;
+  ``TEXT`` u16 length + UTF-8; a table (``POSES``, ``SLOTS``) or ``MODE_TABLE``: u16 count n,
+  u16 length + the ids joined by ``,``, then n rows of its columns' f64 (or n u8 mode indices);
+  ``floats``: u16 count n, then n f64;
 - the CRC-32 (zlib) of every byte before it.
 
 A decode checks, in this order: bytes, size (<= MAX_PAYLOAD), magic, CRC (IntegrityError),
 version (VersionError), kind code (UnknownKindError, KindMismatchError), lengths (exactly the
-frame; MalformedError), then every field (ValidationError). A table's numbers are checked at
-once: their sum is finite only if every one is, then each column's min and max against its
-bounds (C loops over one tuple; numpy would cost every agent ~110 ms and ~15 MB of start, see
+frame; MalformedError), then every field (ValidationError) with its type's bounds. A table's
+numbers are checked at once: their sum is finite only if every one is, then each column's min
+and max (C loops over one tuple; numpy would cost every agent ~110 ms and ~15 MB of start, see
 DESIGN.md). A tick's ids block, the same every tick, is parsed once (bounded cache). Poses
-decode to a :class:`PoseTable`: the whole table is validated, but a PoseRecord is built only
-for the robot a receiver reads (an agent reads its own).
-
-Adding a layout for a new kind is one line in ``LAYOUTS`` below, its fields in dataclass order
-with their wire types: e.g. ``layout(ScanMsg, 13, src=ID, k=INT, t=FLOAT, ranges=floats(1024))``
-for a tuple of at most 1024 floats whose bounds are those of the message's own check. Codes are
-never reused; changing a kind's layout means a new BINARY_VERSION.
+decode to a :class:`PoseTable`: validated whole, a PoseRecord built only for the robot a
+receiver reads (an agent reads its own). Codes are never reused; changing a kind's layout means
+a new BINARY_VERSION.
 """
 
 from __future__ import annotations
 
+import json
 import re
 import struct
+import sys
 import zlib
-from collections.abc import Callable, Iterator, Mapping
-from dataclasses import dataclass, fields
+from collections.abc import Iterator, Mapping
+from operator import attrgetter
 from typing import Any
 
-from formation.protocol import messages as m
+from formation.protocol import fields as f
 
-MAGIC = m.BINARY_MAGIC
-BINARY_VERSION = 2
-_HEAD = struct.Struct("<2sBB")  # magic, version, kind code
-_HEAD_LEN = _HEAD.size
+SCHEMA_VERSION = 1  # of the JSON layout
+BINARY_VERSION = 2  # of the binary layout
+MAGIC = b"FM"  # how a binary frame begins
+_HEAD_LEN = 4  # magic, version, kind code
 _CRC = struct.Struct("<I")
 _HH = struct.Struct("<HH")
 MIN_FRAME = _HEAD_LEN + _CRC.size
-
-
-# --------------------------------------------------------------------------- wire types
-
-
-@dataclass(frozen=True, slots=True)
-class WireType:
-    """How a field travels: ``fmt`` a struct code of the scalar record, or a variable part."""
-
-    name: str
-    fmt: str = ""  # "" for a variable part
-    values: tuple[str, ...] = ()  # a choice's values, in wire order
-    width: int = 0  # a table's numbers per robot (0: a table of modes)
-    limit: int = 0  # a float array's largest length
-
-
-FLOAT = WireType("float", "d")
-INT = WireType("int", "q")
-BOOL = WireType("bool", "B")
-OPT_FLOAT = WireType("opt_float", "d")
-ID = WireType("id")
-LINK_END = WireType("link_end")  # an identifier or "*"
-TEXT = WireType("text")
-POSES = WireType("poses", width=5)
-SLOTS = WireType("slots", width=2)
-MODES = WireType("modes", values=m.MODES)
-
-
-def choice(values: tuple[str, ...]) -> WireType:
-    """One of ``values`` as its index (u8)."""
-    if not 0 < len(values) <= 256:
-        raise ValueError("a choice has 1 to 256 values")
-    return WireType("choice", "B", values=tuple(values))
-
-
-def opt_choice(values: tuple[str, ...]) -> WireType:
-    """One of ``values`` as its index (u8), or None as 255."""
-    if not 0 < len(values) < 255:
-        raise ValueError("an optional choice has 1 to 254 values")
-    return WireType("opt_choice", "B", values=tuple(values))
-
-
-def floats(limit: int) -> WireType:
-    """A tuple of at most ``limit`` f64 (u16 count, then the numbers), bounds from the check."""
-    return WireType("floats", limit=limit)
+# Fields whose names are the JSON envelope's go on the wire under another name.
+WIRE_NAME = {"v": "speed", "kind": "event"}
+_JSON = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+_new = object.__new__
 
 
 # --------------------------------------------------------------------------- poses
 
 
 class PoseTable(Mapping):
-    """Robot id -> PoseRecord, validated whole, each record built when it is read."""
+    """Robot id -> PoseRecord of a decoded frame, validated whole, each record built when read."""
 
-    __slots__ = ("_ids", "_index", "_vals")
+    __slots__ = ("_ids", "_index", "_vals", "_row")
 
-    def __init__(self, ids: tuple[str, ...], index: dict[str, int], vals: tuple[float, ...]):
-        self._ids, self._index, self._vals = ids, index, vals
-
-    def __getitem__(self, rid: str) -> m.PoseRecord:
-        i = self._index[rid] * 5
-        v = self._vals
-        rec = _new(_PoseSlots)
-        rec.x, rec.y, rec.yaw, rec.v, rec.omega = v[i], v[i + 1], v[i + 2], v[i + 3], v[i + 4]
-        rec.__class__ = m.PoseRecord
-        return rec
+    def __getitem__(self, rid: str) -> f.PoseRecord:
+        return self._row(self._vals, self._index[rid])
 
     def get(self, rid: str, default: Any = None) -> Any:
-        return self[rid] if rid in self._index else default
+        return self._row(self._vals, self._index[rid]) if rid in self._index else default
 
     def __contains__(self, rid: object) -> bool:
         return rid in self._index
@@ -139,14 +88,10 @@ class PoseTable(Mapping):
         return repr(dict(self.items()))
 
 
-_new = object.__new__
-_PoseSlots = m._slots_twin(m.PoseRecord)
-
-
 # --------------------------------------------------------------------------- reading parts
 
 _IDS_RE = re.compile(
-    rb"[A-Za-z0-9_-]{1,%d}(?:,[A-Za-z0-9_-]{1,%d})*" % (m.ID_MAX_LEN, m.ID_MAX_LEN)
+    rb"[A-Za-z0-9_-]{1,%d}(?:,[A-Za-z0-9_-]{1,%d})*" % (f.ID_MAX_LEN, f.ID_MAX_LEN)
 )
 _IDS_CACHE_MAX = 256
 _ids_cache: dict[bytes, tuple[tuple[str, ...], dict[str, int]]] = {}
@@ -162,8 +107,8 @@ def _f64(n: int) -> struct.Struct:
     return s
 
 
-def _truncated(name: str) -> m.MalformedError:
-    return m.MalformedError(f"frame is truncated in {name}")
+def _truncated(name: str) -> f.MalformedError:
+    return f.MalformedError(f"frame is truncated in {name}")
 
 
 def _read_id(data: bytes, o: int, end: int, name: str) -> tuple[str, int]:
@@ -175,8 +120,8 @@ def _read_id(data: bytes, o: int, end: int, name: str) -> tuple[str, int]:
     try:
         s = data[o + 1 : e].decode("ascii")
     except UnicodeDecodeError:
-        raise m.ValidationError(f"{name} must be an identifier of [A-Za-z0-9_-]") from None
-    return m._ident(s, name), e
+        raise f.ValidationError(f"{name} must be an identifier of [A-Za-z0-9_-]") from None
+    return f.ident(s, name), e
 
 
 def _read_link_end(data: bytes, o: int, end: int, name: str) -> tuple[str, int]:
@@ -194,8 +139,8 @@ def _read_text(data: bytes, o: int, end: int, name: str) -> tuple[str, int]:
     try:
         s = data[o + 2 : e].decode("utf-8", "surrogatepass")
     except UnicodeDecodeError:
-        raise m.ValidationError(f"{name} is not UTF-8") from None
-    return m._text(s, name), e
+        raise f.ValidationError(f"{name} is not UTF-8") from None
+    return f.TEXT.check(s, name), e
 
 
 def _read_ids(data: bytes, o: int, end: int, name: str) -> tuple[tuple, dict, int, int]:
@@ -203,8 +148,8 @@ def _read_ids(data: bytes, o: int, end: int, name: str) -> tuple[tuple, dict, in
     if o + 4 > end:
         raise _truncated(name)
     n, size = _HH.unpack_from(data, o)
-    if n > m.MAX_ROBOTS:
-        raise m.ValidationError(f"{name} holds {n} robots, more than {m.MAX_ROBOTS}")
+    if n > f.MAX_ROBOTS:
+        raise f.ValidationError(f"{name} holds {n} robots, more than {f.MAX_ROBOTS}")
     o += 4
     e = o + size
     if e > end:
@@ -216,27 +161,27 @@ def _read_ids(data: bytes, o: int, end: int, name: str) -> tuple[tuple, dict, in
             known = ((), {})
         else:
             if _IDS_RE.fullmatch(block) is None:
-                raise m.ValidationError(
-                    f"{name} keys must be identifiers of 1 to {m.ID_MAX_LEN} [A-Za-z0-9_-]"
+                raise f.ValidationError(
+                    f"{name} keys must be identifiers of 1 to {f.ID_MAX_LEN} [A-Za-z0-9_-]"
                 )
             ids = tuple(block.decode("ascii").split(","))
             index = {rid: i for i, rid in enumerate(ids)}
             if len(index) != len(ids):
-                raise m.ValidationError(f"{name} names a robot twice")
+                raise f.ValidationError(f"{name} names a robot twice")
             known = (ids, index)
         if len(_ids_cache) >= _IDS_CACHE_MAX:
             _ids_cache.clear()
         _ids_cache[block] = known
     if len(known[0]) != n:
-        raise m.MalformedError(f"{name}: {n} entries but {len(known[0])} ids")
+        raise f.MalformedError(f"{name}: {n} entries but {len(known[0])} ids")
     return known[0], known[1], n, e
 
 
 def _read_numbers(
     data: bytes, o: int, end: int, count: int, columns: tuple, name: str
 ) -> tuple[tuple[float, ...], int]:
-    """``count`` rows of len(columns) f64, each column (lo, hi, check, wire name) checked at
-    once: the sum is finite only if every number is; then each column's min and max."""
+    """``count`` rows of len(columns) f64, each column (key, type) checked at once: the sum is
+    finite only if every number is; then each column's min and max."""
     width = len(columns)
     e = o + 8 * width * count
     if e > end:
@@ -246,48 +191,44 @@ def _read_numbers(
         s = sum(vals)
         bad = s - s != 0.0  # NaN or inf somewhere
         if not bad:
-            for c, (lo, hi, _, _) in enumerate(columns):
+            for c, (_, t) in enumerate(columns):
                 col = vals[c::width] if width > 1 else vals
-                if min(col) < lo or max(col) > hi:
+                if min(col) < t.lo or max(col) > t.hi:
                     bad = True
                     break
         if bad:  # the precise error of the first number out of its bounds
             for i, x in enumerate(vals):
-                lo, hi, check, wire = columns[i % width]
-                check(x, wire)
-            raise m.ValidationError(f"{name}: a number is out of its bounds")  # not reached
+                key, t = columns[i % width]
+                t.check(x, key)
+            raise f.ValidationError(f"{name}: a number is out of its bounds")  # not reached
     return vals, e
 
 
-def _bounds(check: m.Check, name: str) -> tuple[float, float, m.Check, str]:
-    consts = getattr(check, "inline", (None, {}))[1]
-    if "lo" not in consts:
-        raise TypeError(f"{name}: its check has no numeric bounds")
-    return (consts["lo"], consts["hi"], check, name)
+def _reader_of_table(t: f.FieldType):
+    cols, width = t.columns, len(t.columns)
+    if t.record is None:
 
+        def read(data: bytes, o: int, end: int, name: str) -> tuple[dict, int]:
+            ids, _, n, o = _read_ids(data, o, end, name)
+            vals, o = _read_numbers(data, o, end, n, cols, name)
+            return {rid: vals[width * i : width * i + width] for i, rid in enumerate(ids)}, o
 
-_POSE_COLS = (
-    _bounds(m._pos, "x"),
-    _bounds(m._pos, "y"),
-    _bounds(m._angle, "yaw"),
-    _bounds(m._speed, "v"),
-    _bounds(m._rate, "omega"),
-)
-_SLOT_COLS = (_bounds(m._d_q, "d_q"), _bounds(m._l_q, "l_q"))
+        return read
+    record, twin = t.record, f.slots_twin(t.record)
+    src = ["def row(v, i):", f"    i *= {width}", "    rec = new(twin)"]
+    src += [f"    rec.{k} = v[i + {j}]" for j, (k, _) in enumerate(cols)]
+    src += ["    rec.__class__ = record", "    return rec"]
+    row = f.generate(f"row {t.name}", "\n".join(src) + "\n", {"new": _new, "twin": twin,
+                                                            "record": record})["row"]  # fmt: skip
 
+    def read_records(data: bytes, o: int, end: int, name: str) -> tuple[PoseTable, int]:
+        ids, index, n, o = _read_ids(data, o, end, name)
+        vals, o = _read_numbers(data, o, end, n, cols, name)
+        table = _new(PoseTable)
+        table._ids, table._index, table._vals, table._row = ids, index, vals, row
+        return table, o
 
-def _read_poses(data: bytes, o: int, end: int, name: str) -> tuple[PoseTable, int]:
-    ids, index, n, o = _read_ids(data, o, end, name)
-    vals, o = _read_numbers(data, o, end, n, _POSE_COLS, name)
-    table = _new(PoseTable)
-    table._ids, table._index, table._vals = ids, index, vals
-    return table, o
-
-
-def _read_slots(data: bytes, o: int, end: int, name: str) -> tuple[dict, int]:
-    ids, _, n, o = _read_ids(data, o, end, name)
-    vals, o = _read_numbers(data, o, end, n, _SLOT_COLS, name)
-    return {rid: (vals[2 * i], vals[2 * i + 1]) for i, rid in enumerate(ids)}, o
+    return read_records
 
 
 def _read_modes(data: bytes, o: int, end: int, name: str) -> tuple[dict, int]:
@@ -297,22 +238,23 @@ def _read_modes(data: bytes, o: int, end: int, name: str) -> tuple[dict, int]:
         raise _truncated(name)
     out = {}
     for rid, i in zip(ids, data[o:e], strict=True):
-        if i >= len(m.MODES):
-            raise m.ValidationError(f"{name}[{rid}]: mode index {i} is not one of {m.MODES}")
-        out[rid] = m.MODES[i]
+        if i >= len(f.MODES):
+            raise f.ValidationError(f"{name}[{rid}]: mode index {i} is not one of {f.MODES}")
+        out[rid] = f.MODES[i]
     return out, e
 
 
-def _reader_of_floats(check: m.Check, limit: int, name: str) -> Callable:
-    col = (_bounds(check, name),)
+def _reader_of_floats(t: f.FieldType):
+    col, limit = (("", t),), t.limit
 
     def read(data: bytes, o: int, end: int, name: str) -> tuple[tuple[float, ...], int]:
         if o + 2 > end:
             raise _truncated(name)
         n = int.from_bytes(data[o : o + 2], "little")
-        if n > limit:
-            raise m.ValidationError(f"{name} holds {n} numbers, more than {limit}")
-        return _read_numbers(data, o + 2, end, n, col, name)
+        if not 0 < n <= limit:
+            raise f.ValidationError(f"{name} holds {n} numbers, not 1 to {limit}")
+        vals, o = _read_numbers(data, o + 2, end, n, col, name)
+        return vals, o
 
     return read
 
@@ -335,22 +277,30 @@ def _ids_block(ids) -> bytes:
     return _HH.pack(len(ids), len(block)) + block
 
 
-def _write_poses(poses: Mapping[str, m.PoseRecord]) -> bytes:
-    if type(poses) is PoseTable:
-        vals = poses._vals
-    else:
-        vals = [c for p in poses.values() for c in (p.x, p.y, p.yaw, p.v, p.omega)]
-    return _ids_block(poses) + _f64(len(vals)).pack(*vals)
+def _writer_of_table(t: f.FieldType):
+    width = len(t.columns)
+    if t.record is None:
+
+        def write(rows: Mapping[str, tuple]) -> bytes:
+            vals = [c for s in rows.values() for c in s[:width]]
+            if len(vals) != width * len(rows):
+                raise ValueError(f"a row of {t.name} has {width} numbers")
+            return _ids_block(rows) + _f64(len(vals)).pack(*vals)
+
+        return write
+    get = attrgetter(*(k for k, _ in t.columns))
+
+    def write_records(rows: Mapping[str, Any]) -> bytes:
+        if type(rows) is PoseTable:
+            vals = rows._vals
+        else:
+            vals = [c for p in rows.values() for c in get(p)]
+        return _ids_block(rows) + _f64(len(vals)).pack(*vals)
+
+    return write_records
 
 
-def _write_slots(followers: Mapping[str, tuple[float, float]]) -> bytes:
-    vals = [c for s in followers.values() for c in s[:2]]
-    if len(vals) != 2 * len(followers):
-        raise ValueError("a slot is (d_q, l_q)")
-    return _ids_block(followers) + _f64(len(vals)).pack(*vals)
-
-
-_MODE_INDEX = {mode: i for i, mode in enumerate(m.MODES)}
+_MODE_INDEX = {mode: i for i, mode in enumerate(f.MODES)}
 
 
 def _write_modes(modes: Mapping[str, str]) -> bytes:
@@ -361,6 +311,19 @@ def _write_floats(values) -> bytes:
     return len(values).to_bytes(2, "little") + _f64(len(values)).pack(*values)
 
 
+def _parts(t: f.FieldType):
+    """(reader, writer, JSON transcoder) of a variable part of type ``t``."""
+    if t.form == "table":
+        return _reader_of_table(t), _writer_of_table(t), _json_of_table(t)
+    return {
+        "id": (_read_id, _write_id, None),
+        "link_end": (_read_link_end, _write_id, None),
+        "text": (_read_text, _write_text, _JSON.encode),
+        "modes": (_read_modes, _write_modes, _json_modes),
+        "floats": (_reader_of_floats(t), _write_floats, _json_floats),
+    }[t.form]
+
+
 # --------------------------------------------------------------------------- JSON of a frame
 # What the recorder logs for a binary frame: byte for byte ``encode_json(check=False)`` of the
 # message it decoded, without building the wire object and running the JSON encoder on it. Valid
@@ -368,33 +331,29 @@ def _write_floats(values) -> bytes:
 # [A-Za-z0-9_-] (or "*"), so neither needs escaping; text goes through the JSON encoder.
 
 
-def _json_opt(x: float | None) -> str:
-    return "null" if x is None else repr(x)  # json.dumps' float form is float.__repr__
-
-
-def _json_text(x: str) -> str:
-    return m._JSON.encode(x)
-
-
-def _json_poses(poses: Mapping[str, m.PoseRecord]) -> str:
-    if type(poses) is PoseTable:
-        v, ids = poses._vals, poses._ids
-        rows = [
-            f'"{rid}":{{"x":{v[i]!r},"y":{v[i + 1]!r},"yaw":{v[i + 2]!r},'
-            f'"v":{v[i + 3]!r},"omega":{v[i + 4]!r}}}'
-            for rid, i in zip(ids, range(0, 5 * len(ids), 5), strict=True)
+def _json_of_table(t: f.FieldType):
+    keys = [k for k, _ in t.columns]
+    if t.record is None:
+        row = ",".join(f'"{k}":{{s[{j}]!r}}' for j, k in enumerate(keys))
+        src = [
+            "def to_json(x):",
+            f"    rows = [f'\"{{rid}}\":{{{{{row}}}}}' for rid, s in x.items()]",
         ]
     else:
-        rows = [
-            f'"{rid}":{{"x":{p.x!r},"y":{p.y!r},"yaw":{p.yaw!r},"v":{p.v!r},"omega":{p.omega!r}}}'
-            for rid, p in poses.items()
+        lazy = ",".join(f'"{k}":{{v[i + {j}]!r}}' for j, k in enumerate(keys))
+        built = ",".join(f'"{k}":{{s.{k}!r}}' for k in keys)
+        src = [
+            "def to_json(x):",
+            "    if type(x) is Table:",
+            "        v, ids = x._vals, x._ids",
+            f"        rows = [f'\"{{rid}}\":{{{{{lazy}}}}}'",
+            f"                for rid, i in zip(ids, range(0, {len(keys)} * len(ids), "
+            f"{len(keys)}), strict=True)]",
+            "    else:",
+            f"        rows = [f'\"{{rid}}\":{{{{{built}}}}}' for rid, s in x.items()]",
         ]
-    return "{" + ",".join(rows) + "}"
-
-
-def _json_slots(followers: Mapping[str, tuple[float, float]]) -> str:
-    rows = [f'"{rid}":{{"d_q":{s[0]!r},"l_q":{s[1]!r}}}' for rid, s in followers.items()]
-    return "{" + ",".join(rows) + "}"
+    src.append("    return '{' + ','.join(rows) + '}'")
+    return f.generate(f"json {t.name}", "\n".join(src) + "\n", {"Table": PoseTable})["to_json"]
 
 
 def _json_modes(modes: Mapping[str, str]) -> str:
@@ -405,177 +364,184 @@ def _json_floats(values) -> str:
     return "[" + ",".join(map(repr, values)) + "]"
 
 
-def _json_opt_choice(x: str | None) -> str:
-    return "null" if x is None else f'"{x}"'
+def _json_opt(x: float | None) -> str:
+    return "null" if x is None else repr(x)  # json.dumps' float form is float.__repr__
 
 
 def _json_bool(x: bool) -> str:
     return "true" if x else "false"
 
 
-# each wire type's JSON, an f-string part in which @ stands for the field
-_TO_JSON = {
-    "float": "{@!r}",
+def _json_opt_choice(x: str | None) -> str:
+    return "null" if x is None else f'"{x}"'
+
+
+# each scalar form's JSON, an f-string part in which @ stands for the field
+_SCALAR_JSON = {
+    "real": "{@!r}",
     "int": "{@}",
-    "opt_float": "{opt(@)}",
+    "opt_real": "{opt(@)}",
     "bool": "{boolean(@)}",
     "choice": '"{@}"',
     "opt_choice": "{optc(@)}",
     "id": '"{@}"',
     "link_end": '"{@}"',
-    "text": "{text(@)}",
-    "poses": "{poses(@)}",
-    "slots": "{slots(@)}",
-    "modes": "{modes(@)}",
-    "floats": "{floats(@)}",
 }
+_SCALAR_FMT = {"real": "d", "int": "q", "bool": "B", "choice": "B", "opt_choice": "B",
+               "opt_real": "d"}  # fmt: skip
 
 
-_VARIABLE = {
-    "id": (_read_id, _write_id),
-    "link_end": (_read_link_end, _write_id),
-    "text": (_read_text, _write_text),
-    "poses": (_read_poses, _write_poses),
-    "slots": (_read_slots, _write_slots),
-    "modes": (_read_modes, _write_modes),
-}
+# --------------------------------------------------------------------------- compiling a kind
 
-
-# --------------------------------------------------------------------------- layouts
-
-_BY_CODE: dict[int, type[m.Message]] = {}
+_BY_CODE: dict[int, type] = {}
 KIND_BY_CODE: dict[int, str] = {}
 _ENCODE_ERRORS = (struct.error, TypeError, ValueError, AttributeError, KeyError, OverflowError)
 
 
-def layout(cls: type[m.Message], code: int, **wire_types: WireType) -> None:
-    """Give ``cls`` the binary layout ``wire_types`` (every field, in dataclass order) under the
-    kind code ``code``: a compiled encoder (``cls._BIN_ENCODE``) and decoder (``_BIN_DECODE``),
-    as :func:`messages._compile` does for the JSON layout."""
-    names = tuple(f.name for f in fields(cls))  # type: ignore[arg-type]
-    if tuple(wire_types) != names:
-        raise TypeError(f"{cls.__name__}: a layout lists every field in order: {names}")
+def field_set_error(cls: type, obj: dict[str, Any]) -> f.ValidationError:
+    got = set(obj) - {"v", "kind"}
+    want = cls._KEYS - {"v", "kind"}
+    missing = ", ".join(sorted(want - got)) or "-"
+    extra = ", ".join(sorted(str(k)[:32] for k in got - want)) or "-"
+    return f.ValidationError(f"{cls.KIND}: missing fields: {missing}; unexpected: {extra}")
+
+
+def compile_kind(cls: type, code: int | None) -> None:
+    """Give the message class ``cls`` (its fields declared with ``field(TYPE)``) its layouts:
+    the JSON one always, the binary one under kind ``code`` (None: the kind travels as JSON)."""
+    decl = f.field_types(cls)
+    cls._FIELDS = tuple((n, WIRE_NAME.get(n, n), t) for n, t in decl)
+    cls._KEYS = frozenset(w for _, w, _ in cls._FIELDS) | {"v", "kind"}
+    _compile_json(cls)
+    if code is not None:
+        _compile_binary(cls, code)
+
+
+def _compile_json(cls: type) -> None:
+    """Straight-line ``to_obj`` and ``_from_obj``: what the reference definitions of
+    ``messages.Message`` do, field by field with the same checks and errors, each type's inline
+    test in place and the message built on its slots twin (the per-tick path of every process)."""
+    ns: dict[str, Any] = {"cls": cls, "twin": f.slots_twin(cls), "new": _new,
+                          "keys": cls._KEYS, "field_set_error": field_set_error}  # fmt: skip
+    wire_obj = [f"'v': {SCHEMA_VERSION!r}", f"'kind': {cls.KIND!r}"]
+    dec = [
+        "def _from_obj(obj):",
+        "    if obj.keys() != keys:",
+        "        raise field_set_error(cls, obj)",
+    ]
+    for name, wire, t in cls._FIELDS:
+        if t.out is None:
+            wire_obj.append(f"{wire!r}: self.{name}")
+        else:
+            ns[f"out_{name}"] = t.out
+            wire_obj.append(f"{wire!r}: out_{name}(self.{name})")
+        ns[f"check_{name}"] = t.check
+        ns.update(t.names)
+        dec.append(f"    v_{name} = obj[{wire!r}]")
+        if t.inline is not None:
+            dec.append(f"    if not ({t.inline(f'v_{name}')}):")
+            dec.append(f"        v_{name} = check_{name}(v_{name}, {wire!r})")
+        else:
+            dec.append(f"    v_{name} = check_{name}(v_{name}, {wire!r})")
+    dec.append("    msg = new(twin)")
+    dec += [f"    msg.{name} = v_{name}" for name, _, _ in cls._FIELDS]
+    dec += ["    msg.__class__ = cls", "    return msg"]
+    enc = ["def to_obj(self):", f"    return {{{', '.join(wire_obj)}}}"]
+    f.generate(f"json {cls.KIND}", "\n".join(enc + [""] + dec) + "\n", ns)
+    ns["to_obj"].__qualname__ = f"{cls.__qualname__}.to_obj"
+    ns["_from_obj"].__qualname__ = f"{cls.__qualname__}._from_obj"
+    cls.to_obj = ns["to_obj"]
+    cls._from_obj = staticmethod(ns["_from_obj"])
+
+
+def _compile_binary(cls: type, code: int) -> None:
+    """The binary encoder (``cls._BIN_ENCODE``), decoder (``_BIN_DECODE``) and JSON transcoder
+    (``_BIN_TO_JSON``) of ``cls`` under kind ``code``."""
     if not 0 < code < 256 or code in _BY_CODE:
         raise TypeError(f"{cls.__name__}: kind code {code} is taken or not a byte")
-    wire_name = {n: w for n, w, _ in cls._WIRE}
+    missing = [n for n, _, t in cls._FIELDS if not t.form]
+    if missing:
+        raise TypeError(f"{cls.__name__}: {', '.join(missing)} has no binary layout")
     ns: dict[str, Any] = {
-        "opt": _json_opt,
-        "optc": _json_opt_choice,
-        "boolean": _json_bool,
-        "text": _json_text,
-        "poses": _json_poses,
-        "slots": _json_slots,
-        "modes": _json_modes,
-        "floats": _json_floats,
-        "cls": cls,
-        "twin": m._slots_twin(cls),
-        "new": _new,
-        "crc32": zlib.crc32,
-        "crc_pack": _CRC.pack,
-        "Malformed": m.MalformedError,
-        "Invalid": m.ValidationError,
-    }
-    fmt = "<2sBB"
-    head = [repr(MAGIC), str(BINARY_VERSION), str(code)]
-    optional = [n for n in names if wire_types[n] is OPT_FLOAT]
+        "opt": _json_opt, "optc": _json_opt_choice, "boolean": _json_bool, "cls": cls,
+        "twin": f.slots_twin(cls), "new": _new, "crc32": zlib.crc32, "crc_pack": _CRC.pack,
+        "Malformed": f.MalformedError, "Invalid": f.ValidationError,
+    }  # fmt: skip
+    fields_ = cls._FIELDS
+    optional = [n for n, _, t in fields_ if t.form == "opt_real"]
     if len(optional) > 8:
-        raise TypeError(f"{cls.__name__}: at most 8 optional fields")
-    if optional:
-        fmt += "B"
-        bits = [f"(self.{n} is not None) << {b}" for b, n in enumerate(optional)]
-        head.append(" | ".join(bits))
-    scalars = [n for n in names if wire_types[n].fmt]
-    fmt += "".join(wire_types[n].fmt for n in scalars)
+        raise TypeError(f"{cls.__name__}: at most 8 optional reals")
+    scalars = [n for n, _, t in fields_ if t.form in _SCALAR_FMT]
+    fmt = "<2sBB" + ("B" if optional else "")
+    fmt += "".join(_SCALAR_FMT[t.form] for n, _, t in fields_ if n in scalars)
     record = struct.Struct(fmt)
     ns["record"] = record
-    enc_vals, dec_checks, parts = [], [], []
-    read_vars = []
-    for i, n in enumerate(names):
-        wt, wire, check = wire_types[n], wire_name[n], cls._CHECKS[n]
-        ns[f"check_{i}"] = check
-        if wt is FLOAT or wt is INT:
-            lo, hi = _bounds(check, wire)[:2]
-            if (wt is INT) != (type(lo) is int):
-                raise TypeError(f"{cls.__name__}.{n}: its check is not of a {wt.name}")
-            ns[f"lo_{i}"], ns[f"hi_{i}"] = lo, hi
+    head = [repr(MAGIC), str(BINARY_VERSION), str(code)]
+    if optional:
+        head.append(" | ".join(f"(self.{n} is not None) << {b}" for b, n in enumerate(optional)))
+    enc_vals, checks, parts, reads, json_parts = [], [], [], [], []
+    for n, wire, t in fields_:
+        v, form = f"v_{n}", t.form
+        ns[f"check_{n}"] = t.check
+        in_bounds = f"{t.lo!r} <= {v} <= {t.hi!r}"
+        if form in ("real", "int"):
             enc_vals.append(f"self.{n}")
-            dec_checks += [
-                f"    if not (lo_{i} <= x{i} <= hi_{i}):",
-                f"        x{i} = check_{i}(x{i}, {wire!r})",
-            ]
-        elif wt is OPT_FLOAT:
-            lo, hi = _bounds(check, wire)[:2]
-            ns[f"lo_{i}"], ns[f"hi_{i}"] = lo, hi
-            bit = 1 << optional.index(n)
+            checks += [f"    if not ({in_bounds}):", f"        {v} = check_{n}({v}, {wire!r})"]
+        elif form == "opt_real":
             enc_vals.append(f"(0.0 if self.{n} is None else self.{n})")
-            dec_checks += [
-                f"    if mask & {bit}:",
-                f"        if not (lo_{i} <= x{i} <= hi_{i}):",
-                f"            x{i} = check_{i}(x{i}, {wire!r})",
-                f"    elif x{i} != 0.0:",
+            checks += [
+                f"    if mask & {1 << optional.index(n)}:",
+                f"        if not ({in_bounds}):",
+                f"            {v} = check_{n}({v}, {wire!r})",
+                f"    elif {v} != 0.0:",
                 f"        raise Malformed({wire + ': an absent value that is not 0'!r})",
                 "    else:",
-                f"        x{i} = None",
+                f"        {v} = None",
             ]
-        elif wt is BOOL:
-            check(True, wire)  # a check of booleans, or the layout is wrong
+        elif form == "bool":
             enc_vals.append(f"(1 if self.{n} else 0)")
-            dec_checks += [
-                f"    if x{i} > 1:",
+            checks += [
+                f"    if {v} > 1:",
                 f"        raise Invalid({wire + ' must be true or false'!r})",
-                f"    x{i} = x{i} == 1",
+                f"    {v} = {v} == 1",
             ]
-        elif wt.name in ("choice", "opt_choice"):
-            optional_choice = wt.name == "opt_choice"
-            allowed = getattr(check, "inline", (None, {}))[1].get("allowed")
-            if allowed != frozenset(wt.values):
-                raise TypeError(f"{cls.__name__}.{n}: the choice's values are not its check's")
-            if optional_choice:
-                check(None, wire)  # a check that takes None, or the layout is wrong
-            ns[f"index_{i}"] = {v: j for j, v in enumerate(wt.values)}
-            ns[f"values_{i}"] = wt.values
-            ns[f"bad_{i}"] = f"{wire}: the index is not of one of {', '.join(wt.values)}" + (
-                " or none" if optional_choice else ""
-            )
-            test = f"if x{i} >= {len(wt.values)}:"
-            if optional_choice:  # 255: None
-                enc_vals.append(f"(255 if self.{n} is None else index_{i}[self.{n}])")
-                dec_checks += [f"    if x{i} == 255:", f"        x{i} = None", f"    el{test}"]
+        elif form in ("choice", "opt_choice"):
+            ns[f"index_{n}"] = {x: j for j, x in enumerate(t.values)}
+            bad = f"{wire}: the index is not of one of {', '.join(t.values)}"
+            if form == "opt_choice":
+                enc_vals.append(f"(255 if self.{n} is None else index_{n}[self.{n}])")
+                checks += [f"    if {v} == 255:", f"        {v} = None"]
+                checks.append(f"    elif {v} >= {len(t.values)}:")
+                bad += " or none"
             else:
-                enc_vals.append(f"index_{i}[self.{n}]")
-                dec_checks.append(f"    {test}")
-            dec_checks += [
-                f"        raise Invalid(bad_{i})",
-                "    else:",
-                f"        x{i} = values_{i}[x{i}]",
-            ]
-        elif wt.name == "floats":
-            ns[f"read_{i}"] = _reader_of_floats(check, wt.limit, wire)
-            ns[f"write_{i}"] = _write_floats
-            parts.append(f"write_{i}(self.{n})")
-            read_vars.append(f"    x{i}, o = read_{i}(data, o, end, {wire!r})")
+                enc_vals.append(f"index_{n}[self.{n}]")
+                checks.append(f"    if {v} >= {len(t.values)}:")
+            checks += [f"        raise Invalid({bad!r})", "    else:",
+                       f"        {v} = {t.values!r}[{v}]"]  # fmt: skip
         else:
-            read, write = _VARIABLE[wt.name]
-            ns[f"read_{i}"], ns[f"write_{i}"] = read, write
-            parts.append(f"write_{i}(self.{n})")
-            read_vars.append(f"    x{i}, o = read_{i}(data, o, end, {wire!r})")
-    ns["fixed_end"] = record.size
-    scalar_vars = [f"x{names.index(n)}" for n in scalars]
-    unpacked = ["_m", "_v", "_c"] + (["mask"] if optional else []) + scalar_vars
+            read, write, to_json = _parts(t)
+            ns[f"read_{n}"], ns[f"write_{n}"] = read, write
+            if to_json is not None:
+                ns[f"json_{n}"] = to_json
+            parts.append(f"write_{n}(self.{n})")
+            reads.append(f"    {v}, o = read_{n}(data, o, end, {wire!r})")
+        part = _SCALAR_JSON.get(form, f"{{json_{n}(@)}}").replace("@", f"self.{n}")
+        json_parts.append(f',"{wire}":{part}')
+    pack = f"record.pack({', '.join(head + enc_vals)})"
     encode = [
         "def encode(self):",
-        f"    body = b''.join((record.pack({', '.join(head + enc_vals)}), {', '.join(parts)}))"
-        if parts
-        else f"    body = record.pack({', '.join(head + enc_vals)})",
+        f"    body = b''.join(({pack}, {', '.join(parts)}))" if parts else f"    body = {pack}",
         "    return body + crc_pack(crc32(body))",
     ]
+    unpacked = ["_magic", "_version", "_code"] + (["mask"] if optional else [])
+    unpacked += [f"v_{n}" for n in scalars]
     decode = [
         "def decode(data, end):",
-        "    if end < fixed_end:",
+        f"    if end < {record.size}:",
         f"        raise Malformed('frame is truncated in the fields of a {cls.KIND}')",
         f"    {', '.join(unpacked)}, = record.unpack_from(data)",
-        "    o = fixed_end",
-        *read_vars,
+        f"    o = {record.size}",
+        *reads,
         "    if o != end:",
         f"        raise Malformed('{cls.KIND}: ' + str(end - o) + ' bytes after the last field')",
     ]
@@ -584,56 +550,53 @@ def layout(cls: type[m.Message], code: int, **wire_types: WireType) -> None:
             f"    if mask >> {len(optional)}:",
             "        raise Malformed('unknown bits in the mask of optional fields')",
         ]
-    decode += dec_checks
+    decode += checks
     decode.append("    msg = new(twin)")
-    decode += [f"    msg.{n} = x{i}" for i, n in enumerate(names)]
+    decode += [f"    msg.{n} = v_{n}" for n, _, _ in fields_]
     decode += ["    msg.__class__ = cls", "    return msg"]
     # the JSON layout of messages.Message.encode_json: v, kind, the fields under their wire names
-    json_parts = [f'{{{{"v":{m.SCHEMA_VERSION},"kind":"{cls.KIND}"']
-    for n in names:
-        part = _TO_JSON[wire_types[n].name].replace("@", f"self.{n}")
-        json_parts.append(f',"{wire_name[n]}":{part}')
+    prefix = "".join([f'{{{{"v":{SCHEMA_VERSION},"kind":"{cls.KIND}"', *json_parts])
     to_json = [
         "def to_json(self):",
-        f"    prefix = f{''.join(json_parts)!r}.encode()",
+        f"    prefix = f{prefix!r}.encode()",
         '    return b\'%b,"crc":"%08x"}\' % (prefix, crc32(prefix))',
     ]
-    exec("\n".join(encode + decode + to_json), ns)  # built above from field names only
+    source = "\n".join(encode + [""] + decode + [""] + to_json) + "\n"
+    f.generate(f"binary {cls.KIND}", source, ns)
     enc, dec = ns["encode"], ns["decode"]
     enc.__qualname__ = f"{cls.__qualname__}.encode_binary"
     dec.__qualname__ = f"{cls.__qualname__}.decode_binary"
 
-    def encode_binary(msg: m.Message) -> bytes:
+    def encode_binary(msg: Any) -> bytes:
         try:
             return enc(msg)
         except _ENCODE_ERRORS as exc:
-            raise m.EncodeError(f"{cls.KIND}: {type(exc).__name__}: {exc}") from None
+            raise f.EncodeError(f"{cls.KIND}: {type(exc).__name__}: {exc}") from None
 
-    cls._BIN_ENCODE = staticmethod(encode_binary)  # type: ignore[attr-defined]
-    cls._BIN_DECODE = staticmethod(dec)  # type: ignore[attr-defined]
-    cls._BIN_CODE = code  # type: ignore[attr-defined]
-    cls._BIN_TYPES = dict(wire_types)  # type: ignore[attr-defined]
-    cls._BIN_TO_JSON = staticmethod(ns["to_json"])  # type: ignore[attr-defined]
+    cls._BIN_ENCODE = staticmethod(encode_binary)
+    cls._BIN_DECODE = staticmethod(dec)
+    cls._BIN_CODE = code
+    cls._BIN_TO_JSON = staticmethod(ns["to_json"])
     _BY_CODE[code] = cls
     KIND_BY_CODE[code] = cls.KIND
 
 
-def decode(data: bytes, want: type[m.Message] | None = None) -> m.Message:
+def decode(data: bytes, want: type | None = None) -> Any:
     """A binary frame (bytes, its size checked by the caller), validated whole."""
     n = len(data)
     if n < MIN_FRAME:
-        raise m.MalformedError("binary frame is truncated")
+        raise f.MalformedError("binary frame is truncated")
     end = n - 4
     if _CRC.unpack_from(data, end)[0] != zlib.crc32(data[:end]):
-        raise m.IntegrityError("CRC-32 mismatch: the frame is corrupted")
+        raise f.IntegrityError("CRC-32 mismatch: the frame is corrupted")
     if data[2] != BINARY_VERSION:
-        raise m.VersionError(f"binary version {data[2]} is not {BINARY_VERSION}")
+        raise f.VersionError(f"binary version {data[2]} is not {BINARY_VERSION}")
     cls = _BY_CODE.get(data[3])
     if cls is None:
-        raise m.UnknownKindError(f"unknown message kind code {data[3]}")
+        raise f.UnknownKindError(f"unknown message kind code {data[3]}")
     if want is not None and cls is not want:
-        raise m.KindMismatchError(f"expected a {want.KIND!r} message, got {cls.KIND!r}")
-    return cls._BIN_DECODE(data, end)  # type: ignore[attr-defined]
+        raise f.KindMismatchError(f"expected a {want.KIND!r} message, got {cls.KIND!r}")
+    return cls._BIN_DECODE(data, end)
 
 
 def kind_of(frame: bytes) -> str | None:
@@ -646,35 +609,43 @@ def forge(body: bytes) -> bytes:
     return body + _CRC.pack(zlib.crc32(body))
 
 
-# Codes are never reused; a new kind takes the next free one.
-layout(m.Tick, 1, k=INT, t=FLOAT, poses=POSES)
-layout(m.GroundTruth, 2, k=INT, t=FLOAT, robots=POSES)
-layout(m.Command, 3, src=ID, k=INT, t=FLOAT, v=FLOAT, omega=FLOAT)
-layout(m.PeerState, 4, src=ID, k=INT, t=FLOAT, x=FLOAT, y=FLOAT, yaw=FLOAT, v=FLOAT, omega=FLOAT)
-layout(
-    m.LeaderStateMsg, 5,
-    src=ID, k=INT, t=FLOAT, x=FLOAT, y=FLOAT, yaw=FLOAT, v=FLOAT, omega=FLOAT, curvature=FLOAT,
-)  # fmt: skip
-layout(
-    m.GroupStateMsg, 6,
-    src=ID, k=INT, t=FLOAT, e_F=OPT_FLOAT, v_cap=FLOAT, v_slow=FLOAT,
-    reason=choice(m.GROUP_REASONS), factor=FLOAT, heard=INT,
-)  # fmt: skip
-layout(
-    m.AgentStatus, 7,
-    src=ID, k=INT, t=FLOAT, mode=choice(m.MODES), d=OPT_FLOAT, l=OPT_FLOAT, e_d=OPT_FLOAT,
-    e_l=OPT_FLOAT, e_F=OPT_FLOAT, leader_age=OPT_FLOAT, degraded=choice(m.DEGRADED),
-    received=INT, dropped=INT, invalid=INT, safety_acts=INT, compensation=BOOL, sent=INT,
-    rejected=INT, e_F_source=opt_choice(m.E_F_SOURCES),
-)  # fmt: skip
-layout(m.FormationSpecMsg, 8, t=FLOAT, leader=ID, followers=SLOTS)
-layout(m.FaultEvent, 9, t=FLOAT, kind=ID, src=LINK_END, dst=LINK_END, detail=TEXT)
-layout(m.WorldEvent, 10, t=FLOAT, kind=ID, detail=TEXT)
-layout(m.Hello, 11, src=ID, reply=BOOL)
-layout(m.Progress, 12, t=FLOAT, e_F=OPT_FLOAT, modes=MODES)
-layout(
-    m.PassageMsg, 13,
-    src=ID, k=INT, t=FLOAT, width=FLOAT, left=FLOAT, right=FLOAT, offset=FLOAT,
-)  # fmt: skip
-# Scan (world -> one robot, on its own key) travels as JSON: its ranges are checked against its
-# own range_max (Scan._JOINT), which a floats() column's fixed bounds do not express.
+def show(kind: str) -> str:
+    """The declaration of message kind ``kind`` and the source generated from it."""
+    from formation.protocol import messages
+
+    cls = next((c for c in messages.MESSAGE_TYPES if c.KIND == kind), None)
+    if cls is None:
+        kinds = ", ".join(c.KIND for c in messages.MESSAGE_TYPES)
+        raise KeyError(f"--show: unknown kind {kind!r} (one of {kinds})")
+    code = "none: travels as JSON" if cls._BIN_CODE is None else cls._BIN_CODE
+    lines = [f"# {cls.__name__}: kind {kind!r}, binary kind code {code}", "# fields:"]
+    lines += [f"#   {n}: {t!r}" + (f" (JSON {w!r})" if w != n else "") for n, w, t in cls._FIELDS]
+    lines += [
+        "# check_<field> is its type's check (protocol.fields); read_, write_ and json_<field> the",
+        "# binary reader, writer and JSON transcoder of a variable part (protocol.codec); the",
+        "# other names are protocol.codec's and protocol.fields' own.",
+    ]
+    names = [f"json {kind}", f"binary {kind}"]
+    names += [f"{p} {t.name}" for _, _, t in cls._FIELDS for p in ("table", "row", "json")
+              if t.form == "table"]  # fmt: skip
+    for name in dict.fromkeys(names):
+        if name in f.SOURCES:
+            lines += ["", f"# ---- generated: <{name}>", f.SOURCES[name].rstrip()]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    if len(args) != 2 or args[0] != "--show":
+        print("usage: python -m formation.protocol.codec --show KIND", file=sys.stderr)
+        return 2
+    try:
+        sys.stdout.write(show(args[1]))
+    except KeyError as exc:
+        print(exc.args[0], file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

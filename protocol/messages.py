@@ -3,9 +3,12 @@
 After the mcap library's style: named layouts, a schema version in every payload, a typed
 error hierarchy, and decoding that never trusts its input.
 
-Two layouts (docs/wire-format.md). On the wire, a kind's binary layout (:mod:`protocol.codec`,
-``encode``); a kind without one, and the MCAP log, use the JSON layout (``encode_json``).
-:func:`decode` takes either, with the same validation.
+Each field is declared once, with its type (:mod:`protocol.fields`): ``v: float =
+field(SPEED)``. From that declaration :mod:`protocol.codec` compiles the dataclass's checks
+and both layouts (docs/wire-format.md); ``python -m formation.protocol.codec --show KIND``
+prints what it generates. On the wire, a kind's binary layout (``encode``; the kind code is in
+its ``@message`` line); a kind without one, and the MCAP log, use the JSON layout
+(``encode_json``). :func:`decode` takes either, with the same validation.
 
 JSON layout (``SCHEMA_VERSION`` 1): one compact JSON object, UTF-8,
 ``{"v": 1, "kind": "<kind>", <the message's fields>, "crc": "<8 hex digits>"}``. The ``crc``
@@ -25,329 +28,88 @@ from __future__ import annotations
 
 import json
 import math
-import re
 import zlib
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, fields
-from typing import Any, ClassVar, Self
+from dataclasses import dataclass
+from typing import Any, ClassVar, Self, dataclass_transform
 
-SCHEMA_VERSION = 1  # of the JSON layout; the binary layout's is protocol.codec.BINARY_VERSION
-BINARY_MAGIC = b"FM"  # how a frame of the binary layout begins (protocol.codec)
+from formation.protocol import codec as _codec
+from formation.protocol.codec import SCHEMA_VERSION
+from formation.protocol.fields import (  # noqa: F401  (the names users import from here)
+    ANGLE,
+    ANGLE_MAX,
+    BOOL,
+    COUNT,
+    COUNT_MAX,
+    CURVATURE,
+    CURVATURE_MAX,
+    DIST,
+    DIST_MAX,
+    ID,
+    ID_MAX_LEN,
+    ID_PATTERN,
+    LENGTH,
+    LINK_END,
+    MAX_PAYLOAD,
+    MAX_ROBOTS,
+    MODE,
+    MODE_TABLE,
+    MODES,
+    POS,
+    POS_MAX,
+    POSES,
+    RATE,
+    RATE_MAX,
+    REACH,
+    SLOTS,
+    SPEED,
+    SPEED_MAX,
+    TEXT,
+    TEXT_MAX_LEN,
+    TICK,
+    TICK_MAX,
+    TIME,
+    TIME_MAX,
+    Check,
+    DecodeError,
+    EncodeError,
+    FieldType,
+    IntegrityError,
+    KindMismatchError,
+    MalformedError,
+    OversizeError,
+    PoseRecord,
+    ProtocolError,
+    UnknownKindError,
+    ValidationError,
+    VersionError,
+    choice,
+    field,
+    floats,
+    optional,
+    real,
+)
+
+BINARY_MAGIC = _codec.MAGIC  # how a frame of the binary layout begins (protocol.codec)
 _BIN_MAGIC = BINARY_MAGIC
-MAX_PAYLOAD = 64 * 1024  # [bytes] largest payload accepted
-MAX_ROBOTS = 1024  # largest number of robots in one message
-ID_MAX_LEN = 64  # longest robot/run/process identifier
-ID_PATTERN = r"[A-Za-z0-9_-]+"
-TEXT_MAX_LEN = 1024  # longest free-text field (event details)
 
-POS_MAX = 1.0e6  # [m] |x|, |y|
-DIST_MAX = 1.0e7  # [m] |d|, |l|, errors, slot offsets
-SPEED_MAX = 100.0  # [m/s] |v|
-RATE_MAX = 100.0  # [rad/s] |omega|
-ANGLE_MAX = 4.0 * math.pi  # [rad] |yaw| (wrapped to [-pi, pi) by senders; slack for rounding)
-CURVATURE_MAX = 1.0e6  # [1/m] |curvature|
-TIME_MAX = 1.0e9  # [s] simulated time, 0 <= t
-TICK_MAX = 2**53  # largest tick index k
-COUNT_MAX = 2**53  # largest counter
-
-MODES = ("ALIGN", "OTR", "SDR", "STOP", "LEAD", "WAIT", "DESAI", "GRADIENT")
 DEGRADED = ("ok", "stale", "slow", "stop")
 # Which e(F) a follower's Fig. 2 switched on: the formation's, aggregated and published by the
 # leader (GroupStateMsg), or its own pair's share (the fallback while it holds none fresh).
 E_F_SOURCES = ("formation", "pair")
+# why a leader bounds its speed (agents.trajectory.group_speed)
+GROUP_REASONS = ("free", "limits", "lagging", "error", "stale", "stopped")
+SCAN_BEAMS_MAX = 1024  # most ranges in one Scan
 
-_ID_RE = re.compile(ID_PATTERN)
 _CRC_HEAD = b',"crc":"'
 _CRC_TAIL = b'"}'
 _TRAILER_LEN = len(_CRC_HEAD) + 8 + len(_CRC_TAIL)
 _SEALED = b"%b" + _CRC_HEAD + b"%08x" + _CRC_TAIL  # (body without its "}", CRC-32 of it)
-_ENVELOPE = ("v", "kind")
-_JSON = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+_JSON = _codec._JSON
 _DECODER = json.JSONDecoder()  # json.loads' own
-# Fields whose names are the envelope's go on the wire under another name.
-_WIRE_NAME = {"v": "speed", "kind": "event"}
 
 
-# --------------------------------------------------------------------------- errors
-
-
-class ProtocolError(Exception):
-    """Base of every error of the protocol package."""
-
-
-class EncodeError(ProtocolError, ValueError):
-    """A message cannot be encoded: a field is out of its bounds, not finite, or of a wrong type."""
-
-
-class DecodeError(ProtocolError):
-    """Bytes that are not a valid message. The receiving loop counts and drops it."""
-
-
-class MalformedError(DecodeError):
-    """Not a JSON object of the wire layout: wrong type, truncated, not UTF-8 JSON, no trailer."""
-
-
-class IntegrityError(DecodeError):
-    """The CRC-32 does not match the payload: bytes were corrupted on the way."""
-
-
-class OversizeError(DecodeError):
-    """The payload is larger than MAX_PAYLOAD."""
-
-
-class VersionError(DecodeError):
-    """The payload's schema version is not SCHEMA_VERSION."""
-
-
-class UnknownKindError(DecodeError):
-    """The payload's kind is not a known message kind."""
-
-
-class KindMismatchError(DecodeError):
-    """A valid message of another kind than the one asked for (``Command.decode`` of a Tick)."""
-
-
-class ValidationError(DecodeError):
-    """A field is missing, unexpected, of a wrong type, not finite or out of its bounds."""
-
-
-# --------------------------------------------------------------------------- field checks
-
-Check = Callable[[Any, str], Any]
-
-
-def _inline(check: Check, test: str, **consts: Any) -> Check:
-    """Give ``check`` an inline fast path for the compiled decoders (:func:`_compile`).
-
-    ``test`` is a Python expression in ``{x}`` (the value) and ``{name}`` for each of
-    ``consts``; it must be true only for values that ``check`` accepts and returns unchanged.
-    A decoder evaluates it in place of the call and calls ``check`` only when it is false: to
-    convert the value (an int to float) or to raise the precise error.
-    """
-    check.inline = (test, consts)  # type: ignore[attr-defined]
-    return check
-
-
-def _real(lo: float, hi: float) -> Check:
-    """A finite number in [lo, hi], returned as float (NaN and inf fail the comparison)."""
-
-    def check(x: Any, name: str) -> float:
-        t = type(x)
-        if (t is float or t is int) and lo <= x <= hi:
-            return float(x)
-        if t is float or t is int:
-            raise ValidationError(f"{name}={x!r} is not a finite number in [{lo:g}, {hi:g}]")
-        raise ValidationError(f"{name} must be a number, got {t.__name__}")
-
-    return _inline(check, "type({x}) is float and {lo} <= {x} <= {hi}", lo=lo, hi=hi)
-
-
-def _integer(lo: int, hi: int) -> Check:
-    def check(x: Any, name: str) -> int:
-        if type(x) is int and lo <= x <= hi:
-            return x
-        if type(x) is int:
-            raise ValidationError(f"{name}={x} is not in [{lo}, {hi}]")
-        raise ValidationError(f"{name} must be an integer, got {type(x).__name__}")
-
-    return _inline(check, "type({x}) is int and {lo} <= {x} <= {hi}", lo=lo, hi=hi)
-
-
-def _optional(inner: Check) -> Check:
-    def check(x: Any, name: str) -> Any:
-        return None if x is None else inner(x, name)
-
-    fast = getattr(inner, "inline", None)
-    if fast is None:
-        return check
-    test, consts = fast
-    return _inline(check, f"{{x}} is None or ({test})", **consts)
-
-
-# Identifiers already validated: the same few ids come in every tick, and a set lookup costs a
-# fraction of the regex. Bounded (emptied when full) so that hostile input cannot grow it.
-_ID_CACHE_MAX = 4096
-_known_ids: set[str] = set()
-
-
-def _ident(x: Any, name: str) -> str:
-    if type(x) is str and x in _known_ids:
-        return x
-    if type(x) is str and 0 < len(x) <= ID_MAX_LEN and _ID_RE.fullmatch(x) is not None:
-        if len(_known_ids) >= _ID_CACHE_MAX:
-            _known_ids.clear()
-        _known_ids.add(x)
-        return x
-    raise ValidationError(f"{name} must be an identifier of 1 to {ID_MAX_LEN} [A-Za-z0-9_-]")
-
-
-_inline(_ident, "type({x}) is str and {x} in {known}", known=_known_ids)
-
-
-def _link_end(x: Any, name: str) -> str:
-    """A fault event's src or dst: an identifier, or "*" for every robot."""
-    if x == "*":
-        return x
-    return _ident(x, name)
-
-
-def _text(x: Any, name: str) -> str:
-    if type(x) is str and len(x) <= TEXT_MAX_LEN:
-        return x
-    raise ValidationError(f"{name} must be a string of at most {TEXT_MAX_LEN} characters")
-
-
-_inline(_text, "type({x}) is str and len({x}) <= {n}", n=TEXT_MAX_LEN)
-
-
-def _bool(x: Any, name: str) -> bool:
-    if type(x) is bool:
-        return x
-    raise ValidationError(f"{name} must be true or false")
-
-
-_inline(_bool, "type({x}) is bool")
-
-
-def _choice(values: tuple[str, ...]) -> Check:
-    allowed = frozenset(values)
-
-    def check(x: Any, name: str) -> str:
-        if type(x) is str and x in allowed:
-            return x
-        raise ValidationError(f"{name}={x!r} is not one of {', '.join(values)}")
-
-    return _inline(check, "type({x}) is str and {x} in {allowed}", allowed=allowed)
-
-
-_time = _real(0.0, TIME_MAX)
-_tick = _integer(0, TICK_MAX)
-_count = _integer(0, COUNT_MAX)
-_pos = _real(-POS_MAX, POS_MAX)
-_angle = _real(-ANGLE_MAX, ANGLE_MAX)
-_speed = _real(-SPEED_MAX, SPEED_MAX)
-_rate = _real(-RATE_MAX, RATE_MAX)
-_dist = _real(-DIST_MAX, DIST_MAX)
-_curv = _real(-CURVATURE_MAX, CURVATURE_MAX)
-
-
-# --------------------------------------------------------------------------- records
-
-
-@dataclass(frozen=True, slots=True)
-class PoseRecord:
-    """One robot's pose and velocity, as in the ``/world/poses`` contract."""
-
-    x: float  # [m]
-    y: float  # [m]
-    yaw: float  # [rad]
-    v: float  # [m/s]
-    omega: float  # [rad/s]
-
-
-_POSE_KEYS = frozenset(("x", "y", "yaw", "v", "omega"))
-
-
-def _slots_twin(cls: type) -> type:
-    """A plain class with the slot layout of the frozen slotted dataclass ``cls``.
-
-    An instance made on it, its slots set by plain assignment, then given ``cls`` as its class
-    is the instance ``cls(...)`` would make (same type, equality and hash), at a third (5
-    fields) to a fifth (17) of the cost of a frozen ``__init__``, which calls
-    ``object.__setattr__`` per field. The decoders build their records and messages so, from
-    values they have validated.
-    """
-    if "__post_init__" in cls.__dict__:
-        raise TypeError(f"{cls.__name__}: a twin-built class must not need __post_init__")
-    return type(f"_{cls.__name__}Slots", cls.__bases__, {"__slots__": cls.__slots__})
-
-
-_PoseSlots = _slots_twin(PoseRecord)
-
-
-def _poses(x: Any, name: str) -> dict[str, PoseRecord]:
-    if type(x) is not dict:
-        raise ValidationError(f"{name} must be an object of robot id -> pose")
-    if len(x) > MAX_ROBOTS:
-        raise ValidationError(f"{name} holds {len(x)} robots, more than {MAX_ROBOTS}")
-    # The per-tick hot loop: the five number checks are inlined (see _real) and the record
-    # is built on its slots twin; ints and out-of-bounds values take the checks' own path.
-    known, new, pose_cls = _known_ids, object.__new__, PoseRecord
-    pos, ang, spd, rat = POS_MAX, ANGLE_MAX, SPEED_MAX, RATE_MAX
-    neg_pos, neg_ang, neg_spd, neg_rat = -pos, -ang, -spd, -rat
-    n_keys = len(_POSE_KEYS)
-    out: dict[str, PoseRecord] = {}
-    for rid, p in x.items():
-        if type(rid) is not str or rid not in known:
-            _ident(rid, f"{name} key")
-        # Five entries and each of the five keys: exactly the keys, cheaper than comparing sets.
-        if type(p) is not dict or len(p) != n_keys:
-            raise ValidationError(f"{name}[{rid}] must have exactly x, y, yaw, v, omega")
-        try:
-            px = p["x"]
-            py = p["y"]
-            yaw = p["yaw"]
-            v = p["v"]
-            omega = p["omega"]
-        except KeyError:
-            raise ValidationError(f"{name}[{rid}] must have exactly x, y, yaw, v, omega") from None
-        if not (
-            type(px) is float
-            and neg_pos <= px <= pos
-            and type(py) is float
-            and neg_pos <= py <= pos
-            and type(yaw) is float
-            and neg_ang <= yaw <= ang
-            and type(v) is float
-            and neg_spd <= v <= spd
-            and type(omega) is float
-            and neg_rat <= omega <= rat
-        ):
-            px, py = _pos(px, "x"), _pos(py, "y")
-            yaw, v, omega = _angle(yaw, "yaw"), _speed(v, "v"), _rate(omega, "omega")
-        rec = new(_PoseSlots)
-        rec.x = px
-        rec.y = py
-        rec.yaw = yaw
-        rec.v = v
-        rec.omega = omega
-        rec.__class__ = pose_cls
-        out[rid] = rec
-    return out
-
-
-def _poses_out(poses: dict[str, PoseRecord]) -> dict[str, dict[str, float]]:
-    return {
-        rid: {"x": p.x, "y": p.y, "yaw": p.yaw, "v": p.v, "omega": p.omega}
-        for rid, p in poses.items()
-    }
-
-
-_SLOT_KEYS = frozenset(("d_q", "l_q"))
-_d_q = _real(-DIST_MAX, DIST_MAX)
-_l_q = _real(math.ulp(0.0), DIST_MAX)  # l_q > 0
-
-
-def _followers(x: Any, name: str) -> dict[str, tuple[float, float]]:
-    if type(x) is not dict:
-        raise ValidationError(f"{name} must be an object of robot id -> slot")
-    if len(x) > MAX_ROBOTS:
-        raise ValidationError(f"{name} holds {len(x)} robots, more than {MAX_ROBOTS}")
-    out: dict[str, tuple[float, float]] = {}
-    for rid, s in x.items():
-        if type(rid) is not str or rid not in _known_ids:
-            _ident(rid, f"{name} key")
-        if type(s) is not dict or s.keys() != _SLOT_KEYS:
-            raise ValidationError(f"{name}[{rid}] must be an object with exactly d_q, l_q")
-        out[rid] = (_d_q(s["d_q"], "d_q"), _l_q(s["l_q"], "l_q"))
-    return out
-
-
-def _followers_out(followers: dict[str, tuple[float, float]]) -> dict[str, dict[str, float]]:
-    return {rid: {"d_q": s[0], "l_q": s[1]} for rid, s in followers.items()}
-
-
-# --------------------------------------------------------------------------- codec core
+# --------------------------------------------------------------------------- JSON envelope
 
 
 def _check_hex(n: int) -> bytes:
@@ -427,33 +189,28 @@ def _kind_of(obj: dict[str, Any]) -> type[Message]:
 class Message:
     """Base of every message: ``encode() -> bytes`` and ``decode(bytes) -> Self``.
 
-    A subclass is a frozen slotted dataclass that names its wire ``KIND`` and a check per field
-    in ``_CHECKS``; fields whose wire form is nested have an encoder in ``_OUT``. ``to_obj`` and
-    ``_from_obj`` here are the reference definitions; :func:`_register` replaces them in each
-    subclass by compiled equivalents (:func:`_compile`).
+    A subclass is declared with :func:`message`: a frozen slotted dataclass whose every field
+    names its type. ``to_obj`` and ``_from_obj`` here are the reference definitions, over the
+    declared fields (``_FIELDS``: name, JSON name, type); :func:`protocol.codec.compile_kind`
+    replaces them in each subclass by compiled equivalents.
     """
 
     __slots__ = ()
     KIND: ClassVar[str]
-    _CHECKS: ClassVar[dict[str, Check]]
-    _OUT: ClassVar[dict[str, Callable[[Any], Any]]] = {}
+    _FIELDS: ClassVar[tuple[tuple[str, str, FieldType], ...]]  # (field, JSON name, type)
     _KEYS: ClassVar[frozenset[str]]
-    _WIRE: ClassVar[tuple[tuple[str, str, Check], ...]]  # (field, wire name, check)
-    # the binary layout's, set by protocol.codec.layout (None: the kind travels as JSON)
+    # the binary layout's, set by protocol.codec (None: the kind travels as JSON)
     _BIN_ENCODE: ClassVar[Callable[[Any], bytes] | None] = None
     _BIN_DECODE: ClassVar[Callable[[bytes, int], Any] | None] = None
     _BIN_CODE: ClassVar[int | None] = None
-    _BIN_TYPES: ClassVar[dict[str, Any]] = {}
     _BIN_TO_JSON: ClassVar[Callable[[Any], bytes] | None] = None  # of a decoded binary frame
 
     def to_obj(self) -> dict[str, Any]:
         """The wire object without the integrity trailer (``{"v", "kind", fields...}``)."""
         obj: dict[str, Any] = {"v": SCHEMA_VERSION, "kind": self.KIND}
-        out = self._OUT
-        for name, wire, _ in self._WIRE:
+        for name, wire, t in self._FIELDS:
             value = getattr(self, name)
-            enc = out.get(name)
-            obj[wire] = enc(value) if enc is not None else value
+            obj[wire] = value if t.out is None else t.out(value)
         return obj
 
     def encode(self, check: bool = True) -> bytes:
@@ -490,8 +247,8 @@ class Message:
     def _from_obj(cls, obj: dict[str, Any]) -> Self:
         """Validate the wire object (``crc`` removed) and build the message from it."""
         if obj.keys() != cls._KEYS:
-            raise _field_set_error(cls, obj)
-        return cls(*[check(obj[wire], wire) for _, wire, check in cls._WIRE])
+            raise _codec.field_set_error(cls, obj)
+        return cls(*[t.check(obj[wire], wire) for _, wire, t in cls._FIELDS])
 
     @classmethod
     def decode(cls, data: bytes) -> Self:
@@ -507,77 +264,35 @@ class Message:
         return cls._from_obj(obj)
 
 
-def _field_set_error(cls: type[Message], obj: dict[str, Any]) -> ValidationError:
-    got = set(obj) - set(_ENVELOPE)
-    want = cls._KEYS - set(_ENVELOPE)
-    missing = ", ".join(sorted(want - got)) or "-"
-    extra = ", ".join(sorted(str(k)[:32] for k in got - want)) or "-"
-    return ValidationError(f"{cls.KIND}: missing fields: {missing}; unexpected: {extra}")
-
-
-def _compile(cls: type[Message]) -> None:
-    """Give ``cls`` straight-line ``to_obj`` and ``_from_obj``, as dataclasses does ``__init__``.
-
-    They do what the reference definitions in :class:`Message` do, field by field in the same
-    order with the same checks and errors, without their per-field loop and calls: a check
-    with an inline fast path (:func:`_inline`) is evaluated in place, and the message is built
-    on its slots twin (:func:`_slots_twin`). This is the per-tick path of every process.
-    """
-    ns: dict[str, Any] = {
-        "cls": cls,
-        "twin": _slots_twin(cls),
-        "new": object.__new__,
-        "keys": cls._KEYS,
-        "field_set_error": _field_set_error,
-    }
-    wire_obj = [f"'v': {SCHEMA_VERSION!r}", f"'kind': {cls.KIND!r}"]
-    decode = [
-        "def _from_obj(obj):",
-        "    if obj.keys() != keys:",
-        "        raise field_set_error(cls, obj)",
-    ]
-    for i, (name, wire, check) in enumerate(cls._WIRE):
-        enc = cls._OUT.get(name)
-        if enc is None:
-            wire_obj.append(f"{wire!r}: self.{name}")
-        else:
-            ns[f"out_{i}"] = enc
-            wire_obj.append(f"{wire!r}: out_{i}(self.{name})")
-        ns[f"check_{i}"] = check
-        decode.append(f"    x{i} = obj[{wire!r}]")
-        fast = getattr(check, "inline", None)
-        if fast is None:
-            decode.append(f"    x{i} = check_{i}(x{i}, {wire!r})")
-        else:
-            test, consts = fast
-            local = {c: f"{c}_{i}" for c in consts}
-            ns.update({local[c]: value for c, value in consts.items()})
-            decode.append(f"    if not ({test.format(x=f'x{i}', **local)}):")
-            decode.append(f"        x{i} = check_{i}(x{i}, {wire!r})")
-    decode.append("    m = new(twin)")
-    decode += [f"    m.{name} = x{i}" for i, (name, _, _) in enumerate(cls._WIRE)]
-    decode += ["    m.__class__ = cls", "    return m"]
-    encode = ["def to_obj(self):", f"    return {{{', '.join(wire_obj)}}}"]
-    exec("\n".join(encode + decode), ns)  # the source is built above from field names only
-    to_obj, from_obj = ns["to_obj"], ns["_from_obj"]
-    to_obj.__qualname__ = f"{cls.__qualname__}.to_obj"
-    from_obj.__qualname__ = f"{cls.__qualname__}._from_obj"
-    cls.to_obj = to_obj  # type: ignore[method-assign]
-    cls._from_obj = staticmethod(from_obj)  # type: ignore[method-assign, assignment]
-
-
 _REGISTRY: dict[str, type[Message]] = {}
 
 
-def _register(cls: type[Message]) -> type[Message]:
-    names = tuple(f.name for f in fields(cls))  # type: ignore[arg-type]
-    if names != tuple(cls._CHECKS):
-        raise TypeError(f"{cls.__name__}: _CHECKS must list the fields in order")
-    cls._WIRE = tuple((n, _WIRE_NAME.get(n, n), cls._CHECKS[n]) for n in names)
-    cls._KEYS = frozenset(w for _, w, _ in cls._WIRE) | {"v", "kind"}
-    _compile(cls)
-    _REGISTRY[cls.KIND] = cls
-    return cls
+@dataclass_transform(frozen_default=True, field_specifiers=(field,))
+def message(kind: str, code: int | None = None, joint: Callable[[Any], Any] | None = None):
+    """Declare a message kind: the class becomes a frozen slotted dataclass, its layouts are
+    compiled from its fields' types (:func:`protocol.codec.compile_kind`) and it is registered.
+
+    ``code``: its binary kind code (never reused; None: the kind travels as JSON). ``joint``:
+    a check across fields, run on the message after each field's own (it returns the message
+    or raises ValidationError).
+    """
+
+    def declare(cls: type) -> type:
+        if kind in _REGISTRY:
+            raise TypeError(f"{cls.__name__}: kind {kind!r} is taken")
+        cls.KIND = kind
+        cls = dataclass(frozen=True, slots=True)(cls)
+        _codec.compile_kind(cls, code)
+        if joint is not None:
+            from_fields, bin_decode = cls._from_obj, cls._BIN_DECODE
+            cls._from_obj = staticmethod(lambda obj: joint(from_fields(obj)))
+            if bin_decode is not None:
+                cls._BIN_DECODE = staticmethod(lambda data, end: joint(bin_decode(data, end)))
+            cls._JOINT = staticmethod(joint)
+        _REGISTRY[kind] = cls
+        return cls
+
+    return declare
 
 
 def json_form(data: bytes, msg: Message) -> bytes:
@@ -601,116 +316,68 @@ def decode(data: bytes) -> Message:
 
 
 # --------------------------------------------------------------------------- messages
+# One declaration per field: its Python type, its wire type (protocol.fields), its default.
 
 
-@_register
-@dataclass(frozen=True, slots=True)
+@message("tick", code=1)
 class Tick(Message):
     """World -> agents, each control tick: the tick index, sim time and measured poses."""
 
-    KIND: ClassVar[str] = "tick"
-    k: int  # tick index
-    t: float  # [s] simulated time
-    poses: Mapping[str, PoseRecord]  # measured (possibly noisy) poses by robot id
-    _CHECKS: ClassVar[dict[str, Check]] = {"k": _tick, "t": _time, "poses": _poses}
-    _OUT: ClassVar[dict[str, Callable[[Any], Any]]] = {"poses": _poses_out}
+    k: int = field(TICK)  # tick index
+    t: float = field(TIME)  # [s] simulated time
+    poses: Mapping[str, PoseRecord] = field(POSES)  # measured (possibly noisy), by robot id
 
 
-@_register
-@dataclass(frozen=True, slots=True)
+@message("truth", code=2)
 class GroundTruth(Message):
     """World -> recorder, each control tick: the true poses (the ``/world/poses`` contract)."""
 
-    KIND: ClassVar[str] = "truth"
-    k: int
-    t: float  # [s]
-    robots: Mapping[str, PoseRecord]
-    _CHECKS: ClassVar[dict[str, Check]] = {"k": _tick, "t": _time, "robots": _poses}
-    _OUT: ClassVar[dict[str, Callable[[Any], Any]]] = {"robots": _poses_out}
+    k: int = field(TICK)
+    t: float = field(TIME)  # [s]
+    robots: Mapping[str, PoseRecord] = field(POSES)
 
 
-@_register
-@dataclass(frozen=True, slots=True)
+@message("cmd", code=3)
 class Command(Message):
     """Agent -> world: the unicycle command of robot ``src`` for tick ``k``."""
 
-    KIND: ClassVar[str] = "cmd"
-    src: str
-    k: int
-    t: float  # [s]
-    v: float  # [m/s]
-    omega: float  # [rad/s]
-    _CHECKS: ClassVar[dict[str, Check]] = {
-        "src": _ident,
-        "k": _tick,
-        "t": _time,
-        "v": _speed,
-        "omega": _rate,
-    }
+    src: str = field(ID)
+    k: int = field(TICK)
+    t: float = field(TIME)  # [s]
+    v: float = field(SPEED)  # [m/s]
+    omega: float = field(RATE)  # [rad/s]
 
 
-@_register
-@dataclass(frozen=True, slots=True)
+@message("peer", code=4)
 class PeerState(Message):
     """Agent -> agents: what robot ``src`` believes its state is at tick ``k``."""
 
-    KIND: ClassVar[str] = "peer"
-    src: str
-    k: int
-    t: float  # [s]
-    x: float  # [m]
-    y: float  # [m]
-    yaw: float  # [rad]
-    v: float  # [m/s]
-    omega: float  # [rad/s]
-    _CHECKS: ClassVar[dict[str, Check]] = {
-        "src": _ident,
-        "k": _tick,
-        "t": _time,
-        "x": _pos,
-        "y": _pos,
-        "yaw": _angle,
-        "v": _speed,
-        "omega": _rate,
-    }
+    src: str = field(ID)
+    k: int = field(TICK)
+    t: float = field(TIME)  # [s]
+    x: float = field(POS)  # [m]
+    y: float = field(POS)  # [m]
+    yaw: float = field(ANGLE)  # [rad]
+    v: float = field(SPEED)  # [m/s]
+    omega: float = field(RATE)  # [rad/s]
 
 
-@_register
-@dataclass(frozen=True, slots=True)
+@message("leader", code=5)
 class LeaderStateMsg(Message):
     """Leader -> followers: pose at ``t``, the (v, omega) it applies from ``t``, curvature."""
 
-    KIND: ClassVar[str] = "leader"
-    src: str
-    k: int
-    t: float  # [s]
-    x: float  # [m]
-    y: float  # [m]
-    yaw: float  # [rad]
-    v: float  # [m/s]
-    omega: float  # [rad/s]
-    curvature: float  # [1/m]
-    _CHECKS: ClassVar[dict[str, Check]] = {
-        "src": _ident,
-        "k": _tick,
-        "t": _time,
-        "x": _pos,
-        "y": _pos,
-        "yaw": _angle,
-        "v": _speed,
-        "omega": _rate,
-        "curvature": _curv,
-    }
+    src: str = field(ID)
+    k: int = field(TICK)
+    t: float = field(TIME)  # [s]
+    x: float = field(POS)  # [m]
+    y: float = field(POS)  # [m]
+    yaw: float = field(ANGLE)  # [rad]
+    v: float = field(SPEED)  # [m/s]
+    omega: float = field(RATE)  # [rad/s]
+    curvature: float = field(CURVATURE)  # [1/m]
 
 
-_opt_dist = _optional(_dist)
-_mode = _choice(MODES)
-# why a leader bounds its speed (agents.trajectory.group_speed)
-GROUP_REASONS = ("free", "limits", "lagging", "error", "stale", "stopped")
-
-
-@_register
-@dataclass(frozen=True, slots=True)
+@message("group", code=6)
 class GroupStateMsg(Message):
     """Leader -> followers and log: the formation as the leader hears it, and its speed for it.
 
@@ -720,130 +387,76 @@ class GroupStateMsg(Message):
     reports, ``reason`` the binding one and ``factor`` the speed bound over eq 4's speed.
     """
 
-    KIND: ClassVar[str] = "group"
-    src: str
-    k: int
-    t: float  # [s]
-    e_F: float | None  # [m]
-    v_cap: float  # [m/s]
-    v_slow: float  # [m/s]
-    reason: str
-    factor: float  # [-] in [0, 1]
-    heard: int  # followers whose newest report is fresh
-    _CHECKS: ClassVar[dict[str, Check]] = {
-        "src": _ident,
-        "k": _tick,
-        "t": _time,
-        "e_F": _optional(_real(0.0, DIST_MAX)),
-        "v_cap": _speed,
-        "v_slow": _speed,
-        "reason": _choice(GROUP_REASONS),
-        "factor": _real(0.0, 1.0),
-        "heard": _count,
-    }
+    src: str = field(ID)
+    k: int = field(TICK)
+    t: float = field(TIME)  # [s]
+    e_F: float | None = field(optional(LENGTH))  # [m]
+    v_cap: float = field(SPEED)  # [m/s]
+    v_slow: float = field(SPEED)  # [m/s]
+    reason: str = field(choice(GROUP_REASONS))
+    factor: float = field(real(0.0, 1.0))  # [-]
+    heard: int = field(COUNT)  # followers whose newest report is fresh
 
 
-@_register
-@dataclass(frozen=True, slots=True)
+@message("status", code=7)
 class AgentStatus(Message):
     """Agent -> recorder/launcher: mode, formation coordinates and errors, health counters.
 
     ``d``, ``l``, the errors and ``leader_age`` are None while the agent holds no leader state.
     """
 
-    KIND: ClassVar[str] = "status"
-    src: str
-    k: int
-    t: float  # [s]
-    mode: str  # "ALIGN" | "OTR" | "SDR" | "STOP" | "LEAD" | "WAIT"
-    d: float | None  # [m] offset to the leader's reference trajectory (eq 2)
-    l: float | None  # noqa: E741  [m] spacing distance to the leader (eq 3)
-    e_d: float | None  # [m] d - d_q
-    e_l: float | None  # [m] l - l_q
-    e_F: float | None  # [m] this follower's formation error (eq 14)
-    leader_age: float | None = None  # [s] age of the leader state used
-    degraded: str = "ok"  # "ok" | "stale" | "slow" | "stop"
-    received: int = 0  # messages delivered to the agent
-    dropped: int = 0  # messages lost (fault model or transport)
-    invalid: int = 0  # payloads that failed to decode
-    safety_acts: int = 0  # ticks on which the safety layer changed the command
-    compensation: bool = False  # the leader state was predicted forward by its age
-    sent: int = 0  # messages the agent published
-    rejected: int = 0  # valid messages its key's owner may not send (protocol.wire)
-    e_F_source: str | None = None  # follower: the e(F) Fig. 2 switched on (E_F_SOURCES)
-    _CHECKS: ClassVar[dict[str, Check]] = {
-        "src": _ident,
-        "k": _tick,
-        "t": _time,
-        "mode": _mode,
-        "d": _opt_dist,
-        "l": _opt_dist,
-        "e_d": _opt_dist,
-        "e_l": _opt_dist,
-        "e_F": _optional(_real(0.0, DIST_MAX)),
-        "leader_age": _optional(_time),
-        "degraded": _choice(DEGRADED),
-        "received": _count,
-        "dropped": _count,
-        "invalid": _count,
-        "safety_acts": _count,
-        "compensation": _bool,
-        "sent": _count,
-        "rejected": _count,
-        "e_F_source": _optional(_choice(E_F_SOURCES)),
-    }
+    src: str = field(ID)
+    k: int = field(TICK)
+    t: float = field(TIME)  # [s]
+    mode: str = field(MODE)  # "ALIGN" | "OTR" | "SDR" | "STOP" | "LEAD" | "WAIT" | ...
+    d: float | None = field(optional(DIST))  # [m] offset to the leader's reference (eq 2)
+    l: float | None = field(optional(DIST))  # noqa: E741  [m] spacing to the leader (eq 3)
+    e_d: float | None = field(optional(DIST))  # [m] d - d_q
+    e_l: float | None = field(optional(DIST))  # [m] l - l_q
+    e_F: float | None = field(optional(LENGTH))  # [m] this follower's formation error (eq 14)
+    leader_age: float | None = field(optional(TIME), None)  # [s] age of the leader state used
+    degraded: str = field(choice(DEGRADED), "ok")
+    received: int = field(COUNT, 0)  # messages delivered to the agent
+    dropped: int = field(COUNT, 0)  # messages lost (fault model or transport)
+    invalid: int = field(COUNT, 0)  # payloads that failed to decode
+    safety_acts: int = field(COUNT, 0)  # ticks on which the safety layer changed the command
+    compensation: bool = field(BOOL, False)  # the leader state was predicted forward by its age
+    sent: int = field(COUNT, 0)  # messages the agent published
+    rejected: int = field(COUNT, 0)  # valid messages its key's owner may not send (wire.py)
+    # follower: the e(F) Fig. 2 switched on (E_F_SOURCES)
+    e_F_source: str | None = field(optional(choice(E_F_SOURCES)), None)
 
 
-@_register
-@dataclass(frozen=True, slots=True)
+@message("spec", code=8)
 class FormationSpecMsg(Message):
     """The desired shape: the leader and each follower's slot (d_q, l_q) [m] (Sec. 2)."""
 
-    KIND: ClassVar[str] = "spec"
-    t: float  # [s]
-    leader: str
-    followers: dict[str, tuple[float, float]]  # id -> (d_q, l_q); d_q > 0 right; l_q > 0
-    _CHECKS: ClassVar[dict[str, Check]] = {"t": _time, "leader": _ident, "followers": _followers}
-    _OUT: ClassVar[dict[str, Callable[[Any], Any]]] = {"followers": _followers_out}
+    t: float = field(TIME)  # [s]
+    leader: str = field(ID)
+    followers: dict[str, tuple[float, float]] = field(SLOTS)  # d_q > 0 right; l_q > 0
 
 
-_event_kind = _ident  # short machine-readable names: "drop", "burst", "contact", ...
-
-
-@_register
-@dataclass(frozen=True, slots=True)
+@message("fault", code=9)
 class FaultEvent(Message):
     """An injected fault on link ``src -> dst`` at sim time ``t`` (``/faults/events``)."""
 
-    KIND: ClassVar[str] = "fault"
-    t: float  # [s]
-    kind: str  # "drop", "burst", "partition", "duplicate", "corrupt", "reorder", "kill", ...
-    src: str
-    dst: str
-    detail: str = ""
-    _CHECKS: ClassVar[dict[str, Check]] = {
-        "t": _time,
-        "kind": _event_kind,
-        "src": _link_end,
-        "dst": _link_end,
-        "detail": _text,
-    }
+    t: float = field(TIME)  # [s]
+    kind: str = field(ID)  # "drop", "burst", "partition", "duplicate", "corrupt", "kill", ...
+    src: str = field(LINK_END)
+    dst: str = field(LINK_END)
+    detail: str = field(TEXT, "")
 
 
-@_register
-@dataclass(frozen=True, slots=True)
+@message("event", code=10)
 class WorldEvent(Message):
     """Something the world noticed at sim time ``t``: a contact, an unresponsive robot, ..."""
 
-    KIND: ClassVar[str] = "event"
-    t: float  # [s]
-    kind: str  # "contact", "unresponsive", "started", ...
-    detail: str = ""
-    _CHECKS: ClassVar[dict[str, Check]] = {"t": _time, "kind": _event_kind, "detail": _text}
+    t: float = field(TIME)  # [s]
+    kind: str = field(ID)  # "contact", "unresponsive", "started", ...
+    detail: str = field(TEXT, "")
 
 
-@_register
-@dataclass(frozen=True, slots=True)
+@message("hello", code=11)
 class Hello(Message):
     """Agent -> peers and recorder before tick 0, on its own keys: "my messages reach you".
 
@@ -854,67 +467,32 @@ class Hello(Message):
     subscriptions reached the peer).
     """
 
-    KIND: ClassVar[str] = "hello"
-    src: str
-    reply: bool = False  # False: a request ("answer me"); True: the answer to one
-    _CHECKS: ClassVar[dict[str, Check]] = {"src": _ident, "reply": _bool}
+    src: str = field(ID)
+    reply: bool = field(BOOL, False)  # False: a request ("answer me"); True: the answer to one
 
 
-def _modes(x: Any, name: str) -> dict[str, str]:
-    if type(x) is not dict:
-        raise ValidationError(f"{name} must be an object of robot id -> mode")
-    if len(x) > MAX_ROBOTS:
-        raise ValidationError(f"{name} holds {len(x)} robots, more than {MAX_ROBOTS}")
-    for rid, m in x.items():
-        _ident(rid, f"{name} key")
-        _mode(m, f"{name}[{rid}]")
-    return dict(x)
-
-
-@_register
-@dataclass(frozen=True, slots=True)
+@message("progress", code=12)
 class Progress(Message):
     """Recorder -> launcher, a few times a second: how far the run is, for the progress line.
 
     It spares the launcher every status of every tick.
     """
 
-    KIND: ClassVar[str] = "progress"
-    t: float  # [s] newest simulated time recorded
-    e_F: float | None  # [m] newest e(F) from the ground truth (None before the first)
-    modes: dict[str, str]  # each follower's newest mode
-    _CHECKS: ClassVar[dict[str, Check]] = {
-        "t": _time,
-        "e_F": _optional(_real(0.0, DIST_MAX)),
-        "modes": _modes,
-    }
+    t: float = field(TIME)  # [s] newest simulated time recorded
+    e_F: float | None = field(optional(LENGTH))  # [m] newest e(F) of the ground truth
+    modes: dict[str, str] = field(MODE_TABLE)  # each follower's newest mode
 
 
-SCAN_BEAMS_MAX = 1024  # most ranges in one Scan
+def _ranges_within_reach(m: Scan) -> Scan:
+    """What joins Scan's fields, checked after each field's own: every range <= range_max."""
+    if max(m.ranges) > m.range_max:
+        raise ValidationError(f"a range is larger than range_max={m.range_max!r}")
+    return m
 
 
-def _ranges(x: Any, name: str) -> tuple[float, ...]:
-    """1 to SCAN_BEAMS_MAX finite ranges >= 0 [m] (each <= range_max: checked by Scan)."""
-    if type(x) is not list and type(x) is not tuple:
-        raise ValidationError(f"{name} must be an array of ranges")
-    n = len(x)
-    if not 0 < n <= SCAN_BEAMS_MAX:
-        raise ValidationError(f"{name} holds {n} ranges, not 1 to {SCAN_BEAMS_MAX}")
-    hi = DIST_MAX
-    # the common case in C loops: all floats, within bounds, and finite (a NaN escapes min and
-    # max but not the sum); anything else is looked at element by element
-    if all(type(r) is float for r in x) and 0.0 <= min(x) and max(x) <= hi:
-        if math.isfinite(sum(x)):
-            return tuple(x)
-    for r in x:
-        t = type(r)
-        if not ((t is float or t is int) and 0.0 <= r <= hi):
-            raise ValidationError(f"{name} holds {r!r}, not a finite range in [0, {hi:g}]")
-    return tuple(float(r) for r in x)
-
-
-@_register
-@dataclass(frozen=True, slots=True)
+# A scan (world -> one robot, on its own key) travels as JSON by choice: its ranges are checked
+# against its own range_max (the joint check), which a column's fixed bounds do not express.
+@message("scan", joint=_ranges_within_reach)
 class Scan(Message):
     """World -> robot ``robot``, each control tick: its planar range scan (world.physics.scan).
 
@@ -924,44 +502,16 @@ class Scan(Message):
     the angles against the robot's scanner in the scenario (protocol.wire.scan_verdict).
     """
 
-    KIND: ClassVar[str] = "scan"
-    robot: str
-    k: int  # tick index of the tick it was measured at
-    t: float  # [s] simulated time of that tick
-    angle_min: float  # [rad] bearing of the first beam, robot frame
-    angle_increment: float  # [rad] bearing step between beams
-    range_max: float  # [m] reach; no return = range_max
-    ranges: tuple[float, ...]  # [m] one per beam, each in [0, range_max]
-    _CHECKS: ClassVar[dict[str, Check]] = {
-        "robot": _ident,
-        "k": _tick,
-        "t": _time,
-        "angle_min": _real(-math.pi - 1e-9, math.pi),
-        "angle_increment": _real(0.0, 2.0 * math.pi),
-        "range_max": _real(math.ulp(0.0), DIST_MAX),
-        "ranges": _ranges,
-    }
-    _OUT: ClassVar[dict[str, Callable[[Any], Any]]] = {"ranges": list}
+    robot: str = field(ID)
+    k: int = field(TICK)  # tick index of the tick it was measured at
+    t: float = field(TIME)  # [s] simulated time of that tick
+    angle_min: float = field(real(-math.pi - 1e-9, math.pi))  # [rad] first beam, robot frame
+    angle_increment: float = field(real(0.0, 2.0 * math.pi))  # [rad] step between beams
+    range_max: float = field(REACH)  # [m] reach; no return = range_max
+    ranges: tuple[float, ...] = field(floats(SCAN_BEAMS_MAX, 0.0, DIST_MAX))  # [m] one per beam
 
 
-def _scan_joint(m: Scan) -> Scan:
-    """What joins Scan's fields, checked after each field's own: every range <= range_max."""
-    if max(m.ranges) > m.range_max:
-        raise ValidationError(f"a range is larger than range_max={m.range_max!r}")
-    return m
-
-
-def _scan_from_obj(obj: dict[str, Any], _fields=Scan._from_obj) -> Scan:
-    """Scan's compiled field checks, then its joint check (:func:`_scan_joint`)."""
-    return _scan_joint(_fields(obj))
-
-
-Scan._from_obj = staticmethod(_scan_from_obj)  # type: ignore[method-assign, assignment]
-Scan._JOINT = staticmethod(_scan_joint)  # type: ignore[attr-defined]
-
-
-@_register
-@dataclass(frozen=True, slots=True)
+@message("passage", code=13)
 class PassageMsg(Message):
     """Leader -> log, each control tick of a sensed shape: the free width it senses across its
     path ahead and the shape's outer offset it holds for it (agents.passage, issue 23).
@@ -971,27 +521,13 @@ class PassageMsg(Message):
     largest |d_q| of the shape in force.
     """
 
-    KIND: ClassVar[str] = "passage"
-    src: str
-    k: int
-    t: float  # [s]
-    width: float  # [m]
-    left: float  # [m]
-    right: float  # [m]
-    offset: float  # [m]
-    _CHECKS: ClassVar[dict[str, Check]] = {
-        "src": _ident,
-        "k": _tick,
-        "t": _time,
-        "width": _real(0.0, DIST_MAX),
-        "left": _real(0.0, DIST_MAX),
-        "right": _real(0.0, DIST_MAX),
-        "offset": _real(0.0, DIST_MAX),
-    }
+    src: str = field(ID)
+    k: int = field(TICK)
+    t: float = field(TIME)  # [s]
+    width: float = field(LENGTH)  # [m]
+    left: float = field(LENGTH)  # [m]
+    right: float = field(LENGTH)  # [m]
+    offset: float = field(LENGTH)  # [m]
 
 
 MESSAGE_TYPES: tuple[type[Message], ...] = tuple(_REGISTRY.values())
-
-# The binary layouts (protocol.codec) of the kinds above; a kind without one travels as JSON.
-# (Imported last: codec reads the classes above. Imported first, codec imports this module.)
-from formation.protocol import codec as _codec  # noqa: E402

@@ -17,7 +17,7 @@ import textwrap
 import zlib
 
 import pytest
-from formation.protocol import bundle, codec
+from formation.protocol import bundle, codec, fields
 from formation.protocol import messages as m
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -33,18 +33,21 @@ def reseal(frame: bytes | bytearray) -> bytes:
     return codec.forge(bytes(frame[:-4]))
 
 
-def scalar_fields(kind: str) -> list[tuple[str, codec.WireType]]:
-    cls = type(SAMPLES[kind])
+def types_of(cls: type[m.Message]) -> dict[str, fields.FieldType]:
+    return {n: t for n, _, t in cls._FIELDS}
+
+
+def scalar_fields(kind: str) -> list[tuple[str, fields.FieldType]]:
     return [
-        (n, wt)
-        for n, wt in cls._BIN_TYPES.items()
-        if wt in (codec.FLOAT, codec.INT, codec.OPT_FLOAT)
+        (n, t)
+        for n, t in types_of(type(SAMPLES[kind])).items()
+        if t.form in ("real", "int", "opt_real")
     ]
 
 
 def bounds_of(kind: str, name: str) -> tuple:
-    cls = type(SAMPLES[kind])
-    return codec._bounds(cls._CHECKS[name], name)[:2]
+    t = types_of(type(SAMPLES[kind]))[name]
+    return t.lo, t.hi
 
 
 # Kinds that travel as JSON by choice: a scan goes from the world to one robot on its own key, and
@@ -119,7 +122,7 @@ def test_hostile_scalars_are_validation_errors(kind: str) -> None:
     assert fields or kind == "hello"
     for name, wt in fields:
         lo, hi = bounds_of(kind, name)
-        if wt is codec.INT:
+        if wt.form == "int":
             values = [lo - 1, hi + 1]
         else:
             values = [*HOSTILE_FLOATS, math.nextafter(hi, math.inf), math.nextafter(lo, -math.inf)]
@@ -138,7 +141,8 @@ POSE_KEYS = ("x", "y", "yaw", "v", "omega")
 @pytest.mark.parametrize("key", POSE_KEYS)
 @pytest.mark.parametrize("row", [0, 7, 15])
 def test_each_number_of_a_pose_table_is_checked(key: str, row: int) -> None:
-    hi = {k: c[1] for k, c in zip(POSE_KEYS, codec._POSE_COLS, strict=True)}[key]
+    assert tuple(k for k, _ in fields.POSES.columns) == POSE_KEYS
+    hi = dict(fields.POSES.columns)[key].hi
     for value in (*HOSTILE_FLOATS, math.nextafter(hi, math.inf), -math.nextafter(hi, math.inf)):
         poses = {f"r{i}": m.PoseRecord(1.0, 2.0, 0.5, 0.25, 0.125) for i in range(16)}
         poses[f"r{row}"] = dataclasses.replace(poses[f"r{row}"], **{key: value})
@@ -286,47 +290,47 @@ INTS = st.one_of(
 )
 
 
-def value_of(cls: type[m.Message], name: str, wt: codec.WireType, hostile: bool):
+def value_of(name: str, t: fields.FieldType, hostile: bool):
     """A strategy of values of field ``name``: within its bounds, or of any value of its type."""
     floats, ints, ids = (FLOATS, INTS, IDS) if hostile else (VALID_FLOATS, VALID_INTS, VALID_IDS)
-    if wt in (codec.FLOAT, codec.OPT_FLOAT, codec.INT) and not hostile:
-        lo, hi = codec._bounds(cls._CHECKS[name], name)[:2]
-        v = st.integers(lo, min(hi, 10**6)) if wt is codec.INT else st.floats(lo, hi)
-        return st.one_of(st.none(), v) if wt is codec.OPT_FLOAT else v
-    if wt is codec.FLOAT:
+    form = t.form
+    if form in ("real", "opt_real", "int") and not hostile:
+        v = st.integers(t.lo, min(t.hi, 10**6)) if form == "int" else st.floats(t.lo, t.hi)
+        return st.one_of(st.none(), v) if form == "opt_real" else v
+    if form == "real":
         return floats
-    if wt is codec.OPT_FLOAT:
+    if form == "opt_real":
         return st.one_of(st.none(), floats)
-    if wt is codec.INT:
+    if form == "int":
         return ints
-    if wt is codec.BOOL:
+    if form == "bool":
         return st.booleans()
-    if wt.name == "choice":
-        return st.sampled_from(wt.values)
-    if wt.name == "opt_choice":
-        return st.one_of(st.none(), st.sampled_from(wt.values))
-    if wt in (codec.ID, codec.LINK_END):
+    if form == "choice":
+        return st.sampled_from(t.values)
+    if form == "opt_choice":
+        return st.one_of(st.none(), st.sampled_from(t.values))
+    if form in ("id", "link_end"):
         return st.one_of(ids, st.just("*")) if hostile else ids
-    if wt is codec.TEXT:
+    if form == "text":
         return st.text(max_size=20) | st.just("y" * (m.TEXT_MAX_LEN + 1)) if hostile else st.text()
-    if wt is codec.POSES:
+    if t is fields.POSES:
         pose = st.builds(m.PoseRecord, floats, floats, floats, floats, floats)
         return st.dictionaries(ids, pose, max_size=3)
-    if wt is codec.SLOTS:
+    if t is fields.SLOTS:
         l_q = floats if hostile else st.floats(0.01, 10.0)
         return st.dictionaries(ids, st.tuples(floats, l_q), max_size=3)
-    if wt is codec.MODES:
+    if t is fields.MODE_TABLE:
         return st.dictionaries(ids, st.sampled_from(m.MODES), max_size=3)
-    raise AssertionError(wt)
+    raise AssertionError(t)
 
 
 @st.composite
 def hostile_messages(draw: st.DrawFn) -> m.Message:
     """A message of any kind with 0 to 2 fields of hostile values (NaN, beyond bounds, ...)."""
     cls = draw(st.sampled_from([type(msg) for msg in BINARY.values()]))
-    names = list(cls._BIN_TYPES)
-    hostile = set(draw(st.lists(st.sampled_from(names), max_size=2)))
-    return cls(**{n: draw(value_of(cls, n, wt, n in hostile)) for n, wt in cls._BIN_TYPES.items()})
+    types = types_of(cls)
+    hostile = set(draw(st.lists(st.sampled_from(list(types)), max_size=2)))
+    return cls(**{n: draw(value_of(n, t, n in hostile)) for n, t in types.items()})
 
 
 def outcome(encode, msg: m.Message) -> object:
@@ -353,45 +357,41 @@ def test_binary_accepts_exactly_what_json_accepts(msg: m.Message) -> None:
         assert m.json_form(msg.encode(check=False), binary) == binary.encode_json()
 
 
-def test_a_kind_without_a_layout_travels_as_json_and_one_line_gives_it_one() -> None:
-    """A new kind (a range scan with a tuple of floats) before and after its layout line."""
+def test_a_kind_without_a_code_travels_as_json_and_its_code_gives_it_a_binary_layout() -> None:
+    """A new kind (a range scan with a tuple of floats) declared without and with a kind code:
+    the same declaration gives both layouts, which accept and refuse the same messages."""
     script = textwrap.dedent(
         """
         import math
-        from dataclasses import dataclass
-        from typing import ClassVar
         from formation.protocol import codec, messages as m
 
-        def ranges(x, name):  # JSON gives a list, the binary layout a tuple
-            if type(x) in (tuple, list) and len(x) <= 360 and all(
-                    type(r) is float and 0.0 <= r <= 50.0 for r in x):
-                return tuple(x)
-            raise m.ValidationError(f"{name} must be at most 360 ranges in [0, 50]")
-        m._inline(ranges, "False", lo=0.0, hi=50.0)
+        def declare(kind, code):
+            @m.message(kind, code=code)
+            class Ranges(m.Message):
+                src: str = m.field(m.ID)
+                k: int = m.field(m.TICK)
+                t: float = m.field(m.TIME)
+                ranges: tuple = m.field(m.floats(360, 0.0, 50.0))
+            return Ranges
 
-        @m._register
-        @dataclass(frozen=True, slots=True)
-        class Scan(m.Message):
-            KIND: ClassVar[str] = "scan"
-            src: str
-            k: int
-            t: float
-            ranges: tuple
-            _CHECKS: ClassVar[dict] = {"src": m._ident, "k": m._tick, "t": m._time,
-                                       "ranges": ranges}
-
-        s = Scan("f1", 3, 0.3, (1.0, 2.5, 50.0))
+        as_json, binary = declare("ranges-j", None), declare("ranges-b", 200)
+        s = as_json("f1", 3, 0.3, (1.0, 2.5, 50.0))
         assert s.encode()[:1] == b"{" and m.decode(s.encode()) == s
-        codec.layout(Scan, 200, src=codec.ID, k=codec.INT, t=codec.FLOAT,
-                     ranges=codec.floats(360))
-        data = s.encode()
-        assert data[:2] == codec.MAGIC and m.decode(data) == s and Scan.decode(data) == s
-        for bad in ((1.0, math.nan), (51.0,), (-1.0,), (1.0,) * 361):
-            try:
-                m.decode(Scan("f1", 3, 0.3, bad).encode(check=False))
+        b = binary("f1", 3, 0.3, (1.0, 2.5, 50.0))
+        data = b.encode()
+        assert data[:2] == codec.MAGIC and data[3] == 200 and m.decode(data) == b
+        assert binary.decode(data) == b and m.json_form(data, b) == b.encode_json()
+        for bad in ((1.0, math.nan), (51.0,), (-1.0,), (1.0,) * 361, ()):
+            try:  # the JSON layout: refused by the encoder's check (JSON has no NaN)
+                as_json("f1", 3, 0.3, bad).encode()
+                raise SystemExit(f"JSON encoded {bad[:3]}")
+            except m.EncodeError:
+                pass
+            try:  # the binary layout holds any f64: refused by the decoder
+                m.decode(binary("f1", 3, 0.3, bad).encode(check=False))
+                raise SystemExit(f"binary accepted {bad[:3]}")
             except m.ValidationError:
-                continue
-            raise SystemExit(f"accepted {bad[:3]}")
+                pass
         print("ok")
         """
     )

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import pytest
 from formation.agents.faults import corrupt_bytes
+from formation.protocol import fields
 from formation.protocol import messages as m
 
 DATA = Path(__file__).parent / "data"
@@ -381,7 +382,7 @@ def check_built_as_constructed(cls: type, got: m.Message, want: m.Message, msg: 
     first = dataclasses.fields(cls)[0].name  # type: ignore[arg-type]
     with pytest.raises(dataclasses.FrozenInstanceError):
         setattr(got, first, getattr(got, first))
-    if not any(isinstance(getattr(got, name), Mapping) for name, _, _ in cls._WIRE):
+    if not any(isinstance(getattr(got, name), Mapping) for name, _, _ in cls._FIELDS):
         assert hash(got) == hash(want)
     for rec in [*getattr(got, "poses", {}).values(), *getattr(got, "robots", {}).values()]:
         assert type(rec) is m.PoseRecord and type(rec.x) is float
@@ -460,15 +461,15 @@ def test_the_shortcut_parse_reads_what_json_loads_reads() -> None:
 
 
 def test_identifier_cache_is_bounded_and_holds_only_valid_ids() -> None:
-    for i in range(m._ID_CACHE_MAX + 100):
+    for i in range(fields._ID_CACHE_MAX + 100):
         m.Command.decode(m.Command(f"robot{i}", 0, 0.0, 0.0, 0.0).encode())
-        assert len(m._known_ids) <= m._ID_CACHE_MAX
+        assert len(fields._known_ids) <= fields._ID_CACHE_MAX
     bad = m.Command("f1", 0, 0.0, 0.0, 0.0).to_obj() | {"src": "f 1"}
     with pytest.raises(m.ValidationError):
         m.decode(forge(bad))
-    assert "f 1" not in m._known_ids
+    assert "f 1" not in fields._known_ids
     m.Command.decode(SAMPLES["cmd"].encode())
-    assert "f1" in m._known_ids
+    assert "f1" in fields._known_ids
 
 
 def write_golden() -> None:
