@@ -35,6 +35,7 @@ a new BINARY_VERSION.
 from __future__ import annotations
 
 import json
+import math
 import re
 import struct
 import sys
@@ -464,7 +465,8 @@ def _compile_binary(cls: type, code: int) -> None:
         raise TypeError(f"{cls.__name__}: {', '.join(missing)} has no binary layout")
     ns: dict[str, Any] = {
         "opt": _json_opt, "optc": _json_opt_choice, "boolean": _json_bool, "cls": cls,
-        "twin": f.slots_twin(cls), "new": _new, "crc32": zlib.crc32, "crc_pack": _CRC.pack,
+        "twin": f.slots_twin(cls), "new": _new, "copysign": math.copysign, "crc32": zlib.crc32,
+        "crc_pack": _CRC.pack,
         "Malformed": f.MalformedError, "Invalid": f.ValidationError,
     }  # fmt: skip
     fields_ = cls._FIELDS
@@ -493,7 +495,7 @@ def _compile_binary(cls: type, code: int) -> None:
                 f"    if mask & {1 << optional.index(n)}:",
                 f"        if not ({in_bounds}):",
                 f"            {v} = check_{n}({v}, {wire!r})",
-                f"    elif {v} != 0.0:",
+                f"    elif {v} != 0.0 or copysign(1.0, {v}) < 0.0:  # 0.0 only, not -0.0",
                 f"        raise Malformed({wire + ': an absent value that is not 0'!r})",
                 "    else:",
                 f"        {v} = None",

@@ -155,8 +155,10 @@ def _unseal(data: Any) -> dict[str, Any]:
         raise MalformedError("payload has no integrity trailer")
     if data[cut + len(_CRC_HEAD) : n - len(_CRC_TAIL)] != _check_hex(zlib.crc32(data[:cut])):
         raise IntegrityError("CRC-32 mismatch: the payload is corrupted")
+    if data[0] != 0x7B:  # docs/wire-format.md: a JSON frame begins with "{" (no whitespace)
+        raise MalformedError("payload is neither a binary frame nor a JSON object")
     try:
-        if data[0] == 0x7B and data[1]:
+        if data[1]:
             # json.loads' own steps for bytes that open with "{" then a non-NUL byte (UTF-8 to
             # its encoding detection, no leading whitespace) at half its cost. The payload
             # ends with "}", so a document that ends early means extra data: json.loads then

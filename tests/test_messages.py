@@ -450,7 +450,10 @@ def test_the_shortcut_parse_reads_what_json_loads_reads() -> None:
 
     prefix = SAMPLES["cmd"].encode_json()[: -len(b',"crc":"00000000"}')]
     assert m.decode(sealed(prefix)) == SAMPLES["cmd"]
-    assert m.decode(sealed(b" \n" + prefix)) == SAMPLES["cmd"]  # json.loads skips it
+    # docs/wire-format.md: a JSON frame begins with "{"; json.loads would skip the whitespace
+    for lead in (b" \n", b"\t", b"\xef\xbb\xbf"):
+        with pytest.raises(m.MalformedError, match="neither"):
+            m.decode(sealed(lead + prefix))
     with pytest.raises(m.MalformedError, match="Extra data"):
         m.decode(sealed(b'{"a":1} ' + prefix))
     for bad in (b"{\x00" + prefix[1:], prefix.replace(b'"f1"', b'"\xff"')):
