@@ -57,6 +57,7 @@ MIN_FRAME = _HEAD_LEN + _CRC.size
 WIRE_NAME = {"v": "speed", "kind": "event"}
 _JSON = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
 _new = object.__new__
+_ident, _check_text = f.ident, f.TEXT.check
 
 
 # --------------------------------------------------------------------------- poses
@@ -122,7 +123,7 @@ def _read_id(data: bytes, o: int, end: int, name: str) -> tuple[str, int]:
         s = data[o + 1 : e].decode("ascii")
     except UnicodeDecodeError:
         raise f.ValidationError(f"{name} must be an identifier of [A-Za-z0-9_-]") from None
-    return f.ident(s, name), e
+    return _ident(s, name), e
 
 
 def _read_link_end(data: bytes, o: int, end: int, name: str) -> tuple[str, int]:
@@ -141,7 +142,7 @@ def _read_text(data: bytes, o: int, end: int, name: str) -> tuple[str, int]:
         s = data[o + 2 : e].decode("utf-8", "surrogatepass")
     except UnicodeDecodeError:
         raise f.ValidationError(f"{name} is not UTF-8") from None
-    return f.TEXT.check(s, name), e
+    return _check_text(s, name), e
 
 
 def _read_ids(data: bytes, o: int, end: int, name: str) -> tuple[tuple, dict, int, int]:
