@@ -246,6 +246,32 @@ def _read_modes(data: bytes, o: int, end: int, name: str) -> tuple[dict, int]:
     return out, e
 
 
+def _reader_of_numbers(t: f.FieldType):
+    cols, limit, key_len = t.columns, t.limit, t.key_len
+
+    def read(data: bytes, o: int, end: int, name: str) -> tuple[dict[str, float], int]:
+        if o + 4 > end:
+            raise _truncated(name)
+        n = int.from_bytes(data[o : o + 2], "little")
+        if n > limit:
+            raise f.ValidationError(f"{name} holds {n} numbers, more than {limit}")
+        keys, _, n, o = _read_ids(data, o, end, name)
+        if n and max(map(len, keys)) > key_len:
+            raise f.ValidationError(f"{name} keys must be identifiers of 1 to {key_len} chars")
+        vals, o = _read_numbers(data, o, end, n, cols, name)
+        return dict(zip(keys, vals, strict=True)), o
+
+    return read
+
+
+def _write_numbers(values: Mapping[str, float]) -> bytes:
+    return _ids_block(values) + _f64(len(values)).pack(*values.values())
+
+
+def _json_numbers(values: Mapping[str, float]) -> str:
+    return "{" + ",".join(f'"{key}":{v!r}' for key, v in values.items()) + "}"
+
+
 def _reader_of_floats(t: f.FieldType):
     col, limit = (("", t),), t.limit
 
@@ -314,15 +340,18 @@ def _write_floats(values) -> bytes:
 
 
 def _parts(t: f.FieldType):
-    """(reader, writer, JSON transcoder) of a variable part of type ``t``."""
+    """(reader, writer, JSON transcoder or None) of a variable part of type ``t``."""
     if t.form == "table":
         return _reader_of_table(t), _writer_of_table(t), _json_of_table(t)
+    if t.form == "floats":
+        return _reader_of_floats(t), _write_floats, _json_floats
+    if t.form == "map":
+        return _reader_of_numbers(t), _write_numbers, _json_numbers
     return {
         "id": (_read_id, _write_id, None),
         "link_end": (_read_link_end, _write_id, None),
         "text": (_read_text, _write_text, _JSON.encode),
         "modes": (_read_modes, _write_modes, _json_modes),
-        "floats": (_reader_of_floats(t), _write_floats, _json_floats),
     }[t.form]
 
 

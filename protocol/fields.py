@@ -20,6 +20,7 @@ from __future__ import annotations
 import linecache
 import math
 import re
+import sys
 from collections.abc import Callable, Mapping
 from dataclasses import MISSING, dataclass, fields
 from dataclasses import field as _dc_field
@@ -143,7 +144,8 @@ class FieldType:
     lo: Any = None  # a number's bounds
     hi: Any = None
     values: tuple[str, ...] = ()  # a choice's values, in wire order (the u8 index)
-    limit: int = 0  # a float array's longest length
+    limit: int = 0  # a float array's longest length, a map's most keys
+    key_len: int = 0  # a map's longest key
     columns: tuple[tuple[str, FieldType], ...] = ()  # a table's row: (JSON key, type)
     record: type | None = None  # a table's row class (None: a tuple)
 
@@ -151,11 +153,11 @@ class FieldType:
         return self.name
 
 
-def field(type_: FieldType, default: Any = MISSING) -> Any:
+def field(type_: FieldType, default: Any = MISSING, *, default_factory: Any = MISSING) -> Any:
     """A message's (or a record's) field of type ``type_``: its one declaration."""
     if not isinstance(type_, FieldType):
         raise TypeError(f"a field's type is a FieldType, got {type_!r}")
-    return _dc_field(default=default, metadata={"type": type_})
+    return _dc_field(default=default, default_factory=default_factory, metadata={"type": type_})
 
 
 def field_types(cls: type) -> tuple[tuple[str, FieldType], ...]:
@@ -321,6 +323,34 @@ def floats(limit: int, lo: float, hi: float) -> FieldType:
 
     return FieldType(f"floats({limit}, {lo!r}, {hi!r})", "floats", check, out=list, lo=lo, hi=hi,
                      limit=limit)  # fmt: skip
+
+
+FINITE = real(-sys.float_info.max, sys.float_info.max)  # any finite number
+
+
+def numbers(limit: int, key_len: int) -> FieldType:
+    """Name -> finite number (a float), at most ``limit`` names, each an identifier of at most
+    ``key_len`` characters. JSON: ``{name: number}``; binary: a table's layout with one column
+    (u16 count, u16 length + the names joined by ``,``, the f64)."""
+    value = FINITE.check
+    hi = sys.float_info.max
+
+    def check(x: Any, name: str) -> dict[str, float]:
+        if type(x) is not dict:
+            raise ValidationError(f"{name} must be an object of name -> number")
+        if len(x) > limit:
+            raise ValidationError(f"{name} holds {len(x)} numbers, more than {limit}")
+        out = {}
+        for key, v in x.items():
+            if type(key) is not str or not 0 < len(key) <= key_len or not _ID_RE.fullmatch(key):
+                raise ValidationError(
+                    f"{name} keys must be identifiers of 1 to {key_len} [A-Za-z0-9_-]"
+                )
+            out[key] = v if type(v) is float and -hi <= v <= hi else value(v, f"{name}[{key}]")
+        return out
+
+    return FieldType(f"numbers({limit}, {key_len})", "map", check, out=dict,
+                     columns=(("", FINITE),), limit=limit, key_len=key_len)  # fmt: skip
 
 
 # --------------------------------------------------------------------------- tables
