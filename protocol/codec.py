@@ -8,7 +8,7 @@ kind with a binary kind code, the binary encoder, decoder and the transcoder of 
 to the JSON the log holds. ``python -m formation.protocol.codec --show KIND`` prints what is
 generated for a kind; a traceback through it shows its lines.
 
-Frame layout (``BINARY_VERSION`` 2; the JSON layout is ``SCHEMA_VERSION`` 1), little-endian::
+Frame layout (``BINARY_VERSION`` 3; the JSON layout is ``SCHEMA_VERSION`` 1), little-endian::
 
     magic b"FM" | version u8 | kind code u8 | [mask u8] | scalars | variable parts | CRC-32 u32
 
@@ -18,7 +18,8 @@ Frame layout (``BINARY_VERSION`` 2; the JSON layout is ``SCHEMA_VERSION`` 1), li
 - *variable parts*, in field order: an identifier (``ID``, ``LINK_END``) u8 length + ASCII;
   ``TEXT`` u16 length + UTF-8; a table (``POSES``, ``SLOTS``) or ``MODE_TABLE``: u16 count n,
   u16 length + the ids joined by ``,``, then n rows of its columns' f64 (or n u8 mode indices);
-  ``floats``: u16 count n, then n f64;
+  ``numbers`` (a map of names to numbers) the same with one column; ``floats``: u16 count n,
+  then n f64;
 - the CRC-32 (zlib) of every byte before it.
 
 A decode checks, in this order: bytes, size (<= MAX_PAYLOAD), magic, CRC (IntegrityError),
@@ -47,7 +48,7 @@ from typing import Any
 from formation.protocol import fields as f
 
 SCHEMA_VERSION = 1  # of the JSON layout
-BINARY_VERSION = 2  # of the binary layout
+BINARY_VERSION = 3  # of the binary layout; 3: the status's mode as an identifier, its info
 MAGIC = b"FM"  # how a binary frame begins
 _HEAD_LEN = 4  # magic, version, kind code
 _CRC = struct.Struct("<I")

@@ -42,7 +42,11 @@ TIME_MAX = 1.0e9  # [s] simulated time, 0 <= t
 TICK_MAX = 2**53  # largest tick index k
 COUNT_MAX = 2**53  # largest counter
 
-MODES = ("ALIGN", "OTR", "SDR", "STOP", "LEAD", "WAIT", "DESAI", "GRADIENT")
+# the modes of the built-in laws; "LAW" stands for any other word of a law's own in a Progress
+# (a status carries the law's word itself: an identifier)
+MODES = ("ALIGN", "OTR", "SDR", "STOP", "LEAD", "WAIT", "DESAI", "GRADIENT", "LAW")
+INFO_MAX = 16  # most numbers in a status's info (a law's Command.info)
+INFO_KEY_MAX_LEN = 32  # longest key of a status's info
 
 
 # --------------------------------------------------------------------------- errors
@@ -446,5 +450,6 @@ class PoseRecord:
     omega: float = field(RATE)  # [rad/s]
 
 
+INFO = numbers(INFO_MAX, INFO_KEY_MAX_LEN)  # a law's numbers to log (Command.info)
 POSES = table("POSES", "pose", PoseRecord)  # robot id -> PoseRecord: the /world/poses layout
 SLOTS = table("SLOTS", "slot", d_q=DIST, l_q=REACH)  # robot id -> (d_q, l_q) [m], l_q > 0

@@ -48,6 +48,9 @@ from formation.protocol.fields import (  # noqa: F401  (the names users import f
     ID,
     ID_MAX_LEN,
     ID_PATTERN,
+    INFO,
+    INFO_KEY_MAX_LEN,
+    INFO_MAX,
     LENGTH,
     LINK_END,
     MAX_PAYLOAD,
@@ -410,7 +413,7 @@ class AgentStatus(Message):
     src: str = field(ID)
     k: int = field(TICK)
     t: float = field(TIME)  # [s]
-    mode: str = field(MODE)  # "ALIGN" | "OTR" | "SDR" | "STOP" | "LEAD" | "WAIT" | ...
+    mode: str = field(ID)  # the law's word: "ALIGN" | "OTR" | "SDR" | "STOP" | "LEAD" | ...
     d: float | None = field(optional(DIST))  # [m] offset to the leader's reference (eq 2)
     l: float | None = field(optional(DIST))  # noqa: E741  [m] spacing to the leader (eq 3)
     e_d: float | None = field(optional(DIST))  # [m] d - d_q
@@ -427,6 +430,7 @@ class AgentStatus(Message):
     rejected: int = field(COUNT, 0)  # valid messages its key's owner may not send (wire.py)
     # follower: the e(F) Fig. 2 switched on (E_F_SOURCES)
     e_F_source: str | None = field(optional(choice(E_F_SOURCES)), None)
+    info: dict[str, float] = field(INFO, default_factory=dict)  # the law's numbers (Command.info)
 
 
 @message("spec", code=8)

@@ -55,6 +55,7 @@ SAMPLES: dict[str, m.Message] = {
         2,
         True,
         e_F_source="formation",
+        info={"gain": 0.5, "s_reached": 12.25},
     ),
     "spec": m.FormationSpecMsg(0.0, "leader", {"f1": (1.0, 2.0), "f2": (-1.0, 2.0)}),
     "fault": m.FaultEvent(12.5, "drop", "leader", "f1", "leader #7 loss"),
@@ -183,7 +184,14 @@ def test_json_that_is_not_an_object() -> None:
         ("cmd", "src", "x" * 65),
         ("peer", "x", 1.0e6 + 1.0),
         ("peer", "yaw", 20.0),
-        ("status", "mode", "DANCE"),
+        ("status", "mode", "a b"),  # a law's word is an identifier
+        ("status", "mode", "M" * (m.ID_MAX_LEN + 1)),
+        ("status", "info", {"gain": "0.5"}),
+        ("status", "info", {"a b": 0.5}),
+        ("status", "info", {"k" * (m.INFO_KEY_MAX_LEN + 1): 0.5}),
+        ("status", "info", {f"k{i}": 1.0 for i in range(m.INFO_MAX + 1)}),
+        ("status", "info", {"gain": True}),
+        ("status", "info", [0.5]),
         ("status", "degraded", "fine"),
         ("status", "received", -3),
         ("status", "e_F", -0.1),
@@ -479,7 +487,8 @@ def write_golden() -> None:
     DATA.mkdir(exist_ok=True)
     for kind, msg in SAMPLES.items():
         (DATA / f"{kind}.json").write_bytes(msg.encode_json())
-        (DATA / f"{kind}.bin").write_bytes(msg.encode())
+        if type(msg)._BIN_CODE is not None:  # a scan travels as JSON: no .bin
+            (DATA / f"{kind}.bin").write_bytes(msg.encode())
 
 
 if __name__ == "__main__" and sys.argv[1:] == ["--write-golden"]:

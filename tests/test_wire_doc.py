@@ -26,8 +26,8 @@ DATA = ROOT / "tests" / "data"
 
 
 def frame(code: int, body: bytes) -> bytes:
-    """Header (magic, version 2, kind code), the body, the CRC-32 of every byte before it."""
-    head = b"FM" + struct.pack("<BB", 2, code)
+    """Header (magic, version 3, kind code), the body, the CRC-32 of every byte before it."""
+    head = b"FM" + struct.pack("<BB", 3, code)
     return head + body + struct.pack("<I", zlib.crc32(head + body))
 
 
@@ -49,7 +49,7 @@ def rows(table: dict[str, tuple[float, ...]]) -> bytes:  # the ids, then one f64
     return ids_block(list(table)) + b"".join(struct.pack(f"<{len(r)}d", *r) for r in table.values())
 
 
-MODES = ["ALIGN", "OTR", "SDR", "STOP", "LEAD", "WAIT", "DESAI", "GRADIENT"]  # as documented
+MODES = ["ALIGN", "OTR", "SDR", "STOP", "LEAD", "WAIT", "DESAI", "GRADIENT", "LAW"]
 DEGRADED = ["ok", "stale", "slow", "stop"]
 E_F_SOURCES = ["formation", "pair"]
 GROUP_REASONS = ["free", "limits", "lagging", "error", "stale", "stopped"]
@@ -92,48 +92,39 @@ VECTORS: dict[str, tuple[m.Message, bytes]] = {
     ),
     "status": (
         m.AgentStatus(
-            "f1",
-            42,
-            4.2,
-            "SDR",
-            1.01,
-            2.02,
-            0.01,
-            0.02,
-            0.0224,
-            0.1,
-            "stale",
-            99,
-            3,
-            1,
-            2,
+            *("f1", 42, 4.2, "SDR", 1.01, 2.02, 0.01, 0.02, 0.0224, 0.1, "stale", 99, 3, 1, 2),
             True,
             e_F_source="formation",
-        ),  # fmt: skip
+            info={"gain": 0.5, "s_reached": 12.25},
+        ),
         frame(
             7,
             struct.pack("<B", 0b111111)  # mask: d, l, e_d, e_l, e_F, leader_age all present
-            + struct.pack("<qdB", 42, 4.2, MODES.index("SDR"))
+            + struct.pack("<qd", 42, 4.2)
             + struct.pack("<6d", 1.01, 2.02, 0.01, 0.02, 0.0224, 0.1)
             + struct.pack("<B", DEGRADED.index("stale"))
             + struct.pack("<4q", 99, 3, 1, 2)  # received, dropped, invalid, safety_acts
             + struct.pack("<B", 1)  # compensation
             + struct.pack("<2q", 0, 0)  # sent, rejected
             + struct.pack("<B", E_F_SOURCES.index("formation"))
-            + ident("f1"),
+            + ident("f1")
+            + ident("SDR")  # mode: the law's word, an identifier
+            + rows({"gain": (0.5,), "s_reached": (12.25,)}),  # info: a table of one column
         ),
     ),
     "status-none": (  # every optional absent: its mask bit 0, its f64 0.0; the choice 255
-        m.AgentStatus("f3", 7, 0.7, "ALIGN", None, 2.5, None, None, None, 0.25, "ok", 1, 2, 3, 4),
+        m.AgentStatus("f3", 7, 0.7, "my-law", None, 2.5, None, None, None, 0.25, "ok", 1, 2, 3, 4),
         frame(
             7,
             struct.pack("<B", 0b100010)  # l (bit 1) and leader_age (bit 5)
-            + struct.pack("<qdB", 7, 0.7, MODES.index("ALIGN"))
+            + struct.pack("<qd", 7, 0.7)
             + struct.pack("<6d", 0.0, 2.5, 0.0, 0.0, 0.0, 0.25)
             + struct.pack("<B", DEGRADED.index("ok"))
             + struct.pack("<4qB2q", 1, 2, 3, 4, 0, 0, 0)
             + struct.pack("<B", 255)
-            + ident("f3"),
+            + ident("f3")
+            + ident("my-law")
+            + ids_block([]),  # no info: count and length 0
         ),
     ),
     "spec": (
@@ -218,7 +209,7 @@ def test_the_golden_files_hold_the_documented_bytes(kind: str) -> None:
 def test_an_absent_optional_real_must_hold_zero() -> None:
     """The doc: an absent optional real holds 0.0 (not -0.0, not anything else)."""
     msg, good = VECTORS["status-none"]
-    at = 4 + 1 + 8 + 8 + 1  # header, mask, k, t, mode: then d (absent)
+    at = 4 + 1 + 8 + 8  # header, mask, k, t: then d (absent)
     for bits in (struct.pack("<d", -0.0), struct.pack("<d", 1.0), struct.pack("<d", math.nan)):
         body = bytearray(good[:-4])
         body[at : at + 8] = bits
@@ -241,6 +232,7 @@ _DOC_TYPES = {  # the doc's names of the binary forms (protocol.fields.FieldType
     "poses": "table",
     "slots": "table",
     "modes": "modes",
+    "numbers": "map",
 }
 
 
