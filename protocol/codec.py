@@ -42,7 +42,6 @@ import struct
 import sys
 import zlib
 from collections.abc import Iterator, Mapping
-from operator import attrgetter
 from typing import Any
 
 from formation.protocol import fields as f
@@ -317,16 +316,17 @@ def _writer_of_table(t: f.FieldType):
             return _ids_block(rows) + _f64(len(vals)).pack(*vals)
 
         return write
-    get = attrgetter(*(k for k, _ in t.columns))
-
-    def write_records(rows: Mapping[str, Any]) -> bytes:
-        if type(rows) is PoseTable:
-            vals = rows._vals
-        else:
-            vals = [c for p in rows.values() for c in get(p)]
-        return _ids_block(rows) + _f64(len(vals)).pack(*vals)
-
-    return write_records
+    row = ", ".join(f"p.{k}" for k, _ in t.columns)
+    src = [
+        "def write(rows):",
+        "    if type(rows) is Table:",
+        "        vals = rows._vals",
+        "    else:",
+        f"        vals = [c for p in rows.values() for c in ({row})]",
+        "    return ids_block(rows) + f64(len(vals)).pack(*vals)",
+    ]
+    ns = {"Table": PoseTable, "ids_block": _ids_block, "f64": _f64}
+    return f.generate(f"write {t.name}", "\n".join(src) + "\n", ns)["write"]
 
 
 _MODE_INDEX = {mode: i for i, mode in enumerate(f.MODES)}
@@ -659,7 +659,7 @@ def show(kind: str) -> str:
         "# other names are protocol.codec's and protocol.fields' own.",
     ]
     names = [f"json {kind}", f"binary {kind}"]
-    names += [f"{p} {t.name}" for _, _, t in cls._FIELDS for p in ("table", "row", "json")
+    names += [f"{p} {t.name}" for _, _, t in cls._FIELDS for p in ("table", "row", "write", "json")
               if t.form == "table"]  # fmt: skip
     for name in dict.fromkeys(names):
         if name in f.SOURCES:
