@@ -435,12 +435,15 @@ def message_counters(
 
 
 def rejected_counts(log: RunLog) -> dict[str, int]:
-    """The recorder's rejections per reason: the totals of its newest ``/wire/rejected``
-    record (each record holds the totals so far; the last one, written at its end, all)."""
+    """The recorder's rejections per reason: the totals of its ``total`` record on
+    ``/wire/rejected``, written at its end (each record holds the totals so far: without a
+    total, the newest, the last in the file among those of the newest time)."""
     items = log.channels.get(REJECTED, ())
     if not items:
         return {}
-    last = max(items, key=lambda tm: tm[0])[1].get("rejected")
+    totals = [m for _, m in items if m.get("reason") == "total"]
+    t_last = max(t for t, _ in items)
+    last = (totals or [m for t, m in items if t == t_last])[-1].get("rejected")
     if not isinstance(last, Mapping):
         return {}
     return {

@@ -195,9 +195,12 @@ def test_only_the_worlds_process_faults_count_from_the_fault_key() -> None:
     # and never an injected fault (the run's own fault model says what was: world.faultlog)
     fault = messages.FaultEvent(t=0.0, kind="drop", src="leader", dst="f1").encode()
     d.on(keys.output(RUN, "f1"), bundle.pack([fault]))
-    assert [f["kind"] for f in w.on("/faults/events")] == ["kill"]
+    # the kill is the world's kind on its key, but the scenario schedules none (issue 31):
+    # forged, logged apart (tests/test_hostile_recorder.py has the scheduled ones)
+    assert w.on("/faults/events") == []
+    assert [f["event"] for f in w.on(rec_mod.FORGED_CHANNEL)] == ["kill"]
     assert [f["kind"] for f in w.on("/faults/reports")] == ["drop"]
-    assert d.rejected.as_dict() == {"sender": 10}
+    assert d.rejected.as_dict() == {"sender": 10, "forged": 1}
 
 
 def test_repeats_and_stale_stamps_from_a_robots_own_key_are_not_logged_twice() -> None:
@@ -243,7 +246,9 @@ def test_the_record_of_rejections_is_rate_limited_and_capped() -> None:
     for _ in range(2000):  # at t = 0: one simulated second's budget
         d.on(keys.output(RUN, "f1"), junk)
     assert len(w.on(rec_mod.REJECTED)) == rec_mod.REJECTS_PER_S
-    assert d.rejected.by_reason["rate"] > 0  # the key's budget of messages per second
+    # every frame is checked, none charged to a budget first (issue 31: a burst used up the
+    # budget of the clock key): the frames of other kinds are all counted as such
+    assert d.rejected.as_dict() == {"kind": 2000 * bundle.MAX_FRAMES}
     for k in range(1, 400):  # simulated time goes on: still at most REJECTS_MAX records
         d.on(keys.clock(RUN), tick(sc, k))
         for _ in range(30):

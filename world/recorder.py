@@ -42,19 +42,35 @@ from formation.world.recorder_derive import (
     Derive,
 )
 from formation.world.recorder_intake import (
+    AHEAD,
     BUDGET_PER_TICK,
     BUDGET_SLACK,
+    COUNTER,
+    COUNTER_PER_TICK,
+    ENDS_HELD,
     FAULT_REPORTS,
+    FORGED,
+    FORGED_CHANNEL,
     HELLOS_LOGGED,
     KEY_SHOWN,
     REJECTED,
     REJECTS_MAX,
     REJECTS_PER_S,
+    STATUS_COUNTERS,
     WINDOW,
     Intake,
+    process_schedule,
 )
 
 __all__ = [
+    "AHEAD",
+    "COUNTER",
+    "COUNTER_PER_TICK",
+    "ENDS_HELD",
+    "FORGED",
+    "FORGED_CHANNEL",
+    "STATUS_COUNTERS",
+    "process_schedule",
     "BUDGET_PER_TICK",
     "BUDGET_SLACK",
     "CHANNEL_CAPACITY",
@@ -292,7 +308,13 @@ def _record(cfg: RecorderConfig, session, stop: threading.Event, meta: dict) -> 
             written += record(rest)
             derive.flush()
             derive.close()
-    log.info("recorder: %d messages recorded to %s", written, cfg.out)
+    # what the log holds (the wire messages taken and the derived ones), and what came
+    log.info(
+        "recorder: %d messages recorded to %s (%d received)",
+        writer.messages_written,
+        cfg.out,
+        written,
+    )
     if derive.rejected.total:
         log.warning("recorder: rejected %s", derive.rejected.as_dict())
     return 0

@@ -23,6 +23,7 @@ from formation.world.recorder_intake import (
     REJECTED,
     REJECTS_PER_S,
     Intake,
+    process_schedule,
 )
 
 log = logging.getLogger("formation.recorder")
@@ -101,6 +102,16 @@ class Derive(Intake):
         self.accepted = 0  # messages taken whole (a flood of rejected ones keeps no log open)
         self.unlogged = False  # the message in hand was valid but not logged (a repeat hello)
         self.world_ended = False  # the world's end event came (on the world's key)
+        # the process faults the world announces (the scenario's schedule, each taken once),
+        # the ticks at which each robot's process restarts (its counters start again from 0)
+        self.schedule = process_schedule(scenario)
+        self.restarts: dict[str, list[int]] = {}
+        for (kind, rid, k), n in self.schedule.items():
+            if kind == "restart":
+                self.restarts.setdefault(rid, []).extend([k] * n)
+        self.ends: list[tuple] = []  # end events held until the close: (key, raw, msg, k)
+        self.forged_records = 0
+        self.counters: dict[str, tuple[int, tuple[int, ...]]] = {}  # robot -> (k, counters)
         # the injected link faults: the receivers' fault models replayed on what they take
         # (world.faultlog), never what a robot reports (those go on FAULT_REPORTS)
         self.faultlog = FaultLog(scenario, external)
@@ -118,8 +129,17 @@ class Derive(Intake):
         )
 
     def close(self) -> None:
-        """The replayed faults not yet written, and the rejections' totals, once at the end
+        """The world's end event (the one held of the last tick; any other held was forged),
+        the replayed faults not yet written, and the rejections' totals, once at the end
         (beyond the records' caps)."""
+        real = next((e for e in self.ends if e[3] == self.k), None)  # of the last tick
+        for e in self.ends:
+            if e is real:
+                self.w.write(self._key(e[0])[1], e[2].t, messages.json_form(e[1], e[2]))
+                self.on_world_event(e[2])
+            else:
+                self.forged(e[0], e[1], e[2])
+        self.ends = []
         for ev in self.faultlog.finish():
             self.write_fault(ev)
         if self.rejected.total:
@@ -157,6 +177,7 @@ class Derive(Intake):
                 msg.t - self.sc.control_period,
             )
         self.ticks.take(msg.k, now)
+        self.end_superseded(msg.k)
         self.k = msg.k
         self.t = msg.t
         for ev in self.faultlog.tick(msg.k):

@@ -10,15 +10,28 @@ the budgets) and writes the derived channels of what was taken.
 
 from __future__ import annotations
 
+import json
 import logging
+import math
 import time
+from collections import Counter
 
 from formation.agents.core import Slot
 from formation.protocol import bundle, keys, messages, wire
 
 log = logging.getLogger("formation.recorder")
 
-WINDOW = 100  # [ticks] how far ahead of the newest tick a robot's message may be stamped
+WINDOW = 100  # [ticks] how far ahead of the newest tick an event may be stamped
+AHEAD = 2  # [ticks] how far ahead of the newest tick a robot's tick-stamped frame may be: a robot
+# answers a tick it took (one more: a race between the world's link and the robot's); a frame
+# further ahead is rejected, never taken as the robot's newest (issue 30: 29 statuses lost)
+FORGED = "forged"  # an event that the scenario's fault schedule or the world's ticks contradict
+FORGED_CHANNEL = "/wire/forged"  # such events as they came, apart from the real ones
+COUNTER = "counter"  # a status whose counters cannot be: over their bound, or lower than the
+# robot's previous status without a restart of its process scheduled between the two
+COUNTER_PER_TICK = 1 << 16  # a status counter grows by at most this per tick (a bound)
+STATUS_COUNTERS = ("sent", "received", "dropped", "invalid", "rejected", "safety_acts")
+ENDS_HELD = 64  # the world's end events held until the log closes, at most
 REJECTED = "/wire/rejected"  # the record of rejected messages (protocol.wire)
 FAULT_REPORTS = "/faults/reports"  # the faults robots say were injected on their links
 REJECTS_PER_S = 20  # records of rejections per simulated second, at most
@@ -29,6 +42,30 @@ HELLOS_LOGGED = 8  # hello requests (and answers) logged per process
 # output per tick; the world a tick, a truth and a few events)
 BUDGET_PER_TICK = 8
 BUDGET_SLACK = 64
+
+
+def _first_tick(at: float, T: float) -> int:
+    """The first tick k >= 0 with ``at <= k T + 1e-9`` (when world.server acts on ``at``)."""
+    k = max(0, math.ceil((at - 1e-9) / T))
+    while k > 0 and (k - 1) * T + 1e-9 >= at:
+        k -= 1
+    while k * T + 1e-9 < at:
+        k += 1
+    return k
+
+
+def process_schedule(scenario) -> Counter:
+    """(kind, robot, tick) of every process fault event the world announces: a kill or a
+    freeze at the first tick at or after ``at``, its restart or resume at ``until``
+    (world.server's schedule, from the scenario's [[faults.processes]])."""
+    T = scenario.control_period
+    out: Counter = Counter()
+    for f in scenario.faults.processes:
+        out[("kill" if f.kind == "kill" else "freeze", f.robot, _first_tick(f.at, T))] += 1
+        if f.until is not None:
+            again = "restart" if f.kind == "kill" else "resume"
+            out[(again, f.robot, _first_tick(f.until, T))] += 1
+    return out
 
 
 class Intake:
@@ -97,9 +134,10 @@ class Intake:
         if kind == keys.HELLO:  # small, and logged only HELLOS_LOGGED times: no budget
             self.on_hello(key, topic, rid, raw)
             return
-        if not self.budget.take(key, self.t):
-            self.reject(key, wire.RATE, raw)
-            return
+        # No budget before the checks (issue 31: 75 garbage puts on the clock key used up its
+        # budget, and every real tick after them was rejected as RATE): what fails them costs a
+        # count, what passes them is bounded by its sequence (one tick, truth, scan, status ...
+        # per tick; the scheduled faults) or is charged to its key's budget (self.charged).
         if kind != keys.OUTPUT:
             self.on_world(key, kind, topic, raw, rid)
             return
@@ -174,14 +212,102 @@ class Intake:
             if not self.time_ok(msg.t):
                 self.reject(key, wire.TIME, raw)
                 return
+            if not self.scheduled(msg):  # not a process fault of the scenario's schedule
+                self.forged(key, raw, msg)
+                return
             self.w.write(topic, msg.t, messages.json_form(raw, msg))
             self.write_fault(msg)
-        else:  # WORLD_EVENT
-            if not self.time_ok(msg.t):
+        else:  # WORLD_EVENT: stamped with the world's time, which no later tick goes back from
+            if not self.time_ok(msg.t) or msg.t < self.t - self.sc.control_period - 1e-9:
                 self.reject(key, wire.TIME, raw)
+                return
+            if msg.kind == "end":
+                self.on_end(key, raw, msg)
+                return
+            if not self.charged(key, raw):
                 return
             self.w.write(topic, msg.t, messages.json_form(raw, msg))
             self.on_world_event(msg)
+
+    def charged(self, key: str, raw: bytes) -> bool:
+        """Charge a valid message that no sequence bounds (a world event, a spec, a robot's
+        fault report) to its key's budget; False (rejected as RATE) once it is spent."""
+        if self.budget.take(key, self.t):
+            return True
+        self.reject(key, wire.RATE, raw)
+        return False
+
+    def scheduled(self, msg: messages.FaultEvent) -> bool:
+        """Whether a process fault event is one of the scenario's schedule (world.server: at the
+        first tick at or after its time), not taken before; takes it."""
+        T = self.sc.control_period
+        k = int(round(msg.t / T))
+        entry = (msg.kind, msg.src, k)
+        if not wire.tick_time_ok(k, msg.t, T) or self.schedule.get(entry, 0) <= 0:
+            return False
+        self.schedule[entry] -= 1
+        return True
+
+    def on_end(self, key: str, raw: bytes, msg: messages.WorldEvent) -> None:
+        """The world's end event, of its last tick (``k`` in its detail): held until the log
+        closes (Derive.close), because only a tick that follows it shows that it was not the
+        world's (end_superseded); one at a tick before the newest is forged at once."""
+        try:
+            k = json.loads(msg.detail).get("k") if msg.detail else None
+        except (ValueError, AttributeError):
+            k = None
+        T = self.sc.control_period
+        if (
+            not isinstance(k, int)
+            or k < self.k
+            or not wire.tick_time_ok(k, msg.t, T)
+            or len(self.ends) >= ENDS_HELD
+        ):
+            self.forged(key, raw, msg)
+            return
+        self.ends.append((key, raw, msg, k))
+        self.world_ended = True  # information, as before: the world's token decides the stop
+
+    def end_superseded(self, k: int) -> None:
+        """Tick ``k`` was taken: every end event held of an earlier tick was not the world's."""
+        if self.ends and min(e[3] for e in self.ends) < k:
+            for e in [e for e in self.ends if e[3] < k]:
+                self.forged(e[0], e[1], e[2])
+            self.ends = [e for e in self.ends if e[3] >= k]
+
+    def forged(self, key: str, raw: bytes, msg: messages.Message) -> None:
+        """Count an event that the schedule or the world's ticks contradict as rejected (FORGED)
+        and log it as it came on FORGED_CHANNEL, never as a real one (capped as rejections)."""
+        self.reject(key, FORGED, raw)
+        if self.forged_records >= REJECTS_MAX or not self.reject_budget.take(FORGED, self.t):
+            return
+        self.forged_records += 1
+        self.w.write(
+            FORGED_CHANNEL,
+            self.t,
+            {
+                "t": self.t,
+                "key": key[:KEY_SHOWN],
+                "event": msg.kind,  # the event's kind ("kill", "end", ...)
+                "message": json.loads(messages.json_form(raw, msg)),  # as it came
+            },
+        )
+
+    def counters_ok(self, rid: str, msg: messages.AgentStatus) -> bool:
+        """A status's counters are the robot's report: each at most COUNTER_PER_TICK per tick
+        of the run, and none lower than in the robot's previous status unless a restart of its
+        process was scheduled between the two (a new incarnation counts from 0)."""
+        now = tuple(getattr(msg, name) for name in STATUS_COUNTERS)
+        if max(now) > (msg.k + 1) * COUNTER_PER_TICK:
+            return False
+        prev = self.counters.get(rid)
+        if prev is not None:
+            k0, before = prev
+            restarted = any(k0 < kr <= msg.k for kr in self.restarts.get(rid, ()))
+            if not restarted and any(a < b for a, b in zip(now, before, strict=True)):
+                return False
+        self.counters[rid] = (msg.k, now)
+        return True
 
     def on_scan(self, key: str, topic: str, raw: bytes, rid: str, msg: messages.Scan) -> None:
         """A robot's scan from the world: its scanner's (protocol.wire.scan_verdict), one per
@@ -238,10 +364,12 @@ class Intake:
             if not self.time_ok(msg.t):
                 self.reject(key, wire.TIME, frame)
                 return
+            if fk == "spec" and msg.t < self.spec_t:
+                self.reject(key, wire.REPEAT, frame)
+                return
+            if not self.charged(key, frame):
+                return
             if fk == "spec":
-                if msg.t < self.spec_t:
-                    self.reject(key, wire.REPEAT, frame)
-                    return
                 self.spec_t = msg.t
             self.w.write(topic, msg.t, messages.json_form(frame, msg))
             if fk == "fault":
@@ -258,8 +386,11 @@ class Intake:
         if k <= newest:
             self.reject(key, wire.REPEAT, frame)
             return
-        if k > self.k + WINDOW or not wire.tick_time_ok(k, msg.t, self.sc.control_period):
+        if k > self.k + AHEAD or not wire.tick_time_ok(k, msg.t, self.sc.control_period):
             self.reject(key, wire.TICK, frame)
+            return
+        if fk == "status" and not self.counters_ok(rid, msg):
+            self.reject(key, COUNTER, frame)
             return
         self.newest[(rid, fk)] = k
         logged = messages.json_form(frame, msg)
