@@ -192,7 +192,14 @@ def cmd_run(ns: argparse.Namespace) -> int:
     from formation.ros2cli import check_run
 
     check_run(ns, sc)  # ROS 2 (issue 19)
+    from formation.resources import resource_problem
     from formation.run import space_problem
+
+    too_much = resource_problem(sc)  # processes, memory, CPU: before any process (issue 31)
+    if too_much is not None:
+        if not ns.force:
+            raise CliError(f"{too_much} (an estimate: --force runs anyway)")
+        log.warning("%s (--force)", too_much)
 
     given = ns.out
     made = given is None or not Path(given).exists()
@@ -357,7 +364,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--force",
         action="store_true",
         help="replace the run in --out (its run.mcap, summary.json, logs/ and figures/ only), "
-        "and run even with faults after the run's end (default: refuse)",
+        "and run even with faults after the run's end or beyond the estimate of its processes, "
+        "memory and CPU time (formation/resources.py) (default: refuse)",
     )
     r.add_argument(
         "--realtime",

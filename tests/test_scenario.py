@@ -596,6 +596,67 @@ def test_bounds_of_the_wire_are_refused_at_load(
     assert fragment in err.expected, err
 
 
+def many_robots(n: int) -> str:
+    """MINIMAL with ``n`` robots: the leader and n - 1 followers on a grid 1 m apart."""
+    rows = [
+        f'[[robots]]\nid = "F{i}"\nrole = "follower"\n'
+        f"start = {{ x = {-1.0 - i % 100}, y = {float(i // 100)}, yaw = 0.0 }}\n"
+        for i in range(n - 1)
+    ]
+    slots = "".join(f"F{i} = {{ d_q = 0.0, l_q = {1.0 + i} }}\n" for i in range(n - 1))
+    head, rest = MINIMAL.split('[[robots]]\nid = "F"', 1)
+    rest = rest.split("[path]", 1)[1].split("[formation.followers]", 1)[0]
+    return head + "".join(rows) + "\n[path]" + rest + "[formation.followers]\n" + slots
+
+
+@pytest.mark.parametrize(
+    ("text", "path", "fragment"),
+    [  # issue 31 item 2: each was accepted
+        (many_robots(1025), "robots", "at most 1024 robots (the wire's limit)"),
+        (many_robots(10_000), "robots", "at most 1024 robots"),
+        (
+            MINIMAL.replace("duration = 10.0", "duration = 10.0\nphysics_rate = 1e12"),
+            "physics_rate",
+            "<= 1e+06 Hz",
+        ),
+        (MINIMAL.replace("[path]\n", "[path]\nv_max = 1e300\n"), "path.v_max", "<= 100"),
+        (
+            MINIMAL.replace(
+                'role = "leader"\n', 'role = "leader"\nlimits = { v_wheel_max = 1e300 }\n'
+            ),
+            "robots[0].limits.v_wheel_max",
+            "<= 100",
+        ),
+        (MINIMAL.replace("[path]\n", "[path]\nk_max = 1e300\n"), "path.k_max", "<= 1e+06"),
+    ],
+    ids=["1025-robots", "10000-robots", "physics-1e12", "v_max", "v_wheel_max", "k_max"],
+)
+def test_what_the_wire_and_the_physics_cannot_carry_is_refused_at_load(
+    tmp_path: Path, text: str, path: str, fragment: str
+) -> None:
+    err = error_of(tmp_path, text)
+    assert err.path == path and fragment in err.expected, err
+    if len(text) > 100_000:  # 10,000 robots: the command says the same (TOML takes seconds)
+        return
+    r = subprocess.run(
+        [sys.executable, "-m", "formation.cli", "run", write(tmp_path, text)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+    )
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and f": {path}: " in lines[0], r.stderr
+    assert fragment in lines[0]
+
+
+def test_1024_robots_and_the_speed_limit_are_accepted(tmp_path: Path) -> None:
+    s = load_scenario(write(tmp_path, many_robots(1024)))
+    assert len(s.robots) == 1024
+    fast = MINIMAL.replace("[path]\n", "[path]\nv_max = 100.0\n")
+    assert load_scenario(write(tmp_path, fast)).path.v_max == 100.0
+
+
 def test_bounds_hold_at_the_limit(tmp_path: Path) -> None:
     """On the limits themselves: accepted (|x| = 1e6 m, duration 1e9 s, T = 1 us)."""
     text = MINIMAL.replace("duration = 10.0", "duration = 1e9").replace(

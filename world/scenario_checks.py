@@ -17,6 +17,7 @@ from formation.agents.core import Slot
 from formation.protocol.messages import (
     COUNT_MAX,
     DIST_MAX,
+    MAX_ROBOTS,
     POS_MAX,
     TICK_MAX,
     TIME_MAX,
@@ -104,6 +105,9 @@ def _link_pattern_ok(pattern: str) -> bool:
 # What the wire and the log can carry (protocol.messages): a scenario beyond them is refused at
 # load, not found out mid-run by a receiver that drops every message.
 PERIOD_MIN = 1e-6  # [s] shortest control period: log times are integer ns, ticks >= 1 us apart
+# [Hz] the highest physics rate: substeps no shorter than the shortest control period (the world
+# logs contacts at their substep's time; 1e12 Hz was accepted and the world never ticked)
+PHYSICS_RATE_MAX = 1.0 / PERIOD_MIN
 
 
 def _check_bounds(s: Scenario) -> None:
@@ -129,6 +133,12 @@ def _check_bounds(s: Scenario) -> None:
             "physics_rate",
             f"at most 2**53 physics substeps per run: duration * physics_rate <= {COUNT_MAX}",
             f"{s.duration:g} s * {s.physics_rate:g} Hz = {substeps:.3g} substeps",
+        )
+    if s.physics_rate > PHYSICS_RATE_MAX:
+        raise _Bad(
+            "physics_rate",
+            f"a rate <= {PHYSICS_RATE_MAX:g} Hz (substeps of at least {PERIOD_MIN:g} s)",
+            _show(s.physics_rate),
         )
     lim = f"|coordinate| <= {POS_MAX:g} m (the wire's position limit)"
 
@@ -167,6 +177,8 @@ def _validate(s: Scenario) -> Scenario:
     _check_ranges(s, "")
     if not s.robots:
         raise _Bad("robots", "at least one robot", "an empty array")
+    if len(s.robots) > MAX_ROBOTS:  # one tick carries every robot's pose (protocol.messages)
+        raise _Bad("robots", f"at most {MAX_ROBOTS} robots (the wire's limit)", str(len(s.robots)))
     ids: list[str] = []
     for i, r in enumerate(s.robots):
         if not r.id or not re.fullmatch(r"[A-Za-z0-9_\-]+", r.id):

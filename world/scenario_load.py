@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from formation.agents.core import Pose, wrap_angle
+from formation.protocol.messages import MAX_ROBOTS
 from formation.world.scenario_checks import _validate
 from formation.world.scenario_model import (
     _DERIVED,
@@ -262,6 +263,10 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(source, "<toml>", "valid TOML", str(exc)) from None
+    robots = raw.get("robots")
+    if isinstance(robots, list) and len(robots) > MAX_ROBOTS:  # before building each of them
+        expected = f"at most {MAX_ROBOTS} robots (the wire's limit)"
+        raise ScenarioError(source, "robots", expected, str(len(robots)))
     try:
         s = _coerce_dataclass(Scenario, raw, "")
         s = _validate(s)

@@ -30,7 +30,7 @@ from formation.agents.faults import (
     Partition,
     ProcessFault,
 )
-from formation.protocol.messages import DIST_MAX, SCAN_BEAMS_MAX
+from formation.protocol.messages import CURVATURE_MAX, DIST_MAX, SCAN_BEAMS_MAX, SPEED_MAX
 from formation.protocol.session import ZenohSettings
 
 Role = Literal["leader", "follower"]
@@ -325,12 +325,12 @@ _RANGES: dict[tuple[type, str], _Range] = {
     (Scenario, "seed"): _NON_NEGATIVE,
     (RobotSpec, "mass"): _POSITIVE,
     (Limits, "wheel_base"): _POSITIVE,
-    (Limits, "v_wheel_max"): _POSITIVE,
+    (Limits, "v_wheel_max"): _Range(lo=0.0, lo_open=True, hi=SPEED_MAX),  # the wire's |v|
     (Limits, "a_wheel_max"): _POSITIVE,
     (Limits, "radius"): _POSITIVE,
     (ArcSpec, "length"): _POSITIVE,
-    (PathSpec, "v_max"): _POSITIVE,
-    (PathSpec, "k_max"): _POSITIVE,
+    (PathSpec, "v_max"): _Range(lo=0.0, lo_open=True, hi=SPEED_MAX),  # the wire's |v|
+    (PathSpec, "k_max"): _Range(lo=0.0, lo_open=True, hi=CURVATURE_MAX),  # the wire's |k|
     (Slot, "l_q"): _POSITIVE,
     (FormationChange, "t"): _NON_NEGATIVE,
     (FormationSpec, "spacing"): _POSITIVE,

@@ -142,9 +142,14 @@ def reference_markdown() -> str:
         "- starts lie inside the arena, clear of obstacles and of each other;",
         "- fault robots and partitions name robots that exist; `stale_after <= slow_after <=",
         "  stop_after`; a partition's `end > start`; a process fault's `until > at`;",
-        "- the wire's limits (`protocol/messages.py`): `duration <= 1e9` s, `control_period >=",
-        "  1e-6` s, `duration * physics_rate <= 2**53` substeps; coordinates (starts, waypoints,",
-        "  origin, obstacles, arena) `|x|, |y| <= 1e6` m; slot offsets `|d_q|, |l_q| <= 1e7` m.",
+        "- the wire's limits (`protocol/messages.py`): at most 1024 robots; `duration <= 1e9` s,",
+        "  `control_period >= 1e-6` s, `duration * physics_rate <= 2**53` substeps and",
+        "  `physics_rate <= 1e6` Hz; coordinates (starts, waypoints, origin, obstacles, arena)",
+        "  `|x|, |y| <= 1e6` m; slot offsets `|d_q|, |l_q| <= 1e7` m; speeds (`v_max`,",
+        "  `v_wheel_max`) `<= 100` m/s;",
+        "- what a run costs (processes, memory, CPU time) is estimated before it starts",
+        "  (`formation/resources.py`): beyond the machine, `formation run` refuses it (`--force`",
+        "  runs anyway).",
         "",
     ]
     for title, cls, where in _SECTIONS:
