@@ -142,6 +142,18 @@ def test_a_forged_end_is_found_out_by_the_next_tick_and_only_the_worlds_is_logge
     assert d.rejected.as_dict()["forged"] == 43 and d.world_ended
 
 
+def test_a_stopped_worlds_end_of_the_tick_it_did_not_send_is_logged() -> None:
+    """A world stopped (a signal, the recorder lost) ends at the tick it did not send."""
+    sc, w, d = derive()
+    for k in range(6):
+        d.on(keys.clock(RUN), tick(sc, k))
+    d.on(keys.world_event(RUN), end_event(9, complete=False))  # not the next tick: forged
+    d.on(keys.world_event(RUN), end_event(6, complete=False))
+    d.close()
+    assert [e["detail"]["k"] for e in w.on("/world/events")] == [6]
+    assert d.rejected.as_dict() == {"forged": 1}
+
+
 # ------------------------------------------------------ a robot's counters (issue 30, 5)
 
 

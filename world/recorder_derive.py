@@ -132,7 +132,9 @@ class Derive(Intake):
         """The world's end event (the one held of the last tick; any other held was forged),
         the replayed faults not yet written, and the rejections' totals, once at the end
         (beyond the records' caps)."""
-        real = next((e for e in self.ends if e[3] == self.k), None)  # of the last tick
+        # the world's: of the last tick (of the next one when the world stopped before it)
+        real = next((e for e in self.ends if e[3] == self.k), None)
+        real = real or next((e for e in self.ends if e[3] == self.k + 1), None)
         for e in self.ends:
             if e is real:
                 self.w.write(self._key(e[0])[1], e[2].t, messages.json_form(e[1], e[2]))

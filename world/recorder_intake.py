@@ -249,9 +249,10 @@ class Intake:
         return True
 
     def on_end(self, key: str, raw: bytes, msg: messages.WorldEvent) -> None:
-        """The world's end event, of its last tick (``k`` in its detail): held until the log
-        closes (Derive.close), because only a tick that follows it shows that it was not the
-        world's (end_superseded); one at a tick before the newest is forged at once."""
+        """The world's end event, of its last tick (``k`` in its detail: the newest tick, or the
+        next one when the world stopped before sending it): held until the log closes
+        (Derive.close), because only a tick that follows it shows that it was not the world's
+        (end_superseded); one of another tick is forged at once."""
         try:
             k = json.loads(msg.detail).get("k") if msg.detail else None
         except (ValueError, AttributeError):
@@ -259,7 +260,7 @@ class Intake:
         T = self.sc.control_period
         if (
             not isinstance(k, int)
-            or k < self.k
+            or not self.k <= k <= self.k + 1  # the last tick sent, or the one it stopped at
             or not wire.tick_time_ok(k, msg.t, T)
             or len(self.ends) >= ENDS_HELD
         ):
