@@ -34,7 +34,7 @@ from formation.protocol.messages import CURVATURE_MAX, DIST_MAX, SCAN_BEAMS_MAX,
 from formation.protocol.session import ZenohSettings
 
 Role = Literal["leader", "follower"]
-Law = Literal["paper", "desai", "gradient"]
+Law = str  # a law's name, checked by agents.registry at load (scenario_checks._check_laws)
 ObstacleKind = Literal["circle", "polygon", "segment"]
 
 
@@ -132,7 +132,7 @@ class RobotSpec:
     start: Pose  # initial pose: {x, y, yaw} (world frame) or {rho, theta, lam} (formation frame)
     limits: Limits = Limits()  # wheel base, wheel speed and acceleration limits, footprint radius
     mass: float = 10.0  # [kg] body mass
-    law: Law = "paper"  # follower law: the paper's OTR/SDR scheme, or a baseline
+    law: Law = "paper"  # its law: "paper", "desai", "gradient" or "package.module:Name" (laws.md)
     scanner: Scanner | None = None  # a planar range scanner ([robots.scanner]); none: no scan
 
 
@@ -259,6 +259,7 @@ class Scenario:
     arena: Arena | None = None  # arena walls; none: an open plane
     sensing: Sensing = Sensing()  # measurement noise and the obstacle sensor
     faults: FaultsConfig = FaultsConfig()  # network and process faults (agents.faults)
+    safety_distance: float = 1.2  # [m] d_s: least centre distance of two robots (agents.safety)
     zenoh: ZenohSettings = ZenohSettings()  # zenoh session settings (protocol.session)
     source: str = ""  # (not in the file) the file path, or "builtin:<name>"
     text: str = ""  # (not in the file) the TOML text, recorded in the log
@@ -323,6 +324,7 @@ _RANGES: dict[tuple[type, str], _Range] = {
     (Scenario, "control_period"): _POSITIVE,
     (Scenario, "physics_rate"): _POSITIVE,
     (Scenario, "seed"): _NON_NEGATIVE,
+    (Scenario, "safety_distance"): _POSITIVE,
     (RobotSpec, "mass"): _POSITIVE,
     (Limits, "wheel_base"): _POSITIVE,
     (Limits, "v_wheel_max"): _Range(lo=0.0, lo_open=True, hi=SPEED_MAX),  # the wire's |v|
