@@ -356,9 +356,25 @@ class Agent:
         """The command through the safety layer (:func:`safety_filter`: the period T, a held
         command's hold time, this robot's last command for the shares), every action counted."""
         others = self.others_now(t)
-        motion = {pid: (pv.v, pv.omega) for pid, pv in self.know.peers.items() if pid in others}
+        heard = self.know.peers
+        if self.faults.compensation:  # along the last command no longer than the world holds it
+            others = {
+                pid: Pose(*integrate_unicycle(pv.pose, pv.v, pv.omega, min(t - pv.t, self.hold)))
+                for pid, pv in ((pid, heard[pid]) for pid in others)
+            }
+        motion = {pid: (pv.v, pv.omega) for pid, pv in heard.items() if pid in others}
         twist, acted = safety_filter(
-            ego, twist, others, T=self.T, motion=motion, own=self._last_twist, hold=self.hold
+            ego,
+            twist,
+            others,
+            self.sc.safety_distance,
+            T=self.T,
+            motion=motion,
+            own=self._last_twist,
+            hold=self.hold,
+            limits=self.limits,
+            ages={pid: t - heard[pid].t for pid in others},
+            speeds={pid: self.sc.robot(pid).limits.v_wheel_max for pid in others},
         )
         if acted:
             self.counters.safety_acts += 1

@@ -176,12 +176,15 @@ def _live_view(address: str, name: str):
 
 def cmd_run(ns: argparse.Namespace) -> int:
     if ns.live is not None:
-        from formation.live import LiveAddressError, parse_address
+        from formation.live import LiveAddressError, parse_address, port_taken
 
         try:
-            parse_address(ns.live)
+            host, port = parse_address(ns.live)
         except LiveAddressError as e:
             raise CliError(f"--live: {e}") from None
+        taken = port_taken(host, port)  # refused before any process starts (issue 32 item 2)
+        if taken is not None:
+            raise CliError(f"--live {ns.live}: port {port} cannot be served: {taken}")
     sc = load_with_overrides(ns.scenario or DEFAULT_SCENARIO, ns)
     never = faults_outside(sc, ns)
     if never:
@@ -192,7 +195,14 @@ def cmd_run(ns: argparse.Namespace) -> int:
     from formation.ros2cli import check_run
 
     check_run(ns, sc)  # ROS 2 (issue 19)
+    from formation.resources import resource_problem
     from formation.run import space_problem
+
+    too_much = resource_problem(sc)  # processes, memory, CPU: before any process (issue 31)
+    if too_much is not None:
+        if not ns.force:
+            raise CliError(f"{too_much} (an estimate: --force runs anyway)")
+        log.warning("%s (--force)", too_much)
 
     given = ns.out
     made = given is None or not Path(given).exists()
@@ -339,7 +349,8 @@ def build_parser() -> argparse.ArgumentParser:
             "(pymunk, the clock), the MCAP recorder and one process per robot. Shows progress, "
             "prints a summary, and writes run.mcap, summary.json and logs/ into the run's folder. "
             "Exit 0 only for a run that completed and was recorded; 1 for a failed run; 2 for bad "
-            "input; 130 on Ctrl-C."
+            "input; 130 on Ctrl-C. With --expect converge, 1 also for a run that did not "
+            "converge in its band or stalled."
         ),
         epilog=RUN_EXAMPLES,
         formatter_class=fmt,
@@ -357,7 +368,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--force",
         action="store_true",
         help="replace the run in --out (its run.mcap, summary.json, logs/ and figures/ only), "
-        "and run even with faults after the run's end (default: refuse)",
+        "and run even with faults after the run's end or beyond the estimate of its processes, "
+        "memory and CPU time (formation/resources.py) (default: refuse)",
     )
     r.add_argument(
         "--realtime",
@@ -366,6 +378,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="pace simulated time to the wall clock x FACTOR (default: as fast as it goes)",
     )
     r.add_argument("--quiet", action="store_true", help="no progress line (default: shown)")
+    r.add_argument(
+        "--expect",
+        choices=("converge",),
+        help="'converge': exit 1 also when e(F) did not end in the band or a robot stalled (made "
+        "no progress for 20 s while e(F) was above e_2; summary.json's 'stalled'), so that a "
+        "CI can rely on the exit code (default: the exit code says only whether the run "
+        "completed and was recorded)",
+    )
     r.add_argument(
         "--insecure",
         action="store_true",
@@ -386,8 +406,8 @@ def build_parser() -> argparse.ArgumentParser:
         const="127.0.0.1:8765",
         metavar="[HOST:]PORT",
         help="watch the run live in Foxglove (Open connection, ws://HOST:PORT); without a value "
-        "127.0.0.1:8765; a host other than loopback only when given, with a warning "
-        "(default: not served)",
+        "127.0.0.1:8765; a host other than loopback only when given, with a warning; a port "
+        "in use is refused before the run starts (exit 2) (default: not served)",
     )
     r.add_argument(
         "--deadline",

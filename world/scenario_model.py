@@ -30,7 +30,7 @@ from formation.agents.faults import (
     Partition,
     ProcessFault,
 )
-from formation.protocol.messages import DIST_MAX, SCAN_BEAMS_MAX
+from formation.protocol.messages import CURVATURE_MAX, DIST_MAX, SCAN_BEAMS_MAX, SPEED_MAX
 from formation.protocol.session import ZenohSettings
 
 Role = Literal["leader", "follower"]
@@ -259,6 +259,7 @@ class Scenario:
     arena: Arena | None = None  # arena walls; none: an open plane
     sensing: Sensing = Sensing()  # measurement noise and the obstacle sensor
     faults: FaultsConfig = FaultsConfig()  # network and process faults (agents.faults)
+    safety_distance: float = 1.2  # [m] d_s: least centre distance of two robots (agents.safety)
     zenoh: ZenohSettings = ZenohSettings()  # zenoh session settings (protocol.session)
     source: str = ""  # (not in the file) the file path, or "builtin:<name>"
     text: str = ""  # (not in the file) the TOML text, recorded in the log
@@ -323,14 +324,15 @@ _RANGES: dict[tuple[type, str], _Range] = {
     (Scenario, "control_period"): _POSITIVE,
     (Scenario, "physics_rate"): _POSITIVE,
     (Scenario, "seed"): _NON_NEGATIVE,
+    (Scenario, "safety_distance"): _POSITIVE,
     (RobotSpec, "mass"): _POSITIVE,
     (Limits, "wheel_base"): _POSITIVE,
-    (Limits, "v_wheel_max"): _POSITIVE,
+    (Limits, "v_wheel_max"): _Range(lo=0.0, lo_open=True, hi=SPEED_MAX),  # the wire's |v|
     (Limits, "a_wheel_max"): _POSITIVE,
     (Limits, "radius"): _POSITIVE,
     (ArcSpec, "length"): _POSITIVE,
-    (PathSpec, "v_max"): _POSITIVE,
-    (PathSpec, "k_max"): _POSITIVE,
+    (PathSpec, "v_max"): _Range(lo=0.0, lo_open=True, hi=SPEED_MAX),  # the wire's |v|
+    (PathSpec, "k_max"): _Range(lo=0.0, lo_open=True, hi=CURVATURE_MAX),  # the wire's |k|
     (Slot, "l_q"): _POSITIVE,
     (FormationChange, "t"): _NON_NEGATIVE,
     (FormationSpec, "spacing"): _POSITIVE,
