@@ -583,6 +583,7 @@ PASSTHROUGH_HELP = (
     ("health", "healthcheck: is a process's liveliness token seen (containers)"),
     ("export", "a run's log as a ROS 2 bag (MCAP, ros2msg/CDR)"),
     ("repair", "rewrite a cut MCAP log (a killed recorder) into a complete one; report the loss"),
+    ("check-law", "a follower law against the law contract, the built-in scenarios and faults"),
 )
 
 PASSTHROUGH = {
@@ -593,6 +594,7 @@ PASSTHROUGH = {
     "sweep": "formation.sweep",
     "export": "formation.export",
     "repair": "formation.repair",
+    "check-law": "formation.checklaw",
 }
 
 
