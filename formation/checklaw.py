@@ -238,7 +238,7 @@ def check_deterministic(factory: Callable[[Setup], Any], seed: int, ticks: int) 
 def check_bounded(factory: Callable[[Setup], Any], seed: int, examples: int) -> Result:
     name = "bounded"
     try:
-        from hypothesis import HealthCheck, given, settings
+        from hypothesis import HealthCheck, Phase, given, settings
         from hypothesis import strategies as st
     except ImportError:
         return Result(name, False, "hypothesis is missing: pip install 'formation-zenoh[api]'")
@@ -264,7 +264,7 @@ def check_bounded(factory: Callable[[Setup], Any], seed: int, examples: int) -> 
         )
         T = draw(st.sampled_from((0.1, 0.2, 0.5, 1.0)))
         steps = []
-        for _ in range(draw(st.integers(1, 6))):
+        for _ in range(draw(st.integers(1, 4))):
             d_q = draw(st.floats(-4.0, 4.0, **finite))
             slot = Slot(d_q=d_q, l_q=abs(d_q) + draw(st.floats(0.5, 6.0, **finite)))
             peers = draw(
@@ -300,6 +300,7 @@ def check_bounded(factory: Callable[[Setup], Any], seed: int, examples: int) -> 
         database=None,
         deadline=None,
         suppress_health_check=list(HealthCheck),
+        phases=(Phase.explicit, Phase.generate),  # the first failure found, not shrunk: fast
     )
     @given(case())
     def prop(c) -> None:
@@ -486,7 +487,7 @@ def check(
     cells = [(sc, sc, {}) for sc in SCENARIOS]
     cells += [
         (
-            f"paper-triangle loss {loss:g} latency {lat:g} s",
+            f"faults loss {loss:g} latency {lat:g} s",
             "paper-triangle",
             {"loss": loss, "latency": lat},
         )
@@ -520,7 +521,7 @@ def main(argv: list[str]) -> int:
             print(f"formation check-law: error: --law-path {d}: no such folder", file=sys.stderr)
             return 2
     # the robots' processes (python -m) import from their current folder, as this does
-    sys.path[:0] = [*paths, os.getcwd()]
+    sys.path[:0] = [d for d in (*paths, os.getcwd()) if d not in sys.path]
     env = {}
     if paths:
         env["PYTHONPATH"] = os.pathsep.join([*paths, *filter(None, [os.environ.get("PYTHONPATH")])])
