@@ -34,7 +34,7 @@ from formation.protocol.messages import DIST_MAX, SCAN_BEAMS_MAX
 from formation.protocol.session import ZenohSettings
 
 Role = Literal["leader", "follower"]
-Law = Literal["paper", "desai", "gradient"]
+Law = str  # a law's name, checked by agents.registry at load (scenario_checks._check_laws)
 ObstacleKind = Literal["circle", "polygon", "segment"]
 
 
@@ -132,7 +132,7 @@ class RobotSpec:
     start: Pose  # initial pose: {x, y, yaw} (world frame) or {rho, theta, lam} (formation frame)
     limits: Limits = Limits()  # wheel base, wheel speed and acceleration limits, footprint radius
     mass: float = 10.0  # [kg] body mass
-    law: Law = "paper"  # follower law: the paper's OTR/SDR scheme, or a baseline
+    law: Law = "paper"  # its law: "paper", "desai", "gradient" or "package.module:Name" (laws.md)
     scanner: Scanner | None = None  # a planar range scanner ([robots.scanner]); none: no scan
 
 
