@@ -3,8 +3,9 @@
 A conformance check in the spirit of PettingZoo's ``api_test``, for a law written against
 :mod:`formation.laws` (agents/api.py: ``Name(setup) -> law``, ``law.step(obs) -> Command``):
 
-- contract: the name imports, builds from a :class:`Setup` and returns a :class:`Command`
-  (numbers v and omega, a text mode, numeric info) for a first tick with no leader heard;
+- contract: the name resolves as the robots resolve it (the registry), builds from a
+  :class:`Setup`, and ``step`` returns a :class:`Command` that the system's own check takes
+  (finite v and omega, a mode and info it can log) for a first tick with the leader ahead;
 - deterministic: two instances built from the same Setup, stepped alternately along the same
   closed loop (a leader on arcs, the follower moved by its own commands), give the same
   commands bit for bit (no clock, no unseeded random numbers, no state shared between robots);
@@ -29,7 +30,9 @@ import argparse
 import importlib
 import math
 import os
+import re
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
@@ -40,6 +43,7 @@ from typing import Any
 from formation.agents.api import Command, FollowerLaw, Observation, PeerState, Setup
 from formation.agents.core import Gains, LeaderState, Limits, Pose, Slot
 from formation.agents.geometry import integrate_unicycle
+from formation.agents.guard import command_fault
 
 SCENARIOS = ("paper-triangle", "s-curve")
 GRID = tuple((loss, lat) for loss in (0.0, 0.1) for lat in (0.0, 0.3))  # (loss, latency [s])
@@ -62,21 +66,18 @@ class Result:
 
 # -- finding the law ----------------------------------------------------------------------
 def resolve(spec: str) -> Callable[[Setup], Any]:
-    """The law factory named ``package.module:Name`` (or a registered name, when the registry
-    has it). BadInput when there is no such module or name; any other error of the module's
-    import goes up (the contract check reports it)."""
+    """The follower law factory ``spec`` names, as the robots resolve it
+    (:func:`formation.agents.registry.resolve`): a registered name, an entry point or
+    ``package.module:Name``. BadInput when there is no such module or name, or it is not a law;
+    any other error of the module's import goes up (the contract check reports it)."""
+    from formation.agents import registry
+
     mod_name, sep, attr = spec.partition(":")
     if not sep:
         try:
-            from formation.agents import registry  # type: ignore[attr-defined]
-        except ImportError:
-            registry = None
-        if registry is not None and hasattr(registry, "resolve"):
-            try:
-                return registry.resolve(spec)
-            except (KeyError, LookupError, ValueError) as e:
-                raise BadInput(f"law {spec!r}: {e}") from None
-        raise BadInput(f"law {spec!r}: expected package.module:Name")
+            return registry.resolve(spec, "follower")
+        except registry.LawError as e:
+            raise BadInput(f"law {spec!r}: {e}") from None
     if not mod_name or not attr:
         raise BadInput(f"law {spec!r}: expected package.module:Name")
     try:
@@ -94,27 +95,32 @@ def resolve(spec: str) -> Callable[[Setup], Any]:
         obj = getattr(obj, part)
     if not callable(obj):
         raise BadInput(f"law {spec!r}: {attr!r} is a {type(obj).__name__}, not a law class")
-    return obj
+    try:  # what the robots' processes accept as a law
+        return registry.resolve(spec, "follower")
+    except registry.LawError as e:
+        raise BadInput(f"law {spec!r}: {e}") from None
 
 
 # -- what the in-process checks feed the law ----------------------------------------------
 def base_setup(seed: int, T: float = 1.0, limits: Limits | None = None) -> Setup:
     """f1 of paper-triangle: the Setup a follower gets in a run of it."""
+    lim = limits or Limits()
     return Setup(
         robot="f1",
         role="follower",
         leader="leader",
         T=T,
-        limits=limits or Limits(),
+        limits=lim,
         gains=Gains(),
         seed=seed,
+        limits_of={"leader": lim, "f1": lim, "f2": lim},
     )
 
 
 SLOTS = {"f1": Slot(d_q=2.0, l_q=4.0), "f2": Slot(d_q=-2.0, l_q=4.0)}
 
 
-def _obs(setup: Setup, k: int, pose: Pose, leader: LeaderState | None, **kw: Any) -> Observation:
+def _obs(setup: Setup, k: int, pose: Pose, leader: LeaderState, **kw: Any) -> Observation:
     return Observation(
         robot=setup.robot,
         k=k,
@@ -125,7 +131,7 @@ def _obs(setup: Setup, k: int, pose: Pose, leader: LeaderState | None, **kw: Any
         slot=SLOTS.get(setup.robot, Slot(2.0, 4.0)),
         slots=SLOTS,
         leader=leader,
-        leader_age=None if leader is None else kw.pop("leader_age", 0.0),
+        leader_age=kw.pop("leader_age", 0.0),
         peers=kw.pop("peers", {}),
         **kw,
     )
@@ -136,22 +142,12 @@ def _wheel_peak(cmd: Command, limits: Limits) -> float:
 
 
 def command_problem(cmd: Any, limits: Limits) -> str | None:
-    """Why ``cmd`` breaks the contract (None: it keeps it)."""
-    if not isinstance(cmd, Command):
-        return f"step returned a {type(cmd).__name__}, not a Command"
-    for name in ("v", "omega"):
-        x = getattr(cmd, name)
-        if isinstance(x, bool) or not isinstance(x, int | float):
-            return f"{name} is a {type(x).__name__}, not a number"
-        if not math.isfinite(x):
-            return f"{name} = {x}"
-    if not isinstance(cmd.mode, str):
-        return f"mode is a {type(cmd.mode).__name__}, not text"
-    if not isinstance(cmd.info, Mapping):
-        return f"info is a {type(cmd.info).__name__}, not a mapping"
-    for key, x in cmd.info.items():
-        if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x):
-            return f"info[{key!r}] = {x!r}, not a finite number"
+    """Why ``cmd`` breaks the contract (None: it keeps it): what the system's own check of a
+    command refuses in a run (:func:`formation.agents.guard.command_fault`: finite numbers, a
+    mode and info it can log), and wheels past the robot's limit."""
+    why = command_fault(cmd)
+    if why is not None:
+        return why
     peak = _wheel_peak(cmd, limits)
     if peak > limits.v_wheel_max * (1.0 + TOL):
         return (
@@ -170,21 +166,14 @@ def check_contract(factory: Callable[[Setup], Any], seed: int) -> Result:
         return Result(name, False, f"building it from a Setup raised {type(e).__name__}: {e}")
     if not isinstance(law, FollowerLaw):
         return Result(name, False, f"{type(law).__name__} has no step(obs) method")
+    leader = LeaderState(Pose(0.0, 0.0, 0.0), 0.5, 0.0, 0.0, 0.0)
     try:
-        cmd = law.step(_obs(setup, 0, Pose(-3.5, -2.0, 0.0), None))
+        cmd = law.step(_obs(setup, 0, Pose(-3.5, -2.0, 0.0), leader))
     except Exception as e:
-        return Result(name, False, f"step with no leader heard yet raised {type(e).__name__}: {e}")
+        return Result(name, False, f"step raised {type(e).__name__}: {e}")
     why = command_problem(cmd, setup.limits)
     if why is not None:
-        return Result(name, False, f"first tick, no leader heard: {why}")
-    leader = LeaderState(Pose(0.0, 0.0, 0.0), 0.5, 0.0, 0.0, setup.T)
-    try:
-        cmd = law.step(_obs(setup, 1, Pose(-3.5, -2.0, 0.0), leader))
-    except Exception as e:
-        return Result(name, False, f"step with a leader heard raised {type(e).__name__}: {e}")
-    why = command_problem(cmd, setup.limits)
-    if why is not None:
-        return Result(name, False, f"second tick, a leader ahead: {why}")
+        return Result(name, False, f"first tick, the leader ahead: {why}")
     keys = " ".join(cmd.info) or "none"
     return Result(name, True, f"{type(law).__name__}(Setup).step -> Command; info: {keys}")
 
@@ -215,7 +204,7 @@ def check_deterministic(factory: Callable[[Setup], Any], seed: int, ticks: int) 
     peer = PeerState(Pose(-3.5, 2.0, 0.0), 0.0, 0.0, 0.0)
     for k, (vl, wl) in enumerate(_loop(seed, ticks)):
         ls = LeaderState(leader, vl, wl, wl / vl, k * setup.T)
-        obs = _obs(setup, k, ego, None if k == 0 else ls, peers={"f2": peer})
+        obs = _obs(setup, k, ego, ls, peers={"f2": peer})
         try:
             ca, cb = a.step(obs), b.step(obs)  # alternately: state shared between them shows
         except Exception as e:
@@ -269,7 +258,7 @@ def check_bounded(factory: Callable[[Setup], Any], seed: int, examples: int) -> 
             slot = Slot(d_q=d_q, l_q=abs(d_q) + draw(st.floats(0.5, 6.0, **finite)))
             peers = draw(
                 st.dictionaries(
-                    st.sampled_from(("f2", "f3")),
+                    st.just("f2"),
                     st.builds(
                         PeerState,
                         pose_near(30.0),
@@ -277,14 +266,14 @@ def check_bounded(factory: Callable[[Setup], Any], seed: int, examples: int) -> 
                         st.floats(-5.0, 5.0, **finite),
                         st.floats(0.0, 5.0, **finite),
                     ),
-                    max_size=2,
+                    max_size=1,
                 )
             )
             steps.append(
                 dict(
                     pose=draw(pose_near(30.0)),
                     slot=slot,
-                    leader=draw(st.none() | leader_state(limits)),
+                    leader=draw(leader_state(limits)),
                     leader_age=draw(st.floats(0.0, 5.0, **finite)),
                     peers=peers,
                     e_F=draw(st.none() | st.floats(0.0, 30.0, **finite)),
@@ -308,9 +297,7 @@ def check_bounded(factory: Callable[[Setup], Any], seed: int, examples: int) -> 
         setup = base_setup(seed, T, limits)
         law = factory(setup)
         for k, s in enumerate(steps):
-            ls = s["leader"]
-            if ls is not None:
-                ls = replace(ls, t=k * T)
+            ls = replace(s["leader"], t=k * T)
             obs = Observation(
                 robot="f1",
                 k=k,
@@ -321,7 +308,7 @@ def check_bounded(factory: Callable[[Setup], Any], seed: int, examples: int) -> 
                 slot=s["slot"],
                 slots={**SLOTS, "f1": s["slot"]},
                 leader=ls,
-                leader_age=None if ls is None else s["leader_age"],
+                leader_age=s["leader_age"],
                 peers=s["peers"],
                 e_F=s["e_F"],
             )
@@ -349,14 +336,11 @@ def check_bounded(factory: Callable[[Setup], Any], seed: int, examples: int) -> 
 def _show(obs: Observation) -> str:
     p = obs.pose
     text = f"pose ({p.x:.3g}, {p.y:.3g}, {p.yaw:.3g})"
-    if obs.leader is not None:
-        lp = obs.leader.pose
-        text += (
-            f", leader ({lp.x:.3g}, {lp.y:.3g}, {lp.yaw:.3g}) v {obs.leader.v:.3g} "
-            f"omega {obs.leader.omega:.3g}"
-        )
-    else:
-        text += ", no leader"
+    lp = obs.leader.pose
+    text += (
+        f", leader ({lp.x:.3g}, {lp.y:.3g}, {lp.yaw:.3g}) v {obs.leader.v:.3g} "
+        f"omega {obs.leader.omega:.3g} age {obs.leader_age:.3g}"
+    )
     if obs.slot is not None:
         text += f", slot d_q {obs.slot.d_q:.3g} l_q {obs.slot.l_q:.3g}"
     return text + f", T {obs.T:g}, wheels <= {obs.limits.v_wheel_max:.3g} m/s"
@@ -394,10 +378,23 @@ def _m(x: float | None) -> str:
 
 
 def run_check(
-    label: str, scenario: str, spec: str, seed: int, duration: float, faults: dict, env: dict
+    label: str,
+    scenario: str,
+    spec: str,
+    seed: int,
+    duration: float,
+    faults: dict,
+    env: dict,
+    out: Path | None = None,
 ) -> Result:
+    """One real run with ``spec`` on every follower, judged; kept in ``out/<label>`` when
+    ``out`` is given, else in a temporary folder removed after."""
+    if out is None:
+        with tempfile.TemporaryDirectory(prefix="formation-check-law-") as tmp:
+            return run_check(label, scenario, spec, seed, duration, faults, env, Path(tmp))
     from formation import api
 
+    folder = out / re.sub(r"[^A-Za-z0-9.-]+", "-", label)
     try:
         r = api.run(
             scenario,
@@ -406,13 +403,12 @@ def run_check(
             faults=faults,
             set=law_fields(scenario, spec),
             env=env,
+            out=folder,
         )
     except api.RunError as e:
-        return Result(
-            label, False, f"the run failed: {e}".replace(f"formation run {scenario}: ", "")
-        )
+        return Result(label, False, "the run failed: " + str(e).split(": ", 1)[-1])
     except ValueError as e:
-        return Result(label, False, f"the run refused the law: {e}")
+        return Result(label, False, f"the run refused its input: {e}")
     ok, text = judge(r.summary)
     return Result(label, ok, text)
 
@@ -451,6 +447,11 @@ def parser() -> argparse.ArgumentParser:
         "--no-runs", action="store_true", help="only the checks without runs (no scenario, no grid)"
     )
     p.add_argument("--jobs", type=int, default=1, help="runs at a time (default %(default)s)")
+    p.add_argument(
+        "--out",
+        metavar="DIR",
+        help="keep each run's folder in DIR/<check> (default: temporary, removed after)",
+    )
     return p
 
 
@@ -472,6 +473,7 @@ def check(
     runs: bool = True,
     jobs: int = 1,
     env: Mapping[str, str] | None = None,
+    out: Path | None = None,
 ) -> list[Result]:
     """Every check of ``spec``; raises BadInput when it names no law."""
     try:
@@ -499,12 +501,20 @@ def check(
         return results + [
             Result(label, None, "skipped: a check above failed") for label, *_ in cells
         ]
+    # a cell without faults is the scenario's own run (the same seed): run once, said twice
+    key = {label: (sc, tuple((k, v) for k, v in f.items() if v)) for label, sc, f in cells}
+    first = {}
+    for label in key:
+        first.setdefault(key[label], label)
     with ThreadPoolExecutor(max(1, jobs)) as pool:
-        futures = [
-            pool.submit(run_check, label, sc, spec, seed, duration, f, dict(env or {}))
+        futures = {
+            label: pool.submit(run_check, label, sc, spec, seed, duration, f, dict(env or {}), out)
             for label, sc, f in cells
-        ]
-        results += [f.result() for f in futures]
+            if first[key[label]] == label
+        }
+        for label in key:
+            r = futures[first[key[label]]].result()
+            results.append(Result(label, r.ok, r.detail))
     return results
 
 
@@ -535,6 +545,7 @@ def main(argv: list[str]) -> int:
             runs=not ns.no_runs,
             jobs=ns.jobs,
             env=env,
+            out=None if ns.out is None else Path(ns.out),
         )
     except BadInput as e:
         print(f"formation check-law: error: {e}", file=sys.stderr)

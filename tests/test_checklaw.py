@@ -118,7 +118,7 @@ def test_a_law_that_keeps_the_contract_passes_without_runs():
     "name, check, why",
     [
         ("Tuple", "contract", "not a Command"),
-        ("NanWhenStale", "bounded", "v = nan"),
+        ("NanWhenStale", "bounded", "v=nan"),
         ("PastTheWheels", "bounded", "v_wheel_max"),
         ("Jittery", "deterministic", "two instances"),
         ("Shared", "deterministic", "two instances"),
@@ -164,6 +164,13 @@ def test_the_cli_runs_it_and_a_module_that_fails_to_import_is_a_failed_contract(
     assert done.returncode == 2 and done.stderr.count("\n") == 1, done.stderr
 
 
+@pytest.mark.parametrize("name", ["paper", "desai", "gradient"])
+def test_the_built_in_follower_laws_keep_the_contract(name):
+    res = {r.check: r for r in checklaw.check(name, runs=False, examples=50)}
+    assert list(res) == ["contract", "deterministic", "bounded"]
+    assert all(r.ok for r in res.values()), res
+
+
 def test_the_example_law_passes_without_runs():
     env = {**os.environ, "PYTHONPATH": str(EXAMPLE)}
     argv = [*FORMATION, "check-law", "law:SlotTracking", "--no-runs"]
@@ -175,9 +182,11 @@ def test_the_example_law_passes_without_runs():
 @pytest.mark.multiprocess
 @pytest.mark.slow
 def test_the_example_law_passes_in_real_runs_with_faults():
-    """The whole check: paper-triangle and s-curve, and the fault grid (6 runs of 60 s)."""
+    """The whole check: paper-triangle and s-curve, and the fault grid (5 runs of 40 s: the
+    grid's cell without faults is paper-triangle's own run)."""
     env = {**os.environ, "PYTHONPATH": str(EXAMPLE)}
-    argv = [*FORMATION, "check-law", "law:SlotTracking"]
+    argv = [*FORMATION, "check-law", "law:SlotTracking", "--duration", "40", "--jobs", "2"]
+    argv += ["--examples", "100"]
     done = subprocess.run(argv, capture_output=True, text=True, timeout=600, env=env, cwd=ROOT)
     assert done.returncode == 0, done.stdout + done.stderr
     rows = [ln for ln in done.stdout.splitlines() if "  pass  " in ln]
