@@ -155,3 +155,26 @@ def test_sweep_returns_the_cells(tmp_path):
     summary = json.loads(next((tmp_path / "sw" / "runs").glob("*/summary.json")).read_text())
     assert df["final_error"].iloc[0] == pytest.approx(summary["final_e_F"], rel=1e-12)
     assert df.attrs["path"] == str(tmp_path / "sw")
+
+
+def test_frames_hold_a_user_laws_info(tmp_path):
+    """A law of one's own on f1 (tests/test_checklaw.py's Good: info {"speed": its v}): its
+    numbers are columns info.<key>, as the log's statuses hold them."""
+    root = Path(__file__).resolve().parent.parent
+    r = fa.run(
+        "paper-triangle",
+        duration=5.0,
+        set={"robots.f1.law": "tests.test_checklaw:Good"},
+        env={"PYTHONPATH": str(root)},
+        out=tmp_path / "law",
+    )
+    df = r.frames()
+    assert "info.speed" in df.columns
+    log = _standard_reader(r.mcap)
+    want = [m.get("info", {}).get("speed", math.nan) for _, m in log["/agents/f1/status"]]
+    got = list(df[df.robot == "f1"]["info.speed"])
+    assert len(got) == len(want) == 6
+    same = [g == w or (math.isnan(g) and math.isnan(w)) for g, w in zip(got, want, strict=True)]
+    assert same == [True] * 6
+    assert not all(math.isnan(g) for g in got)  # the law ran and logged
+    assert df[df.robot == "f2"]["info.speed"].isna().all()  # the paper's law logs no speed

@@ -11,6 +11,7 @@ e(F) over time with the band e_2, and the followers' paths beside the leader's.
 from __future__ import annotations
 
 import argparse
+import tempfile
 from pathlib import Path
 
 import formation.api as fa
@@ -22,7 +23,7 @@ LAWS = {"paper (OTR/SDR)": "paper", "SlotTracking (Kanayama 1990)": "law:SlotTra
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", default=str(HERE / "compare.png"), help="the PNG to write")
-    p.add_argument("--duration", type=float, default=100.0, help="simulated seconds")
+    p.add_argument("--duration", type=float, help="simulated seconds (default the scenario's)")
     p.add_argument("--loss", type=float, default=0.1, help="loss probability on every link")
     p.add_argument("--latency", type=float, default=0.3, help="latency on every link [s]")
     p.add_argument("--seed", type=int, default=1)
@@ -33,9 +34,14 @@ def main() -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    with tempfile.TemporaryDirectory(prefix="compare-") as tmp:
+        draw(ns, Path(tmp), plt)
+
+
+def draw(ns: argparse.Namespace, tmp: Path, plt) -> None:
     faults = {"loss": ns.loss, "latency": ns.latency}
     runs = {}
-    for label, law in LAWS.items():
+    for i, (label, law) in enumerate(LAWS.items()):
         runs[label] = fa.run(
             "paper-triangle",
             seed=ns.seed,
@@ -43,6 +49,7 @@ def main() -> None:
             faults=faults,
             set={"robots.f1.law": law, "robots.f2.law": law},
             env={"PYTHONPATH": str(HERE)},
+            out=tmp / f"run-{i}",
         )
         s = runs[label].summary
         print(
@@ -65,6 +72,7 @@ def main() -> None:
     if band is not None:
         ax_e.axhline(band, color="grey", ls=":", label=f"band e_2 = {band:g} m")
     ax_e.set_yscale("symlog", linthresh=0.1)
+    ax_e.set_ylim(0.0, None)
     ax_e.set_xlabel("t [s]")
     ax_e.set_ylabel("e(F) [m]")
     ax_e.set_title(f"paper-triangle, loss {ns.loss:g}, latency {ns.latency:g} s, seed {ns.seed}")
