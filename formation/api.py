@@ -275,6 +275,10 @@ def run(
     folder = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="formation-run-"))
     target = name
     if set:
+        from formation.cli import is_run_dir
+
+        if folder.is_dir() and is_run_dir(folder):  # before its files are touched
+            raise ValueError(f"out {folder}: holds a run already; give a new folder")
         folder.mkdir(parents=True, exist_ok=True)
         target = str(folder / "scenario.toml")
         Path(target).write_text(_scenario_with(name, set), encoding="utf-8")

@@ -134,6 +134,13 @@ def test_bad_input_is_a_value_error_with_the_cli_line(tmp_path):
         fa.run("paper-triangle", set={"control.no_such_field": 1}, out=tmp_path / "b")
     with pytest.raises(ValueError, match="--loss"):  # the launcher's own exit 2
         fa.run("paper-triangle", faults={"loss": 1.5}, out=tmp_path / "c")
+    (tmp_path / "d").mkdir()
+    (tmp_path / "d" / "summary.json").write_text("{}")
+    with pytest.raises(ValueError, match="holds a run already"):  # its own check and the CLI's
+        fa.run("paper-triangle", set={"control.k_l": 1.0}, out=tmp_path / "d")
+    with pytest.raises(ValueError, match="holds a run already"):
+        fa.run("paper-triangle", out=tmp_path / "d")
+    assert sorted(p.name for p in (tmp_path / "d").iterdir()) == ["summary.json"]
 
 
 def test_frames_without_pandas_names_the_extra(runs, monkeypatch):
