@@ -26,3 +26,17 @@ def test_the_api_tour_runs_and_prints_the_runs_figures(tmp_path):
     assert dropped > 0  # its 10 % loss happened
     assert f"messages dropped: {dropped} of {sent} sent" in done.stdout
     assert "ticks per mode:" in done.stdout
+
+
+def test_the_example_scenario_names_the_example_law(monkeypatch):
+    from formation.agents import registry
+    from formation.world.scenario import ScenarioError, load_scenario
+
+    path = ROOT / "examples" / "my_law" / "scenario.toml"
+    monkeypatch.delitem(sys.modules, "law", raising=False)
+    with pytest.raises(ScenarioError, match="law"):  # its folder not on the path: refused
+        load_scenario(str(path))
+    monkeypatch.syspath_prepend(str(path.parent))
+    sc = load_scenario(str(path))
+    laws = {r.id: registry.law_name(sc, r.id) for r in sc.robots}
+    assert laws == {"leader": "paper", "f1": "law:SlotTracking", "f2": "law:SlotTracking"}
