@@ -28,6 +28,11 @@ SAFETY_SAMPLES = 16  # samples of the distance to a held command over the hold t
 BLOCKED = 0.8  # the law is blocked when the filter leaves less than this share of its speed
 APPROACHING = 0.2  # a blocking peer coming at ego at this share of the law's speed: keep right
 STANDING = 0.1  # [m/s] a blocking peer abreast this fast or faster: keep right
+# a peer that drives away from ego at this share of the law's speed or more is followed, not
+# gone round: the room to it grows every period, so waiting cannot lock up; going round it
+# instead swung a follower whose slot lies nearer its leader than the held-command gap allows
+# (narrow-passage: 1.4 m from the leader) out of the passage into its wall
+RECEDING = 0.5
 ABREAST = math.pi / 4  # [rad] a peer beside ego, heading its way within this: abreast
 STRAIGHT_AT = 0.1  # [rad] a law heading this straight at a blocking peer: keep right
 DETOUR_MARGIN = 0.6  # [m] a detour keeps to a circle this far outside d_s round the peer
@@ -260,14 +265,14 @@ def _nearest(ego: Pose, want: Twist, near: list[_Near], H: float, lim: Limits) -
 
 def _blocker(ego: Pose, law: Twist, near: list[_Near], H: float, v: float) -> _Near | None:
     """The peer that binds the law's arc hardest, if it leaves less than BLOCKED of the law's
-    speed v and does not drive away from ego at v or more; None otherwise."""
+    speed v and does not drive away from ego at RECEDING v or more; None otherwise."""
     worst, who = math.inf, None
     for n in near:
         g = _approach(ego.yaw, 1.0, law.omega, n.phi, H)
         allowed = math.inf if g <= 1e-12 else n.room / g
         if allowed < worst:
             worst, who = allowed, n
-    if who is None or worst >= BLOCKED * v or who.recede >= v:
+    if who is None or worst >= BLOCKED * v or who.recede >= RECEDING * v:
         return None
     return who
 
