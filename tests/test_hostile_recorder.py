@@ -189,6 +189,31 @@ def test_status_counters_are_bounded_and_never_go_down_within_an_incarnation() -
     assert len(w.on("/agents/f2/status")) == 15
 
 
+def test_counters_may_start_again_after_the_world_found_the_robot_unresponsive() -> None:
+    """A restart nobody scheduled (a container killed and started again, a robot rebooted):
+    the world reports the robot unresponsive, then its new process counts from 0. Its statuses
+    are a new incarnation, not a lie; without that event the same drop is rejected."""
+    out = keys.output
+
+    def world_event(t: float, kind: str, **detail) -> bytes:
+        return messages.WorldEvent(t=t, kind=kind, detail=json.dumps(detail)).encode()
+
+    for told in (True, False):
+        sc, w, d = derive()
+        for k in range(12):
+            d.on(keys.clock(RUN), tick(sc, k))
+            if k == 6 and told:
+                d.on(keys.world_event(RUN), world_event(6.0, "unresponsive", robot="f1", k=5))
+            if k < 5 or k >= 8:  # f1 down for ticks 5-7, then a new process from 0
+                n = 10 * k if k < 5 else k - 8
+                d.on(out(RUN, "f1"), bundle.pack([status("f1", k, received=n)]))
+        got = [json.loads(m)["received"] for m in w.on("/agents/f1/status")]
+        if told:
+            assert d.rejected.as_dict() == {} and got == [0, 10, 20, 30, 40, 0, 1, 2, 3]
+        else:
+            assert d.rejected.as_dict() == {"counter": 4} and got == [0, 10, 20, 30, 40]
+
+
 # ------------------------------------------------------------------------ a real run
 
 

@@ -345,6 +345,13 @@ class Derive(Intake):
                 },
             )
             return
+        if msg.kind == "unresponsive":
+            # a robot the world found silent may come back as a new process (a crash and a
+            # restart nobody scheduled: a container restarted, a robot rebooted): its counters
+            # may start again from 0 after this tick (recorder_intake.counters_ok)
+            rid, k = detail.get("robot"), detail.get("k")
+            if rid in self.robots and isinstance(k, int) and not isinstance(k, bool):
+                self.restarts.setdefault(rid, []).append(k)
         self.w.write("/world/events", t, {"t": t, "kind": msg.kind, "detail": detail})
         level = "WARNING" if msg.kind in ("unresponsive", "abort", "recorder_back") else "INFO"
         self.w.log(t, level, f"{msg.kind}: {json.dumps(detail)}", "world")

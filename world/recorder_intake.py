@@ -28,7 +28,8 @@ AHEAD = 2  # [ticks] how far ahead of the newest tick a robot's tick-stamped fra
 FORGED = "forged"  # an event that the scenario's fault schedule or the world's ticks contradict
 FORGED_CHANNEL = "/wire/forged"  # such events as they came, apart from the real ones
 COUNTER = "counter"  # a status whose counters cannot be: over their bound, or lower than the
-# robot's previous status without a restart of its process scheduled between the two
+# robot's previous status without a restart of its process between the two (one scheduled, or
+# one the world saw: the robot unresponsive after its previous status)
 COUNTER_PER_TICK = 1 << 16  # a status counter grows by at most this per tick (a bound)
 STATUS_COUNTERS = ("sent", "received", "dropped", "invalid", "rejected", "safety_acts")
 ENDS_HELD = 64  # the world's end events held until the log closes, at most
@@ -296,8 +297,9 @@ class Intake:
 
     def counters_ok(self, rid: str, msg: messages.AgentStatus) -> bool:
         """A status's counters are the robot's report: each at most COUNTER_PER_TICK per tick
-        of the run, and none lower than in the robot's previous status unless a restart of its
-        process was scheduled between the two (a new incarnation counts from 0)."""
+        of the run, and none lower than in the robot's previous status unless its process may
+        have restarted between the two: a restart scheduled, or the world's "unresponsive" event
+        for it (a new incarnation counts from 0)."""
         now = tuple(getattr(msg, name) for name in STATUS_COUNTERS)
         if max(now) > (msg.k + 1) * COUNTER_PER_TICK:
             return False
