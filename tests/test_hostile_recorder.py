@@ -191,19 +191,23 @@ def test_status_counters_are_bounded_and_never_go_down_within_an_incarnation() -
 
 def test_counters_may_start_again_after_the_world_found_the_robot_unresponsive() -> None:
     """A restart nobody scheduled (a container killed and started again, a robot rebooted):
-    the world reports the robot unresponsive, then its new process counts from 0. Its statuses
-    are a new incarnation, not a lie; without that event the same drop is rejected."""
+    its new process's hello request, or the world's report that the robot was unresponsive,
+    comes before the new process's statuses, which count from 0: a new incarnation, not a lie.
+    Without either, the same drop is rejected."""
     out = keys.output
 
     def world_event(t: float, kind: str, **detail) -> bytes:
         return messages.WorldEvent(t=t, kind=kind, detail=json.dumps(detail)).encode()
 
-    for told in (True, False):
+    hello = messages.Hello(src="f1").encode()  # the new process's handshake request
+    for told in ("event", "hello", None):
         sc, w, d = derive()
         for k in range(12):
             d.on(keys.clock(RUN), tick(sc, k))
-            if k == 6 and told:
+            if k == 6 and told == "event":
                 d.on(keys.world_event(RUN), world_event(6.0, "unresponsive", robot="f1", k=5))
+            if k == 7 and told == "hello":
+                d.on(keys.hello(RUN, "f1"), hello)
             if k < 5 or k >= 8:  # f1 down for ticks 5-7, then a new process from 0
                 n = 10 * k if k < 5 else k - 8
                 d.on(out(RUN, "f1"), bundle.pack([status("f1", k, received=n)]))

@@ -29,7 +29,7 @@ FORGED = "forged"  # an event that the scenario's fault schedule or the world's 
 FORGED_CHANNEL = "/wire/forged"  # such events as they came, apart from the real ones
 COUNTER = "counter"  # a status whose counters cannot be: over their bound, or lower than the
 # robot's previous status without a restart of its process between the two (one scheduled, or
-# one the world saw: the robot unresponsive after its previous status)
+# one seen: its new process's hello request, or the world's "unresponsive" event for it)
 COUNTER_PER_TICK = 1 << 16  # a status counter grows by at most this per tick (a bound)
 STATUS_COUNTERS = ("sent", "received", "dropped", "invalid", "rejected", "safety_acts")
 ENDS_HELD = 64  # the world's end events held until the log closes, at most
@@ -163,6 +163,11 @@ class Intake:
         if h.src != rid:
             self.reject(key, wire.SENDER, raw)
             return
+        if not h.reply and self.k >= 0:
+            # a request after tick 0 comes from a process starting mid-run: the robot's new
+            # incarnation (a restart nobody scheduled: a container started again), whose
+            # counters start from 0 (counters_ok)
+            self.restarts.setdefault(rid, []).append(self.k)
         # the handshake repeats every 50 ms while a process starts: the first few are enough
         n = self.hellos.get((rid, h.reply), 0)
         self.hellos[(rid, h.reply)] = n + 1
@@ -298,8 +303,9 @@ class Intake:
     def counters_ok(self, rid: str, msg: messages.AgentStatus) -> bool:
         """A status's counters are the robot's report: each at most COUNTER_PER_TICK per tick
         of the run, and none lower than in the robot's previous status unless its process may
-        have restarted between the two: a restart scheduled, or the world's "unresponsive" event
-        for it (a new incarnation counts from 0)."""
+        have restarted between the two: a restart scheduled, a hello request of a new process
+        (on_hello), or the world's "unresponsive" event for it (a new incarnation counts from
+        0)."""
         now = tuple(getattr(msg, name) for name in STATUS_COUNTERS)
         if max(now) > (msg.k + 1) * COUNTER_PER_TICK:
             return False
