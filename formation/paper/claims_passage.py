@@ -164,12 +164,7 @@ def claims_narrow(ms: Mapping[str, Measured | None]) -> list[Row]:
         }
     else:
         _missing(rows[1], "the follower did not reach the passage")
-    if idx:
-        rows[2].measured = _collision_text(m)
-        rows[2].verdict = _verdict(m.collisions_rr + m.collisions_ro == 0)
-        rows[2].values = {"robot_robot": m.collisions_rr, "robot_obstacle": m.collisions_ro}
-    else:  # a passage that was not reached proves nothing about passing it without contact
-        _missing(rows[2], "the follower did not reach the passage")
+    _judge_contacts(rows[2], m, idx)
     if changes:
         t1 = changes[1] if len(changes) > 1 else m.t_eval
         k = mode_switches(m.modes[f], changes[0], t1)
@@ -246,13 +241,19 @@ def claims_wide(ms: Mapping[str, Measured | None]) -> list[Row]:
         }
     else:
         _missing(rows[0], "the follower did not reach the passage")
-    if idx:
-        rows[1].measured = _collision_text(m)
-        rows[1].verdict = _verdict(m.collisions_rr + m.collisions_ro == 0)
-        rows[1].values = {"robot_robot": m.collisions_rr, "robot_obstacle": m.collisions_ro}
-    else:  # a passage that was not reached proves nothing about passing it without contact
-        _missing(rows[1], "the follower did not reach the passage")
+    _judge_contacts(rows[1], m, idx)
     return rows
+
+
+def _judge_contacts(row: Row, m: Measured, idx: list[int]) -> None:
+    """A passage's "no collision" row: judged on the run's contacts once the follower reached
+    the passage; a passage it never reached proves nothing about passing it without contact."""
+    if not idx:
+        _missing(row, "the follower did not reach the passage")
+        return
+    row.measured = _collision_text(m)
+    row.verdict = _verdict(m.collisions_rr + m.collisions_ro == 0)
+    row.values = {"robot_robot": m.collisions_rr, "robot_obstacle": m.collisions_ro}
 
 
 def _safety_in(m: Measured, f: str, idx: list[int]) -> tuple[int | None, int | None]:
